@@ -1,0 +1,47 @@
+# The two commands a user types are `make demo` and `make test`; both build .venv themselves.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+# Runs a command where vcan0 exists: directly on a host that has it, else in a UML guest.
+ON_VCAN := $(VENV)/bin/hil sandbox --auto --
+SCENARIO ?= scenarios/paper_mixed.toml
+PYTEST_ARGS ?=
+
+.PHONY: demo test test-host test-vcan bench lint fuzz clean sysdeps
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+sysdeps:
+	bash .ci/sysdeps
+
+# The paper comparison over a CAN socket: tables, then fuzzy vs classical, into out/.
+demo: $(STAMP) sysdeps
+	$(VENV)/bin/lut-gen build specs/paper_fis.toml -o build/paper.flut --report out/lut
+	$(ON_VCAN) $(VENV)/bin/hil compare --scenario $(SCENARIO) --table build/paper.flut \
+		--out out/$(basename $(notdir $(SCENARIO)))
+
+# Host tests, then the vcan tests inside one sandbox boot.
+test: test-host test-vcan
+
+test-host: $(STAMP)
+	$(PY) -m pytest -m "not vcan" -q --timeout=600 $(PYTEST_ARGS)
+
+test-vcan: $(STAMP) sysdeps
+	$(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=600 $(PYTEST_ARGS)
+
+bench: $(STAMP) sysdeps
+	$(PY) bench/lut_bench.py
+	$(PY) bench/fw_tick.py
+	$(PY) bench/plant_step.py
+	$(ON_VCAN) sh -c '$(PY) bench/vcan_rtt.py && $(PY) bench/hil_rate.py'
+
+lint: $(STAMP)
+	$(PY) -m pip install -q ruff
+	$(VENV)/bin/ruff check lut_gen firmware_py plant_sim hil tests bench
+
+clean:
+	rm -rf build out .pytest_cache

@@ -1,0 +1,1 @@
+"""hil: bus setup, UML sandbox, runner, metrics, oracle, plots and reports."""

@@ -1,0 +1,69 @@
+"""The one place the harness (and its tests) open a CAN bus.
+
+`socketcan` on a named channel for anything that crosses a process boundary (vcan0 in tests,
+can0 on a vehicle); python-can's `virtual` interface for in-process unit tests only (it
+does not cross processes). Selected by argument, else by HIL_CAN_INTERFACE / HIL_CAN_CHANNEL.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import can
+
+from .errors import UserError
+from .sandbox import host_can_socket
+
+DEFAULT_INTERFACE = "socketcan"
+DEFAULT_CHANNEL = "vcan0"
+INTERFACES = ("socketcan", "virtual")
+
+
+def resolve(channel: str | None = None, interface: str | None = None) -> tuple[str, str]:
+    interface = interface or os.environ.get("HIL_CAN_INTERFACE") or DEFAULT_INTERFACE
+    channel = channel or os.environ.get("HIL_CAN_CHANNEL") or DEFAULT_CHANNEL
+    if interface not in INTERFACES:
+        raise UserError(f"unknown CAN interface {interface!r} (use one of: {', '.join(INTERFACES)})")
+    return channel, interface
+
+
+def explain_missing(channel: str) -> str | None:
+    """Why a socketcan channel cannot be opened here, with the command that fixes it."""
+    ok, why = host_can_socket()
+    if not ok:
+        return (f"this kernel has no CAN support ({why}); run inside the sandbox: "
+                f"`hil sandbox -- CMD` (User-Mode Linux with vcan0)")
+    if not Path(f"/sys/class/net/{channel}").exists():
+        if channel.startswith("vcan"):
+            return (f"CAN interface {channel} does not exist; create it with "
+                    f"`sudo ip link add dev {channel} type vcan && sudo ip link set up {channel}`")
+        return (f"CAN interface {channel} does not exist; for a real adapter bring it up with "
+                f"`sudo ip link set {channel} up type can bitrate 1000000`")
+    return None
+
+
+def open_bus(channel: str | None = None, interface: str | None = None,
+             receive_own_messages: bool = False, **kwargs) -> can.BusABC:
+    channel, interface = resolve(channel, interface)
+    if interface == "socketcan":
+        why = explain_missing(channel)
+        if why:
+            raise UserError(why)
+    try:
+        return can.Bus(interface=interface, channel=channel,
+                       receive_own_messages=receive_own_messages, **kwargs)
+    except (OSError, can.CanError) as exc:
+        raise UserError(f"cannot open {interface} channel {channel}: {exc}") from None
+
+
+def can_available(channel: str = DEFAULT_CHANNEL) -> tuple[bool, str]:
+    """Whether a real CAN socket on `channel` can be had right now (for test selection)."""
+    why = explain_missing(channel)
+    if why:
+        return False, why
+    try:
+        bus = can.Bus(interface="socketcan", channel=channel)
+    except (OSError, can.CanError) as exc:
+        return False, f"cannot open socketcan {channel}: {exc}"
+    bus.shutdown()
+    return True, f"socketcan {channel}"

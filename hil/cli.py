@@ -1,0 +1,41 @@
+"""`hil`: the harness command line. Each subcommand lives in its own module; this file only
+wires them together and turns user errors into one clean line and exit status 2."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import sandbox
+from .errors import UserError
+
+# Each entry: module with add_parser(subparsers) that sets `func` on its parser.
+_SUBCOMMANDS = [sandbox]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hil",
+        description="Hardware-in-the-loop harness: runs the integer firmware (fw-node) against "
+                    "the simulated robot (plant-sim) over a CAN socket, measures tracking and "
+                    "compares the fuzzy and the classical controller.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in _SUBCOMMANDS:
+        mod.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return 130
