@@ -1,0 +1,89 @@
+"""What the recorded bus says: torque commands in order, lockstep round-trip latencies and
+the bus load, from a python-can log (candump .log, .blf, .asc) or a list of messages."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import numpy as np
+
+from . import metrics, wire
+
+
+def read_log(path) -> list[can.Message]:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(path)
+    return [m for m in can.LogReader(str(path)) if not m.is_error_frame]
+
+
+def torque_frames(messages) -> list[bytes]:
+    """Raw payloads of every TORQUE_CMD, in bus order (for byte-identical comparisons)."""
+    tid = wire.frame_id(wire.TORQUE_CMD)
+    return [bytes(m.data) for m in messages if m.arbitration_id == tid]
+
+
+def torques(messages) -> np.ndarray:
+    """(n, 2) array of decoded (TAU_R, TAU_L) in N*m, one row per TORQUE_CMD."""
+    out = []
+    tid = wire.frame_id(wire.TORQUE_CMD)
+    for m in messages:
+        if m.arbitration_id == tid:
+            _, sig = wire.decode(m)
+            out.append((sig["TAU_R"], sig["TAU_L"]))
+    return np.array(out, dtype=float).reshape(-1, 2)
+
+
+def running_window(messages) -> tuple[float, float] | None:
+    """Timestamps of the first and last WHEEL_ENC: the part of the log where the loop ran."""
+    eid = wire.frame_id(wire.WHEEL_ENC)
+    ts = [m.timestamp for m in messages if m.arbitration_id == eid]
+    return (ts[0], ts[-1]) if ts else None
+
+
+def round_trip_latencies(messages) -> np.ndarray:
+    """Seconds from each WHEEL_ENC to the first later TORQUE_CMD whose ECHO is its CNT
+    (bytes 1 low nibble and high nibble in the DBC layout), measured on the recorder's clock.
+    A WHEEL_ENC answered by none (a miss) contributes nothing here."""
+    eid = wire.frame_id(wire.WHEEL_ENC)
+    tid = wire.frame_id(wire.TORQUE_CMD)
+    pending: dict[int, float] = {}
+    lat = []
+    for m in messages:
+        if m.arbitration_id == eid:
+            pending[m.data[1] & 0xF] = m.timestamp
+        elif m.arbitration_id == tid:
+            echo = (m.data[1] >> 4) & 0xF
+            t0 = pending.pop(echo, None)
+            if t0 is not None:
+                lat.append(m.timestamp - t0)
+    return np.array(lat, dtype=float)
+
+
+def frame_counts(messages) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for m in messages:
+        name = wire.frame_name(m.arbitration_id) or f"0x{m.arbitration_id:X}"
+        counts[name] = counts.get(name, 0) + 1
+    return dict(sorted(counts.items()))
+
+
+def bus_load_per_tick(messages, n_ticks: int, dt: float, bitrate: float = 1e6) -> dict:
+    """Bus load at the control rate: the worst-case stuffed bits of every frame sent while
+    the loop ran (first to last WHEEL_ENC, inclusive of what follows the last one up to the
+    end of the log) over n_ticks * dt of simulated time. In lockstep the wall clock runs
+    slower or faster than the control period, so the simulated duration is the one a real
+    bus at that control rate would see."""
+    win = running_window(messages)
+    if win is None or n_ticks <= 0:
+        return {"bus_load": None, "bits_per_tick": None, "frames_per_tick": None}
+    t0 = win[0]
+    sel = [m for m in messages if m.timestamp >= t0]
+    bits = sum(metrics.can_frame_bits_worst(m.dlc, m.is_extended_id) for m in sel)
+    duration = n_ticks * dt
+    return {
+        "bus_load": bits / (duration * bitrate),
+        "bits_per_tick": bits / n_ticks,
+        "frames_per_tick": len(sel) / n_ticks,
+        "bitrate": bitrate,
+    }

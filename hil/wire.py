@@ -1,0 +1,91 @@
+"""The harness's side of the wire: frames encoded and decoded with cantools from
+protocol/robot.dbc (an implementation independent of the firmware's hand packing), plus the
+E2E protection every frame carries (4-bit rolling counter, CRC8 SAE J1850)."""
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import can
+import cantools
+
+DBC_PATH = Path(__file__).resolve().parent.parent / "protocol" / "robot.dbc"
+
+# Frame names used by the harness (ids come from the DBC, never from constants here).
+FW_CMD, TORQUE_CMD, WHEEL_ENC, POSE_FIX = "FW_CMD", "TORQUE_CMD", "WHEEL_ENC", "POSE_FIX"
+REF_SEG_A, REF_SEG_B, REF_ACK, REF_ORIGIN = "REF_SEG_A", "REF_SEG_B", "REF_ACK", "REF_ORIGIN"
+FW_STATUS, FW_TELEM_E, FW_TELEM_K, PLANT_STATUS = "FW_STATUS", "FW_TELEM_E", "FW_TELEM_K", "PLANT_STATUS"
+
+CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = 0, 1, 2, 3
+MODE_FUZZY, MODE_CLASSICAL = 0, 1
+MODES = {"fuzzy": MODE_FUZZY, "classical": MODE_CLASSICAL}
+FW_DISARMED, FW_ARMED, FW_FAULT = 0, 1, 2
+PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = 0, 1, 2
+
+
+@functools.lru_cache(maxsize=1)
+def database() -> cantools.database.can.Database:
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+def crc8_j1850(data: bytes) -> int:
+    """CRC8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF), as AUTOSAR E2E profile 1."""
+    crc = 0xFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def frame_crc(can_id: int, payload: bytes) -> int:
+    """The CRC of a frame: over the 11-bit id as two little-endian bytes, then bytes 1..DLC-1."""
+    return crc8_j1850(bytes((can_id & 0xFF, (can_id >> 8) & 0xFF)) + bytes(payload[1:]))
+
+
+class Encoder:
+    """Packs frames and keeps one rolling counter per frame id, as a sender node does."""
+
+    def __init__(self):
+        self._cnt: dict[int, int] = {}
+
+    def encode(self, name: str, **signals) -> can.Message:
+        msg = database().get_message_by_name(name)
+        cnt = self._cnt.get(msg.frame_id, 0)
+        self._cnt[msg.frame_id] = (cnt + 1) & 0xF
+        values = {s.name: 0 for s in msg.signals}
+        values.update(signals)
+        values["CNT"], values["CRC"] = cnt, 0
+        data = bytearray(msg.encode(values, scaling=True, strict=True))
+        data[0] = frame_crc(msg.frame_id, data)
+        return can.Message(arbitration_id=msg.frame_id, data=bytes(data), is_extended_id=False)
+
+
+class BadFrame(Exception):
+    pass
+
+
+def decode(msg: can.Message, check_crc: bool = True) -> tuple[str, dict]:
+    """(frame name, physical signal values); raises BadFrame on an unknown id, a wrong
+    length or a CRC mismatch."""
+    try:
+        m = database().get_message_by_frame_id(msg.arbitration_id)
+    except KeyError:
+        raise BadFrame(f"unknown frame id 0x{msg.arbitration_id:X}") from None
+    data = bytes(msg.data)
+    if len(data) != m.length:
+        raise BadFrame(f"{m.name}: length {len(data)}, expected {m.length}")
+    if check_crc and data[0] != frame_crc(m.frame_id, data):
+        raise BadFrame(f"{m.name}: CRC mismatch")
+    return m.name, m.decode(data, decode_choices=False, scaling=True)
+
+
+def frame_id(name: str) -> int:
+    return database().get_message_by_name(name).frame_id
+
+
+def frame_name(can_id: int) -> str | None:
+    try:
+        return database().get_message_by_frame_id(can_id).name
+    except KeyError:
+        return None
