@@ -23,6 +23,11 @@ class Bands:
     fraction: float = BAND_FRACTION
     floor_m: float = 0.001
     floor_rad: float = 0.005
+    # What a sustained disturbance leaves (the paper's noise runs to the end): the band is
+    # also at least `tail_margin` x max |e| over the last `tail_fraction` of the run, so
+    # "settled" means "the start-up transient is over", not "the noise stopped".
+    tail_fraction: float = 0.2
+    tail_margin: float = 1.25
 
 
 def _as_arrays(t, e):
@@ -86,17 +91,33 @@ def ripple(e) -> float:
     return float(e.max() - e.min()) if e.size else float("nan")
 
 
+def tail_level(t, e, fraction: float) -> float:
+    """max |e| over the last `fraction` of the run's duration."""
+    t, e = _as_arrays(t, e)
+    tail = np.abs(e[t >= t[-1] - fraction * (t[-1] - t[0])])
+    return float(tail.max())
+
+
+def settling_band(t, e, band_floor: float, bands: Bands = Bands()) -> float:
+    """band = max(bands.fraction * peak, band_floor, bands.tail_margin * tail level)."""
+    pk, _ = peak(t, e)
+    return max(bands.fraction * pk, band_floor,
+               bands.tail_margin * tail_level(t, e, bands.tail_fraction))
+
+
 def error_metrics(t, e, band_floor: float, bands: Bands = Bands(),
-                  steady_from: float | None = None) -> dict:
+                  steady_from: float | None = None, band: float | None = None) -> dict:
     """All tracking figures of one error signal.
 
-    band = max(bands.fraction * peak, band_floor). The steady window, over which RMS and
+    band = settling_band(...) unless given (a comparison passes one common band to both
+    controllers so neither is judged by its own ripple). The steady window, over which RMS and
     ripple are taken, starts at the settling time; if the signal never settles, at
     `steady_from` if given, else half way through the run (reported as
     "steady_window_start" so a reader knows which)."""
     t, e = _as_arrays(t, e)
     pk, t_pk = peak(t, e)
-    band = max(bands.fraction * pk, band_floor)
+    if band is None:
+        band = settling_band(t, e, band_floor, bands)
     ts = settling_time(t, e, band)
     if steady_from is not None:
         start = float(steady_from)
@@ -183,9 +204,15 @@ def wrap_angle(a):
     return np.where(w == -math.pi, math.pi, w)
 
 
-def tracking_metrics(t, ex, ey, eth, bands: Bands = Bands(), steady_from=None) -> dict:
-    return {
-        "e_x": error_metrics(t, ex, bands.floor_m, bands, steady_from),
-        "e_y": error_metrics(t, ey, bands.floor_m, bands, steady_from),
-        "e_theta": error_metrics(t, eth, bands.floor_rad, bands, steady_from),
-    }
+ERRORS = (("e_x", "floor_m"), ("e_y", "floor_m"), ("e_theta", "floor_rad"))
+
+
+def tracking_metrics(t, ex, ey, eth, bands: Bands = Bands(), steady_from=None,
+                     band_override: dict | None = None) -> dict:
+    """error_metrics of e_x, e_y, e_theta; band_override maps a signal name to its band."""
+    band_override = band_override or {}
+    out = {}
+    for (name, floor), sig in zip(ERRORS, (ex, ey, eth)):
+        out[name] = error_metrics(t, sig, getattr(bands, floor), bands, steady_from,
+                                  band_override.get(name))
+    return out

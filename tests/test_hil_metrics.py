@@ -59,13 +59,15 @@ def test_never_settles_and_steady_window_fallbacks():
     t = _t(4.0)
     e = 0.05 * np.cos(2 * math.pi * t)  # a sustained oscillation never enters a 1 mm band
     assert metrics.settling_time(t, e, band=0.001) is None
-    m = metrics.error_metrics(t, e, band_floor=0.001)
+    # Its own band holds a sustained oscillation (tail rule): "settled" from the start.
+    assert metrics.error_metrics(t, e, band_floor=0.001)["settling_time"] == 0.0
+    m = metrics.error_metrics(t, e, band_floor=0.001, band=0.001)
     assert m["settling_time"] is None
     assert m["steady_window_start"] == pytest.approx(2.0, abs=DT)
     # Whole periods in the window: RMS a / sqrt 2, peak-to-peak 2a.
     assert m["rms_after_settling"] == pytest.approx(0.05 / math.sqrt(2), rel=1e-3)
     assert m["ripple"] == pytest.approx(0.1, rel=1e-4)
-    m2 = metrics.error_metrics(t, e, band_floor=0.001, steady_from=3.5)
+    m2 = metrics.error_metrics(t, e, band_floor=0.001, band=0.001, steady_from=3.5)
     assert m2["steady_window_start"] == 3.5
 
 
@@ -92,6 +94,18 @@ def test_ripple_after_settling_under_noise():
     m2 = metrics.error_metrics(t, e, band_floor=0.001, steady_from=2.0)
     assert m2["ripple"] == pytest.approx(0.006, rel=1e-2)
     assert m2["rms_after_settling"] == pytest.approx(0.003 / math.sqrt(3), rel=1e-2)
+
+
+def test_band_rises_above_a_sustained_disturbance():
+    # 5 cm decay then a 3 mm triangular ripple to the end: 2 % of the peak is 1 mm, below
+    # the ripple, so the band is 1.25 x 3 mm and the decay enters it at 0.2 ln(0.05/0.00375).
+    t = _t(10.0)
+    tri = 0.003 * (2 * np.abs(2 * ((t * 2) % 1.0) - 1) - 1)
+    e = 0.05 * np.exp(-t / 0.2) + np.where(t >= 2.0, tri, 0.0)
+    m = metrics.error_metrics(t, e, band_floor=0.001)
+    assert m["band"] == pytest.approx(1.25 * 0.003, rel=1e-3)
+    assert m["settling_time"] == pytest.approx(0.2 * math.log(0.05 / 0.00375), abs=2 * DT)
+    assert metrics.tail_level(t, e, 0.2) == pytest.approx(0.003, rel=1e-3)
 
 
 def test_effort_and_saturation():
