@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import sandbox
+from . import gateway, sandbox
 from .errors import UserError
 
 # Each entry: module with add_parser(subparsers) that sets `func` on its parser.
-_SUBCOMMANDS = [sandbox]
+_SUBCOMMANDS = [sandbox, gateway]
 
 
 def build_parser() -> argparse.ArgumentParser:
