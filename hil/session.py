@@ -1,0 +1,162 @@
+"""The harness's part of the lockstep sequence (docs/contracts.md), on any python-can bus:
+wait for both nodes, send REF_ORIGIN and the reference segments under REF_ACK flow control,
+arm, keep the firmware's queue topped up while the plant runs, wait for FINISHED, disarm.
+
+It only talks the wire; who the nodes are (processes over vcan0, threads on a virtual bus,
+a real robot on can0) is the caller's business."""
+from __future__ import annotations
+
+import math
+import queue
+import time
+
+import can
+
+from . import wire
+from .errors import UserError
+
+Q12 = 4096.0
+
+
+def segment_frames(enc: wire.Encoder, seq: int, seg) -> tuple[can.Message, can.Message]:
+    """REF_SEG_A + REF_SEG_B of one plant_sim.reference.Segment (durations are whole ms)."""
+    a = enc.encode(wire.REF_SEG_A, SEQ=seq & 0xF, DUR=int(round(seg.duration_s * 1000)),
+                   V_R=_q12(seg.v_r), W_R=_q12(seg.omega_r))
+    b = enc.encode(wire.REF_SEG_B, SEQ=seq & 0xF, A_R=_q12(seg.a_r), ALPHA_R=_q12(seg.alpha_r))
+    return a, b
+
+
+def _q12(v: float) -> float:
+    """The value the wire will carry (cantools rounds; do it here so encode is exact)."""
+    return round(v * Q12) / Q12
+
+
+def origin_frame(enc: wire.Encoder, origin) -> can.Message:
+    x, y, th = origin
+    th = math.remainder(th, 2 * math.pi)
+    step = 2 * math.pi / 4096
+    raw = int(round(th / step))
+    if raw >= 2048:
+        raw -= 4096
+    return enc.encode(wire.REF_ORIGIN, X=round(x * 4096) / 4096, Y=round(y * 4096) / 4096,
+                      TH=raw * step)
+
+
+class Session:
+    """Drives one run. `send(msg)` puts a frame on the bus; `recv(timeout)` returns the next
+    frame seen on the bus (ours excluded or not: ours are ignored) or None."""
+
+    def __init__(self, send, recv, segments, origin, mode: str, *, node_timeout_s: float = 5.0,
+                 stall_timeout_s: float = 10.0, progress=None, n_ticks: int | None = None):
+        if mode not in wire.MODES:
+            raise UserError(f"unknown mode {mode!r} (use fuzzy or classical)")
+        self.send, self.recv = send, recv
+        self.segments = list(segments)
+        self.origin = origin
+        self.mode = wire.MODES[mode]
+        self.node_timeout_s = node_timeout_s
+        self.stall_timeout_s = stall_timeout_s
+        self.progress = progress
+        self.n_ticks = n_ticks
+        self.enc = wire.Encoder()
+        self.next_seg = 0          # index of the next segment to send
+        self.free = None           # REF_ACK.FREE last seen
+        self.acked_seq = None      # REF_ACK.NEXT_SEQ last seen
+        self.fw_state = None
+        self.fw_fault = 0
+        self.plant_state = None
+        self.plant_tick = 0
+        self.faults_seen: list[int] = []
+
+    # -- frames in --------------------------------------------------------------------------
+    def _handle(self, msg) -> None:
+        name = wire.frame_name(msg.arbitration_id)
+        if name == wire.WHEEL_ENC:
+            # one per plant tick: the progress bar and the stall check count these
+            self.plant_tick += 1
+            if self.progress is not None:
+                self.progress.update(1)
+            return
+        if name not in (wire.REF_ACK, wire.FW_STATUS, wire.PLANT_STATUS):
+            return
+        try:
+            _, sig = wire.decode(msg)
+        except wire.BadFrame:
+            return
+        if name == wire.REF_ACK:
+            self.free, self.acked_seq = int(sig["FREE"]), int(sig["NEXT_SEQ"])
+        elif name == wire.FW_STATUS:
+            self.fw_state, self.fw_fault = int(sig["STATE"]), int(sig["FAULT"])
+            if self.fw_fault and (not self.faults_seen or self.faults_seen[-1] != self.fw_fault):
+                self.faults_seen.append(self.fw_fault)
+        else:
+            self.plant_state = int(sig["STATE"])
+
+    def _pump(self, until, timeout_s: float, what: str) -> None:
+        """Handle frames until until() is true; UserError naming `what` on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while not until():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise UserError(f"timed out after {timeout_s:g} s waiting for {what}")
+            msg = self.recv(min(left, 0.1))
+            if msg is not None:
+                self._handle(msg)
+
+    # -- reference queue ----------------------------------------------------------------------
+    def _send_segment(self) -> None:
+        seq = self.next_seg & 0xF
+        for m in segment_frames(self.enc, seq, self.segments[self.next_seg]):
+            self.send(m)
+        self.next_seg += 1
+        want = self.next_seg & 0xF
+        self._pump(lambda: self.acked_seq == want, self.node_timeout_s,
+                   f"REF_ACK of reference segment {self.next_seg - 1}")
+
+    def top_up(self) -> None:
+        """Send segments while the firmware has room (each one waits for its ack)."""
+        while self.next_seg < len(self.segments) and self.free is not None and self.free > 0:
+            self._send_segment()
+
+    # -- the run ------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._pump(lambda: self.fw_state is not None and self.free is not None,
+                   self.node_timeout_s, "the firmware (FW_STATUS and REF_ACK from fw-node)")
+        self._pump(lambda: self.plant_state is not None, self.node_timeout_s,
+                   "the plant (PLANT_STATUS from plant-sim)")
+        if self.fw_state != wire.FW_DISARMED:
+            self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
+        self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))
+        self.send(origin_frame(self.enc, self.origin))
+        self.top_up()
+        self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_ARM, MODE=self.mode))
+        self._pump(lambda: self.fw_state in (wire.FW_ARMED, wire.FW_FAULT), self.node_timeout_s,
+                   "the firmware to arm")
+        if self.fw_state == wire.FW_FAULT:
+            raise UserError(f"the firmware refused to arm (fault code {self.fw_fault})")
+
+    def wait_finished(self) -> None:
+        """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
+        last_tick, last_change = self.plant_tick, time.monotonic()
+        while self.plant_state != wire.PLANT_FINISHED:
+            msg = self.recv(0.1)
+            if msg is not None:
+                self._handle(msg)
+                self.top_up()
+            if self.plant_tick != last_tick:
+                last_tick, last_change = self.plant_tick, time.monotonic()
+            elif time.monotonic() - last_change > self.stall_timeout_s:
+                raise UserError(f"the run stalled at plant tick {self.plant_tick} "
+                                f"(no progress for {self.stall_timeout_s:g} s)")
+
+    def stop(self) -> None:
+        self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
+
+
+def queue_recv(q: "queue.Queue") -> callable:
+    def recv(timeout):
+        try:
+            return q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+    return recv

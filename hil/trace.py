@@ -1,0 +1,111 @@
+"""The merged per-tick trace of a run (DIR/trace.csv): the plant's true state, the analytic
+reference, the true body-frame error, the firmware's estimate, gains and torques, and V0.
+
+Inputs are the two node traces of docs/contracts.md as dicts of column -> array (read from
+their CSV files, or collected in-process): the firmware's integers (Q16 of SI) and the
+plant's floats (SI)."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import lyapunov
+
+Q16 = 65536.0
+
+# Order of DIR/trace.csv. e_* are the true errors (plant pose vs analytic reference, in the
+# robot's body frame), fw_* what the firmware believed; tau_* are the commands the firmware
+# sent, tau_*_applied what the drives delivered.
+COLUMNS = (
+    "tick", "t", "x", "y", "theta", "xr", "yr", "thr", "ex", "ey", "eth",
+    "fw_x", "fw_y", "fw_th", "fw_ex", "fw_ey", "fw_eth",
+    "kx", "ky", "kth", "kd", "vc", "wc", "v", "omega",
+    "tau_r", "tau_l", "tau_r_applied", "tau_l_applied", "slip_vx", "disp_x", "missed",
+    "state", "fault", "V0", "V0dot",
+)
+
+FW_COLUMNS = ("tick", "state", "mode", "fault", "x", "y", "th", "xr", "yr", "thr", "ex", "ey",
+              "eth", "kx", "ky", "kth", "kd", "vc", "wc", "v", "w", "tau_r", "tau_l")
+PLANT_COLUMNS = ("tick", "t", "x", "y", "theta", "v", "omega", "tau_r_cmd", "tau_l_cmd",
+                 "tau_r", "tau_l", "slip_vx", "disp_x", "missed")
+
+
+def read_csv(path, columns=None) -> dict[str, np.ndarray]:
+    """A header-first numeric CSV as column -> float64 array."""
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}: empty trace")
+    head = rows[0]
+    if columns is not None:
+        missing = [c for c in columns if c not in head]
+        if missing:
+            raise ValueError(f"{path}: missing columns {missing}")
+    data = np.array(rows[1:], dtype=float).reshape(-1, len(head))
+    return {name: data[:, i] for i, name in enumerate(head)}
+
+
+def write_csv(trace: dict, path, columns=COLUMNS) -> None:
+    """Fixed column order and float formatting (repr round-trips): same run, same bytes."""
+    path = Path(path)
+    n = len(trace[columns[0]])
+    cols = [np.asarray(trace[c]) for c in columns]
+    with path.open("w", newline="") as f:
+        f.write(",".join(columns) + "\n")
+        for i in range(n):
+            f.write(",".join(_fmt(c[i]) for c in cols) + "\n")
+
+
+def _fmt(v) -> str:
+    fv = float(v)
+    if fv.is_integer() and abs(fv) < 2**53:
+        return str(int(fv))
+    return repr(fv)
+
+
+def _wrap(a):
+    return np.mod(np.asarray(a, dtype=float) + math.pi, 2 * math.pi) - math.pi
+
+
+def body_error(x, y, th, xr, yr, thr):
+    """e = R(theta)^T (q_r - q), e_theta wrapped to [-pi, pi)."""
+    dx, dy = xr - x, yr - y
+    c, s = np.cos(th), np.sin(th)
+    return c * dx + s * dy, -s * dx + c * dy, _wrap(thr - th)
+
+
+def merge(fw: dict, plant: dict, reference, dt: float) -> dict[str, np.ndarray]:
+    """Join the two node traces on tick and add the analytic reference, the true error and
+    the Lyapunov monitor's V0, V0'. `reference` has .at(t) -> (x, y, theta, ...) as
+    plant_sim.reference.Reference; rows present in only one trace are dropped."""
+    ft = np.asarray(fw["tick"], dtype=np.int64)
+    pt = np.asarray(plant["tick"], dtype=np.int64)
+    common, fi, pi = np.intersect1d(ft, pt, assume_unique=True, return_indices=True)
+    n = common.size
+    out: dict[str, np.ndarray] = {"tick": common.astype(float)}
+    p = {k: np.asarray(v, dtype=float)[pi] for k, v in plant.items()}
+    f = {k: np.asarray(v, dtype=float)[fi] for k, v in fw.items()}
+    out["t"] = p["t"]
+    out["x"], out["y"], out["theta"] = p["x"], p["y"], p["theta"]
+    ref = [reference.at(float(t)) for t in out["t"]]
+    out["xr"] = np.array([r.x for r in ref]).reshape(n)
+    out["yr"] = np.array([r.y for r in ref]).reshape(n)
+    out["thr"] = np.array([r.theta for r in ref]).reshape(n)
+    out["ex"], out["ey"], out["eth"] = body_error(out["x"], out["y"], out["theta"],
+                                                  out["xr"], out["yr"], out["thr"])
+    for src, dst in (("x", "fw_x"), ("y", "fw_y"), ("th", "fw_th"), ("ex", "fw_ex"),
+                     ("ey", "fw_ey"), ("eth", "fw_eth"), ("kx", "kx"), ("ky", "ky"),
+                     ("kth", "kth"), ("kd", "kd"), ("vc", "vc"), ("wc", "wc"),
+                     ("tau_r", "tau_r"), ("tau_l", "tau_l")):
+        out[dst] = f[src] / Q16
+    out["v"], out["omega"] = p["v"], p["omega"]
+    out["tau_r_applied"], out["tau_l_applied"] = p["tau_r"], p["tau_l"]
+    out["slip_vx"], out["disp_x"], out["missed"] = p["slip_vx"], p["disp_x"], p["missed"]
+    out["state"], out["fault"] = f["state"], f["fault"]
+    mon = lyapunov.monitor(out["ex"], out["ey"], out["eth"], out["kx"], out["ky"], out["kth"], dt)
+    out["V0"], out["V0dot"] = mon["V0"], mon["V0dot"]
+    return out
