@@ -1,0 +1,152 @@
+"""plant-sim: the simulated robot and its wheel drives as a CAN node."""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .specfile import SpecError
+
+EPILOG = """\
+The plant waits IDLE (PLANT_STATUS at 10 Hz) until the firmware reports ARMED, runs the
+scenario's duration, sends PLANT_STATUS(FINISHED) and exits (or stays with --linger).
+
+  lockstep  the plant is the clock: each tick it sends POSE_FIX (when due) and WHEEL_ENC,
+            waits for the TORQUE_CMD answering it (or --lockstep-timeout-ms, a counted
+            miss), then integrates. Same scenario, same bytes.
+  realtime  ticks on the wall clock; a command not in by the next tick is a deadline
+            miss and the last torque holds. Latency percentiles in the summary.
+
+Exit status: 0 the run finished (also when stopped while lingering), 2 bad scenario or
+arguments, 3 the CAN channel cannot be opened, 130/143 stopped by SIGINT/SIGTERM before
+the run finished. The summary line goes to stderr.
+
+Without kernel CAN support (containers), create a vcan inside the sandbox:
+  hil sandbox -- plant-sim --channel vcan0 --scenario scenarios/paper_mixed.toml
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="plant-sim", description=__doc__, epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", required=True, type=Path,
+                   help="scenario file, e.g. scenarios/paper_mixed.toml (docs/scenarios.md)")
+    p.add_argument("--channel", default="vcan0", help="CAN channel (default: vcan0)")
+    p.add_argument("--interface", default="socketcan", choices=("socketcan", "virtual"),
+                   help="python-can interface (default: socketcan; virtual = in-process only)")
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
+                   help="clock role (default: lockstep)")
+    p.add_argument("--trace", type=Path, help="write a per-tick CSV trace here (docs/contracts.md)")
+    p.add_argument("--seed", type=int, help="pose-fix noise seed (overrides sensors.pose.seed)")
+    p.add_argument("--lockstep-timeout-ms", type=float, default=50.0,
+                   help="lockstep: how long to wait for a tick's TORQUE_CMD (default: 50)")
+    p.add_argument("--linger", action="store_true",
+                   help="after FINISHED keep sending PLANT_STATUS at 10 Hz until stopped")
+    p.add_argument("--idle-timeout-s", type=float, default=0.0,
+                   help="give up (exit 4) if no armed firmware is seen within this time; 0 = wait forever")
+    return p
+
+
+class TraceWriter:
+    def __init__(self, path: Path):
+        from .model import TickRecord
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.f = open(path, "w", encoding="utf-8", newline="")
+        self.f.write(",".join(TickRecord.COLUMNS) + "\n")
+
+    def __call__(self, rec) -> None:
+        self.f.write(",".join(repr(v) if isinstance(v, float) else str(v)
+                              for v in (getattr(rec, c) for c in rec.COLUMNS)) + "\n")
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def open_bus(interface: str, channel: str):
+    import can
+    from . import wire
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False}
+               for i in (wire.TORQUE_CMD, wire.FW_STATUS)]
+    return can.Bus(interface=interface, channel=channel, can_filters=filters,
+                   receive_own_messages=False)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from .scenario import load_scenario
+    try:
+        sc = load_scenario(args.scenario)
+    except SpecError as exc:
+        print(f"plant-sim: {exc}", file=sys.stderr)
+        return 2
+    if args.seed is not None:
+        if args.seed < 0:
+            print("plant-sim: --seed must be >= 0", file=sys.stderr)
+            return 2
+        sc = sc.with_seed(args.seed)
+    if not (math.isfinite(args.lockstep_timeout_ms) and args.lockstep_timeout_ms > 0):
+        print("plant-sim: --lockstep-timeout-ms must be > 0", file=sys.stderr)
+        return 2
+
+    import can
+    try:
+        bus = open_bus(args.interface, args.channel)
+    except (OSError, can.CanError, ValueError) as exc:
+        print(f"plant-sim: cannot open {args.interface} channel {args.channel!r}: {exc}\n"
+              f"  create it with: sudo ip link add dev {args.channel} type vcan && "
+              f"sudo ip link set up {args.channel}\n"
+              "  (where the kernel has no CAN, run inside `hil sandbox -- ...`)", file=sys.stderr)
+        return 3
+
+    from .node import PlantNode, run
+    trace = None
+    if args.trace:
+        try:
+            trace = TraceWriter(args.trace)
+        except OSError as exc:
+            print(f"plant-sim: cannot write trace {args.trace}: {exc}", file=sys.stderr)
+            bus.shutdown()
+            return 2
+    node = PlantNode(sc, mode=args.mode, lockstep_timeout_s=args.lockstep_timeout_ms / 1000,
+                     linger=args.linger, trace=trace)
+
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    idle_limit = args.idle_timeout_s
+
+    def should_stop():
+        if stop["sig"] is not None:
+            return True
+        if idle_limit > 0 and node.state == 0 and time.monotonic() - started > idle_limit:
+            stop["sig"] = "idle"
+            return True
+        return False
+
+    try:
+        run(node, bus, time.monotonic, should_stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        bus.shutdown()
+        if trace:
+            trace.close()
+    print(node.summary_line(), file=sys.stderr)
+    if node.state == 2:
+        return 0
+    if stop["sig"] == "idle":
+        print(f"plant-sim: no armed firmware seen within {idle_limit:g} s", file=sys.stderr)
+        return 4
+    return 128 + int(stop["sig"]) if stop["sig"] is not None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

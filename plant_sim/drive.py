@@ -1,0 +1,69 @@
+"""The wheel drives: saturation, first-order torque lag, deadband and the drive watchdog.
+
+    drive = Drive(vehicle, dt)
+    tau_r, tau_l = drive.update((tau_r_cmd, tau_l_cmd))   # a valid command this period
+    tau_r, tau_l = drive.update(None)                     # no valid command this period
+
+`update` is called once per control period and returns the torques the wheels get over
+that period (held constant over it). Order, as in a real current-controlled drive:
+the command is clamped to +-torque_limit_nm, the output follows it with a first-order
+lag (exact zero-order-hold discretisation, tau += (1 - exp(-dt/lag)) (cmd - tau)), and an
+output below deadband_nm in magnitude gives no torque.
+
+Without a valid command the last one holds; after watchdog_ms without one the drive
+zeroes its command (the lag still applies) and counts a trip. The next valid command
+clears the trip. The watchdog counts periods, not wall time, so it is deterministic in
+lockstep and wall-clock based in real time (where each period is one wall-clock tick).
+"""
+from __future__ import annotations
+
+import math
+
+from .vehicle import Vehicle
+
+
+class Drive:
+    def __init__(self, vehicle: Vehicle, dt: float):
+        self.limit = vehicle.torque_limit_nm
+        self.deadband = vehicle.deadband_nm
+        self.lag_gain = 1.0 if vehicle.lag_s <= 0 else 1.0 - math.exp(-dt / vehicle.lag_s)
+        # periods without a command after which the watchdog trips (20 ms at 1 kHz -> 20)
+        self.watchdog_periods = max(1, math.ceil(vehicle.watchdog_ms / 1000.0 / dt - 1e-9))
+        self.cmd = (0.0, 0.0)       # the command being followed (after saturation)
+        self.state = (0.0, 0.0)     # lagged torques
+        self.missing = 0            # consecutive periods without a valid command
+        self.tripped = False
+        self.trips = 0
+        self.trip_flag = False      # tripped since the last WHEEL_ENC (FLAGS bit 0)
+        self.limited = False        # the last command was clamped (FLAGS bit 1)
+
+    def update(self, command) -> tuple[float, float]:
+        if command is not None:
+            r, l = (self._clamp(c) for c in command)
+            self.limited = (r, l) != tuple(float(c) for c in command)
+            self.cmd = (r, l)
+            self.missing = 0
+            self.tripped = False
+        else:
+            self.missing += 1
+            if not self.tripped and self.missing >= self.watchdog_periods:
+                self.tripped = True
+                self.trips += 1
+                self.trip_flag = True
+            if self.tripped:
+                self.cmd = (0.0, 0.0)
+        g = self.lag_gain
+        self.state = tuple(s + g * (c - s) for s, c in zip(self.state, self.cmd))
+        return tuple(0.0 if abs(t) < self.deadband else t for t in self.state)
+
+    def take_flags(self) -> int:
+        """FLAGS of the next WHEEL_ENC: bit 0 tripped since the last frame, bit 1 limited."""
+        flags = (1 if self.trip_flag or self.tripped else 0) | (2 if self.limited else 0)
+        self.trip_flag = False
+        return flags
+
+    def _clamp(self, t: float) -> float:
+        t = float(t)
+        if not math.isfinite(t):
+            return 0.0
+        return max(-self.limit, min(self.limit, t))

@@ -1,0 +1,195 @@
+"""The robot of the paper in the P frame, eqs. (8)-(10), and the in-process `Plant`.
+
+Dynamics (state x, y, theta, v, omega and the wheel angles phi_r, phi_l):
+
+    x'  = v cos(theta) + s(t)          s: the slip noise, a world-X velocity (0 if none)
+    y'  = v sin(theta)
+    th' = omega
+    M v' + V(v) v + F(v) + tau_d = B tau,  M = diag(m, I), V = [[0, -d w m], [d w m, 0]],
+                                           B = (1/r) [[1, 1], [R, -R]], tau = [tau_r, tau_l]
+      =>  v' = (tau_r + tau_l)/(r m) + d w^2 - (F_v + tau_dv)/m
+          w' = (R (tau_r - tau_l)/r - m d w v - F_w - tau_dw)/I
+    phi_r' = (v + R w)/r,  phi_l' = (v - R w)/r          (slip does not turn the wheels)
+
+integrated by classic RK4 with `substeps` equal steps per control period, the wheel
+torques held over the period. Displacement noise is not integrated: it is an offset
+added to the world X of the reported pose (the wheels do not see it either).
+
+In-process API (the harness's float oracle and sweeps use it directly):
+
+    plant = Plant(vehicle, scenario)   # vehicle: the robot's true parameters;
+                                       # None -> scenario.plant_vehicle() (with mismatch)
+    plant.tick, plant.t                # ticks done, simulated time (s)
+    plant.pose()                       # (x, y, theta) of P including displacement noise
+    plant.velocity()                   # (v, omega)
+    plant.encoder_counts()             # (enc_r, enc_l), wrapped hardware counts
+    plant.pose_fix()                   # PoseFix due at this tick, or None
+    rec = plant.step(tau_r, tau_l)     # one control period; step(None) = no command
+    rec: TickRecord                    # the trace row of the tick just done
+    plant.finished                     # tick >= scenario.n_ticks
+
+A control loop is: read encoder_counts() and pose_fix() at tick k, compute torques,
+step(). The sensor values at tick k are those of time k*dt, before the step.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from .drive import Drive
+from .scenario import Scenario
+from .sensors import PoseSensorModel, encoder_count
+from .vehicle import Vehicle
+
+
+@dataclasses.dataclass(frozen=True)
+class TickRecord:
+    """One row of the plant trace (docs/contracts.md): the state at t = tick*dt and the
+    torques applied over [t, t + dt)."""
+    tick: int
+    t: float
+    x: float
+    y: float
+    theta: float        # wrapped to (-pi, pi]
+    v: float
+    omega: float
+    tau_r_cmd: float
+    tau_l_cmd: float
+    tau_r: float
+    tau_l: float
+    slip_vx: float
+    disp_x: float
+    missed: int
+
+    COLUMNS = ("tick", "t", "x", "y", "theta", "v", "omega", "tau_r_cmd", "tau_l_cmd",
+               "tau_r", "tau_l", "slip_vx", "disp_x", "missed")
+
+
+def wrap_angle(a: float) -> float:
+    """(-pi, pi]"""
+    a = math.fmod(a + math.pi, 2 * math.pi)
+    if a <= 0:
+        a += 2 * math.pi
+    return a - math.pi
+
+
+class Dynamics:
+    """The right-hand side of the model for one robot and one scenario's disturbances."""
+
+    def __init__(self, vehicle: Vehicle, scenario: Scenario):
+        p = vehicle
+        self.r, self.R, self.d = p.wheel_radius_m, p.half_track_m, p.com_offset_m
+        self.m, self.I = p.mass_kg, p.inertia_kgm2
+        self.slip = scenario.noise if scenario.noise and scenario.noise.kind == "slip" else None
+        self.torque = scenario.torque if scenario.torque.active else None
+        fr = scenario.friction
+        self.friction = fr if any((fr.viscous_v, fr.viscous_omega, fr.coulomb_v,
+                                   fr.coulomb_omega)) else None
+
+    def slip_vx(self, t: float) -> float:
+        return self.slip.value(t) if self.slip else 0.0
+
+    def deriv(self, t, s, tau_r, tau_l):
+        """s = (x, y, th, v, w, phi_r, phi_l) -> ds/dt."""
+        _, _, th, v, w, _, _ = s
+        r, R, d, m, I = self.r, self.R, self.d, self.m, self.I
+        fv = fw = 0.0
+        if self.friction:
+            fv, fw = self.friction.value(v, w)
+        if self.torque:
+            dv, dw = self.torque.value(t)
+            fv += dv
+            fw += dw
+        return (v * math.cos(th) + self.slip_vx(t),
+                v * math.sin(th),
+                w,
+                (tau_r + tau_l) / (r * m) + d * w * w - fv / m,
+                (R * (tau_r - tau_l) / r - m * d * w * v - fw) / I,
+                (v + R * w) / r,
+                (v - R * w) / r)
+
+    def rk4(self, t, s, h, n, tau_r, tau_l):
+        """n RK4 steps of size h from (t, s) with constant torques."""
+        f = self.deriv
+        for _ in range(n):
+            k1 = f(t, s, tau_r, tau_l)
+            k2 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(s, k1)), tau_r, tau_l)
+            k3 = f(t + h / 2, tuple(a + h / 2 * b for a, b in zip(s, k2)), tau_r, tau_l)
+            k4 = f(t + h, tuple(a + h * b for a, b in zip(s, k3)), tau_r, tau_l)
+            s = tuple(a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+                      for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4))
+            t += h
+        return s
+
+
+class Plant:
+    def __init__(self, vehicle: Vehicle | None, scenario: Scenario):
+        self.scenario = scenario
+        self.vehicle = vehicle if vehicle is not None else scenario.plant_vehicle()
+        self.dt = scenario.control_period_s
+        self.substeps = scenario.run.substeps
+        self.dyn = Dynamics(self.vehicle, scenario)
+        self.drive = Drive(self.vehicle, self.dt)
+        self.disp = scenario.noise if scenario.noise and scenario.noise.kind == "displacement" else None
+        st = scenario.start
+        self.state = (st.x, st.y, st.theta, st.v, st.omega, 0.0, 0.0)
+        self.tick = 0
+        self.missed = 0
+        self.pose_sensor = PoseSensorModel(scenario.pose_sensor, scenario.run.control_rate_hz,
+                                           self.pose())
+        self.pose_sensor.record(self.pose())
+
+    @property
+    def t(self) -> float:
+        return self.tick * self.dt
+
+    @property
+    def finished(self) -> bool:
+        return self.tick >= self.scenario.n_ticks
+
+    def disp_x(self, t: float) -> float:
+        return self.disp.value(t) if self.disp else 0.0
+
+    def pose(self) -> tuple[float, float, float]:
+        x, y, th = self.state[:3]
+        return (x + self.disp_x(self.t), y, th)
+
+    def velocity(self) -> tuple[float, float]:
+        return self.state[3], self.state[4]
+
+    def wheel_angles(self) -> tuple[float, float]:
+        return self.state[5], self.state[6]
+
+    def encoder_counts(self) -> tuple[int, int]:
+        v = self.vehicle
+        return (encoder_count(self.state[5], v.counts_per_rev, v.counter_bits),
+                encoder_count(self.state[6], v.counts_per_rev, v.counter_bits))
+
+    def pose_fix(self, tick: int | None = None):
+        """The PoseFix due at this tick (None if none is due). Only the current tick."""
+        if tick is not None and tick != self.tick:
+            raise ValueError(f"pose_fix: the plant is at tick {self.tick}, not {tick}")
+        return self.pose_sensor.measure(self.tick)
+
+    def step(self, tau_r_cmd: float | None, tau_l_cmd: float | None = None, *,
+             missed: bool | None = None) -> TickRecord:
+        """Advance one control period. (None, None): no valid command arrived this tick.
+
+        `missed` (default: no command) is what the trace records; the real-time node
+        sets it for a deadline miss even when an older command drives the period."""
+        got = tau_r_cmd is not None
+        if got and tau_l_cmd is None:
+            raise TypeError("step: give both wheel torques, or None for no command")
+        tau_r, tau_l = self.drive.update((tau_r_cmd, tau_l_cmd) if got else None)
+        missed = (not got) if missed is None else bool(missed)
+        self.missed += missed
+        t0 = self.t
+        x, y, th = self.pose()
+        rec = TickRecord(self.tick, t0, x, y, wrap_angle(th), self.state[3], self.state[4],
+                         tau_r_cmd if got else math.nan, tau_l_cmd if got else math.nan,
+                         tau_r, tau_l, self.dyn.slip_vx(t0), self.disp_x(t0), int(missed))
+        self.state = self.dyn.rk4(t0, self.state, self.dt / self.substeps, self.substeps,
+                                  tau_r, tau_l)
+        self.tick += 1
+        self.pose_sensor.record(self.pose())
+        return rec

@@ -1,0 +1,153 @@
+"""The plant's side of protocol/robot.dbc: packing what it sends, checking what it gets.
+
+Signals are packed by cantools from the DBC with raw (unscaled) integers, so the bytes
+follow from the quantized values the sensors produce, not from float rounding. Byte 0 of
+every frame is the CRC8 (SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, no reflection)
+over the 11-bit id as two little-endian bytes, then payload bytes 1..DLC-1; bits 8..11
+are a 4-bit counter stepping by 1 per frame of that id (the DBC's CM_ comment).
+
+    tx = Transmitter()                       # one counter per id
+    data = tx.wheel_enc(enc_r, enc_l, flags) # bytes, CNT = frames sent so far mod 16
+    rx = TorqueReceiver()
+    cmd = rx.accept(data)                    # TorqueCmd or None (rejections counted)
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cantools
+
+DBC_PATH = Path(__file__).resolve().parent.parent / "protocol" / "robot.dbc"
+
+FW_CMD, TORQUE_CMD, WHEEL_ENC, POSE_FIX = 16, 256, 272, 288
+FW_STATUS, PLANT_STATUS = 768, 1024
+
+PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = 0, 1, 2
+FW_DISARMED, FW_ARMED, FW_FAULT = 0, 1, 2
+
+
+def _crc_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        c = byte
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table.append(c)
+    return tuple(table)
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc8_j1850(data: bytes) -> int:
+    c = 0xFF
+    for b in data:
+        c = _CRC_TABLE[c ^ b]
+    return c ^ 0xFF
+
+
+def frame_crc(can_id: int, data: bytes) -> int:
+    return crc8_j1850(bytes((can_id & 0xFF, (can_id >> 8) & 0xFF)) + bytes(data[1:]))
+
+
+def seal(can_id: int, data: bytes) -> bytes:
+    """data with byte 0 replaced by its CRC."""
+    return bytes((frame_crc(can_id, data),)) + bytes(data[1:])
+
+
+_DB = None
+
+
+def database():
+    global _DB
+    if _DB is None:
+        _DB = cantools.database.load_file(str(DBC_PATH))
+    return _DB
+
+
+@dataclasses.dataclass(frozen=True)
+class TorqueCmd:
+    cnt: int
+    echo: int
+    tau_r: float     # N*m
+    tau_l: float
+
+
+class Transmitter:
+    """Packs the frames the plant sends, each with its own rolling counter."""
+
+    def __init__(self):
+        db = database()
+        self._msgs = {i: db.get_message_by_frame_id(i) for i in (WHEEL_ENC, POSE_FIX, PLANT_STATUS)}
+        self._cnt = {i: 0 for i in self._msgs}
+
+    def _pack(self, can_id: int, signals: dict) -> bytes:
+        cnt = self._cnt[can_id]
+        self._cnt[can_id] = (cnt + 1) & 0xF
+        raw = self._msgs[can_id].encode({"CRC": 0, "CNT": cnt, **signals}, scaling=False)
+        return seal(can_id, raw)
+
+    def wheel_enc(self, enc_r: int, enc_l: int, flags: int = 0) -> bytes:
+        return self._pack(WHEEL_ENC, {"FLAGS": flags, "ENC_R": enc_r, "ENC_L": enc_l})
+
+    def pose_fix(self, x_raw: int, y_raw: int, th_raw: int) -> bytes:
+        return self._pack(POSE_FIX, {"X": x_raw, "Y": y_raw, "TH": th_raw})
+
+    def plant_status(self, state: int, wdog_trips: int, tick: int) -> bytes:
+        return self._pack(PLANT_STATUS, {"STATE": state, "WDOG_TRIPS": min(wdog_trips, 0xFFFF),
+                                         "TICK": tick & 0xFFFFFFFF})
+
+
+def check_frame(can_id: int, data: bytes) -> bool:
+    """Length as the DBC declares and CRC right."""
+    try:
+        msg = database().get_message_by_frame_id(can_id)
+    except KeyError:
+        return False
+    return len(data) == msg.length and data[0] == frame_crc(can_id, data)
+
+
+class TorqueReceiver:
+    """Accepts TORQUE_CMD frames with the right length, CRC and counter.
+
+    The counter check is E2E-style: a repeated counter (delta 0) or a jump of more than
+    max_delta is rejected; after a rejected jump the receiver resynchronises on that
+    frame, so one lost burst costs one frame, not all that follow.
+    """
+
+    def __init__(self, max_delta: int = 2):
+        self.max_delta = max_delta
+        self._msg = database().get_message_by_frame_id(TORQUE_CMD)
+        self.last_cnt: int | None = None
+        self.bad_length = self.bad_crc = self.bad_counter = 0
+
+    @property
+    def rejected(self) -> int:
+        return self.bad_length + self.bad_crc + self.bad_counter
+
+    def accept(self, data: bytes) -> TorqueCmd | None:
+        data = bytes(data)
+        if len(data) != self._msg.length:
+            self.bad_length += 1
+            return None
+        if data[0] != frame_crc(TORQUE_CMD, data):
+            self.bad_crc += 1
+            return None
+        cnt = data[1] & 0xF
+        if self.last_cnt is not None:
+            delta = (cnt - self.last_cnt) & 0xF
+            if delta == 0 or delta > self.max_delta:
+                self.last_cnt = cnt
+                self.bad_counter += 1
+                return None
+        self.last_cnt = cnt
+        sig = self._msg.decode(data, scaling=False, decode_choices=False)
+        return TorqueCmd(cnt, sig["ECHO"], sig["TAU_R"] * 0.001, sig["TAU_L"] * 0.001)
+
+
+def fw_status_state(data: bytes) -> int | None:
+    """STATE of a FW_STATUS frame, or None if the frame is not valid."""
+    if not check_frame(FW_STATUS, data):
+        return None
+    return (data[1] >> 4) & 0x3
