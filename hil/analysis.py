@@ -6,14 +6,21 @@ import numpy as np
 
 from . import buslog, lyapunov, metrics
 
+# The start-up transient (delay and settling time) is measured over the first
+# TRANSIENT_S seconds: long enough for any of our scenarios' start-up to settle, short
+# enough that the reference's first curve (paper_mixed: at 5 s) is not part of it.
+TRANSIENT_S = 5.0
+
 
 def run_metrics(trace: dict, dt: float, torque_limit: float, messages=None,
                 bounds: lyapunov.GainBounds = lyapunov.GainBounds(),
-                bands: metrics.Bands = metrics.Bands(), band_override=None) -> dict:
+                bands: metrics.Bands = metrics.Bands(), band_override=None,
+                transient_s: float = TRANSIENT_S) -> dict:
     t = np.asarray(trace["t"], dtype=float)
     out: dict = {"ticks": int(t.size), "duration_s": float(t.size * dt)}
     out["tracking"] = metrics.tracking_metrics(t, trace["ex"], trace["ey"], trace["eth"], bands,
-                                               band_override=band_override)
+                                               band_override=band_override,
+                                               transient_end=t[0] + transient_s)
     out["effort"] = metrics.effort(trace["tau_r"], trace["tau_l"], dt)
     out["effort"]["saturation_time_s"] = metrics.saturation_time(trace["tau_r"], trace["tau_l"],
                                                                  torque_limit, dt)
@@ -43,6 +50,7 @@ def headline(m: dict):
         rows += [
             (f"peak |{sig}|", tm["peak"], unit),
             (f"time of peak |{sig}|", tm["t_peak"], "s"),
+            (f"start-up peak |{sig}|", tm["startup_peak"], unit),
             (f"delay time {sig}", tm["delay_time"], "s"),
             (f"settling time {sig}", tm["settling_time"], "s"),
             (f"RMS {sig} after settling", tm["rms_after_settling"], unit),

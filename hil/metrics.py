@@ -24,9 +24,9 @@ class Bands:
     floor_m: float = 0.001
     floor_rad: float = 0.005
     # What a sustained disturbance leaves (the paper's noise runs to the end): the band is
-    # also at least `tail_margin` x max |e| over the last `tail_fraction` of the run, so
+    # also at least `tail_margin` x max |e| over the last `tail_fraction` of the window, so
     # "settled" means "the start-up transient is over", not "the noise stopped".
-    tail_fraction: float = 0.2
+    tail_fraction: float = 0.5
     tail_margin: float = 1.25
 
 
@@ -106,32 +106,46 @@ def settling_band(t, e, band_floor: float, bands: Bands = Bands()) -> float:
 
 
 def error_metrics(t, e, band_floor: float, bands: Bands = Bands(),
-                  steady_from: float | None = None, band: float | None = None) -> dict:
+                  steady_from: float | None = None, band: float | None = None,
+                  transient_end: float | None = None) -> dict:
     """All tracking figures of one error signal.
 
-    band = settling_band(...) unless given (a comparison passes one common band to both
-    controllers so neither is judged by its own ripple). The steady window, over which RMS and
-    ripple are taken, starts at the settling time; if the signal never settles, at
-    `steady_from` if given, else half way through the run (reported as
-    "steady_window_start" so a reader knows which)."""
+    Two windows. The start-up transient is t < transient_end (the whole run if None): its
+    peak, delay time and settling time are taken there, with band = settling_band(...) of
+    that window unless `band` is given (a comparison passes one common band to both
+    controllers so neither is judged by its own ripple). The whole run gives the peak, the
+    total RMS and, over the steady window, RMS after settling and ripple; the steady window
+    starts at `steady_from` if given, else at the settling time, else (never settled) at
+    transient_end, else half way through the run; its start is reported as
+    "steady_window_start" so a reader knows which."""
     t, e = _as_arrays(t, e)
     pk, t_pk = peak(t, e)
+    win = t < transient_end if transient_end is not None else np.ones(t.size, dtype=bool)
+    if not win.any():
+        raise ValueError("transient window is empty")
+    tw, ew = t[win], e[win]
+    spk, st_pk = peak(tw, ew)
     if band is None:
-        band = settling_band(t, e, band_floor, bands)
-    ts = settling_time(t, e, band)
+        band = settling_band(tw, ew, band_floor, bands)
+    ts = settling_time(tw, ew, band)
     if steady_from is not None:
         start = float(steady_from)
     elif ts is not None:
         start = t[0] + ts
+    elif transient_end is not None:
+        start = float(transient_end)
     else:
         start = t[0] + 0.5 * (t[-1] - t[0])
     steady = e[t >= start]
     return {
         "peak": pk,
         "t_peak": t_pk,
-        "delay_time": delay_time(t, e),
+        "startup_peak": spk,
+        "startup_t_peak": st_pk,
+        "delay_time": delay_time(tw, ew),
         "band": band,
         "settling_time": ts,
+        "transient_end": float(tw[-1] - tw[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
         "steady_window_start": float(start),
         "rms_after_settling": rms(steady),
         "rms_total": rms(e),
@@ -208,11 +222,11 @@ ERRORS = (("e_x", "floor_m"), ("e_y", "floor_m"), ("e_theta", "floor_rad"))
 
 
 def tracking_metrics(t, ex, ey, eth, bands: Bands = Bands(), steady_from=None,
-                     band_override: dict | None = None) -> dict:
+                     band_override: dict | None = None, transient_end=None) -> dict:
     """error_metrics of e_x, e_y, e_theta; band_override maps a signal name to its band."""
     band_override = band_override or {}
     out = {}
     for (name, floor), sig in zip(ERRORS, (ex, ey, eth)):
         out[name] = error_metrics(t, sig, getattr(bands, floor), bands, steady_from,
-                                  band_override.get(name))
+                                  band_override.get(name), transient_end)
     return out

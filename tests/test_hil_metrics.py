@@ -210,3 +210,17 @@ def test_monitor_flags_each_broken_hypothesis():
     mon1 = lyapunov.monitor(z, z, z, z, -ky, z, dt)
     assert mon1["fractions"]["ky_positive"] == 0.0
     assert mon1["fractions"]["k_zero_iff_e_zero"] == 0.0
+
+
+def test_startup_window_separates_the_transient_from_later_events():
+    # A start-up decay of 2 cm, then at t = 6 s an arc-induced 3 cm bump: the run's peak is
+    # the bump, the start-up figures (window t < 5 s) are the decay's.
+    t = _t(10.0)
+    e = 0.02 * np.exp(-t / 0.3) + 0.03 * np.exp(-((t - 6.0) / 0.2) ** 2)
+    m = metrics.error_metrics(t, e, band_floor=0.001, transient_end=5.0)
+    assert m["peak"] == pytest.approx(0.03, rel=1e-3) and m["t_peak"] == pytest.approx(6.0, abs=DT)
+    assert m["startup_peak"] == pytest.approx(0.02) and m["startup_t_peak"] == 0.0
+    assert m["delay_time"] == pytest.approx(0.3 * math.log(2), abs=DT)
+    assert m["settling_time"] == pytest.approx(0.3 * math.log(20), abs=DT)  # 1 mm floor
+    # the steady window starts at the settling time and holds the bump
+    assert m["ripple"] == pytest.approx(0.03, rel=1e-3)
