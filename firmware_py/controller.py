@@ -1,0 +1,586 @@
+"""The bus-agnostic controller core: frames in, frames out, integers only, no I/O, no clock.
+
+`Firmware.on_frame(arb_id, data, now_us)` handles one received CAN frame and returns the
+frames to send; `Firmware.on_timer(now_us)` does what depends on time alone (stale-encoder
+fault, the 10 Hz status while not armed). Time only enters as `now_us`; the control tick
+itself uses the calibrated control period, so a lockstep run is deterministic whatever the
+wall clock does. The state, the frames and the rules are documented in docs/protocol.md.
+
+Internal units (docs/contracts.md): Q16 of SI units for everything the laws use (int32);
+the pose and the reference accumulate in Q32 metres (an int64 in C) and 48-bit binary
+angles, so that rounding per tick does not add up over a long run.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+
+from . import fx
+from . import laws
+from . import wire
+from .fx import cos_q30, sin_q30
+
+STATE_DISARMED, STATE_ARMED, STATE_FAULT = 0, 1, 2
+STATE_NAMES = ("DISARMED", "ARMED", "FAULT")
+MODE_FUZZY, MODE_CLASSICAL = 0, 1
+MODE_NAMES = ("fuzzy", "classical")
+FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVERFLOW, \
+    FAULT_STOPPED = range(6)
+FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED")
+CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
+REF_END_POLICIES = ("fault", "hold", "stop")
+
+TRACE_COLUMNS = ("tick", "state", "mode", "fault", "x", "y", "th", "xr", "yr", "thr",
+                 "ex", "ey", "eth", "kx", "ky", "kth", "kd", "vc", "wc", "v", "w",
+                 "tau_r", "tau_l")
+
+MASK48 = (1 << 48) - 1
+_HALF48 = 1 << 47
+_FOREVER_US = 1 << 62            # the duration of a held (or stopped) reference segment
+_US = 1000000
+
+# Calibration fields of the artifact and the Q format the firmware works in (lut.py docs).
+CALIBRATION_Q = {
+    "wheel_radius_m": 24, "half_track_m": 24, "com_offset_m": 24,
+    "mass_kg": 16, "inertia_kgm2": 16, "torque_limit_nm": 16,
+    "counts_per_rev": 0, "counter_bits": 0, "control_period_us": 0,
+    "kc_x": 16, "kc_y": 16, "kc_th": 16, "kd": 16,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class FirmwareConfig:
+    """What a user may tune at the node (fw-node flags); the vehicle comes from the table."""
+    mode: int = MODE_FUZZY            # reported before the first ARM; FW_CMD ARM's MODE wins
+    stale_ticks: int = 50             # ARMED and no WHEEL_ENC for this many periods -> FAULT
+    telemetry_every: int = 10         # FW_STATUS + FW_TELEM_E + FW_TELEM_K + REF_ACK period
+    pose_gain_q16: int = 16384        # x/y complementary gain per POSE_FIX (0.25)
+    pose_gain_theta_q16: int = 4096   # heading gain per POSE_FIX (0.0625)
+    speed_window: int = 4             # ticks averaged for the measured v, omega
+    queue_depth: int = 8              # reference segments held
+    ref_end: str = "fault"            # queue empty at a segment's end: fault | hold | stop
+    status_period_us: int = 100000    # FW_STATUS + REF_ACK while not armed (10 Hz)
+    counter_timeout_us: int = 1000000  # after this much silence of an id any counter is new
+
+    def problems(self) -> list[str]:
+        p = []
+        if self.mode not in (MODE_FUZZY, MODE_CLASSICAL):
+            p.append(f"mode must be {MODE_FUZZY} (fuzzy) or {MODE_CLASSICAL} (classical)")
+        if not 1 <= self.stale_ticks <= 1000000:
+            p.append("stale_ticks must be 1..1000000")
+        if not 1 <= self.telemetry_every <= 1000000:
+            p.append("telemetry_every must be 1..1000000")
+        for name in ("pose_gain_q16", "pose_gain_theta_q16"):
+            if not 0 <= getattr(self, name) <= fx.ONE_Q16:
+                p.append(f"{name} must be 0..65536 (a gain 0..1)")
+        if not 1 <= self.speed_window <= 256:
+            p.append("speed_window must be 1..256")
+        if not 1 <= self.queue_depth <= 255:
+            p.append("queue_depth must be 1..255 (REF_ACK.FREE is 8-bit)")
+        if self.ref_end not in REF_END_POLICIES:
+            p.append(f"ref_end must be one of {', '.join(REF_END_POLICIES)}")
+        if self.status_period_us < 1000:
+            p.append("status_period_us must be >= 1000")
+        if self.counter_timeout_us < 0:
+            p.append("counter_timeout_us must be >= 0")
+        return p
+
+
+class CalibrationError(ValueError):
+    pass
+
+
+class Calibration:
+    """The vehicle constants of the artifact, and the integer factors derived from them once
+    (reciprocals by integer division here, so the tick only multiplies and shifts)."""
+
+    def __init__(self, values: dict, frac_bits: dict, speed_window: int):
+        c = {}
+        for name, q in CALIBRATION_Q.items():
+            if name not in values:
+                raise CalibrationError(f"calibration field {name} missing from the table")
+            v = values[name]
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise CalibrationError(f"calibration field {name} is not an integer")
+            have = frac_bits.get(name, q)
+            if not isinstance(have, int) or not 0 <= have <= 62:
+                raise CalibrationError(f"calibration field {name}: bad Q format {have!r}")
+            c[name] = fx.rshift_round(v, have - q) if have > q else v << (q - have)
+        self.values = c
+        r, half_track, d = c["wheel_radius_m"], c["half_track_m"], c["com_offset_m"]
+        cpr, bits, dt = c["counts_per_rev"], c["counter_bits"], c["control_period_us"]
+        for name, ok in (("wheel_radius_m", r > 0), ("half_track_m", half_track > 0),
+                         ("mass_kg", c["mass_kg"] > 0), ("inertia_kgm2", c["inertia_kgm2"] > 0),
+                         ("torque_limit_nm", 0 < c["torque_limit_nm"] <= 32767 * 65536 // 1000),
+                         ("counts_per_rev", cpr > 0), ("counter_bits", 2 <= bits <= 24),
+                         ("control_period_us", 50 <= dt <= 1000000)):
+            if not ok:
+                raise CalibrationError(f"calibration field {name} out of range: {c[name]}")
+        w = speed_window
+        self.r_q24, self.d_q24 = r, d
+        self.m_q16, self.i_q16 = c["mass_kg"], c["inertia_kgm2"]
+        self.md_q16 = fx.rshift_round(c["mass_kg"] * d, 24)          # m * d
+        self.r_over_half_track_q24 = fx.div_round(r << 24, half_track)
+        self.tau_limit_q16 = c["torque_limit_nm"]
+        self.enc_mask = (1 << bits) - 1
+        self.enc_half = 1 << (bits - 1)
+        self.period_us = dt
+        self.classical = (c["kc_x"], c["kc_y"], c["kc_th"], c["kd"])
+        # metres of travel per count, Q48: 2*pi*r / counts_per_rev
+        self.m_per_count_q48 = fx.div_round(fx.TWO_PI_Q62 * r, cpr << 38)
+        # heading per count of wheel difference, in 48-bit angle units: r / (cpr * 2R) turns
+        self.th48_per_count = fx.div_round(r << 48, cpr * 2 * half_track)
+        # v = sum(dr+dl) * KV >> 32 and omega = sum(dr-dl) * KW >> 32 over the window, Q16
+        self.kv = fx.div_round(self.m_per_count_q48 * _US, 2 * w * dt)
+        self.kw = fx.div_round((self.m_per_count_q48 * _US) << 24, 2 * half_track * w * dt)
+        self.rate_q16 = fx.div_round(_US << 16, dt)                   # 1/dt, for dv_c/dt
+
+
+def _seg_value(v0_q32: int, a_q32: int, t_qus: int) -> int:
+    """A segment's velocity at t (in quarter microseconds), Q32."""
+    return v0_q32 + (a_q32 * t_qus * 2 + 4 * _US) // (8 * _US)
+
+
+def _scale_us(x_q32: int, us: int) -> int:
+    """x * us microseconds, rounded (a rate times a duration)."""
+    return (x_q32 * us * 2 + _US) // (2 * _US)
+
+
+class Firmware:
+    """One controller node. Feed it every received frame; send what it returns."""
+
+    def __init__(self, artifact_bytes: bytes | None, config: FirmwareConfig | None = None, *,
+                 artifact=None):
+        """artifact_bytes: the .flut file (None: no table). artifact: an already loaded
+        artifact object instead (tests, or a harness that loaded it once)."""
+        self.config = config or FirmwareConfig()
+        bad = self.config.problems()
+        if bad:
+            raise ValueError("; ".join(bad))
+        self.table_error = None
+        self.artifact = None
+        self.cal = None
+        try:
+            if artifact is None and artifact_bytes is not None:
+                from .lut import load_artifact   # the table reader; TableError on any mismatch
+                artifact = load_artifact(artifact_bytes)
+            if artifact is None:
+                raise CalibrationError("no table loaded")
+            self.cal = Calibration(artifact.calibration, artifact.calibration_frac_bits,
+                                   self.config.speed_window)
+            self.artifact = artifact
+        except Exception as exc:      # a bad table must never crash the node: report it
+            self.table_error = f"{type(exc).__name__}: {exc}"
+            self.artifact = None
+            self.cal = None
+        self.state = STATE_DISARMED
+        self.fault = FAULT_BAD_TABLE if self.cal is None else FAULT_NONE
+        self.mode = self.config.mode
+        self.sat = fx.Saturator()
+        # counters
+        self.ticks = 0                # control ticks run while ARMED, over the node's life
+        self.drops = 0                # frames dropped: length, CRC, repeated counter, content
+        self.drop_reasons = {"length": 0, "crc": 0, "counter": 0, "content": 0}
+        self.lost = 0                 # frames missing according to counter jumps
+        self.ignored = 0              # frames of ids the firmware does not receive
+        self.faults = 0               # entries into FAULT
+        self.fault_history: list[int] = []
+        self._rx_cnt: dict[int, int] = {}
+        self._tx_cnt = [0] * 2048
+        # inputs kept while disarmed
+        self.origin = (0, 0, 0)       # REF_ORIGIN raw X, Y, TH
+        self.last_fix = None          # last POSE_FIX raw (X, Y, TH)
+        self.queue: deque = deque()
+        self.next_seq = 0
+        self._pending_a = None        # (SEQ, DUR, V_R, W_R) waiting for its REF_SEG_B
+        self._last_status_us = None
+        self._last_enc_us = 0
+        self._last_echo = 0
+        self._row = None
+        self._reset_run()
+
+    # --- public -----------------------------------------------------------------------------
+
+    def on_frame(self, arb_id: int, data, now_us: int) -> list[tuple[int, bytes]]:
+        """Handle one received frame; returns the frames to send, in order. Never raises for
+        any id or byte content (bad frames are dropped and counted)."""
+        self._row = None
+        handler = _HANDLERS.get(arb_id)
+        if handler is None:
+            self.ignored += 1
+            return []
+        try:
+            cnt, sig = wire.unpack(arb_id, data)
+        except wire.WireError as exc:
+            self._drop("length" if "length" in str(exc) else "crc")
+            return []
+        last = self._rx_cnt.get(arb_id)
+        if last is not None and now_us - last[1] <= self.config.counter_timeout_us:
+            step = (cnt - last[0]) & 0xF
+            if step == 0:
+                self._drop("counter")
+                return []
+            self.lost += step - 1
+        self._rx_cnt[arb_id] = (cnt, now_us)
+        return handler(self, cnt, sig, now_us)
+
+    def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
+        """Call often (the node does every few ms): the stale-encoder check and 10 Hz status."""
+        out = []
+        if self.state == STATE_ARMED and self.cal is not None:
+            if now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
+                self._enter_fault(FAULT_STALE_ENCODER)
+                out.append(self._torque_frame(self._last_echo, 0, 0))
+                out.extend(self._status_frames())
+                self._last_status_us = now_us
+                return out
+        if self.state != STATE_ARMED and (
+                self._last_status_us is None
+                or now_us - self._last_status_us >= self.config.status_period_us):
+            self._last_status_us = now_us
+            out.extend(self._status_frames())
+        return out
+
+    def trace_row(self):
+        """The trace row (TRACE_COLUMNS, all ints) of the control tick the last on_frame call
+        ran, or None if that call ran no control tick (only ARMED ticks, and the tick that
+        faulted, have rows)."""
+        return self._row
+
+    @property
+    def overflows(self) -> int:
+        return self.sat.count
+
+    def summary(self) -> str:
+        hist = ",".join(FAULT_NAMES[f] for f in self.fault_history[-5:]) or "none"
+        return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} faults={self.faults} "
+                f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}")
+
+    # --- frames in --------------------------------------------------------------------------
+
+    def _drop(self, why: str) -> None:
+        self.drops += 1
+        self.drop_reasons[why] += 1
+
+    def _on_cmd(self, cnt, sig, now_us):
+        cmd, mode = sig["CMD"], sig["MODE"]
+        if cmd in (CMD_ARM, CMD_REARM) and mode not in (MODE_FUZZY, MODE_CLASSICAL):
+            self._drop("content")
+            return []
+        before = (self.state, self.fault, self.mode)
+        out = []
+        if cmd == CMD_DISARM:
+            if self.state == STATE_ARMED:
+                self.state = STATE_DISARMED
+        elif cmd == CMD_ARM or cmd == CMD_REARM:
+            if self.state == STATE_FAULT and cmd == CMD_REARM:
+                self.state = STATE_DISARMED
+                self.fault = FAULT_NONE
+            if self.state == STATE_DISARMED:
+                self.mode = mode
+                self._try_arm(now_us)
+        elif cmd == CMD_RESET_REF:
+            if self.state != STATE_ARMED:
+                self.queue.clear()
+                self.next_seq = 0
+                self._pending_a = None
+                out.append(self._ack_frame())
+        else:
+            self._drop("content")
+            return []
+        if (self.state, self.fault, self.mode) != before:
+            out.extend(self._status_frames())
+            if self.state != STATE_ARMED:
+                self._last_status_us = now_us
+        return out
+
+    def _try_arm(self, now_us: int) -> None:
+        if self.cal is None or not self.queue:
+            return            # stays DISARMED; FAULT field says BAD_TABLE when that is why
+        self.state = STATE_ARMED
+        self._reset_run()
+        self._last_enc_us = now_us
+        self._rx_cnt.pop(wire.WHEEL_ENC, None)   # the first WHEEL_ENC after arming is tick 0
+
+    def _on_enc(self, cnt, sig, now_us):
+        self._last_echo = cnt
+        if self.state != STATE_ARMED:
+            return [self._torque_frame(cnt, 0, 0)]
+        late = now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us
+        self._last_enc_us = now_us
+        if late:
+            self._enter_fault(FAULT_STALE_ENCODER)
+            return [self._torque_frame(cnt, 0, 0)] + self._status_frames()
+        return self._tick(cnt, sig["ENC_R"], sig["ENC_L"])
+
+    def _on_pose(self, cnt, sig, now_us):
+        fix = (sig["X"], sig["Y"], sig["TH"])
+        if self.state == STATE_ARMED and self.run_tick > 0:
+            self._fuse(fix)
+        else:
+            self.last_fix = fix
+        return []
+
+    def _on_origin(self, cnt, sig, now_us):
+        if self.state == STATE_ARMED:
+            self._drop("content")     # the reference origin only changes between runs
+            return []
+        self.origin = (sig["X"], sig["Y"], sig["TH"])
+        return []
+
+    def _on_seg_a(self, cnt, sig, now_us):
+        self._pending_a = (sig["SEQ"], sig["DUR"], sig["V_R"], sig["W_R"])
+        return []
+
+    def _on_seg_b(self, cnt, sig, now_us):
+        a = self._pending_a
+        self._pending_a = None
+        seq = sig["SEQ"]
+        if a is None or a[0] != seq or seq != self.next_seq \
+                or len(self.queue) >= self.config.queue_depth:
+            self._drop("content")
+            return [self._ack_frame()]        # tells the sender what is expected next
+        _, dur, v, w = a
+        self.queue.append((dur * 1000, v << 20, w << 20, sig["A_R"] << 20, sig["ALPHA_R"] << 20))
+        self.next_seq = (seq + 1) & 0xF
+        return [self._ack_frame()]
+
+    # --- the control tick -------------------------------------------------------------------
+
+    def _reset_run(self) -> None:
+        """State of one armed run; tick 0 (the first WHEEL_ENC after arming) fills it."""
+        self.run_tick = 0
+        self.x = self.y = 0           # Q32 m
+        self.th = 0                   # 48-bit angle
+        self.xr = self.yr = 0
+        self.thr = 0
+        self.seg = None               # (dur_us, v0, w0, a, alpha), Q32
+        self.seg_t = 0                # microseconds into seg
+        self.enc = (0, 0)
+        w = self.config.speed_window
+        self._win_s = [0] * w
+        self._win_d = [0] * w
+        self._win_i = 0
+        self._sum_s = self._sum_d = 0
+        self.vc_prev = self.wc_prev = 0
+        self.gains = (0, 0, 0, 0)
+        self.e = (0, 0, 0)
+        self.vw = (0, 0)
+        self.vcwc = (0, 0)
+        self.tau = (0, 0)
+
+    def _start_run(self, enc_r: int, enc_l: int) -> None:
+        self.enc = (enc_r, enc_l)
+        fx_, fy, fth = self.last_fix if self.last_fix is not None else (0, 0, 0)
+        self.x, self.y, self.th = fx_ << 20, fy << 20, (fth << 36) & MASK48
+        ox, oy, oth = self.origin
+        self.xr, self.yr, self.thr = ox << 20, oy << 20, (oth << 36) & MASK48
+        self.seg = self.queue.popleft()
+        self.seg_t = 0
+        self._skip_finished_segments()
+
+    def _skip_finished_segments(self) -> None:
+        while self.seg_t >= self.seg[0] and self.queue:
+            self.seg = self.queue.popleft()
+            self.seg_t = 0
+
+    def _advance_reference(self, us: int) -> bool:
+        """Integrate the reference over `us` microseconds; False on an underrun."""
+        while us > 0:
+            dur, v0, w0, a, alpha = self.seg
+            t = self.seg_t
+            if t >= dur:
+                policy = self.config.ref_end
+                if policy == "fault":
+                    return False
+                if policy == "hold":
+                    self.seg = (_FOREVER_US, _seg_value(v0, a, 4 * dur),
+                                _seg_value(w0, alpha, 4 * dur), 0, 0)
+                else:
+                    self.seg = (_FOREVER_US, 0, 0, 0, 0)
+                self.seg_t = 0
+                continue
+            s = min(us, dur - t)
+            # midpoint rule: v and theta at the middle of the step (omega is linear, so the
+            # heading increments are exact integrals of omega)
+            v_mid = _seg_value(v0, a, 4 * t + 2 * s)
+            w_mid = _seg_value(w0, alpha, 4 * t + 2 * s)
+            w_q1 = _seg_value(w0, alpha, 4 * t + s)
+            th_mid = (self.thr + fx.rad_to_angle(_scale_us(w_q1, s) >> 1, 32, 48)) >> 16
+            dist = _scale_us(v_mid, s)
+            self.xr += (dist * cos_q30(th_mid) + (1 << 29)) >> 30
+            self.yr += (dist * sin_q30(th_mid) + (1 << 29)) >> 30
+            self.thr = (self.thr + fx.rad_to_angle(_scale_us(w_mid, s), 32, 48)) & MASK48
+            self.seg_t = t + s
+            us -= s
+        return True
+
+    def _fuse(self, fix) -> None:
+        """Complementary correction towards an absolute pose fix (Q12 m, 12-bit angle)."""
+        g = self.config.pose_gain_q16
+        self.x += ((fix[0] << 20) - self.x) * g >> 16
+        self.y += ((fix[1] << 20) - self.y) * g >> 16
+        d = ((fix[2] << 36) - self.th) & MASK48
+        if d >= _HALF48:
+            d -= 1 << 48
+        self.th = (self.th + (d * self.config.pose_gain_theta_q16 >> 16)) & MASK48
+
+    def _tick(self, echo: int, enc_r: int, enc_l: int):
+        cal = self.cal
+        sat = self.sat.sat32
+        ovf0 = self.sat.count
+        first = self.run_tick == 0
+        if first:
+            self._start_run(enc_r, enc_l)
+            dr = dl = 0
+        else:
+            pr, pl = self.enc
+            mask, half = cal.enc_mask, cal.enc_half
+            dr = ((enc_r - pr + half) & mask) - half
+            dl = ((enc_l - pl + half) & mask) - half
+            self.enc = (enc_r, enc_l)
+            if not self._advance_reference(cal.period_us):
+                self.run_tick += 1
+                self.ticks += 1
+                self._enter_fault(FAULT_REF_UNDERRUN)
+                self._record(0, 0)
+                return [self._torque_frame(echo, 0, 0)] + self._status_frames()
+        self._skip_finished_segments()
+
+        # measured speeds: mean over the last speed_window ticks
+        s1, d1 = dr + dl, dr - dl
+        i = self._win_i
+        self._sum_s += s1 - self._win_s[i]
+        self._sum_d += d1 - self._win_d[i]
+        self._win_s[i] = s1
+        self._win_d[i] = d1
+        self._win_i = (i + 1) % len(self._win_s)
+        v = sat((self._sum_s * cal.kv + (1 << 31)) >> 32)
+        w = sat((self._sum_d * cal.kw + (1 << 31)) >> 32)
+
+        # odometry of P (eq. 7), midpoint heading
+        dth = d1 * cal.th48_per_count
+        th_mid = ((self.th + (dth >> 1)) & MASK48) >> 16
+        ds = (s1 * cal.m_per_count_q48 + (1 << 16)) >> 17          # Q32 m
+        self.x += (ds * cos_q30(th_mid) + (1 << 29)) >> 30
+        self.y += (ds * sin_q30(th_mid) + (1 << 29)) >> 30
+        self.th = (self.th + dth) & MASK48
+
+        # reference at this tick
+        dur, v0, w0, a, alpha = self.seg
+        vr = sat((_seg_value(v0, a, 4 * self.seg_t) + (1 << 15)) >> 16)
+        wr = sat((_seg_value(w0, alpha, 4 * self.seg_t) + (1 << 15)) >> 16)
+
+        # body-frame error e = R(theta)^T (q_r - q), e_theta wrapped to (-pi, pi]
+        dx = sat((self.xr - self.x + (1 << 15)) >> 16)
+        dy = sat((self.yr - self.y + (1 << 15)) >> 16)
+        ex, ey = laws.body_error(dx, dy, self.th >> 16, sat)
+        eth_bam = ((self.thr - self.th) & MASK48) >> 16
+        eth = fx.bam_to_rad_q16(eth_bam)
+
+        if self.mode == MODE_FUZZY:
+            kx, ky, kth, kd = self.artifact.gains(ex if ex >= 0 else -ex,
+                                                  ey if ey >= 0 else -ey, eth)
+        else:
+            kx, ky, kth, kd = cal.classical
+
+        vc, wc = laws.kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth, sat)
+        if first:                 # no previous v_c: no feed-forward on tick 0
+            dvc = dwc = 0
+        else:
+            dvc = laws.difference_rate(vc, self.vc_prev, cal.rate_q16, sat)
+            dwc = laws.difference_rate(wc, self.wc_prev, cal.rate_q16, sat)
+        self.vc_prev, self.wc_prev = vc, wc
+        uv, uw = laws.acceleration(vc, wc, dvc, dwc, v, w, kd, sat)
+        tau_r, tau_l = laws.computed_torque(uv, uw, v, w, cal.m_q16, cal.i_q16, cal.md_q16,
+                                            cal.r_q24, cal.r_over_half_track_q24, sat)
+        lim = cal.tau_limit_q16
+        tau_r = -lim if tau_r < -lim else lim if tau_r > lim else tau_r
+        tau_l = -lim if tau_l < -lim else lim if tau_l > lim else tau_l
+
+        self.e = (ex, ey, eth)
+        self.gains = (kx, ky, kth, kd)
+        self.vw = (v, w)
+        self.vcwc = (vc, wc)
+        self.ref_v = (vr, wr)
+        self.run_tick += 1
+        self.ticks += 1
+        if self.sat.count != ovf0:
+            self._enter_fault(FAULT_OVERFLOW)
+            self._record(0, 0)
+            return [self._torque_frame(echo, 0, 0)] + self._status_frames()
+        self._record(tau_r, tau_l)
+        out = [self._torque_frame(echo, (tau_r * 1000 + (1 << 15)) >> 16,
+                                  (tau_l * 1000 + (1 << 15)) >> 16)]
+        if (self.run_tick - 1) % self.config.telemetry_every == 0:
+            out.extend(self._status_frames())
+            out.append(self._telem_e())
+            out.append(self._telem_k())
+        return out
+
+    def _record(self, tau_r: int, tau_l: int) -> None:
+        self.tau = (tau_r, tau_l)
+        r16 = fx.rshift_round
+        ex, ey, eth = self.e
+        kx, ky, kth, kd = self.gains
+        self._row = (self.run_tick - 1 if self.run_tick else 0, self.state, self.mode,
+                     self.fault, r16(self.x, 16), r16(self.y, 16),
+                     fx.bam_to_rad_q16(self.th >> 16), r16(self.xr, 16), r16(self.yr, 16),
+                     fx.bam_to_rad_q16(self.thr >> 16), ex, ey, eth, kx, ky, kth, kd,
+                     self.vcwc[0], self.vcwc[1], self.vw[0], self.vw[1], tau_r, tau_l)
+
+    def _enter_fault(self, code: int) -> None:
+        self.state = STATE_FAULT
+        self.fault = code
+        self.faults += 1
+        self.fault_history.append(code)
+
+    # --- frames out -------------------------------------------------------------------------
+
+    def _next_cnt(self, arb_id: int) -> int:
+        c = self._tx_cnt[arb_id]
+        self._tx_cnt[arb_id] = (c + 1) & 0xF
+        return c
+
+    def _torque_frame(self, echo: int, tau_r_mnm: int, tau_l_mnm: int):
+        return (wire.TORQUE_CMD, wire.pack_torque(self._next_cnt(wire.TORQUE_CMD), echo,
+                                                  tau_r_mnm, tau_l_mnm))
+
+    def _ack_frame(self):
+        q = len(self.queue)
+        return (wire.REF_ACK, wire.pack(wire.REF_ACK, self._next_cnt(wire.REF_ACK),
+                                        NEXT_SEQ=self.next_seq,
+                                        FREE=self.config.queue_depth - q, QUEUED=q))
+
+    def _status_frames(self):
+        st = wire.pack(wire.FW_STATUS, self._next_cnt(wire.FW_STATUS), STATE=self.state,
+                       MODE=self.mode, FAULT=self.fault, DROPS=min(self.drops, 0xFFFF),
+                       OVERFLOWS=min(self.sat.count, 0xFFFF), TICK=self.run_tick & 0xFF)
+        return [(wire.FW_STATUS, st), self._ack_frame()]
+
+    def _telem_e(self):
+        ex, ey, eth = self.e
+        sh = 16 - wire.TELEM_E_BITS
+        lo, hi = -(1 << 15), (1 << 15) - 1
+        data = wire.pack(wire.FW_TELEM_E, self._next_cnt(wire.FW_TELEM_E),
+                         EX=fx.clamp(fx.rshift_round(ex, sh), lo, hi),
+                         EY=fx.clamp(fx.rshift_round(ey, sh), lo, hi),
+                         ETH=((((self.thr - self.th) & MASK48) >> 16) + (1 << 15)) >> 16)
+        return (wire.FW_TELEM_E, data)
+
+    def _telem_k(self):
+        sh = 16 - wire.TELEM_K_BITS
+        k = [fx.clamp(fx.rshift_round(g, sh), 0, 8191) for g in self.gains]
+        data = wire.pack(wire.FW_TELEM_K, self._next_cnt(wire.FW_TELEM_K),
+                         KX=k[0], KY=k[1], KTH=k[2], KD=k[3])
+        return (wire.FW_TELEM_K, data)
+
+
+_HANDLERS = {
+    wire.FW_CMD: Firmware._on_cmd,
+    wire.WHEEL_ENC: Firmware._on_enc,
+    wire.POSE_FIX: Firmware._on_pose,
+    wire.REF_ORIGIN: Firmware._on_origin,
+    wire.REF_SEG_A: Firmware._on_seg_a,
+    wire.REF_SEG_B: Firmware._on_seg_b,
+}
