@@ -169,17 +169,22 @@ def circle(total_s: float, v_r: float, radius_m: float, ramp_s: float,
 
 def figure8(total_s: float, v_r: float, radius_m: float, ramp_s: float,
             max_seg_s: float = 60.0) -> list[Segment]:
-    """Two loops of opposite sense joined C^1 at the crossing point.
+    """Two loops of opposite sense through one crossing point, joined C^1.
 
-    omega_r goes 0 -> +w over ramp_s, holds h, then alternates -w/+w through ramps of
-    2*ramp_s. Each loop turns by w*(h + ramp_s) = 2*pi, so h = 2*pi/w - ramp_s (rounded to
-    a whole ms, which leaves each loop within w*0.5 ms of 2*pi). radius < 0 starts clockwise.
+    omega_r goes 0 -> +w over ramp_s, holds h, then alternates -w/+w through reversals
+    of 2*ramp_s (omega_r = 0 mid-way, at the crossing). A loop with ramped ends does not
+    close if it turns exactly 2*pi (the ramps add a drift along the loop's mean heading),
+    so h is chosen (bisection, then rounded to a whole ms) so that each loop's chord is
+    zero; each loop then turns a little less than 2*pi and the two loops cross at that
+    small angle. radius < 0 starts clockwise.
     """
     w = v_r / radius_m
     ramp = _ms(ramp_s)
-    h = _ms(2 * math.pi / abs(w) - ramp_s)
-    if ramp <= 0 or h <= 0:
-        raise ValueError("ramp_s must be > 0 and shorter than one loop (2*pi*radius/v_r)")
+    if ramp <= 0:
+        raise ValueError("ramp_s must be > 0")
+    h = _ms(_closing_hold(abs(w), ramp / 1000))
+    if h <= 0:
+        raise ValueError("ramp_s too long for one loop (2*pi*radius/v_r)")
     pattern = [(ramp, 0.0, w), (h, w, w)]
     sign = 1.0
     total = _ms(total_s)
@@ -187,6 +192,28 @@ def figure8(total_s: float, v_r: float, radius_m: float, ramp_s: float,
         pattern += [(2 * ramp, sign * w, -sign * w), (h, -sign * w, -sign * w)]
         sign = -sign
     return _cut(pattern, total_s, v_r, max_seg_s)
+
+
+def _closing_hold(w: float, ramp: float) -> float:
+    """Hold time at omega = w that closes a loop ramp(0->w), hold, ramp(w->0) (v = 1)."""
+    def chord(h):
+        x, y, th = 0.0, 0.0, 0.0
+        for seg in (Segment(ramp, 1.0, 0.0, 0.0, w / ramp), Segment(h, 1.0, w),
+                    Segment(ramp, 1.0, w, 0.0, -w / ramp)):
+            x, y, th = _advance(seg, x, y, th, seg.duration_s)
+        mid = th / 2            # the loop is symmetric: its chord points along mid
+        return x * math.cos(mid) + y * math.sin(mid)
+
+    lo, hi = max(0.0, 2 * math.pi / w - ramp - 0.5 * math.pi / w), 2 * math.pi / w
+    if chord(lo) * chord(hi) > 0:
+        return 2 * math.pi / w - ramp          # no sign change: plain 2*pi turning
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if (chord(mid) > 0) == (chord(lo) > 0):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def sinusoid(total_s: float, v_r: float, omega_amp: float, period_s: float,
