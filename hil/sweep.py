@@ -1,0 +1,589 @@
+"""Monte-Carlo sweeps: fuzzy against classical backstepping over many seeded cases, with the
+classical controller at the paper's gains, along a line of scaled gains (the Pareto front)
+and at the scale whose control effort matches the fuzzy run's (found by bisection).
+
+One *case* is the scenario with a few fields overridden by values drawn from `--vary` by a
+seeded RNG. For every case the sweep runs:
+
+    fuzzy              the fuzzy-scheduled firmware (tables)
+    paper              classical, Kc = [20 20 5], Kd = 30 (scale 1)
+    front              classical at each scale of --classical-scale (Kc, Kd times the scale)
+    matched            classical at the scale where its effort equals the fuzzy run's
+
+Every run is a full closed-loop lockstep run of the integer firmware against the plant,
+done by a `simulate(scenario, gains) -> trace` callable (hil's in-process runner in the
+product; `gains` is None for fuzzy, (kc_x, kc_y, kc_th, kd) for classical). Runs are
+tasks on a Dask cluster, or a plain loop (`--serial`); both give the same rows. Rows go to
+DIR/runs.csv as they arrive (appended and flushed, so an interrupted sweep leaves what it
+had), and the file is rewritten in case order at the end, so a finished sweep's bytes depend
+only on its inputs.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from . import analysis
+from . import trace as trace_mod
+from .errors import UserError
+
+PAPER_KC = (20.0, 20.0, 5.0)     # k_x, k_y, k_theta of the paper's classical controller
+PAPER_KD = 30.0
+
+# --vary names -> (scenario section, field). noise.period is the issue's name for the
+# scenario's disturbance.noise.period_s; mismatch.m the plant's mass factor.
+VARY_FIELDS = {
+    "noise.amplitude": ("noise", "amplitude"),
+    "noise.period": ("noise", "period_s"),
+    "start.e_x": ("start", "e_x"),
+    "start.e_y": ("start", "e_y"),
+    "start.e_theta": ("start", "e_theta"),
+    "mismatch.m": ("mismatch", "mass_kg"),
+}
+
+ROLES = ("fuzzy", "paper", "front", "matched")
+EFFORT = "effort.effort_int_tau2"      # the column effort matching equalises
+
+# What a run row holds, in file order. Case columns first (the drawn values of every --vary
+# field, blank where not varied), then the controller, then every figure of
+# hil.analysis.run_metrics (flattened: "tracking.e_y.settling_time"), then the sweep's own
+# (final errors, convergence, effort matching), then the error text of a failed run.
+CASE_COLUMNS = ("case", "pose_seed") + tuple(VARY_FIELDS)
+RUN_COLUMNS = ("controller", "role", "scale", "kc_x", "kc_y", "kc_th", "kd")
+SWEEP_COLUMNS = ("final.e_x", "final.e_y", "final.e_theta", "rms_pos_total", "converged",
+                 "match.iterations", "match.effort_ratio")
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def _metric_columns() -> tuple[str, ...]:
+    """The columns run_metrics gives, found by running it on a tiny synthetic trace, so a
+    figure added to hil.analysis shows up in runs.csv without a list kept here."""
+    n = 8
+    z = np.zeros(n)
+    tr = {c: z for c in trace_mod.COLUMNS}
+    tr["t"] = np.arange(n) * 0.001
+    tr["ky"] = np.ones(n)
+    return tuple(k for k, v in flatten(analysis.run_metrics(tr, 0.001, 1.0)).items()
+                 if not (v is None and k.startswith("lyapunov.k_max")))
+
+
+METRIC_COLUMNS = _metric_columns() + SWEEP_COLUMNS
+COLUMNS = CASE_COLUMNS + RUN_COLUMNS + METRIC_COLUMNS + ("error",)
+
+
+# ---------------------------------------------------------------- user input
+
+
+def parse_scales(text: str) -> tuple[float, ...]:
+    """"LO:HI:N" -> N scales spaced geometrically from LO to HI (gains live on a log scale:
+    the step from 0.25 to 0.5 matters as much as the one from 2 to 4)."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        lo, hi, n = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise UserError(f"--classical-scale: expected LO:HI:N (e.g. 0.25:4:9), got {text!r}") from None
+    if not (0 < lo < hi and math.isfinite(hi)):
+        raise UserError(f"--classical-scale: need 0 < LO < HI, got {text!r}")
+    if not 2 <= n <= 1000:
+        raise UserError(f"--classical-scale: N must be 2..1000, got {n}")
+    return tuple(float(v) for v in np.geomspace(lo, hi, n))
+
+
+def parse_vary(text: str | None) -> dict[str, tuple[float, float]]:
+    """"noise.amplitude=0:0.1,start.e_y=-0.5:0.5" -> {name: (a, b)}, uniform on [a, b]."""
+    out: dict[str, tuple[float, float]] = {}
+    if not text:
+        return out
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        name, eq, rng = item.partition("=")
+        name = name.strip()
+        if name not in VARY_FIELDS:
+            raise UserError(f"--vary: unknown field {name!r} (expected one of: "
+                            f"{', '.join(VARY_FIELDS)})")
+        if not eq:
+            raise UserError(f"--vary: {name}: expected {name}=A:B")
+        ab = rng.split(":")
+        try:
+            if len(ab) != 2:
+                raise ValueError
+            a, b = float(ab[0]), float(ab[1])
+        except ValueError:
+            raise UserError(f"--vary: {name}: expected A:B with two numbers, got {rng!r}") from None
+        if not (math.isfinite(a) and math.isfinite(b)) or a > b:
+            raise UserError(f"--vary: {name}: need finite A <= B, got {rng!r}")
+        if name in out:
+            raise UserError(f"--vary: {name} given twice")
+        out[name] = (a, b)
+    return out
+
+
+# ---------------------------------------------------------------- cases
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    index: int
+    pose_seed: int
+    values: tuple[tuple[str, float], ...]     # (vary name, drawn value), in VARY_FIELDS order
+
+    def as_columns(self) -> dict:
+        row = {"case": self.index, "pose_seed": self.pose_seed}
+        row.update({name: "" for name in VARY_FIELDS})
+        row.update(dict(self.values))
+        return row
+
+
+def make_cases(n: int, seed: int, vary: dict[str, tuple[float, float]]) -> list[Case]:
+    """n cases drawn from one seeded generator. Each case's draws come from its own child
+    stream (SeedSequence.spawn), so case i is the same whatever n is and whichever fields
+    are varied; every case also gets its own pose-sensor noise seed."""
+    if n < 1:
+        raise UserError(f"--mc: need at least 1 case, got {n}")
+    children = np.random.SeedSequence(seed).spawn(n)
+    cases = []
+    for i, ss in enumerate(children):
+        rng = np.random.default_rng(ss)
+        # One draw per possible field, always in the same order, so adding a field to
+        # --vary does not shift the others' values.
+        u = rng.random(len(VARY_FIELDS))
+        pose_seed = int(rng.integers(0, 2**31 - 1))
+        vals = tuple((name, float(a + (b - a) * u[j]))
+                     for j, name in enumerate(VARY_FIELDS) if name in vary
+                     for a, b in [vary[name]])
+        cases.append(Case(i, pose_seed, vals))
+    return cases
+
+
+def apply_case(scenario, case: Case, duration_s: float | None = None):
+    """The scenario with the case's values put in (a new frozen Scenario)."""
+    sc = scenario.with_seed(case.pose_seed)
+    if duration_s is not None:
+        sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=float(duration_s)))
+    by_section: dict[str, dict] = {}
+    for name, value in case.values:
+        section, field = VARY_FIELDS[name]
+        by_section.setdefault(section, {})[field] = value
+    for section, fields in by_section.items():
+        current = getattr(sc, section)
+        if current is None:
+            raise UserError(f"{scenario.path}: --vary sets {section}.* but the scenario has no "
+                            f"[disturbance.{section}] table to vary (add one)")
+        sc = dataclasses.replace(sc, **{section: dataclasses.replace(current, **fields)})
+    return sc
+
+
+def classical_gains(scale: float) -> tuple[float, float, float, float]:
+    return (PAPER_KC[0] * scale, PAPER_KC[1] * scale, PAPER_KC[2] * scale, PAPER_KD * scale)
+
+
+# ---------------------------------------------------------------- metrics of one run
+
+
+def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=None,
+                  converge_m: float = 0.05, converge_rad: float = 0.1,
+                  transient_s: float = analysis.TRANSIENT_S) -> dict:
+    """The row's metrics from a run's merged trace (hil.trace columns): run_metrics
+    flattened, plus `final.<e>` = max |e| over the last 10 % of the run, the RMS of the
+    position error over the whole run, and `converged` = 1 when the final position errors
+    are within converge_m and the heading error within converge_rad (0 otherwise, or when
+    anything is NaN)."""
+    m = flatten(analysis.run_metrics(trace, dt, torque_limit, band_override=band_override,
+                                     transient_s=transient_s))
+    row = {k: m.get(k) for k in METRIC_COLUMNS if k not in SWEEP_COLUMNS}
+    t = np.asarray(trace["t"], dtype=float)
+    tail = t >= t[-1] - 0.1 * (t[-1] - t[0])
+    final = {}
+    for name, col in (("e_x", "ex"), ("e_y", "ey"), ("e_theta", "eth")):
+        final[name] = float(np.max(np.abs(np.asarray(trace[col], dtype=float)[tail])))
+        row[f"final.{name}"] = final[name]
+    row["rms_pos_total"] = math.hypot(m["tracking.e_x.rms_total"], m["tracking.e_y.rms_total"])
+    ok = all(math.isfinite(v) for v in final.values())
+    row["converged"] = int(ok and final["e_x"] <= converge_m and final["e_y"] <= converge_m
+                           and final["e_theta"] <= converge_rad)
+    return row
+
+
+# ---------------------------------------------------------------- effort matching
+
+
+class MatchError(RuntimeError):
+    pass
+
+
+def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.01,
+                 max_iter: int = 40, max_expand: int = 2):
+    """Bisection (on log scale) for the scale s with |effort_at(s) / target - 1| <= tol.
+
+    effort_at(s) -> (effort, payload). The bracket [lo, hi] is widened by 4x at either end
+    up to max_expand times (default 2: from 0.25..4 to 1/64..64) if it does not contain the target. Returns (scale, effort,
+    payload, evaluations). Raises MatchError when no scale in reach gives that effort
+    (e.g. a torque limit caps classical effort below the fuzzy run's) or bisection runs out.
+    Assumes effort rises with the scale, which holds for backstepping with computed torque
+    until saturation flattens it."""
+    if not (target > 0 and math.isfinite(target)):
+        raise MatchError(f"fuzzy effort {target!r} is not a positive number")
+    evals = 0
+
+    def f(s):
+        nonlocal evals
+        evals += 1
+        e, payload = effort_at(s)
+        if not math.isfinite(e):
+            raise MatchError(f"effort at scale {s:.6g} is {e!r}")
+        return e, payload
+
+    def close(e):
+        return abs(e / target - 1.0) <= tol
+
+    e_lo, p_lo = f(lo)
+    if close(e_lo):
+        return lo, e_lo, p_lo, evals
+    for _ in range(max_expand):
+        if e_lo < target:
+            break
+        lo /= 4.0
+        e_lo, p_lo = f(lo)
+        if close(e_lo):
+            return lo, e_lo, p_lo, evals
+    if e_lo > target:
+        raise MatchError(f"classical effort at scale {lo:.4g} is {e_lo:.6g}, still above the "
+                         f"fuzzy run's {target:.6g}")
+    e_hi, p_hi = f(hi)
+    if close(e_hi):
+        return hi, e_hi, p_hi, evals
+    for _ in range(max_expand):
+        if e_hi > target:
+            break
+        lo, e_lo = hi, e_hi     # the old top is a valid lower end
+        hi *= 4.0
+        e_hi, p_hi = f(hi)
+        if close(e_hi):
+            return hi, e_hi, p_hi, evals
+        if e_hi < e_lo:
+            raise MatchError(f"classical effort falls from {e_lo:.6g} to {e_hi:.6g} as the scale "
+                             f"rises from {lo:.4g} to {hi:.4g}, below the fuzzy run's {target:.6g}")
+    if e_hi < target:
+        raise MatchError(f"classical effort at scale {hi:.4g} is {e_hi:.6g}, still below the "
+                         f"fuzzy run's {target:.6g} (torque limit?)")
+    for _ in range(max_iter):
+        mid = math.sqrt(lo * hi)
+        e_mid, p_mid = f(mid)
+        if close(e_mid):
+            return mid, e_mid, p_mid, evals
+        if e_mid < target:
+            lo = mid
+        else:
+            hi = mid
+    raise MatchError(f"no match within {tol:.1%} after {max_iter} bisection steps "
+                     f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
+
+
+# ---------------------------------------------------------------- tasks
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Everything a worker needs besides the case: picklable, no open files."""
+    scenario_path: str
+    simulate: object                   # callable(scenario, gains) -> trace dict
+    scales: tuple[float, ...]
+    duration_s: float | None = None
+    match_tol: float = 0.01
+    converge_m: float = 0.05
+    converge_rad: float = 0.1
+    transient_s: float = analysis.TRANSIENT_S
+
+
+@functools.lru_cache(maxsize=8)
+def _load(path: str):
+    from plant_sim.scenario import load_scenario
+    return load_scenario(path)
+
+
+def _base_row(case: Case, role: str, scale) -> dict:
+    row = {c: "" for c in COLUMNS}
+    row.update(case.as_columns())
+    row["role"] = role
+    row["controller"] = "fuzzy" if role == "fuzzy" else "classical"
+    if scale is not None:
+        row["scale"] = scale
+        row["kc_x"], row["kc_y"], row["kc_th"], row["kd"] = classical_gains(scale)
+    return row
+
+
+def _one_run(settings: Settings, case: Case, scale, band_override=None) -> dict:
+    sc = apply_case(_load(settings.scenario_path), case, settings.duration_s)
+    gains = None if scale is None else classical_gains(scale)
+    trace = settings.simulate(sc, gains)
+    return trace_metrics(trace, sc.control_period_s, sc.vehicle.torque_limit_nm, band_override,
+                         settings.converge_m, settings.converge_rad, settings.transient_s)
+
+
+def _error_text(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}"
+    return " ".join(text.split())[:500]
+
+
+def run_fuzzy(settings: Settings, case: Case) -> list[dict]:
+    row = _base_row(case, "fuzzy", None)
+    try:
+        row.update(_one_run(settings, case, None))
+    except Exception as exc:                  # a failing case is a row, not a lost sweep
+        row["error"] = _error_text(exc)
+    return [row]
+
+
+def _common_bands(fuzzy_row: dict):
+    """Classical runs of a case are judged by the fuzzy run's settling bands, so both
+    controllers' settling times mean the same band (neither is judged by its own ripple)."""
+    if fuzzy_row.get("error"):
+        return None
+    return {sig: fuzzy_row[f"tracking.{sig}.band"] for sig in ("e_x", "e_y", "e_theta")}
+
+
+def run_classical(settings: Settings, case: Case, role: str, scale: float,
+                  fuzzy_rows: list[dict]) -> list[dict]:
+    row = _base_row(case, role, scale)
+    try:
+        row.update(_one_run(settings, case, scale, _common_bands(fuzzy_rows[0])))
+    except Exception as exc:
+        row["error"] = _error_text(exc)
+    return [row]
+
+
+def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[dict]:
+    fz = fuzzy_rows[0]
+    if fz.get("error"):
+        row = _base_row(case, "matched", None)
+        row["error"] = "fuzzy run failed: nothing to match"
+        return [row]
+    target = float(fz[EFFORT])
+    bands = _common_bands(fz)
+
+    def effort_at(s):
+        m = _one_run(settings, case, s, bands)
+        return m[EFFORT], m
+
+    try:
+        s, e, m, n = match_effort(effort_at, target, min(settings.scales), max(settings.scales),
+                                  settings.match_tol)
+    except Exception as exc:
+        row = _base_row(case, "matched", None)
+        row["error"] = _error_text(exc)
+        return [row]
+    row = _base_row(case, "matched", s)
+    row.update(m)
+    row["match.iterations"] = n
+    row["match.effort_ratio"] = e / target
+    return [row]
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    key: str
+    fn: object
+    args: tuple
+    depends: str | None = None     # key of the fuzzy task whose rows are the last argument
+
+
+def plan(settings: Settings, cases: list[Case]) -> list[Task]:
+    """Every task, a case's fuzzy run before the classical runs that need its bands and
+    effort."""
+    tasks = []
+    for c in cases:
+        fk = f"fuzzy-{c.index}"
+        tasks.append(Task(fk, run_fuzzy, (settings, c)))
+        tasks.append(Task(f"paper-{c.index}", run_classical, (settings, c, "paper", 1.0), fk))
+        for j, s in enumerate(settings.scales):
+            tasks.append(Task(f"front-{c.index}-{j}", run_classical,
+                              (settings, c, "front", s), fk))
+        tasks.append(Task(f"matched-{c.index}", run_matched, (settings, c), fk))
+    return tasks
+
+
+def _task_error_rows(task: Task, exc: BaseException) -> list[dict]:
+    """Rows for a task that never returned (a worker died, the scheduler lost it)."""
+    case = task.args[1]
+    role = task.args[2] if task.fn is run_classical else task.key.split("-")[0]
+    scale = task.args[3] if task.fn is run_classical else None
+    row = _base_row(case, role, scale)
+    row["error"] = _error_text(exc)
+    return [row]
+
+
+# ---------------------------------------------------------------- execution
+
+
+def run_serial(tasks: list[Task], on_rows) -> None:
+    done: dict[str, list[dict]] = {}
+    for t in tasks:
+        args = t.args + ((done[t.depends],) if t.depends else ())
+        try:
+            rows = t.fn(*args)
+        except Exception as exc:
+            rows = _task_error_rows(t, exc)
+        if t.fn is run_fuzzy:
+            done[t.key] = rows
+        on_rows(rows)
+
+
+def run_dask(tasks: list[Task], client, on_rows) -> None:
+    """Submit every task (a classical task gets its case's fuzzy future as an argument, so
+    Dask runs it after the fuzzy run, on any worker) and hand rows over as tasks finish."""
+    from distributed import as_completed
+
+    token = os.urandom(4).hex()     # keys unique to this sweep on a shared cluster
+    futures = {}
+    owner = {}
+    for t in tasks:
+        args = t.args + ((futures[t.depends],) if t.depends else ())
+        fut = client.submit(t.fn, *args, key=f"sweep-{token}-{t.key}", pure=False)
+        futures[t.key] = fut
+        owner[fut.key] = t
+    try:
+        for fut in as_completed(list(futures.values())):
+            try:
+                rows = fut.result()
+            except Exception as exc:
+                rows = _task_error_rows(owner[fut.key], exc)
+            on_rows(rows)
+    except BaseException:
+        client.cancel(list(futures.values()))
+        raise
+
+
+# ---------------------------------------------------------------- rows on disk
+
+
+def _cell(v) -> str:
+    """repr of a float round-trips exactly: the file holds the very numbers the run gave."""
+    if v is None or (isinstance(v, str) and v == ""):
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return str(v)
+
+
+class RowWriter:
+    """runs.csv, appended and flushed row by row."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.rows: list[dict] = []
+        self._f = self.path.open("w", newline="")
+        self._w = csv.writer(self._f, lineterminator="\n")
+        self._w.writerow(COLUMNS)
+        self._f.flush()
+
+    def __call__(self, rows) -> None:
+        for r in rows:
+            self.rows.append(r)
+            self._w.writerow([_cell(r.get(c, "")) for c in COLUMNS])
+        self._f.flush()
+
+    def close(self, sort: bool) -> None:
+        self._f.close()
+        if sort:
+            write_rows(self.path, sorted(self.rows, key=row_order))
+
+
+def row_order(r: dict):
+    scale = r.get("scale")
+    return (int(r["case"]), ROLES.index(r["role"]), float(scale) if scale not in ("", None) else -1.0)
+
+
+def write_rows(path, rows) -> None:
+    tmp = Path(str(path) + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([_cell(r.get(c, "")) for c in COLUMNS])
+    os.replace(tmp, path)
+
+
+def read_rows(path) -> list[dict]:
+    """runs.csv back as dicts: numbers as float (int for case/pose_seed), blanks as None."""
+    with Path(path).open(newline="") as f:
+        reader = csv.DictReader(f)
+        out = []
+        for r in reader:
+            row = {}
+            for k, v in r.items():
+                if k in ("controller", "role", "error"):
+                    row[k] = v
+                elif v == "" or v is None:
+                    row[k] = None
+                elif k in ("case", "pose_seed"):
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v)
+            out.append(row)
+    return out
+
+
+# ---------------------------------------------------------------- the sweep
+
+
+def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=True,
+          report=True, meta: dict | None = None) -> Path:
+    """Run every task of `cases` and write DIR/runs.csv (+ summary.md, pareto.png, roa.png
+    when report). client = a distributed.Client, or None for the serial loop. Returns the
+    path of runs.csv. On Ctrl-C the rows so far stay in runs.csv (in arrival order) and the
+    report is written from them before the interrupt propagates."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = plan(settings, cases)
+    writer = RowWriter(out / "runs.csv")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(tasks), desc="sweep", unit="task", file=sys.stderr)
+
+    def on_rows(rows):
+        writer(rows)
+        if bar is not None:
+            bar.update(1)
+            errs = sum(1 for r in writer.rows if r.get("error"))
+            if errs:
+                bar.set_postfix(errors=errs)
+
+    finished = False
+    try:
+        if client is None:
+            run_serial(tasks, on_rows)
+        else:
+            run_dask(tasks, client, on_rows)
+        finished = True
+    finally:
+        if bar is not None:
+            bar.close()
+        writer.close(sort=finished)
+        if report:
+            from . import sweep_report
+            sweep_report.write_report(out, read_rows(out / "runs.csv"),
+                                      complete=finished, meta=meta)
+    return out / "runs.csv"
