@@ -1,0 +1,181 @@
+"""`hil compare`: the paper's question on one scenario. Runs the fuzzy and the classical
+firmware (and the float oracle), then writes compare.md, metrics.json and the figures.
+
+Both controllers are judged in the same settling band per error signal (the wider of the
+two runs' own bands), so neither is measured by its own ripple. Every ratio is printed next
+to the effort ratio: a win bought with more torque is labelled as such (DESIGN 8a)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from . import analysis, metrics, oracle as oracle_mod, plots
+
+# Which way is better for each headline row (None: informative only, no verdict).
+_LOWER_IS_BETTER = ("peak |", "delay time", "settling time", "RMS", "ripple", "start-up peak")
+_TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
+
+
+def common_bands(m_a: dict, m_b: dict) -> dict:
+    return {sig: max(m_a["tracking"][sig]["band"], m_b["tracking"][sig]["band"])
+            for sig, _ in metrics.ERRORS}
+
+
+def rejudge(tr: dict, m: dict, dt: float, torque_limit: float, bands: dict, **kw) -> dict:
+    """The run's metrics again with the common bands (everything else unchanged)."""
+    again = analysis.run_metrics(tr, dt, torque_limit, band_override=bands, **kw)
+    out = dict(m)
+    out["tracking"] = again["tracking"]
+    return out
+
+
+def _ratio(a, b):
+    if a is None or b is None:
+        return None
+    if b == 0:
+        return None if a == 0 else math.inf
+    return a / b
+
+
+def verdict(label: str, ratio, effort_ratio) -> str:
+    if ratio is None or not any(label.startswith(p) for p in _LOWER_IS_BETTER):
+        return ""
+    if abs(ratio - 1) <= _TIE:
+        return "tie"
+    if ratio < 1:
+        if effort_ratio is not None and effort_ratio > 1 + _TIE:
+            return f"fuzzy better, with {effort_ratio:.2f}x the effort"
+        return "fuzzy better"
+    return "**classical better**"
+
+
+def table_rows(mf: dict, mc: dict):
+    eff = _ratio(mf["effort"]["effort_int_tau2"], mc["effort"]["effort_int_tau2"])
+    rows = []
+    for (label, vf, unit), (_, vc, _) in zip(analysis.headline(mf), analysis.headline(mc)):
+        r = _ratio(vf, vc)
+        rows.append((label, unit, vf, vc, r, eff, verdict(label, r, eff)))
+    return rows, eff
+
+
+def _num(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, float) and math.isinf(v):
+        return "inf"
+    return f"{v:.4g}"
+
+
+def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]) -> str:
+    mf, mc = runs["fuzzy"]["metrics"], runs["classical"]["metrics"]
+    wins = [r[0] for r in rows if r[6].startswith("fuzzy better")]
+    losses = [r[0] for r in rows if r[6].startswith("**classical")]
+    out = [f"# {sc.name}: fuzzy vs classical backstepping", "",
+           sc.description or "", "",
+           f"Runs: {', '.join(f'{k} ({v['metrics'].get('runner', '?')}, {v['metrics'].get('can_bus', 'in-process')})' for k, v in runs.items() if k != 'oracle')}; "
+           f"{mf['ticks']} ticks of {sc.control_period_s * 1e3:g} ms. Metric definitions: docs/metrics.md.",
+           "", "## Summary", "",
+           f"- Control effort (integral of tau^2) fuzzy/classical: **{_num(eff)}**.",
+           f"- Fuzzy better on {len(wins)} of {sum(1 for r in rows if r[6])} judged figures"
+           + (f"; classical better on: {', '.join(losses)}." if losses else "; classical better on none."),
+           ]
+    if eff is not None and eff > 1 + _TIE and wins:
+        out.append("- Every fuzzy win here is bought with more torque; a classical controller "
+                   "with gains raised to the same effort is the fair baseline (issue 9).")
+    out += [f"- {n}" for n in notes]
+    out += ["", "## Every metric", "",
+            "| metric | unit | fuzzy | classical | fuzzy/classical | effort fuzzy/classical | verdict |",
+            "|---|---|---|---|---|---|---|"]
+    for label, unit, vf, vc, r, e, v in rows:
+        out.append(f"| {label} | {unit} | {_num(vf)} | {_num(vc)} | {_num(r)} | {_num(e)} | {v} |")
+    out += ["", "Settling bands (common to both runs): " + ", ".join(
+        f"{sig} {_num(mf['tracking'][sig]['band'])}" for sig, _ in metrics.ERRORS) + ".", ""]
+    out += ["## Lyapunov monitor (Theorem III.1)", "",
+            "Share of ticks where each hypothesis held, and where dV0/dt <= 0.", "",
+            "| condition | fuzzy | classical |", "|---|---|---|"]
+    for k in mf["lyapunov"]["fractions"]:
+        out.append(f"| {k} | {mf['lyapunov']['fractions'][k]:.4f} | {mc['lyapunov']['fractions'][k]:.4f} |")
+    out += ["", "Classical gains are constant, so dk_y/dt > 0 never holds for them; the theorem "
+            "is about the fuzzy controller.", ""]
+    if deviation is not None:
+        d = deviation
+        out += ["## Fixed point vs float oracle (fuzzy)", "",
+                f"- pose deviation: max {d['pose_deviation_max_m'] * 1e3:.4f} mm, "
+                f"RMS {d['pose_deviation_rms_m'] * 1e3:.4f} mm (target <= 1 mm: "
+                f"{'met' if d['pose_deviation_max_m'] <= 1e-3 else '**missed**'})",
+                f"- heading deviation max {d['heading_deviation_max_rad']:.3g} rad",
+                f"- torque deviation: max {d['torque_deviation_max_nm']:.4g} N m, "
+                f"RMS {d['torque_deviation_rms_nm']:.4g} N m",
+                "- gain deviation max: " + ", ".join(f"{k} {v:.3g}" for k, v in d["gain_deviation_max"].items()),
+                ""]
+    out += ["## Bus and timing", "", "| | fuzzy | classical |", "|---|---|---|"]
+    for key, label in (("bus_load", "bus load (worst-case stuffing, 1 Mbit/s)"),
+                       ("frames_per_tick", "frames per tick")):
+        out.append(f"| {label} | {_num(mf.get('bus', {}).get(key))} | {_num(mc.get('bus', {}).get(key))} |")
+    for key, label in (("deadline_misses", "deadline misses"), ("latency_p50_s", "round trip p50 [s]"),
+                       ("latency_p99_s", "round trip p99 [s]")):
+        out.append(f"| {label} | {_num(mf['timing'].get(key))} | {_num(mc['timing'].get(key))} |")
+    out += ["", "Figures: " + ", ".join(plots.FIGURES), ""]
+    return "\n".join(out)
+
+
+def print_table(rows, eff) -> str:
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{'metric':<{w}}  {'fuzzy':>10}  {'classical':>10}  {'ratio':>7}  verdict",
+             "-" * (w + 50)]
+    for label, unit, vf, vc, r, e, v in rows:
+        lines.append(f"{label:<{w}}  {_num(vf):>10}  {_num(vc):>10}  {_num(r):>7}  {v}")
+    lines.append(f"effort ratio fuzzy/classical: {_num(eff)}")
+    return "\n".join(lines)
+
+
+def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True) -> dict:
+    """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical"."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
+    runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
+    bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
+    for k in runs:
+        runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands)
+    deviation = None
+    notes = []
+    if with_oracle:
+        if fis is None:
+            from lut_gen.mamdani import FIS
+            from lut_gen.spec import load_spec
+            fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
+        tr_o = oracle_mod.run(sc, oracle_mod.fuzzy_gains(fis), progress=progress)
+        m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands)
+        m_o["runner"] = "float oracle"
+        runs["oracle"] = {"trace": tr_o, "metrics": m_o}
+        deviation = oracle_mod.deviation(runs["fuzzy"]["trace"], tr_o)
+    rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
+    md = markdown(sc, runs, rows, eff, deviation, notes)
+    (out / "compare.md").write_text(md + "\n")
+    summary = {
+        "scenario": sc.name,
+        "runs": {k: v["metrics"] for k, v in runs.items()},
+        "ratios": {r[0]: r[4] for r in rows},
+        "effort_ratio": eff,
+        "common_bands": bands,
+        "oracle_deviation": deviation,
+    }
+    (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
+                                                 allow_nan=False) + "\n")
+    ref = sc.reference().sample(dt * 10, max(1, sc.n_ticks // 10))
+    plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
+    return {"rows": rows, "effort_ratio": eff, "summary": summary, "table": print_table(rows, eff)}
+
+
+def clean_json(o):
+    """Non-finite floats (an infinite ratio, a NaN RMS of an empty window) become null:
+    metrics.json stays strict JSON."""
+    if isinstance(o, dict):
+        return {k: clean_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [clean_json(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

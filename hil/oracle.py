@@ -1,0 +1,206 @@
+"""The float oracle: the firmware's controller in double precision, with the fuzzy gains
+evaluated directly by the FIS (no tables, no quantization), run in-process on
+plant_sim.model.Plant. The fixed-point firmware's deviation from it is a reported figure.
+
+Same structure as firmware_py, step for step: encoder deltas -> odometry (midpoint
+heading), the pose fix blended in with the same gains, the reference integrated per tick
+from the same segments, body-frame error, gains, laws (14) and (19)-(20) with dv_c/dt by
+backward difference, computed torque (17) in the P frame, saturation at the drive limit.
+What it leaves out is only what fixed point adds: Q formats, rounding, tables."""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+
+import numpy as np
+
+from plant_sim.model import Plant
+from plant_sim.reference import Reference
+
+from . import trace as trace_mod
+
+
+def wrap(a: float) -> float:
+    """(-pi, pi]"""
+    a = math.fmod(a + math.pi, 2 * math.pi)
+    if a <= 0:
+        a += 2 * math.pi
+    return a - math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """The firmware's estimator settings (firmware_py.controller.FirmwareConfig defaults):
+    on each POSE_FIX, q += gain * (fix - q); measured v, omega are the mean over the last
+    `speed_window` ticks of the encoder increments."""
+    pose_gain: float = 0.25
+    theta_gain: float = 0.0625
+    speed_window: int = 4
+
+    @classmethod
+    def from_firmware_table(cls, table) -> "EstimatorConfig":
+        """From a scenario's [firmware] table (the same names fw-node takes)."""
+        d = dict(table)
+        kw = {}
+        if "pose_gain_q16" in d:
+            kw["pose_gain"] = d["pose_gain_q16"] / 65536
+        if "pose_gain_theta_q16" in d:
+            kw["theta_gain"] = d["pose_gain_theta_q16"] / 65536
+        if "speed_window" in d:
+            kw["speed_window"] = int(d["speed_window"])
+        return cls(**kw)
+
+
+class FloatController:
+    """The firmware's control node in float. Frames are replaced by calls:
+    `pose_fix(x, y, theta)` when a POSE_FIX arrives, `tick(enc_r, enc_l)` for a WHEEL_ENC,
+    returning (tau_r, tau_l) in N*m."""
+
+    def __init__(self, vehicle, dt: float, segments, origin, gains_fn,
+                 est: EstimatorConfig = EstimatorConfig()):
+        self.r, self.R, self.d = vehicle.wheel_radius_m, vehicle.half_track_m, vehicle.com_offset_m
+        self.m, self.I = vehicle.mass_kg, vehicle.inertia_kgm2
+        self.limit = vehicle.torque_limit_nm
+        self.cpr, self.wrap_mod = vehicle.counts_per_rev, 1 << vehicle.counter_bits
+        self.m_per_count = 2 * math.pi * self.r / self.cpr
+        self.dt = dt
+        self.gains_fn = gains_fn
+        self.est = est
+        self.ref = Reference(segments, origin)
+        self.k = 0
+        self.enc = None
+        self.pose = None
+        self.last_fix = None
+        self.win = collections.deque([(0, 0)] * est.speed_window, maxlen=est.speed_window)
+        self.prev_vc = None
+        self.row: dict = {}
+
+    def _delta(self, now: int, before: int) -> int:
+        half = self.wrap_mod // 2
+        return (now - before + half) % self.wrap_mod - half
+
+    def pose_fix(self, x: float, y: float, th: float) -> None:
+        """A fix is blended in on arrival (before the odometry of the tick it precedes),
+        except before tick 0, where it becomes the start pose."""
+        if self.k == 0:
+            self.last_fix = (x, y, th)
+            return
+        gp, gt = self.est.pose_gain, self.est.theta_gain
+        px, py, pth = self.pose
+        self.pose = (px + gp * (x - px), py + gp * (y - py), wrap(pth + gt * wrap(th - pth)))
+
+    def tick(self, enc_r: int, enc_l: int):
+        if self.k == 0:   # tick 0: encoder baseline, pose from the last fix (or the origin)
+            self.enc = (enc_r, enc_l)
+            self.pose = self.last_fix if self.last_fix is not None else (0.0, 0.0, 0.0)
+            dr = dl = 0
+        else:
+            dr, dl = self._delta(enc_r, self.enc[0]), self._delta(enc_l, self.enc[1])
+            self.enc = (enc_r, enc_l)
+        self.win.append((dr + dl, dr - dl))
+        s_sum = sum(a for a, _ in self.win)
+        d_sum = sum(b for _, b in self.win)
+        w_n = self.est.speed_window
+        v_meas = s_sum * self.m_per_count / (2 * w_n * self.dt)
+        w_meas = d_sum * self.m_per_count / (2 * self.R * w_n * self.dt)
+        # odometry of P, midpoint heading
+        ds = (dr + dl) * self.m_per_count / 2
+        dth = (dr - dl) * self.m_per_count / (2 * self.R)
+        x, y, th = self.pose
+        mid = th + 0.5 * dth
+        self.pose = (x + ds * math.cos(mid), y + ds * math.sin(mid), wrap(th + dth))
+
+        rs = self.ref.at(self.k * self.dt)
+        x, y, th = self.pose
+        dxw, dyw = rs.x - x, rs.y - y
+        c, s = math.cos(th), math.sin(th)
+        ex, ey, eth = c * dxw + s * dyw, -s * dxw + c * dyw, wrap(rs.theta - th)
+        kx, ky, kth, kd = self.gains_fn(ex, ey, eth)
+        vc = rs.v * math.cos(eth) + kx * ex
+        wc = rs.omega + ky * rs.v * ey + kth * rs.v * math.sin(eth)
+        if self.prev_vc is None:   # no previous v_c: no feed-forward on tick 0
+            dvc = dwc = 0.0
+        else:
+            dvc, dwc = (vc - self.prev_vc[0]) / self.dt, (wc - self.prev_vc[1]) / self.dt
+        self.prev_vc = (vc, wc)
+        u1 = dvc + kd * (vc - v_meas)
+        u2 = dwc + kd * (wc - w_meas)
+        # (17): tau = B^-1 (M u + V v), M = diag(m, I), V v = m d w [-w, v]
+        f = self.m * u1 - self.m * self.d * w_meas * w_meas
+        mz = self.I * u2 + self.m * self.d * w_meas * v_meas
+        tau_r = 0.5 * self.r * (f + mz / self.R)
+        tau_l = 0.5 * self.r * (f - mz / self.R)
+        tau_r = max(-self.limit, min(self.limit, tau_r))
+        tau_l = max(-self.limit, min(self.limit, tau_l))
+        self.row = dict(tick=self.k, x=x, y=y, th=th, xr=rs.x, yr=rs.y, thr=wrap(rs.theta),
+                        ex=ex, ey=ey, eth=eth, kx=kx, ky=ky, kth=kth, kd=kd, vc=vc, wc=wc,
+                        v=v_meas, w=w_meas, tau_r=tau_r, tau_l=tau_l)
+        self.k += 1
+        return tau_r, tau_l
+
+
+def classical_gains(kx, ky, kth, kd):
+    g = (float(kx), float(ky), float(kth), float(kd))
+    return lambda ex, ey, eth: g
+
+
+def fuzzy_gains(fis):
+    """Gains straight from the Mamdani evaluator (lut_gen.mamdani.FIS), one point a call."""
+    def gains(ex, ey, eth):
+        k = fis.evaluate(abs(ex), abs(ey), eth)[0]
+        return float(k[0]), float(k[1]), float(k[2]), float(k[3])
+    return gains
+
+
+def run(scenario, gains_fn, est: EstimatorConfig | None = None,
+        n_ticks=None, progress=False) -> dict[str, np.ndarray]:
+    """Closed loop of FloatController and Plant for the scenario; returns the merged trace
+    (hil.trace.COLUMNS) with the controller's values in SI units."""
+    if est is None:
+        est = EstimatorConfig.from_firmware_table(scenario.firmware)
+    plant = Plant(None, scenario)
+    ctl = FloatController(scenario.vehicle, scenario.control_period_s, scenario.segments,
+                          scenario.reference_origin(), gains_fn, est)
+    n = scenario.n_ticks if n_ticks is None else n_ticks
+    fw_rows, plant_rows = [], []
+    ticks = range(n)
+    if progress:
+        import sys
+        from tqdm import tqdm
+        ticks = tqdm(ticks, desc=f"{scenario.name} float oracle", unit="tick", file=sys.stderr,
+                     mininterval=0.5, leave=False)
+    for _ in ticks:
+        fix = plant.pose_fix()
+        if fix is not None:          # the plant sends POSE_FIX before WHEEL_ENC
+            ctl.pose_fix(fix.x, fix.y, fix.theta)
+        enc = plant.encoder_counts()
+        tau = ctl.tick(enc[0], enc[1])
+        fw_rows.append(ctl.row)
+        plant_rows.append(plant.step(*tau))
+    fw = {c: np.array([r[c] for r in fw_rows], dtype=float) * (trace_mod.Q16 if c != "tick" else 1)
+          for c in fw_rows[0]}
+    fw["state"] = np.ones(n)
+    fw["mode"] = np.zeros(n)
+    fw["fault"] = np.zeros(n)
+    pl = {c: np.array([getattr(r, c) for r in plant_rows], dtype=float) for c in plant_rows[0].COLUMNS}
+    return trace_mod.merge(fw, pl, scenario.reference(), scenario.control_period_s)
+
+
+def deviation(fixed: dict, oracle: dict) -> dict:
+    """How far the fixed-point run strays from the float one, tick by tick (common ticks)."""
+    n = min(len(fixed["t"]), len(oracle["t"]))
+    dp = np.hypot(fixed["x"][:n] - oracle["x"][:n], fixed["y"][:n] - oracle["y"][:n])
+    dth = np.abs([wrap(a - b) for a, b in zip(fixed["theta"][:n], oracle["theta"][:n])])
+    dtau = np.maximum(np.abs(fixed["tau_r"][:n] - oracle["tau_r"][:n]),
+                      np.abs(fixed["tau_l"][:n] - oracle["tau_l"][:n]))
+    dk = {k: float(np.max(np.abs(fixed[k][:n] - oracle[k][:n]))) for k in ("kx", "ky", "kth", "kd")}
+    return {
+        "ticks": int(n),
+        "pose_deviation_max_m": float(dp.max()),
+        "pose_deviation_rms_m": float(np.sqrt(np.mean(dp * dp))),
+        "heading_deviation_max_rad": float(np.max(dth)),
+        "torque_deviation_max_nm": float(dtau.max()),
+        "torque_deviation_rms_nm": float(np.sqrt(np.mean(dtau * dtau))),
+        "gain_deviation_max": dk,
+    }

@@ -1,0 +1,159 @@
+"""`hil run`: one scenario, one controller mode, fw-node and plant-sim as separate processes
+on a CAN socket, the harness on the same bus recording every frame.
+
+    DIR/bus.log       every frame, candump log format (canplayer / cantools readable)
+    DIR/bus.blf       the same, Vector BLF
+    DIR/fw_trace.csv  fw-node's own trace (integers, docs/contracts.md)
+    DIR/plant_trace.csv
+    DIR/trace.csv     the merged per-tick trace (hil.trace.COLUMNS)
+    DIR/metrics.json  docs/metrics.md
+    DIR/fw-node.out, DIR/plant-sim.out   what the nodes printed
+
+With --interface virtual the nodes cannot be processes (python-can's virtual bus does not
+cross processes): the run is then the in-process lockstep loop (hil.inprocess) on a virtual
+bus, same outputs."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import can
+
+from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
+from .errors import UserError
+
+DEFAULT_TABLE = Path("build/paper.flut")
+CLOCKS = ("lockstep", "realtime")
+
+
+def load_scenario(path):
+    from plant_sim.scenario import load_scenario as _load
+    from plant_sim.specfile import SpecError
+    try:
+        return _load(path)
+    except SpecError as exc:
+        raise UserError(str(exc)) from None
+
+
+def check_table(table) -> Path:
+    p = Path(table)
+    if not p.is_file():
+        raise UserError(f"table {p} not found; build it with `lut-gen build specs/paper_fis.toml -o {p}`")
+    return p
+
+
+def firmware_flags(sc) -> list[str]:
+    """The scenario's [firmware] table and run settings as fw-node flags."""
+    flags = ["--telemetry-every", str(sc.run.telemetry_every)]
+    for key, val in sorted(sc.firmware.items()):
+        v = int(val) if float(val).is_integer() else val
+        flags += [f"--{key.replace('_', '-')}", str(v)]
+    return flags
+
+
+def gain_bounds(table_path) -> lyapunov.GainBounds:
+    """k_max of Theorem III.1: the top of each output's range in the FIS spec the table was
+    built from (specs/paper_fis.toml unless told otherwise); unknown -> no upper bound."""
+    try:
+        from lut_gen.spec import load_spec
+        spec = load_spec(Path("specs/paper_fis.toml"))
+        hi = {o.name: o.hi for o in spec.outputs}
+        return lyapunov.GainBounds(hi.get("kx"), hi.get("ky"), hi.get("kth"))
+    except Exception:  # noqa: BLE001 - the bounds are a nicety, never a reason to fail a run
+        return lyapunov.GainBounds()
+
+
+def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=None) -> dict:
+    """Merge the traces, compute the metrics, write trace.csv and metrics.json."""
+    dt = sc.control_period_s
+    if len(fw.get("tick", ())) == 0 or len(plant.get("tick", ())) == 0:
+        raise UserError(f"the run produced no ticks (see {out}/fw-node.out and {out}/plant-sim.out)")
+    tr = trace_mod.merge(fw, plant, sc.reference(), dt)
+    trace_mod.write_csv(tr, out / "trace.csv")
+    m = analysis.run_metrics(tr, dt, sc.vehicle.torque_limit_nm, messages,
+                             bounds=gain_bounds(table))
+    m = {"scenario": sc.name, **extra, **m}
+    from .compare import clean_json
+    (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
+                                                 allow_nan=False) + "\n")
+    return {"trace": tr, "metrics": m}
+
+
+class _Progress:
+    def __init__(self, total, enabled, desc):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=desc, unit="tick", file=sys.stderr,
+                            mininterval=0.5, leave=False)
+
+    def update(self, n):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
+                  interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
+                  node_timeout_s=10.0) -> dict:
+    from .bus import open_bus
+    sc = load_scenario(scenario_path)
+    if clock not in CLOCKS:
+        raise UserError(f"unknown clock {clock!r} (use lockstep or realtime)")
+    table = check_table(table)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fw_trace, plant_trace = out / "fw_trace.csv", out / "plant_trace.csv"
+    for p in (fw_trace, plant_trace):
+        p.unlink(missing_ok=True)
+
+    bus = open_bus(channel, interface, receive_own_messages=True)
+    reader = can.BufferedReader()
+    writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
+    notifier = can.Notifier(bus, [reader, *writers])
+    bar = _Progress(sc.n_ticks, progress, f"{sc.name} {mode}")
+    py = sys.executable
+    fw_argv = [py, "-m", "firmware_py", "--channel", channel, "--interface", interface,
+               "--table", str(table), "--trace", str(fw_trace), *firmware_flags(sc)]
+    plant_argv = [py, "-m", "plant_sim", "--channel", channel, "--interface", interface,
+                  "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace)]
+    sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
+                           node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks)
+    t_wall = time.monotonic()
+    try:
+        with procs.TerminateAsInterrupt(), procs.Children() as children:
+            children.start("fw-node", fw_argv, out / "fw-node.out")
+            children.start("plant-sim", plant_argv, out / "plant-sim.out")
+            try:
+                sess.start()
+                sess.wait_finished()
+            except UserError as exc:
+                try:
+                    children.check_alive()
+                except procs.ChildDied as died:
+                    raise UserError(f"{exc}; {died}") from None
+                raise
+            finally:
+                try:
+                    sess.stop()
+                except can.CanError:
+                    pass
+            time.sleep(0.2)   # let the last frames reach the recorder
+    finally:
+        bar.close()
+        notifier.stop()
+        for w in writers:
+            w.stop()
+        bus.shutdown()
+    wall = time.monotonic() - t_wall
+    fw = trace_mod.read_csv(fw_trace) if fw_trace.exists() else {}
+    plant = trace_mod.read_csv(plant_trace) if plant_trace.exists() else {}
+    messages = buslog.read_log(out / "bus.log")
+    extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
+             "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen}
+    return finish(out, sc, fw, plant, messages, extra, table)

@@ -1,0 +1,57 @@
+"""The float oracle on its own: closed loop on plant_sim's Plant (the fixed-point comparison
+is in test_hil_inprocess.py)."""
+import math
+
+import numpy as np
+import pytest
+
+from hil import oracle
+from plant_sim.scenario import load_scenario
+
+SMOKE = "scenarios/short_smoke.toml"
+
+
+@pytest.fixture(scope="module")
+def classical_run():
+    sc = load_scenario(SMOKE)
+    return sc, oracle.run(sc, oracle.classical_gains(20, 20, 5, 30))
+
+
+def test_classical_oracle_tracks_and_its_estimator_follows_the_plant(classical_run):
+    sc, tr = classical_run
+    assert len(tr["t"]) == sc.n_ticks
+    # the estimator (odometry + 100 Hz fixes at gain 0.25) follows the true pose of P; the
+    # slip noise (0.02 m/s in X, unseen by the wheels) makes it lag by about a millimetre
+    est = np.hypot(tr["fw_x"] - tr["x"], tr["fw_y"] - tr["y"])
+    assert est.max() < 2e-3
+    # start-up: the reference leaves at 0.5 m/s from rest, e_x grows, then is pulled back
+    peak = np.abs(tr["ex"]).max()
+    assert 0.005 < peak < 0.05
+    assert np.abs(tr["ex"][-200:]).max() < 0.3 * peak
+    assert np.abs(tr["ey"]).max() < 0.005
+    # torques never exceed the drive limit
+    lim = sc.vehicle.torque_limit_nm
+    assert np.abs(tr["tau_r"]).max() <= lim and np.abs(tr["tau_l"]).max() <= lim
+
+
+def test_pose_fix_blending_and_encoder_wrap():
+    sc = load_scenario(SMOKE)
+    v = sc.vehicle
+    ctl = oracle.FloatController(v, 1e-3, sc.segments, (0.0, 0.0, 0.0),
+                                 oracle.classical_gains(20, 20, 5, 30))
+    ctl.pose_fix(0.1, 0.0, 0.0)       # before tick 0: the start pose
+    top = (1 << v.counter_bits) - 5
+    ctl.tick(top, top)
+    assert ctl.pose == (0.1, 0.0, 0.0)
+    # both counters wrap forward by 10 counts: a straight 10-count step, not a huge jump back
+    ctl.tick(5, 5)
+    step = 10 * 2 * math.pi * v.wheel_radius_m / v.counts_per_rev
+    assert ctl.pose[0] == pytest.approx(0.1 + step)
+    ctl.pose_fix(0.2, 0.0, 0.0)       # later fixes are blended with the pose gain
+    assert ctl.pose[0] == pytest.approx(0.1 + step + 0.25 * (0.2 - 0.1 - step))
+
+
+def test_deviation_of_identical_runs_is_zero(classical_run):
+    _, tr = classical_run
+    d = oracle.deviation(tr, tr)
+    assert d["pose_deviation_max_m"] == 0 and d["torque_deviation_max_nm"] == 0
