@@ -390,6 +390,10 @@ class Firmware:
             dur, v0, w0, a, alpha = self.seg
             t = self.seg_t
             if t >= dur:
+                if self.queue:
+                    self.seg = self.queue.popleft()
+                    self.seg_t = 0
+                    continue
                 policy = self.config.ref_end
                 if policy == "fault":
                     return False

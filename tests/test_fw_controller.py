@@ -1,0 +1,379 @@
+"""The controller core: state machine, every fault cause, counters, wrap-around, reference
+queue and integration, pose fusion, closed loop on a float plant, garbage on the bus."""
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from firmware_py import controller as ctl
+from firmware_py import wire
+from test_fw_support import (DT_US, FakeArtifact, FloatPlant, Sender, arm, decode_torque,
+                             feed, q, run_closed_loop, segment_frames)
+
+LSB = 2.0 ** -16
+
+
+def make(config=None, **art):
+    return ctl.Firmware(None, config, artifact=FakeArtifact(**art))
+
+
+def frames_of(out, arb_id):
+    return [wire.unpack(arb_id, d)[1] for i, d in out if i == arb_id]
+
+
+def status(out):
+    st = frames_of(out, wire.FW_STATUS)
+    assert st, "no FW_STATUS"
+    return st[-1]
+
+
+def enc(fw, s, r, l, now):
+    return fw.on_frame(wire.WHEEL_ENC, s.frame(wire.WHEEL_ENC, ENC_R=r, ENC_L=l), now)
+
+
+def cmd(fw, s, c, mode=ctl.MODE_CLASSICAL, now=0):
+    return fw.on_frame(wire.FW_CMD, s.frame(wire.FW_CMD, CMD=c, MODE=mode), now)
+
+
+# --- state machine -----------------------------------------------------------------------
+
+def test_arm_then_one_torque_per_encoder_frame():
+    fw, s = make(), Sender()
+    out = arm(fw, s)
+    assert status(out)["STATE"] == ctl.STATE_ARMED and fw.state == ctl.STATE_ARMED
+    assert frames_of(out, wire.REF_ACK)[-1] == {"NEXT_SEQ": 1, "FREE": 7, "QUEUED": 1}
+    for k in range(25):
+        out = enc(fw, s, 0, 0, k * DT_US)
+        torques = [d for i, d in out if i == wire.TORQUE_CMD]
+        assert len(torques) == 1
+        assert decode_torque(torques[0])[0] == k & 0xF                 # ECHO = WHEEL_ENC CNT
+        assert len(frames_of(out, wire.FW_TELEM_E)) == (1 if k % 10 == 0 else 0)
+        assert fw.trace_row()[0] == k and len(fw.trace_row()) == len(ctl.TRACE_COLUMNS)
+
+
+def test_disarmed_answers_zero_torque_and_sends_status_at_10_hz():
+    fw, s = make(), Sender()
+    out = enc(fw, s, 5, 5, 0)
+    assert [decode_torque(d) for i, d in out if i == wire.TORQUE_CMD] == [(0, 0.0, 0.0)]
+    assert fw.trace_row() is None
+    sent = sum(len(frames_of(fw.on_timer(t), wire.FW_STATUS)) for t in range(0, 1000000, 5000))
+    assert sent == 10
+    assert status(fw.on_timer(2000000))["STATE"] == ctl.STATE_DISARMED
+
+
+def test_disarm_command():
+    fw, s = make(), Sender()
+    arm(fw, s)
+    enc(fw, s, 0, 0, 0)
+    out = cmd(fw, s, ctl.CMD_DISARM, now=1000)
+    assert status(out)["STATE"] == ctl.STATE_DISARMED and status(out)["FAULT"] == 0
+    out = enc(fw, s, 100, 100, 2000)
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+
+
+@pytest.mark.parametrize("table", [None, b"", b"not a table at all" * 10])
+def test_bad_or_missing_table_cannot_arm(table):
+    fw, s = ctl.Firmware(table), Sender()
+    assert fw.table_error
+    out = arm(fw, s)
+    assert fw.state == ctl.STATE_DISARMED
+    assert status(fw.on_timer(10 ** 6)) == pytest.approx(
+        {"STATE": ctl.STATE_DISARMED, "MODE": ctl.MODE_CLASSICAL, "FAULT": ctl.FAULT_BAD_TABLE,
+         "DROPS": 0, "OVERFLOWS": 0, "TICK": 0})
+    assert not frames_of(out, wire.FW_TELEM_E)
+    out = enc(fw, s, 1, 1, 0)
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+
+
+def test_bad_calibration_is_a_bad_table():
+    art = FakeArtifact()
+    del art.calibration["mass_kg"]
+    fw = ctl.Firmware(None, artifact=art)
+    assert fw.fault == ctl.FAULT_BAD_TABLE and "mass_kg" in fw.table_error
+    fw = make(counts_per_rev=0)
+    assert fw.fault == ctl.FAULT_BAD_TABLE and "counts_per_rev" in fw.table_error
+
+
+def test_cannot_arm_without_a_segment():
+    fw, s = make(), Sender()
+    cmd(fw, s, ctl.CMD_ARM)
+    assert fw.state == ctl.STATE_DISARMED and fw.fault == ctl.FAULT_NONE
+
+
+def test_stale_encoder_fault_needs_rearm():
+    cfg = ctl.FirmwareConfig(stale_ticks=5)
+    fw, s = make(cfg), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    for k in range(3):
+        enc(fw, s, 0, 0, k * DT_US)
+    assert fw.on_timer(2 * DT_US + 5 * DT_US) == []            # exactly at the limit: fine
+    out = fw.on_timer(2 * DT_US + 5 * DT_US + 1)
+    assert status(out)["STATE"] == ctl.STATE_FAULT
+    assert status(out)["FAULT"] == ctl.FAULT_STALE_ENCODER
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+    # FAULT: zero torque; ARM is not enough; REARM clears and arms again
+    out = enc(fw, s, 50, 50, 9000)
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+    cmd(fw, s, ctl.CMD_ARM, now=9000)
+    assert fw.state == ctl.STATE_FAULT
+    cmd(fw, s, ctl.CMD_RESET_REF, now=9500)                 # a new run needs a reference
+    feed(fw, segment_frames(s, 0, 1000, 0.5, 0.0), 9500)
+    out = cmd(fw, s, ctl.CMD_REARM, now=10000)
+    assert status(out)["STATE"] == ctl.STATE_ARMED and status(out)["FAULT"] == 0
+    assert fw.faults == 1
+
+
+def test_late_encoder_frame_is_a_stale_fault_too():
+    fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
+    arm(fw, s)
+    enc(fw, s, 0, 0, 0)
+    out = enc(fw, s, 0, 0, 6 * DT_US + 1)     # the timer never ran (a blocked node)
+    assert status(out)["FAULT"] == ctl.FAULT_STALE_ENCODER
+
+
+def test_reference_underrun_fault():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((5, 0.5, 0.0),))        # 5 ms
+    for k in range(6):
+        out = enc(fw, s, 0, 0, k * DT_US)
+        assert fw.state == ctl.STATE_ARMED, k       # t = 0..5 ms are inside the segment
+    out = enc(fw, s, 0, 0, 6 * DT_US)
+    assert status(out)["FAULT"] == ctl.FAULT_REF_UNDERRUN and fw.state == ctl.STATE_FAULT
+    assert fw.trace_row()[3] == ctl.FAULT_REF_UNDERRUN
+
+
+def test_a_segment_arriving_in_time_prevents_the_underrun():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((3, 0.5, 0.0),))
+    for k in range(4):
+        enc(fw, s, 0, 0, k * DT_US)
+    feed(fw, segment_frames(s, 1, 10, 0.5, 0.25))
+    enc(fw, s, 0, 0, 4 * DT_US)
+    assert fw.state == ctl.STATE_ARMED
+    assert fw.trace_row()[ctl.TRACE_COLUMNS.index("wc")] != 0
+
+
+@pytest.mark.parametrize("policy,v_after", [("hold", 0.75), ("stop", 0.0)])
+def test_reference_end_policies(policy, v_after):
+    fw, s = make(ctl.FirmwareConfig(ref_end=policy)), Sender()
+    arm(fw, s, segments=((500, 0.5, 0.0, 0.5, 0.0),))   # v_r ramps 0.5 -> 0.75 in 0.5 s
+    for k in range(600):
+        enc(fw, s, 0, 0, k * DT_US)
+    assert fw.state == ctl.STATE_ARMED
+    assert fw.ref_v[0] * LSB == pytest.approx(v_after, abs=1e-4)
+
+
+def test_overflow_fault():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    enc(fw, s, 0, 0, 0)
+    enc(fw, s, 0, 0, DT_US)
+    # a pose fix 120 m away: e_x jumps, v_c jumps by ~2400 m/s in one tick, dv_c/dt overflows
+    fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(-120.0, 12)), 2 * DT_US)
+    out = enc(fw, s, 0, 0, 2 * DT_US)
+    assert status(out)["FAULT"] == ctl.FAULT_OVERFLOW and status(out)["OVERFLOWS"] >= 1
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+
+
+# --- counters, garbage ----------------------------------------------------------------------
+
+def test_counter_rules():
+    fw, s = make(), Sender()
+    a = wire.pack(wire.REF_ORIGIN, 4, X=1)
+    fw.on_frame(wire.REF_ORIGIN, a, 0)
+    fw.on_frame(wire.REF_ORIGIN, a, 10)                                  # repeat: dropped
+    assert fw.drops == 1 and fw.drop_reasons["counter"] == 1
+    fw.on_frame(wire.REF_ORIGIN, wire.pack(wire.REF_ORIGIN, 7, X=2), 20)  # jump: accepted
+    assert fw.origin[0] == 2 and fw.lost == 2
+    fw.on_frame(wire.REF_ORIGIN, wire.pack(wire.REF_ORIGIN, 7, X=3), 2000000)  # after silence
+    assert fw.origin[0] == 3 and fw.drops == 1
+
+
+def test_bad_length_and_crc_are_dropped_and_counted():
+    fw, s = make(), Sender()
+    good = wire.pack(wire.REF_ORIGIN, 0, X=5)
+    fw.on_frame(wire.REF_ORIGIN, good[:5], 0)
+    fw.on_frame(wire.REF_ORIGIN, bytes([good[0] ^ 1]) + good[1:], 0)
+    assert fw.drop_reasons == {"length": 1, "crc": 1, "counter": 0, "content": 0}
+    assert fw.origin == (0, 0, 0)
+    assert status(fw.on_timer(0))["DROPS"] == 2
+    fw.on_frame(wire.PLANT_STATUS, b"\x00" * 8, 0)        # not for the firmware: ignored
+    assert fw.ignored == 1 and fw.drops == 2
+
+
+def test_garbage_never_raises():
+    rng = random.Random(1234)
+    ids = list(wire.FRAMES) + [0, 1, 0x7FF, 0x111, 0x20F]
+    for armed in (False, True):
+        fw, s = make(ctl.FirmwareConfig(stale_ticks=1000000)), Sender()
+        if armed:
+            arm(fw, s, segments=((60000, 0.5, 0.0),))
+        for n in range(3000):
+            arb_id = rng.choice(ids)
+            data = bytearray(rng.randbytes(rng.randint(0, 8)))
+            if data and rng.random() < 0.5 and arb_id in wire.FRAMES:
+                data = bytearray(rng.randbytes(wire.FRAMES[arb_id][1]))   # right length,
+                data[0] = wire.frame_crc(arb_id, data)                   # valid CRC
+            out = fw.on_frame(arb_id, bytes(data), n * DT_US)
+            out += fw.on_timer(n * DT_US)
+            for i, d in out:
+                wire.unpack(i, d)                 # everything the node sends is well formed
+        assert fw.drops > 0
+        assert fw.drop_reasons["crc"] > 0 and fw.drop_reasons["length"] > 0
+
+
+# --- reference queue ----------------------------------------------------------------------
+
+def test_segment_flow_control():
+    fw, s = make(ctl.FirmwareConfig(queue_depth=2)), Sender()
+    out = feed(fw, segment_frames(s, 0, 100, 0.5, 0.0))
+    assert frames_of(out, wire.REF_ACK)[-1] == {"NEXT_SEQ": 1, "FREE": 1, "QUEUED": 1}
+    out = feed(fw, segment_frames(s, 5, 100, 0.5, 0.0))             # wrong SEQ
+    assert frames_of(out, wire.REF_ACK)[-1] == {"NEXT_SEQ": 1, "FREE": 1, "QUEUED": 1}
+    feed(fw, segment_frames(s, 1, 100, 0.5, 0.0))
+    out = feed(fw, segment_frames(s, 2, 100, 0.5, 0.0))             # full
+    assert frames_of(out, wire.REF_ACK)[-1] == {"NEXT_SEQ": 2, "FREE": 0, "QUEUED": 2}
+    out = fw.on_frame(wire.REF_SEG_B, s.frame(wire.REF_SEG_B, SEQ=2), 0)   # B without A
+    assert fw.drop_reasons["content"] == 3
+    out = cmd(fw, s, ctl.CMD_RESET_REF)
+    assert frames_of(out, wire.REF_ACK)[-1] == {"NEXT_SEQ": 0, "FREE": 2, "QUEUED": 0}
+
+
+def test_reference_matches_the_analytic_reference():
+    from plant_sim.reference import Reference, Segment   # the harness's ground truth
+    segs = [(500, 0.0, 0.0, 1.0, 0.0), (1000, 0.5, 0.0, 0.0, 0.5), (1500, 0.5, 0.5, 0.2, -0.4),
+            (1000, 0.8, -0.1, -0.3, 0.1)]
+    origin = (1.5, -2.0, 3.0)
+    segs = [tuple([d] + [q(x, 12) / 4096 for x in rest]) for d, *rest in segs]  # as sent
+    fw, s = make(ctl.FirmwareConfig(pose_gain_q16=0, pose_gain_theta_q16=0)), Sender()
+    arm(fw, s, segments=segs, origin=origin)
+    o = (q(origin[0], 12) / 4096, q(origin[1], 12) / 4096,
+         round(origin[2] * 4096 / (2 * math.pi)) * 2 * math.pi / 4096)
+    ref = Reference([Segment(d / 1000, v, w, a, al) for d, v, w, a, al in segs], origin=o)
+    worst = 0.0
+    for k in range(4000):
+        enc(fw, s, 0, 0, k * DT_US)
+        want = ref.at(k * DT_US / 1e6)
+        err = max(abs(fw.xr / 2 ** 32 - want.x), abs(fw.yr / 2 ** 32 - want.y),
+                  abs(math.remainder(fw.thr / 2 ** 48 * 2 * math.pi - want.theta, 2 * math.pi)))
+        worst = max(worst, err)
+        assert fw.ref_v[0] * LSB == pytest.approx(want.v, abs=2 * LSB)
+        assert fw.ref_v[1] * LSB == pytest.approx(want.omega, abs=2 * LSB)
+    assert worst < 1e-6, worst
+
+
+# --- odometry, wrap-around ---------------------------------------------------------------
+
+@pytest.mark.parametrize("bits", [24, 16])
+def test_encoder_wrap_around(bits):
+    fw, s = make(counter_bits=bits), Sender()
+    arm(fw, s, segments=((60000, 0.0, 0.0),))
+    top = (1 << bits) - 5
+    enc(fw, s, top, top, 0)
+    for k in range(1, 11):                   # both wheels +1 count per tick, through the wrap
+        c = (top + k) & ((1 << bits) - 1)
+        enc(fw, s, c, c, k * DT_US)
+    mpc = 2 * math.pi * 0.1 / 65536
+    # Q32 m: each tick's increment is rounded to 2**-32 m (2.3e-10)
+    assert fw.x / 2 ** 32 == pytest.approx(10 * mpc, abs=10 * 2 ** -32)
+    assert fw.y == 0 and fw.th == 0
+    assert fw.vw[0] * LSB == pytest.approx(mpc / 1e-3, abs=2 * LSB)    # 1 count per ms
+
+
+def test_heading_wraps_across_pi():
+    fw, s = make(), Sender()
+    # robot at +pi - 1 step, reference at -pi: the error is one step, not a full turn
+    fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, TH=2047), 0)
+    arm(fw, s, segments=((60000, 0.0, 0.0),), origin=(0.0, 0.0, -math.pi))
+    enc(fw, s, 0, 0, 0)
+    eth = fw.trace_row()[ctl.TRACE_COLUMNS.index("eth")] * LSB
+    assert eth == pytest.approx(2 * math.pi / 4096, abs=1e-4)
+    th = fw.trace_row()[ctl.TRACE_COLUMNS.index("th")] * LSB
+    assert th == pytest.approx(math.pi - 2 * math.pi / 4096, abs=1e-4)
+    # spinning in place by one full turn and a bit, the heading comes back around
+    big_r, r = 0.4, 0.1
+    counts_per_turn = 65536 * big_r / r         # wheel counts for 2*pi of heading (each wheel)
+    n = int(counts_per_turn * 1.25)
+    for k in range(1, 1001):
+        c = n * k // 1000
+        enc(fw, s, c & 0xFFFFFF, (-c) & 0xFFFFFF, k * DT_US)
+    th = fw.trace_row()[ctl.TRACE_COLUMNS.index("th")] * LSB
+    want = math.remainder(math.pi - 2 * math.pi / 4096 + 2 * math.pi * n / counts_per_turn,
+                          2 * math.pi)
+    assert th == pytest.approx(want, abs=1e-4)
+
+
+# --- closed loop --------------------------------------------------------------------------
+
+def fuzzy_fake(ex, ey, eth):
+    """Smooth stand-in gains: classical at zero error, rising with the error."""
+    assert ex >= 0 and ey >= 0                  # the table takes magnitudes
+    e = (ex + ey + abs(eth)) * 10
+    return (20 * 65536 + e, 20 * 65536 + e, 5 * 65536 + e // 4, 30 * 65536 + e)
+
+
+@pytest.mark.parametrize("mode", [ctl.MODE_CLASSICAL, ctl.MODE_FUZZY])
+def test_closed_loop_converges_from_an_offset(mode):
+    art = FakeArtifact(gain_fn=fuzzy_fake)
+    fw, s = ctl.Firmware(None, artifact=art), Sender()
+    arm(fw, s, segments=((1000, 0.0, 0.0, 0.5, 0.0), (3000, 0.5, 0.0, 0.0, 0.2)), mode=mode,
+        origin=(0.05, 0.1, 0.1))
+    rows = run_closed_loop(fw, FloatPlant(), s, 4000)
+    assert fw.state == ctl.STATE_ARMED and fw.overflows == 0
+    col = {c: i for i, c in enumerate(ctl.TRACE_COLUMNS)}
+    assert rows[0][col["ey"]] * LSB == pytest.approx(0.1, abs=1e-3)
+    tail = rows[-500:]
+    assert max(abs(r[col["ex"]]) for r in tail) * LSB < 2e-3
+    assert max(abs(r[col["ey"]]) for r in tail) * LSB < 2e-3
+    assert max(abs(r[col["eth"]]) for r in rows[-100:]) * LSB < 5e-3   # slowest mode
+    assert bool(art.calls) == (mode == ctl.MODE_FUZZY)
+
+
+@pytest.mark.parametrize("gain,expect_corrected", [(16384, True), (0, False)])
+def test_pose_fix_sees_a_push_odometry_cannot(gain, expect_corrected):
+    cfg = ctl.FirmwareConfig(pose_gain_q16=gain)
+    fw, s = make(cfg), Sender()
+    arm(fw, s, segments=((3000, 0.3, 0.0),))
+    plant = FloatPlant()
+    run_closed_loop(fw, plant, s, 3000, push=lambda k: 0.05 if k == 1000 else 0.0)
+    # the plant's true position against the reference at the end
+    true_err = abs(plant.s[0] - fw.xr / 2 ** 32)
+    if expect_corrected:
+        assert true_err < 3e-3
+    else:
+        assert true_err > 0.04
+
+
+def test_same_inputs_same_bytes():
+    def run():
+        fw, s = make(), Sender()
+        out = arm(fw, s, segments=((1000, 0.0, 0.0, 0.5, 0.0), (1000, 0.5, 0.0, 0.0, 0.3)))
+        plant = FloatPlant()
+        sent = list(out)
+        for k in range(1500):
+            er, el = plant.counts()
+            o = enc(fw, s, er, el, k * DT_US)
+            sent += o
+            _, tr, tl = decode_torque([d for i, d in o if i == wire.TORQUE_CMD][0])
+            plant.step(tr, tl)
+        return sent
+    assert run() == run()
+
+
+def test_telemetry_values_match_the_trace():
+    import cantools
+    from pathlib import Path
+    db = cantools.database.load_file(str(Path(__file__).resolve().parent.parent / "protocol" /
+                                         "robot.dbc"))
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.3),), origin=(0.1, -0.2, 0.4))
+    out = enc(fw, s, 0, 0, 0)
+    row = dict(zip(ctl.TRACE_COLUMNS, fw.trace_row()))
+    e = db.decode_message(wire.FW_TELEM_E, [d for i, d in out if i == wire.FW_TELEM_E][0])
+    k = db.decode_message(wire.FW_TELEM_K, [d for i, d in out if i == wire.FW_TELEM_K][0])
+    assert e["EX"] == pytest.approx(row["ex"] * LSB, abs=1e-4)
+    assert e["EY"] == pytest.approx(row["ey"] * LSB, abs=1e-4)
+    assert e["ETH"] == pytest.approx(row["eth"] * LSB, abs=1e-4)
+    assert (k["KX"], k["KY"], k["KTH"], k["KD"]) == (20, 20, 5, 30)
