@@ -110,6 +110,11 @@ class Dynamics:
 
     def rk4(self, t, s, h, n, tau_r, tau_l):
         """n RK4 steps of size h from (t, s) with constant torques."""
+        if self.torque or self.friction:
+            return self._rk4_general(t, s, h, n, tau_r, tau_l)
+        return self._rk4_plain(t, s, h, n, tau_r, tau_l)
+
+    def _rk4_general(self, t, s, h, n, tau_r, tau_l):
         f = self.deriv
         for _ in range(n):
             k1 = f(t, s, tau_r, tau_l)
@@ -120,6 +125,41 @@ class Dynamics:
                       for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4))
             t += h
         return s
+
+    def _rk4_plain(self, t, s, h, n, tau_r, tau_l):
+        """The same RK4 written out for the model without tau_d and friction (the 1 kHz
+        hot path; a test checks it against _rk4_general to round-off). The slip enters
+        x' additively, so its RK4 contribution is h/6 (s(t) + 4 s(t + h/2) + s(t + h))."""
+        r, R, d, m, I = self.r, self.R, self.d, self.m, self.I
+        cos, sin = math.cos, math.sin
+        acc = (tau_r + tau_l) / (r * m)            # constant over the period
+        rot = R * (tau_r - tau_l) / (r * I)
+        mdI = m * d / I
+        h2, h6 = h / 2, h / 6
+        slip = self.slip.value if self.slip else None
+        x, y, th, v, w, pr, pl = s
+        for _ in range(n):
+            # stage derivatives of (x, y, th, v, w); wheel angles are linear in v, w
+            dx1, dy1, dv1, dw1 = v * cos(th), v * sin(th), acc + d * w * w, rot - mdI * w * v
+            th2, v2, w2 = th + h2 * w, v + h2 * dv1, w + h2 * dw1
+            dx2, dy2, dv2, dw2 = v2 * cos(th2), v2 * sin(th2), acc + d * w2 * w2, rot - mdI * w2 * v2
+            th3, v3, w3 = th + h2 * w2, v + h2 * dv2, w + h2 * dw2
+            dx3, dy3, dv3, dw3 = v3 * cos(th3), v3 * sin(th3), acc + d * w3 * w3, rot - mdI * w3 * v3
+            th4, v4, w4 = th + h * w3, v + h * dv3, w + h * dw3
+            dx4, dy4, dv4, dw4 = v4 * cos(th4), v4 * sin(th4), acc + d * w4 * w4, rot - mdI * w4 * v4
+            vs = v + 2 * v2 + 2 * v3 + v4
+            ws = w + 2 * w2 + 2 * w3 + w4
+            x += h6 * (dx1 + 2 * dx2 + 2 * dx3 + dx4)
+            if slip:
+                x += h6 * (slip(t) + 4 * slip(t + h2) + slip(t + h))
+                t += h
+            y += h6 * (dy1 + 2 * dy2 + 2 * dy3 + dy4)
+            th += h6 * ws
+            pr += h6 * (vs + R * ws) / r
+            pl += h6 * (vs - R * ws) / r
+            v += h6 * (dv1 + 2 * dv2 + 2 * dv3 + dv4)
+            w += h6 * (dw1 + 2 * dw2 + 2 * dw3 + dw4)
+        return (x, y, th, v, w, pr, pl)
 
 
 class Plant:

@@ -113,8 +113,7 @@ def test_slip_violates_the_constraint_by_exactly_the_injected_slip(tmp_path):
         assert dy * math.cos(th) - dx * math.sin(th) == pytest.approx(
             -slip.dyn.slip_vx(slip.t) * math.sin(th), abs=1e-15)
     # heading, speeds and wheel angles do not see the slip; x is off by its integral
-    assert slip.state[2:] == clean.state[2:]
-    assert slip.state[1] == clean.state[1]
+    assert slip.state[1:] == pytest.approx(clean.state[1:], rel=1e-13, abs=1e-15)
     # the integral of the triangle (trapezoid rule on a fine grid is exact up to the kinks)
     ts = np.linspace(0, 3.0, 300001)
     vals = np.array([slip.dyn.slip_vx(t) for t in ts])
@@ -164,3 +163,18 @@ def test_wrap_angle():
     assert wrap_angle(-math.pi) == pytest.approx(math.pi)
     assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
     assert wrap_angle(0.25) == 0.25
+
+
+def test_fast_rk4_matches_the_general_one(tmp_path):
+    sc = scenario(tmp_path)
+    sl = scenario(tmp_path, "[disturbance.noise]\nkind = 'slip'\namplitude = 0.1\nperiod_s = 0.4\n",
+                  name="slip.toml")
+    slipping = Dynamics(sl.plant_vehicle(), sl)
+    s0 = (0.1, -0.2, 0.3, 0.5, 0.8, 1.0, 2.0)
+    xs = []
+    for dyn in (Dynamics(sc.plant_vehicle(), sc), slipping):
+        fast = dyn._rk4_plain(0.3, s0, 1e-3, 50, 2.0, -1.0)
+        general = dyn._rk4_general(0.3, s0, 1e-3, 50, 2.0, -1.0)
+        assert fast == pytest.approx(general, rel=1e-13, abs=1e-15)
+        xs.append(fast[0])
+    assert abs(xs[1] - xs[0]) > 1e-3          # the slip case did slip

@@ -157,9 +157,9 @@ def test_realtime_deadline_miss_holds_the_last_torque():
     assert ids(out).count(wire.WHEEL_ENC) == 3
 
 
-def fw_thread(channel, stop, answered):
-    """A fake firmware on a virtual bus: arms, answers every WHEEL_ENC, stops on FINISHED."""
-    bus = can.Bus(interface="virtual", channel=channel)
+def fw_thread(channel, stop, answered, interface="virtual"):
+    """A fake firmware on a bus: arms, answers every WHEEL_ENC, stops on FINISHED."""
+    bus = can.Bus(interface=interface, channel=channel)
     fw = FakeFw()
     try:
         bus.send(can.Message(arbitration_id=wire.FW_STATUS, data=fw_status(1), is_extended_id=False))
@@ -179,13 +179,14 @@ def fw_thread(channel, stop, answered):
         bus.shutdown()
 
 
-def test_node_over_the_virtual_bus_matches_the_core():
+@pytest.mark.parametrize("interface", ["virtual", pytest.param("socketcan", marks=pytest.mark.vcan)])
+def test_node_over_a_bus_matches_the_core(interface):
     import time
     sc = load_scenario(SMOKE)
-    channel = f"plant-{uuid.uuid4().hex}"
-    bus = can.Bus(interface="virtual", channel=channel)
+    channel = f"plant-{uuid.uuid4().hex}" if interface == "virtual" else "vcan0"
+    bus = can.Bus(interface=interface, channel=channel)
     stop, answered = threading.Event(), []
-    th = threading.Thread(target=fw_thread, args=(channel, stop, answered), daemon=True)
+    th = threading.Thread(target=fw_thread, args=(channel, stop, answered, interface), daemon=True)
     rows = []
     node = PlantNode(sc, lockstep_timeout_s=1.0, trace=rows.append)
     th.start()

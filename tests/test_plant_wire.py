@@ -81,3 +81,22 @@ def test_fw_status_state():
     assert wire.fw_status_state(good) == wire.FW_ARMED
     assert wire.fw_status_state(raw) is None or raw[0] == good[0]
     assert wire.fw_status_state(good[:7]) is None
+
+
+def test_hand_packer_agrees_with_cantools():
+    import random
+    rnd = random.Random(5)
+    for can_id in (wire.WHEEL_ENC, wire.POSE_FIX, wire.PLANT_STATUS, wire.TORQUE_CMD):
+        msg = DB.get_message_by_frame_id(can_id)
+        packer = wire.Packer(can_id)
+        for _ in range(200):
+            vals = {}
+            for sig in msg.signals:
+                lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+                hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+                vals[sig.name] = rnd.choice((lo, hi, 0, rnd.randint(lo, hi)))
+            data = packer.pack(vals)
+            assert data == msg.encode(vals, scaling=False), (msg.name, vals)
+            assert packer.unpack(data) == msg.decode(data, scaling=False, decode_choices=False)
+    with pytest.raises(ValueError):
+        wire.Packer(wire.POSE_FIX).pack({"X": 1 << 19})
