@@ -67,13 +67,17 @@ def _num(v) -> str:
     return f"{v:.4g}"
 
 
+def _describe(name, m) -> str:
+    return f"{name} ({m.get('runner', '?')}, {m.get('can_bus', 'in-process')})"
+
+
 def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]) -> str:
     mf, mc = runs["fuzzy"]["metrics"], runs["classical"]["metrics"]
     wins = [r[0] for r in rows if r[6].startswith("fuzzy better")]
     losses = [r[0] for r in rows if r[6].startswith("**classical")]
     out = [f"# {sc.name}: fuzzy vs classical backstepping", "",
            sc.description or "", "",
-           f"Runs: {', '.join(f'{k} ({v['metrics'].get('runner', '?')}, {v['metrics'].get('can_bus', 'in-process')})' for k, v in runs.items() if k != 'oracle')}; "
+           "Runs: " + "; ".join(_describe(k, v["metrics"]) for k, v in runs.items()) + ". "
            f"{mf['ticks']} ticks of {sc.control_period_s * 1e3:g} ms. Metric definitions: docs/metrics.md.",
            "", "## Summary", "",
            f"- Control effort (integral of tau^2) fuzzy/classical: **{_num(eff)}**.",
@@ -130,7 +134,8 @@ def print_table(rows, eff) -> str:
     return "\n".join(lines)
 
 
-def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True) -> dict:
+def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
+            transient_s: float = analysis.TRANSIENT_S) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical"."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -138,7 +143,8 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True) -> di
     runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
     for k in runs:
-        runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands)
+        runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands,
+                                     transient_s=transient_s)
     deviation = None
     notes = []
     if with_oracle:
@@ -147,7 +153,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True) -> di
             from lut_gen.spec import load_spec
             fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
         tr_o = oracle_mod.run(sc, oracle_mod.fuzzy_gains(fis), progress=progress)
-        m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands)
+        m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands, transient_s=transient_s)
         m_o["runner"] = "float oracle"
         runs["oracle"] = {"trace": tr_o, "metrics": m_o}
         deviation = oracle_mod.deviation(runs["fuzzy"]["trace"], tr_o)

@@ -77,6 +77,7 @@ class InProcessRun:
         self.next_seg = 0
         self.free = 0
         self.in_flight = False
+        self.streaming = False        # segments go only after our RESET_REF cleared the queue
         self.dt = scenario.control_period_s
         self.max_steps = max_steps if max_steps is not None else 50 * (scenario.n_ticks + 1000)
 
@@ -128,7 +129,7 @@ class InProcessRun:
             moved = True
 
     def _harness_rx(self, m) -> None:
-        if m.arbitration_id != wire.frame_id(wire.REF_ACK):
+        if not self.streaming or m.arbitration_id != wire.frame_id(wire.REF_ACK):
             return
         _, sig = wire.decode(m)
         self.free = int(sig["FREE"])
@@ -146,6 +147,7 @@ class InProcessRun:
         self._emit("plant", self.plant.start(0.0))
         self._emit("fw", self.fw.on_timer(0))
         self._deliver_all()
+        self.streaming = True
         self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))
         self._harness_send(session_mod.origin_frame(self.enc, self.sc.reference_origin()))
         self._deliver_all()           # RESET_REF's ack starts the segment stream
@@ -167,3 +169,40 @@ class InProcessRun:
     def torque_frames(self) -> list[bytes]:
         tid = wire.frame_id(wire.TORQUE_CMD)
         return [bytes(m.data) for m in self.messages if m.arbitration_id == tid]
+
+
+class ScaledClassical:
+    """An artifact whose classical gains are replaced (the fuzzy tables, if any, untouched):
+    classical runs at other gains than the calibration's, e.g. matched effort (issue 9).
+    `base` None gives a calibration-only artifact built from a vehicle (classical mode only;
+    fuzzy mode has no table to read)."""
+
+    def __init__(self, base, gains, vehicle=None, control_period_us: int = 1000):
+        from firmware_py.controller import CALIBRATION_Q
+        if base is not None:
+            cal = dict(base.calibration)
+            bits = dict(base.calibration_frac_bits)
+        else:
+            v = vehicle
+            real = dict(wheel_radius_m=v.wheel_radius_m, half_track_m=v.half_track_m,
+                        com_offset_m=v.com_offset_m, mass_kg=v.mass_kg,
+                        inertia_kgm2=v.inertia_kgm2, torque_limit_nm=v.torque_limit_nm,
+                        counts_per_rev=v.counts_per_rev, counter_bits=v.counter_bits,
+                        control_period_us=control_period_us)
+            bits = dict(CALIBRATION_Q)
+            cal = {k: int(round(x * (1 << bits[k]))) for k, x in real.items()}
+        for name, g in zip(("kc_x", "kc_y", "kc_th", "kd"), gains):
+            cal[name] = int(round(g * (1 << bits.get(name, CALIBRATION_Q[name]))))
+        self.calibration = cal
+        self.calibration_frac_bits = bits
+        self._base = base
+
+    def gains(self, *e):
+        if self._base is None:
+            raise RuntimeError("calibration-only artifact: no fuzzy tables")
+        return self._base.gains(*e)
+
+    def __getattr__(self, name):
+        if self._base is None:
+            raise AttributeError(name)
+        return getattr(self._base, name)

@@ -65,7 +65,8 @@ def gain_bounds(table_path) -> lyapunov.GainBounds:
         return lyapunov.GainBounds()
 
 
-def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=None) -> dict:
+def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=None,
+           transient_s: float = analysis.TRANSIENT_S) -> dict:
     """Merge the traces, compute the metrics, write trace.csv and metrics.json."""
     dt = sc.control_period_s
     if len(fw.get("tick", ())) == 0 or len(plant.get("tick", ())) == 0:
@@ -73,7 +74,7 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=No
     tr = trace_mod.merge(fw, plant, sc.reference(), dt)
     trace_mod.write_csv(tr, out / "trace.csv")
     m = analysis.run_metrics(tr, dt, sc.vehicle.torque_limit_nm, messages,
-                             bounds=gain_bounds(table))
+                             bounds=gain_bounds(table), transient_s=transient_s)
     m = {"scenario": sc.name, **extra, **m}
     from .compare import clean_json
     (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
@@ -100,7 +101,7 @@ class _Progress:
 
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
-                  node_timeout_s=10.0) -> dict:
+                  node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S) -> dict:
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -156,4 +157,88 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     messages = buslog.read_log(out / "bus.log")
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen}
-    return finish(out, sc, fw, plant, messages, extra, table)
+    return finish(out, sc, fw, plant, messages, extra, table, transient_s)
+
+
+def summary_line(m: dict, out) -> str:
+    tm = m["tracking"]
+    return (f"hil run: {m['scenario']} {m.get('mode')} ({m.get('runner')}): {m['ticks']} ticks, "
+            f"peak |e_x| {tm['e_x']['peak'] * 1e3:.2f} mm, peak |e_y| {tm['e_y']['peak'] * 1e3:.2f} mm, "
+            f"effort {m['effort']['effort_int_tau2']:.4g} N^2m^2s, "
+            f"misses {m['timing']['deadline_misses']}, faults seen {m.get('firmware_faults_seen', [])}"
+            f" -> {out}/metrics.json")
+
+
+# --- the in-process lockstep loop ---------------------------------------------------------
+
+def firmware_config(sc, mode: str):
+    """firmware_py's FirmwareConfig from the scenario ([firmware] table, run.telemetry_every),
+    exactly what the fw-node flags of firmware_flags(sc) say."""
+    import dataclasses
+
+    from firmware_py.controller import FirmwareConfig
+    fields = {f.name: f for f in dataclasses.fields(FirmwareConfig)}
+    kw = {"telemetry_every": sc.run.telemetry_every, "mode": wire.MODES[mode]}
+    for key, val in sc.firmware.items():
+        if key not in fields:
+            raise UserError(f"{sc.path}: firmware.{key}: not a firmware setting "
+                            f"(one of: {', '.join(sorted(fields))})")
+        kw[key] = int(val) if float(val).is_integer() else val
+    cfg = FirmwareConfig(**kw)
+    bad = cfg.problems()
+    if bad:
+        raise UserError(f"{sc.path}: [firmware]: {'; '.join(bad)}")
+    return cfg
+
+
+def load_artifact(table):
+    from firmware_py.lut import load_artifact as _load
+    p = check_table(table)
+    try:
+        return _load(p.read_bytes())
+    except Exception as exc:  # noqa: BLE001 - a bad table is the user's to fix
+        raise UserError(f"table {p} is unusable: {exc}") from None
+
+
+def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "direct",
+             listeners=()):
+    """One in-process lockstep run; returns (InProcessRun, fw trace dict, plant trace dict)."""
+    from firmware_py.controller import TRACE_COLUMNS, Firmware
+
+    from . import inprocess
+    if artifact is None:
+        artifact = load_artifact(table)
+    fw = Firmware(None, firmware_config(sc, mode), artifact=artifact)
+    if fw.table_error:
+        raise UserError(f"the firmware rejected the table: {fw.table_error}")
+    r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners)
+    r.run()
+    import numpy as np
+    fw_tr = {c: np.array([row[i] for row in r.fw_rows], dtype=float)
+             for i, c in enumerate(TRACE_COLUMNS)}
+    pl_tr = {c: np.array([getattr(rec, c) for rec in r.plant_rows], dtype=float)
+             for c in trace_mod.PLANT_COLUMNS}
+    return r, fw_tr, pl_tr
+
+
+def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=None,
+                  out="out/run", link: str = "virtual",
+                  transient_s: float = analysis.TRANSIENT_S) -> dict:
+    """`hil run --interface virtual`: the same outputs as run_processes, from one process."""
+    sc = load_scenario(scenario_path) if not hasattr(scenario_path, "segments") else scenario_path
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
+    t_wall = time.monotonic()
+    try:
+        r, fw, plant = simulate(sc, mode, artifact=artifact, table=table, link=link,
+                                listeners=writers)
+    finally:
+        for w in writers:
+            w.stop()
+    trace_mod.write_csv(fw, out / "fw_trace.csv", columns=tuple(fw))
+    trace_mod.write_csv(plant, out / "plant_trace.csv", columns=tuple(plant))
+    extra = {"mode": mode, "clock": "lockstep", "can_bus": f"in-process {link}",
+             "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
+             "firmware_faults_seen": list(r.fw.fault_history)}
+    return finish(out, sc, fw, plant, r.messages, extra, table, transient_s)

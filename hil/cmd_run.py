@@ -1,0 +1,119 @@
+"""`hil run` and `hil compare`: the argparse side (the work is in runner.py / compare.py)."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .errors import UserError
+
+RUN_EPILOG = """\
+The run: fw-node and plant-sim start as separate processes on the CAN channel; the harness
+sends REF_ORIGIN and the reference segments (flow-controlled by REF_ACK), arms the firmware
+(FW_CMD with the mode), keeps the segment queue topped up, waits for PLANT_STATUS(FINISHED),
+disarms and stops both processes. Outputs in --out: trace.csv, bus.log (candump),
+bus.blf, metrics.json (docs/metrics.md), the two node traces and their console output.
+
+Where the kernel has no CAN (containers), run inside the sandbox:
+  hil sandbox -- hil run --scenario scenarios/short_smoke.toml
+or use --interface virtual (the same lockstep run in one process, on python-can's
+virtual bus).
+"""
+
+COMPARE_EPILOG = """\
+Runs the fuzzy and the classical firmware in lockstep (and the float oracle in-process),
+then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
+it), metrics.json and the figures fig6_reference.png, fig7_noise.png, fig8_ex.png,
+fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png into --out, and prints the table.
+"""
+
+
+def _common(p, default_interface=None):
+    p.add_argument("--scenario", required=True, type=Path,
+                   help="scenario file, e.g. scenarios/paper_mixed.toml (docs/scenarios.md)")
+    p.add_argument("--channel", default=None,
+                   help="CAN channel (default: $HIL_CAN_CHANNEL or vcan0)")
+    p.add_argument("--interface", default=default_interface, choices=("socketcan", "virtual"),
+                   help="socketcan: nodes as processes on a real socket (default, or "
+                        "$HIL_CAN_INTERFACE); virtual: the in-process lockstep loop")
+    p.add_argument("--table", type=Path, default=Path("build/paper.flut"),
+                   help="gain tables for fw-node (default: build/paper.flut, from "
+                        "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)")
+    p.add_argument("--transient-s", type=float, default=None,
+                   help="length of the start-up window for delay and settling time "
+                        "(default: 5 s, see docs/metrics.md)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="one scenario, one controller, over CAN",
+                       description="Run fw-node against plant-sim over CAN and measure.",
+                       epilog=RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common(p)
+    p.add_argument("--mode", default="fuzzy", choices=("fuzzy", "classical"),
+                   help="gain mode of the firmware (default: fuzzy)")
+    p.add_argument("--clock", default="lockstep", choices=("lockstep", "realtime"),
+                   help="lockstep: the plant waits for each torque (deterministic, default); "
+                        "realtime: the plant ticks on the wall clock, misses are counted")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: out/<scenario name>/<mode>)")
+    p.set_defaults(func=_run)
+
+    c = sub.add_parser("compare", help="fuzzy vs classical on one scenario, report and figures",
+                       description="Reproduce the paper's comparison on one scenario.",
+                       epilog=COMPARE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common(c)
+    c.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: out/<scenario name>)")
+    c.add_argument("--no-oracle", action="store_true",
+                   help="skip the float oracle (it evaluates the FIS every tick: ~3 ms a tick)")
+    c.set_defaults(func=_compare)
+
+
+def _check_transient(args):
+    if args.transient_s is not None and not args.transient_s > 0:
+        raise UserError("--transient-s must be > 0")
+
+
+def _run(args) -> int:
+    from . import bus, runner
+    _check_transient(args)
+    sc = runner.load_scenario(args.scenario)
+    out = args.out or Path("out") / sc.name / args.mode
+    channel, interface = bus.resolve(args.channel, args.interface)
+    kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
+    if interface == "virtual":
+        res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
+                                   link="virtual", **kw)
+        if args.clock != "lockstep":
+            raise UserError("--clock realtime needs socketcan (the in-process loop is lockstep)")
+    else:
+        res = runner.run_processes(args.scenario, args.mode, clock=args.clock, channel=channel,
+                                   interface=interface, table=args.table, out=out,
+                                   progress=not args.no_progress, **kw)
+    print(runner.summary_line(res["metrics"], out))
+    return 0
+
+
+def _compare(args) -> int:
+    from . import bus, compare, runner
+    _check_transient(args)
+    sc = runner.load_scenario(args.scenario)
+    out = args.out or Path("out") / sc.name
+    channel, interface = bus.resolve(args.channel, args.interface)
+    kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
+
+    def run_fn(mode):
+        sub = out / mode
+        if interface == "virtual":
+            return runner.run_inprocess(args.scenario, mode, table=args.table, out=sub,
+                                        link="virtual", **kw)
+        return runner.run_processes(args.scenario, mode, channel=channel, interface=interface,
+                                    table=args.table, out=sub, progress=not args.no_progress, **kw)
+
+    where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
+    print(f"hil compare: {sc.name} over {where}")
+    res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
+                          progress=not args.no_progress, **kw)
+    print(res["table"])
+    print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
+    return 0

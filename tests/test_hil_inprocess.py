@@ -1,0 +1,74 @@
+"""The in-process lockstep loop: the integer firmware against the plant, deterministic to
+the byte, through a plain FIFO and through python-can's virtual bus; and the fixed-point
+firmware against the float oracle."""
+import numpy as np
+import pytest
+
+from hil import buslog, inprocess, oracle, runner
+from plant_sim.scenario import load_scenario
+
+SMOKE = "scenarios/short_smoke.toml"
+CLASSICAL = (20.0, 20.0, 5.0, 30.0)
+
+
+@pytest.fixture(scope="module")
+def smoke():
+    return load_scenario(SMOKE)
+
+
+@pytest.fixture(scope="module")
+def classical_art(smoke):
+    return inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+
+
+@pytest.fixture(scope="module")
+def classical_direct(smoke, classical_art):
+    return runner.simulate(smoke, "classical", artifact=classical_art, link="direct")
+
+
+def test_lockstep_run_is_complete_and_byte_identical_run_to_run(smoke, classical_art,
+                                                                 classical_direct):
+    r1, fw1, pl1 = classical_direct
+    r2, _, _ = runner.simulate(smoke, "classical", artifact=classical_art, link="direct")
+    t1, t2 = r1.torque_frames(), r2.torque_frames()
+    assert len(t1) == smoke.n_ticks          # one TORQUE_CMD per tick, none missed
+    assert t1 == t2
+    assert len(fw1["tick"]) == len(pl1["tick"]) == smoke.n_ticks
+    assert int(pl1["missed"].sum()) == 0
+    assert r1.fw.fault_history == []
+    # every reference segment was queued
+    assert r1.next_seg == len(smoke.segments)
+
+
+def test_virtual_bus_gives_the_same_torque_bytes_as_the_fifo(smoke, classical_art,
+                                                             classical_direct):
+    rv, _, _ = runner.simulate(smoke, "classical", artifact=classical_art, link="virtual")
+    assert rv.torque_frames() == classical_direct[0].torque_frames()
+
+
+def test_recorded_frames_decode_to_the_traced_torques(classical_direct):
+    r, fw, _ = classical_direct
+    tau = buslog.torques(r.messages)
+    # the trace holds Q16 N*m, the wire mN*m rounded: they agree to half a mN*m
+    np.testing.assert_allclose(tau[:, 0], fw["tau_r"] / 65536, atol=0.5e-3 + 1e-9)
+    np.testing.assert_allclose(tau[:, 1], fw["tau_l"] / 65536, atol=0.5e-3 + 1e-9)
+
+
+def test_fixed_point_classical_stays_within_a_millimetre_of_the_float_oracle(smoke,
+                                                                            classical_direct):
+    from hil import trace as trace_mod
+    _, fw, pl = classical_direct
+    fixed = trace_mod.merge(fw, pl, smoke.reference(), smoke.control_period_s)
+    flt = oracle.run(smoke, oracle.classical_gains(*CLASSICAL))
+    d = oracle.deviation(fixed, flt)
+    assert d["ticks"] == smoke.n_ticks
+    assert d["pose_deviation_max_m"] < 1e-3
+    # the commands track each other closely apart from start-up transients
+    assert d["torque_deviation_rms_nm"] < 1.0
+
+
+def test_scaled_classical_gains_change_the_run(smoke, classical_direct):
+    art = inprocess.ScaledClassical(None, tuple(2 * g for g in CLASSICAL), vehicle=smoke.vehicle)
+    r, fw, _ = runner.simulate(smoke, "classical", artifact=art, link="direct")
+    assert fw["kx"][0] == 40 * 65536 and fw["kd"][0] == 60 * 65536
+    assert r.torque_frames() != classical_direct[0].torque_frames()
