@@ -20,6 +20,7 @@ only on its inputs.
 """
 from __future__ import annotations
 
+import argparse
 import csv
 import dataclasses
 import functools
@@ -193,6 +194,42 @@ def apply_case(scenario, case: Case, duration_s: float | None = None):
     return sc
 
 
+# --vary name -> where the field sits in a scenario file
+_TOML_PATH = {
+    "noise.amplitude": ("disturbance", "noise", "amplitude"),
+    "noise.period": ("disturbance", "noise", "period_s"),
+    "start.e_x": ("start", "e_x"),
+    "start.e_y": ("start", "e_y"),
+    "start.e_theta": ("start", "e_theta"),
+    "mismatch.m": ("mismatch", "mass_kg"),
+}
+
+
+def write_case_scenario(scenario_path, case: Case, dest, duration_s: float | None = None) -> Path:
+    """The case as a scenario file of its own (so `hil run --scenario DEST` reproduces one
+    row of a sweep): the original file with the case's values, pose seed and duration put
+    in, and the vehicle path made absolute."""
+    import tomli_w
+    from plant_sim.specfile import read_toml
+    src = Path(scenario_path).resolve()
+    doc = read_toml(src)
+    veh = doc.get("vehicle")
+    if isinstance(veh, str):
+        doc["vehicle"] = str((src.parent / veh).resolve())
+    for name, value in case.values:
+        *parents, leaf = _TOML_PATH[name]
+        node = doc
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    doc.setdefault("sensors", {}).setdefault("pose", {})["seed"] = case.pose_seed
+    if duration_s is not None:
+        doc.setdefault("run", {})["duration_s"] = float(duration_s)
+    dest = Path(dest)
+    dest.write_bytes(tomli_w.dumps(doc).encode())
+    return dest
+
+
 def classical_gains(scale: float) -> tuple[float, float, float, float]:
     return (PAPER_KC[0] * scale, PAPER_KC[1] * scale, PAPER_KC[2] * scale, PAPER_KD * scale)
 
@@ -332,7 +369,7 @@ def _base_row(case: Case, role: str, scale) -> dict:
     return row
 
 
-def _one_run(settings: Settings, case: Case, scale, band_override=None) -> dict:
+def run_one(settings: Settings, case: Case, scale, band_override=None) -> dict:
     sc = apply_case(_load(settings.scenario_path), case, settings.duration_s)
     gains = None if scale is None else classical_gains(scale)
     trace = settings.simulate(sc, gains)
@@ -348,7 +385,7 @@ def _error_text(exc: BaseException) -> str:
 def run_fuzzy(settings: Settings, case: Case) -> list[dict]:
     row = _base_row(case, "fuzzy", None)
     try:
-        row.update(_one_run(settings, case, None))
+        row.update(run_one(settings, case, None))
     except Exception as exc:                  # a failing case is a row, not a lost sweep
         row["error"] = _error_text(exc)
     return [row]
@@ -366,7 +403,7 @@ def run_classical(settings: Settings, case: Case, role: str, scale: float,
                   fuzzy_rows: list[dict]) -> list[dict]:
     row = _base_row(case, role, scale)
     try:
-        row.update(_one_run(settings, case, scale, _common_bands(fuzzy_rows[0])))
+        row.update(run_one(settings, case, scale, _common_bands(fuzzy_rows[0])))
     except Exception as exc:
         row["error"] = _error_text(exc)
     return [row]
@@ -382,7 +419,7 @@ def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[
     bands = _common_bands(fz)
 
     def effort_at(s):
-        m = _one_run(settings, case, s, bands)
+        m = run_one(settings, case, s, bands)
         return m[EFFORT], m
 
     try:
@@ -587,3 +624,177 @@ def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=
             sweep_report.write_report(out, read_rows(out / "runs.csv"),
                                       complete=finished, meta=meta)
     return out / "runs.csv"
+
+
+# ---------------------------------------------------------------- the command
+
+
+def simulate_inprocess(scenario, gains, table_path: str):
+    """One lockstep run of the real firmware (tables from table_path) against the plant,
+    in process; the merged trace. gains None = fuzzy, else the classical (kc_x, kc_y,
+    kc_th, kd) the firmware uses in classical mode."""
+    from . import inproc
+    return inproc.run_trace(scenario, table_path, gains)
+
+
+def _start_client(args):
+    """(client, cluster) for the Dask path, or (None, None) for the serial loop."""
+    if args.serial or (args.workers == 0 and not args.scheduler):
+        return None, None
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise UserError("Dask is not installed: pip install 'dask[distributed]' "
+                        "(or run with --serial)") from None
+    if args.scheduler:
+        try:
+            return Client(args.scheduler, timeout=args.connect_timeout), None
+        except (OSError, TimeoutError) as exc:
+            raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+    cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=40)
+    return Client(cluster), cluster
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+_DESCRIPTION = """\
+Run the fixed-point firmware against the plant, in process and in lockstep, for --mc
+seeded cases of a scenario (values drawn uniformly from --vary), each with:
+  fuzzy     the fuzzy-scheduled gains (tables)
+  paper     classical backstepping at the paper's gains Kc = [20 20 5], Kd = 30
+  front     classical at every scale of --classical-scale (Kc and Kd times the scale)
+  matched   classical at the scale whose control effort int tau^2 dt equals the fuzzy
+            run's (bisection on the scale, within --match-tol)
+Runs are Dask tasks on a LocalCluster of --workers processes (started and stopped here),
+on an existing cluster (--scheduler), or a plain loop (--serial); all give the same rows.
+
+Writes DIR/runs.csv (one row per run: case values, controller, every metric; appended as
+runs finish, so Ctrl-C leaves what was done, then sorted when the sweep completes),
+DIR/summary.md (fuzzy/classical ratios: median, 5/95 %, share of cases fuzzy wins),
+DIR/pareto.png (error vs effort) and DIR/roa.png (convergence over e_y(0) x e_theta(0)).
+A run that fails is a row with its error text; the sweep goes on."""
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="Monte-Carlo comparison: fuzzy vs classical (paper gains, a gain line, and "
+             "matched effort) over seeded cases, on Dask",
+        description=_DESCRIPTION,
+        epilog="examples:\n"
+               "  hil sweep --scenario scenarios/paper_mixed.toml --mc 20 --seed 1 \\\n"
+               "      --vary noise.amplitude=0.02:0.08,start.e_y=-0.2:0.2\n"
+               "  hil sweep --scenario scenarios/short_smoke.toml --mc 4 --serial --out /tmp/sw\n"
+               "  hil sweep --scenario scenarios/paper_mixed.toml --scheduler tcp://10.0.0.5:8786\n"
+               f"\n--vary fields: {', '.join(VARY_FIELDS)}\n"
+               "  (noise.period = disturbance.noise.period_s, mismatch.m = the plant's mass factor)",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", required=True, metavar="S", help="scenario file (scenarios/*.toml)")
+    p.add_argument("--spec", default=None, metavar="SPEC",
+                   help="FIS spec the tables are built from when --table is not given "
+                        "(default specs/paper_fis.toml)")
+    p.add_argument("--table", default=None, metavar="FLUT",
+                   help="compiled tables (.flut); default: build them from --spec into DIR/")
+    p.add_argument("--classical-scale", default="0.25:4:9", metavar="LO:HI:N",
+                   help="classical gain scales for the Pareto front, N values spaced "
+                        "geometrically from LO to HI (default 0.25:4:9); its ends are also "
+                        "the first bracket of the effort matching")
+    p.add_argument("--mc", type=int, default=20, metavar="N", help="number of cases (default 20)")
+    p.add_argument("--seed", type=int, default=0, metavar="K",
+                   help="seed of the case draws and pose-noise seeds (default 0)")
+    p.add_argument("--vary", default="", metavar="FIELD=A:B,...",
+                   help="fields drawn uniformly per case (default: none, cases then differ "
+                        "only in the pose-sensor noise seed)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="use an existing Dask scheduler, e.g. tcp://HOST:8786")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to wait for --scheduler (default 10)")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, metavar="N",
+                   help=f"local Dask worker processes, 1 thread each (default: one per core, "
+                        f"{os.cpu_count()}); 0 = serial")
+    p.add_argument("--serial", action="store_true", help="run in a plain loop in this process")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default out/<scenario name>/sweep)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="override the scenario's run.duration_s (shorter runs for a quick look)")
+    p.add_argument("--match-tol", type=float, default=0.01, metavar="F",
+                   help="effort matching tolerance, relative (default 0.01 = 1 %%)")
+    p.add_argument("--converge-m", type=float, default=0.05, metavar="M",
+                   help="a run converged if max |e_x|, |e_y| over its last 10 %% are within "
+                        "this (default 0.05 m) ...")
+    p.add_argument("--converge-rad", type=float, default=0.1, metavar="RAD",
+                   help="... and max |e_theta| within this (default 0.1 rad)")
+    p.add_argument("--transient-s", type=float, default=analysis.TRANSIENT_S, metavar="S",
+                   help="start-up window for delay and settling time "
+                        f"(default {analysis.TRANSIENT_S:g} s, as hil run)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd)
+
+
+def _cmd(args) -> int:
+    from plant_sim.specfile import SpecError
+    from plant_sim.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except SpecError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"--scenario: {exc}") from None
+    scales = parse_scales(args.classical_scale)
+    vary = parse_vary(args.vary)
+    if args.mc < 1:
+        raise UserError(f"--mc: need at least 1 case, got {args.mc}")
+    if args.duration is not None and not 0 < args.duration <= 3600:
+        raise UserError(f"--duration: need 0 < S <= 3600, got {args.duration}")
+    if not 0 < args.match_tol < 0.5:
+        raise UserError(f"--match-tol: need 0 < F < 0.5, got {args.match_tol}")
+    cases = make_cases(args.mc, args.seed, vary)
+    for c in cases:
+        apply_case(scenario, c, args.duration)      # a bad --vary for this scenario fails here
+    out = Path(args.out) if args.out else Path("out") / scenario.name / "sweep"
+    table = _table(args, out)
+    settings = Settings(scenario_path=str(Path(args.scenario).resolve()),
+                        simulate=functools.partial(simulate_inprocess, table_path=str(table)),
+                        scales=scales, duration_s=args.duration, match_tol=args.match_tol,
+                        converge_m=args.converge_m, converge_rad=args.converge_rad,
+                        transient_s=args.transient_s)
+    meta = {"scenario": scenario.name, "table": str(table), "vary": args.vary,
+            "seed": args.seed, "torque_limit_nm": scenario.vehicle.torque_limit_nm,
+            "scales": ", ".join(f"{s:.3g}" for s in scales), "match_tol": args.match_tol}
+    client, cluster = _start_client(args)
+    try:
+        runs = sweep(settings, cases, out, client=client, progress=not args.quiet, meta=meta)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    rows = read_rows(runs)
+    errors = sum(1 for r in rows if r.get("error"))
+    print(f"{len(rows)} runs ({errors} failed) -> {out}/runs.csv, summary.md, pareto.png, roa.png")
+    return 0
+
+
+def _table(args, out: Path) -> Path:
+    """The .flut to run: --table, or built from --spec into DIR/."""
+    if args.table:
+        p = Path(args.table)
+        if not p.is_file():
+            raise UserError(f"--table {p}: no such file (build it: lut-gen build SPEC -o {p})")
+        return p.resolve()
+    spec = Path(args.spec or "specs/paper_fis.toml")
+    if not spec.is_file():
+        raise UserError(f"--spec {spec}: no such file")
+    from . import inproc
+    out.mkdir(parents=True, exist_ok=True)
+    return inproc.build_table(spec, out / (spec.stem + ".flut")).resolve()

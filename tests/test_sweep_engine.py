@@ -260,3 +260,13 @@ def test_ratio_stats():
     assert s["fuzzy_wins"] == pytest.approx(1 / 3)
     assert s["classical_wins"] == pytest.approx(1 / 3)     # case 3 is a tie
     assert math.isclose(s["p5"], 0.5 + 0.05 * 2.5)
+
+
+def test_case_scenario_file_loads_back_to_the_same_scenario(tmp_path):
+    case = sweep.Case(4, 99, (("noise.amplitude", 0.03), ("noise.period", 1.5),
+                              ("start.e_y", -0.2), ("mismatch.m", 1.2)))
+    path = sweep.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.5)
+    got = load_scenario(path)
+    want = sweep.apply_case(load_scenario(SMOKE), case, 1.5)
+    for field in ("run", "start", "noise", "mismatch", "pose_sensor", "segments", "vehicle"):
+        assert getattr(got, field) == getattr(want, field), field

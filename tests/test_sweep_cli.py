@@ -1,0 +1,32 @@
+"""`hil sweep` user errors: one clean line and exit status 2, before anything runs."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = str(ROOT / "scenarios" / "short_smoke.toml")
+LATERAL = str(ROOT / "scenarios" / "lateral_offset.toml")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--scenario", "no/such.toml"], "no/such.toml"),
+    (["--scenario", SMOKE, "--vary", "start.ey=0:1"], "unknown field 'start.ey'"),
+    (["--scenario", SMOKE, "--vary", "start.e_y=1"], "expected A:B with two numbers"),
+    (["--scenario", SMOKE, "--vary", "start.e_y"], "expected start.e_y=A:B"),
+    (["--scenario", SMOKE, "--classical-scale", "4:1:3"], "need 0 < LO < HI"),
+    (["--scenario", SMOKE, "--mc", "0"], "--mc: need at least 1 case"),
+    (["--scenario", SMOKE, "--duration", "-1"], "--duration"),
+    (["--scenario", LATERAL, "--vary", "noise.amplitude=0:0.1"], "no [disturbance.noise]"),
+    (["--scenario", SMOKE, "--table", "no/such.flut"], "--table no/such.flut: no such file"),
+])
+def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
+    rc = cli.main(["sweep", "--serial", "--quiet", "--out", str(tmp_path / "o"), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert message in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "o" / "runs.csv").exists()
