@@ -242,3 +242,17 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
              "firmware_faults_seen": list(r.fw.fault_history)}
     return finish(out, sc, fw, plant, r.messages, extra, table, transient_s)
+
+
+def simulate_trace(sc, gains=None, *, artifact=None, table=DEFAULT_TABLE, link="direct"):
+    """The merged trace of one in-process lockstep run: gains None = fuzzy (the tables),
+    (kc_x, kc_y, kc_th, kd) = classical at those gains. The callable hil.sweep expects."""
+    from .inprocess import ScaledClassical
+    if artifact is None:
+        artifact = load_artifact(table)
+    if gains is None:
+        mode = "fuzzy"
+    else:
+        mode, artifact = "classical", ScaledClassical(artifact, gains)
+    _, fw, plant = simulate(sc, mode, artifact=artifact, link=link)
+    return trace_mod.merge(fw, plant, sc.reference(), sc.control_period_s)
