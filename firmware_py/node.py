@@ -1,0 +1,273 @@
+"""fw-node: the controller node on a python-can bus (vcan0 for the simulated robot, can0 on
+the real motor drives). Runs until SIGINT/SIGTERM, then prints a one-line summary.
+
+Integer-only like the rest of the package: it waits with select.poll() on the bus's file
+descriptor in integer milliseconds and reads with recv(timeout=0), and parses decimal
+flags such as "0.25" into Q16 with integer string arithmetic.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import select
+import signal
+import sys
+import time
+
+from . import controller as ctl
+from . import fx
+
+PROG = "fw-node"
+VCAN_HINT = "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
+POLL_MS = 2                     # longest wait for a frame before the timer work runs again
+_DEFAULTS = ctl.FirmwareConfig()
+
+
+class UsageError(Exception):
+    """A mistake of the user's (flags, files, bus): reported in one line, exit status 2."""
+
+
+def monotonic_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+def _int_in(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v} is outside {lo}..{hi}")
+        return v
+    return parse
+
+
+def _gain_q16(text: str) -> int:
+    try:
+        v = fx.parse_fixed(text, 16)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    if not 0 <= v <= fx.ONE_Q16:
+        raise argparse.ArgumentTypeError(f"{text} is outside 0..1")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = _DEFAULTS
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="Run the integer-only fuzzy Lyapunov controller on a CAN bus. It answers "
+                    "every WHEEL_ENC frame with one TORQUE_CMD, takes its reference segments, "
+                    "origin and ARM/DISARM/REARM commands from the bus (protocol/robot.dbc, "
+                    "docs/protocol.md) and reports its state in FW_STATUS. It starts DISARMED "
+                    "and runs until SIGINT or SIGTERM.",
+        epilog="Example: fw-node --channel vcan0 --table build/paper.flut --trace out/fw.csv\n"
+               "A missing vcan0 is created with: " + VCAN_HINT + "\n"
+               "(on a kernel without CAN, run the node inside `hil sandbox -- fw-node ...`).",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    bus = p.add_argument_group("bus")
+    bus.add_argument("--channel", default="vcan0",
+                     help="CAN channel, e.g. vcan0 or can0 (default: %(default)s)")
+    bus.add_argument("--interface", default="socketcan",
+                     help="python-can interface: socketcan, virtual, ... (default: %(default)s)")
+    bus.add_argument("--bitrate", type=_int_in(10000, 8000000), default=None,
+                     help="bit rate for interfaces that set it themselves (socketcan takes it "
+                          "from `ip link`; default: the interface's own)")
+    tab = p.add_argument_group("table")
+    tab.add_argument("--table", default=None,
+                     help="the gain table artifact (.flut) built by "
+                          "`lut-gen build specs/paper_fis.toml -o build/paper.flut`; it also "
+                          "holds the vehicle calibration, so the node cannot arm without it")
+    tab.add_argument("--allow-no-table", action="store_true",
+                     help="start even without a usable table: the node then stays DISARMED and "
+                          "reports fault BAD_TABLE (for bring-up of the bus)")
+    ctrl = p.add_argument_group("controller")
+    ctrl.add_argument("--mode", choices=ctl.MODE_NAMES, default=ctl.MODE_NAMES[d.mode],
+                      help="gain mode reported until an ARM command selects one (FW_CMD.MODE "
+                           "wins): fuzzy = gains from the table, classical = the fixed gains of "
+                           "the calibration (default: %(default)s)")
+    ctrl.add_argument("--stale-ticks", type=_int_in(1, 1000000), default=d.stale_ticks,
+                      help="ARMED and no WHEEL_ENC for this many control periods -> fault "
+                           "STALE_ENCODER (default: %(default)s; raise it for lockstep runs on "
+                           "a slow or loaded machine)")
+    ctrl.add_argument("--telemetry-every", type=_int_in(1, 1000000), default=d.telemetry_every,
+                      help="send FW_STATUS, FW_TELEM_E, FW_TELEM_K, REF_ACK every N ticks "
+                           "while ARMED (default: %(default)s)")
+    g = ctrl.add_mutually_exclusive_group()
+    g.add_argument("--pose-gain", type=_gain_q16, dest="pose_gain_q16", metavar="G",
+                   help="x/y correction gain per POSE_FIX, 0..1: q += G (fix - q) "
+                        f"(default: {d.pose_gain_q16}/65536 = 0.25)")
+    g.add_argument("--pose-gain-q16", type=_int_in(0, 65536), dest="pose_gain_q16",
+                   metavar="N", help="the same gain as an integer N/65536")
+    g = ctrl.add_mutually_exclusive_group()
+    g.add_argument("--pose-gain-theta", type=_gain_q16, dest="pose_gain_theta_q16",
+                   metavar="G", help="heading correction gain per POSE_FIX, 0..1 "
+                                     f"(default: {d.pose_gain_theta_q16}/65536 = 0.0625)")
+    g.add_argument("--pose-gain-theta-q16", type=_int_in(0, 65536), dest="pose_gain_theta_q16",
+                   metavar="N", help="the same gain as an integer N/65536")
+    ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
+                      help="measured v, omega are the mean encoder speed over this many ticks "
+                           "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
+                           "encoder; default: %(default)s)")
+    ctrl.add_argument("--queue-depth", type=_int_in(1, 255), default=d.queue_depth,
+                      help="reference segments held (default: %(default)s)")
+    ctrl.add_argument("--ref-end", choices=ctl.REF_END_POLICIES, default=d.ref_end,
+                      help="what happens when the last queued segment ends: fault = "
+                           "REF_UNDERRUN (safe stop), hold = keep its final velocities, stop = "
+                           "v_r = w_r = 0 at its last pose (default: %(default)s)")
+    ctrl.add_argument("--status-period-us", type=_int_in(1000, 100000000),
+                      default=d.status_period_us,
+                      help="FW_STATUS period while not ARMED, microseconds "
+                           "(default: %(default)s = 10 Hz)")
+    ctrl.add_argument("--counter-timeout-us", type=_int_in(0, 100000000),
+                      default=d.counter_timeout_us,
+                      help="after this much silence of a frame id its next counter is accepted "
+                           "whatever it is (a restarted sender; default: %(default)s)")
+    out = p.add_argument_group("output")
+    out.add_argument("--trace", default=None, metavar="F.csv",
+                     help="write one CSV row per control tick (integers, docs/contracts.md)")
+    return p
+
+
+def config_from_args(args) -> ctl.FirmwareConfig:
+    d = _DEFAULTS
+    return ctl.FirmwareConfig(
+        mode=ctl.MODE_NAMES.index(args.mode), stale_ticks=args.stale_ticks,
+        telemetry_every=args.telemetry_every,
+        pose_gain_q16=d.pose_gain_q16 if args.pose_gain_q16 is None else args.pose_gain_q16,
+        pose_gain_theta_q16=(d.pose_gain_theta_q16 if args.pose_gain_theta_q16 is None
+                             else args.pose_gain_theta_q16),
+        speed_window=args.speed_window, queue_depth=args.queue_depth, ref_end=args.ref_end,
+        status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us)
+
+
+def load_firmware(args, config) -> ctl.Firmware:
+    data = None
+    if args.table is None:
+        if not args.allow_no_table:
+            raise UsageError("--table is required (build one with `lut-gen build "
+                             "specs/paper_fis.toml -o build/paper.flut`), or pass "
+                             "--allow-no-table to start DISARMED with fault BAD_TABLE")
+    else:
+        try:
+            with open(args.table, "rb") as f:
+                data = f.read()
+        except FileNotFoundError:
+            if not args.allow_no_table:
+                raise UsageError(f"table {args.table}: file not found (build it with `lut-gen "
+                                 "build specs/paper_fis.toml -o build/paper.flut`)") from None
+        except OSError as exc:
+            if not args.allow_no_table:
+                raise UsageError(f"table {args.table}: cannot read: {exc.strerror}") from None
+    fw = ctl.Firmware(data, config)
+    if fw.table_error and not args.allow_no_table:
+        raise UsageError(f"table {args.table} is unusable: {fw.table_error} "
+                         "(--allow-no-table starts the node DISARMED with fault BAD_TABLE)")
+    return fw
+
+
+def open_bus(args):
+    import can
+    kwargs = {"interface": args.interface, "channel": args.channel}
+    if args.bitrate is not None:
+        kwargs["bitrate"] = args.bitrate
+    try:
+        return can.Bus(**kwargs)
+    except Exception as exc:     # python-can raises OSError, CanError, ValueError, ImportError
+        msg = f"cannot open CAN channel {args.channel!r} on interface {args.interface!r}: {exc}"
+        if args.interface == "socketcan":
+            msg += (f". If the channel does not exist, create it: {VCAN_HINT} "
+                    "(a kernel without CAN support needs `hil sandbox -- fw-node ...`)")
+        raise UsageError(msg) from None
+
+
+class TraceWriter:
+    def __init__(self, path):
+        try:
+            self.f = open(path, "w", newline="", encoding="ascii")
+        except OSError as exc:
+            raise UsageError(f"trace {path}: cannot write: {exc.strerror}") from None
+        self.w = csv.writer(self.f)
+        self.w.writerow(ctl.TRACE_COLUMNS)
+
+    def write(self, row) -> None:
+        self.w.writerow(row)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_us) -> dict:
+    """The node loop: frames from `bus` into `fw`, its answers back onto `bus`, the timer
+    work every POLL_MS at most, until should_stop() is true. Returns counters."""
+    import can
+    poller = select.poll()
+    try:
+        fd = bus.fileno()
+    except Exception:            # the virtual bus has no descriptor: poll() then just waits
+        fd = -1
+    if isinstance(fd, int) and fd >= 0:
+        poller.register(fd, select.POLLIN)
+    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0}
+
+    def send(frames):
+        for arb_id, data in frames:
+            try:
+                bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
+                stats["tx"] += 1
+            except can.CanError:
+                stats["tx_errors"] += 1   # a full TX queue must not stop the controller
+
+    while not should_stop():
+        send(fw.on_timer(clock_us()))
+        poller.poll(POLL_MS)
+        while True:
+            msg = bus.recv(timeout=0)
+            if msg is None:
+                break
+            stats["rx"] += 1
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                stats["skipped"] += 1
+                continue
+            out = fw.on_frame(msg.arbitration_id, bytes(msg.data), clock_us())
+            row = fw.trace_row()
+            if row is not None and trace is not None:
+                trace.write(row)
+            send(out)
+    return stats
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    stop = []
+
+    def on_signal(signum, frame):
+        stop.append(signum)
+
+    bus = trace = None
+    try:
+        config = config_from_args(args)
+        fw = load_firmware(args, config)
+        if fw.table_error:
+            print(f"{PROG}: warning: no usable table ({fw.table_error}); staying DISARMED with "
+                  "fault BAD_TABLE", file=sys.stderr)
+        trace = TraceWriter(args.trace) if args.trace else None
+        bus = open_bus(args)
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            stats = run_node(bus, fw, lambda: bool(stop), trace)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if trace is not None:
+            trace.close()
+        if bus is not None:
+            bus.shutdown()
+    print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
+          f"tx_errors={stats['tx_errors']}", flush=True)
+    return 0
