@@ -39,17 +39,10 @@ class EstimatorConfig:
     speed_window: int = 4
 
     @classmethod
-    def from_firmware_table(cls, table) -> "EstimatorConfig":
-        """From a scenario's [firmware] table (the same names fw-node takes)."""
-        d = dict(table)
-        kw = {}
-        if "pose_gain_q16" in d:
-            kw["pose_gain"] = d["pose_gain_q16"] / 65536
-        if "pose_gain_theta_q16" in d:
-            kw["theta_gain"] = d["pose_gain_theta_q16"] / 65536
-        if "speed_window" in d:
-            kw["speed_window"] = int(d["speed_window"])
-        return cls(**kw)
+    def from_firmware_config(cls, cfg) -> "EstimatorConfig":
+        """From a firmware_py FirmwareConfig (hil.runner.firmware_config(scenario, mode))."""
+        return cls(pose_gain=cfg.pose_gain_q16 / 65536, theta_gain=cfg.pose_gain_theta_q16 / 65536,
+                   speed_window=cfg.speed_window)
 
 
 class FloatController:
@@ -158,7 +151,8 @@ def run(scenario, gains_fn, est: EstimatorConfig | None = None,
     """Closed loop of FloatController and Plant for the scenario; returns the merged trace
     (hil.trace.COLUMNS) with the controller's values in SI units."""
     if est is None:
-        est = EstimatorConfig.from_firmware_table(scenario.firmware)
+        from .runner import firmware_config
+        est = EstimatorConfig.from_firmware_config(firmware_config(scenario, "fuzzy"))
     plant = Plant(None, scenario)
     ctl = FloatController(scenario.vehicle, scenario.control_period_s, scenario.segments,
                           scenario.reference_origin(), gains_fn, est)

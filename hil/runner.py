@@ -172,23 +172,23 @@ def summary_line(m: dict, out) -> str:
 # --- the in-process lockstep loop ---------------------------------------------------------
 
 def firmware_config(sc, mode: str):
-    """firmware_py's FirmwareConfig from the scenario ([firmware] table, run.telemetry_every),
-    exactly what the fw-node flags of firmware_flags(sc) say."""
-    import dataclasses
+    """firmware_py's FirmwareConfig for the scenario, parsed by fw-node's own argument parser
+    from exactly the flags firmware_flags(sc) passes to the fw-node process, so the
+    in-process firmware and the process are configured identically."""
+    import contextlib
+    import io
 
-    from firmware_py.controller import FirmwareConfig
-    fields = {f.name: f for f in dataclasses.fields(FirmwareConfig)}
-    kw = {"telemetry_every": sc.run.telemetry_every, "mode": wire.MODES[mode]}
-    for key, val in sc.firmware.items():
-        if key not in fields:
-            raise UserError(f"{sc.path}: firmware.{key}: not a firmware setting "
-                            f"(one of: {', '.join(sorted(fields))})")
-        kw[key] = int(val) if float(val).is_integer() else val
-    cfg = FirmwareConfig(**kw)
-    bad = cfg.problems()
-    if bad:
-        raise UserError(f"{sc.path}: [firmware]: {'; '.join(bad)}")
-    return cfg
+    from firmware_py import node
+    argv = ["--mode", mode, *firmware_flags(sc)]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            args = node.build_parser().parse_args(argv)
+    except SystemExit:
+        last = err.getvalue().strip().splitlines()[-1:] or ["bad flags"]
+        raise UserError(f"{sc.path}: [firmware] gives fw-node flags it rejects "
+                        f"({' '.join(argv)}): {last[0]}") from None
+    return node.config_from_args(args)
 
 
 def load_artifact(table):

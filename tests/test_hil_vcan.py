@@ -1,0 +1,75 @@
+"""hil run end to end over a real vcan0 with fw-node and plant-sim as separate processes.
+Needs SocketCAN: `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_hil_vcan.py`."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil import buslog, runner, trace as trace_mod
+from plant_sim.scenario import load_scenario
+
+pytestmark = pytest.mark.vcan
+
+SMOKE = "scenarios/short_smoke.toml"
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flut") / "paper.flut"
+    subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml", "-o", str(out)],
+                   check=True, capture_output=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(table, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    res = runner.run_processes(SMOKE, "fuzzy", channel="vcan0", interface="socketcan",
+                               table=table, out=out, progress=False)
+    return out, res
+
+
+def test_lockstep_over_vcan_tracks_and_the_bus_log_matches_the_trace(lockstep_run):
+    out, res = lockstep_run
+    sc = load_scenario(SMOKE)
+    m = res["metrics"]
+    assert m["ticks"] == sc.n_ticks
+    assert m["timing"]["deadline_misses"] == 0
+    assert m["firmware_faults_seen"] == []
+    tr = res["trace"]
+    # tracking converges: the start-up error is pulled back and e_y stays small
+    peak = m["tracking"]["e_x"]["peak"]
+    assert 0.005 < peak < 0.05
+    assert np.abs(tr["ex"][-200:]).max() < 0.3 * peak
+    assert np.abs(tr["ey"]).max() < 0.005
+    for name in ("bus.log", "bus.blf", "trace.csv", "metrics.json"):
+        assert (out / name).stat().st_size > 0
+    # the candump log decodes with cantools to exactly the torques the firmware traced
+    tau = buslog.torques(buslog.read_log(out / "bus.log"))
+    fw = trace_mod.read_csv(out / "fw_trace.csv")
+    assert tau.shape[0] == len(fw["tick"]) == sc.n_ticks
+    np.testing.assert_allclose(tau[:, 0], fw["tau_r"] / 65536, atol=0.5e-3 + 1e-9)
+    np.testing.assert_allclose(tau[:, 1], fw["tau_l"] / 65536, atol=0.5e-3 + 1e-9)
+    assert m["bus"]["bus_load"] < 0.35
+
+
+def test_vcan_processes_give_the_in_process_virtual_bus_torque_bytes(lockstep_run, table):
+    out, _ = lockstep_run
+    over_vcan = buslog.torque_frames(buslog.read_log(out / "bus.log"))
+    r, _, _ = runner.simulate(load_scenario(SMOKE), "fuzzy", table=table, link="virtual")
+    assert over_vcan == r.torque_frames()
+
+
+def test_realtime_run_reports_its_misses(table, tmp_path):
+    sc = load_scenario(SMOKE)
+    res = runner.run_processes(SMOKE, "fuzzy", clock="realtime", channel="vcan0",
+                               interface="socketcan", table=table, out=tmp_path, progress=False)
+    m = res["metrics"]
+    print(f"realtime: {m['timing']['deadline_misses']} misses in {m['ticks']} ticks, "
+          f"round trip p50 {m['timing']['latency_p50_s']} s p99 {m['timing']['latency_p99_s']} s")
+    assert m["ticks"] == sc.n_ticks
+    assert 0 <= m["timing"]["deadline_misses"] <= m["ticks"]
+    assert m["timing"]["latency_p50_s"] is not None and m["timing"]["latency_p50_s"] < 0.05
+    # a real-time run still tracks (a miss holds the last torque for one tick)
+    assert np.abs(res["trace"]["ey"]).max() < 0.01
