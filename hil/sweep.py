@@ -629,12 +629,21 @@ def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=
 # ---------------------------------------------------------------- the command
 
 
-def simulate_inprocess(scenario, gains, table_path: str):
-    """One lockstep run of the real firmware (tables from table_path) against the plant,
-    in process; the merged trace. gains None = fuzzy, else the classical (kc_x, kc_y,
-    kc_th, kd) the firmware uses in classical mode."""
-    from . import inproc
-    return inproc.run_trace(scenario, table_path, gains)
+@functools.lru_cache(maxsize=4)
+def _artifact(table_path: str):
+    from . import runner
+    return runner.load_artifact(table_path)
+
+
+def simulate_inprocess(scenario, gains, table_path: str, link: str = "direct"):
+    """One lockstep run of the real firmware (tables from table_path, loaded once per worker
+    process) against the plant, in process: hil.runner.simulate_trace. gains None = fuzzy,
+    else the classical (kc_x, kc_y, kc_th, kd), put into the artifact's calibration (the
+    integers the firmware's classical mode reads). link "direct" (a FIFO) or "virtual"
+    (python-can's virtual bus): the same torque bytes (tests/test_hil_inprocess.py), the
+    FIFO is about 1.8x faster."""
+    from . import runner
+    return runner.simulate_trace(scenario, gains, artifact=_artifact(table_path), link=link)
 
 
 def _start_client(args):
@@ -736,6 +745,10 @@ def add_parser(sub) -> None:
     p.add_argument("--transient-s", type=float, default=analysis.TRANSIENT_S, metavar="S",
                    help="start-up window for delay and settling time "
                         f"(default {analysis.TRANSIENT_S:g} s, as hil run)")
+    p.add_argument("--link", default="direct", choices=("direct", "virtual"),
+                   help="how frames travel between the in-process nodes: direct (a FIFO, "
+                        "default) or virtual (python-can's virtual bus); same torque bytes, "
+                        "the FIFO is faster")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd)
 
@@ -764,7 +777,8 @@ def _cmd(args) -> int:
     out = Path(args.out) if args.out else Path("out") / scenario.name / "sweep"
     table = _table(args, out)
     settings = Settings(scenario_path=str(Path(args.scenario).resolve()),
-                        simulate=functools.partial(simulate_inprocess, table_path=str(table)),
+                        simulate=functools.partial(simulate_inprocess, table_path=str(table),
+                                                   link=args.link),
                         scales=scales, duration_s=args.duration, match_tol=args.match_tol,
                         converge_m=args.converge_m, converge_rad=args.converge_rad,
                         transient_s=args.transient_s)
@@ -786,15 +800,24 @@ def _cmd(args) -> int:
 
 
 def _table(args, out: Path) -> Path:
-    """The .flut to run: --table, or built from --spec into DIR/."""
-    if args.table:
-        p = Path(args.table)
+    """The .flut to run: --table; else built from --spec into DIR/; else build/paper.flut."""
+    if args.table or not args.spec:
+        p = Path(args.table or "build/paper.flut")
         if not p.is_file():
-            raise UserError(f"--table {p}: no such file (build it: lut-gen build SPEC -o {p})")
+            raise UserError(f"--table {p}: no such file (build it: lut-gen build "
+                            f"{args.spec or 'specs/paper_fis.toml'} -o {p}, or pass --spec)")
         return p.resolve()
-    spec = Path(args.spec or "specs/paper_fis.toml")
+    spec = Path(args.spec)
     if not spec.is_file():
         raise UserError(f"--spec {spec}: no such file")
-    from . import inproc
     out.mkdir(parents=True, exist_ok=True)
-    return inproc.build_table(spec, out / (spec.stem + ".flut")).resolve()
+    dest = out / (spec.stem + ".flut")
+    import subprocess
+    lut_gen = Path(sys.executable).with_name("lut-gen")
+    argv = ([str(lut_gen)] if lut_gen.exists() else [sys.executable, "-m", "lut_gen"])
+    done = subprocess.run(argv + ["build", str(spec), "-o", str(dest)], capture_output=True,
+                          text=True)
+    if done.returncode != 0:
+        raise UserError(f"lut-gen build {spec} failed: "
+                        f"{(done.stderr or done.stdout).strip().splitlines()[-1:]}")
+    return dest.resolve()
