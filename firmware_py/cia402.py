@@ -647,6 +647,10 @@ class Cia402Firmware:
                 out += self._finish_cycle(now_us)
             return out
         if arb_id == wire.FW_CMD:
+            try:
+                wire.unpack(arb_id, data)
+            except wire.WireError:
+                return self.core.on_frame(arb_id, data, now_us)   # dropped and counted there
             self.held.append((arb_id, bytes(data)))
             return []
         return self.core.on_frame(arb_id, data, now_us)
@@ -694,12 +698,12 @@ class Cia402Firmware:
         core = self.core
         self.cycle_open = False
         self.cycles += 1
-        out = []
+        frames = []
         if core.state == ctl.STATE_ARMED and not m.all_enabled:
-            out += self._drive_fault(now_us)
+            frames += self._drive_fault(now_us)
         if m.cycle_ready:
             enc_r, enc_l = m.encoder_counts()
-            out += self._core_tick(enc_r, enc_l, now_us)
+            frames += self._core_tick(enc_r, enc_l, now_us)
         self._watch_core()
         armed = core.state == ctl.STATE_ARMED
         torques = core.tau if armed else (0, 0)
@@ -707,8 +711,7 @@ class Cia402Firmware:
             "stopped" if core.state == ctl.STATE_FAULT else "idle")
         rpdos = m.rpdo_frames(target, torques)
         self.torque_permille = tuple(_signed(d[2] | (d[3] << 8), 16) for _, d in rpdos)
-        out += rpdos
-        out += self._deliver_held(now_us)
+        out = rpdos + frames + self._deliver_held(now_us)
         if self.lockstep and core.state == ctl.STATE_ARMED:
             self.next_sync_us = now_us
         else:
@@ -764,9 +767,11 @@ class Cia402Firmware:
         return []
 
     def _drive_fault(self, now_us: int) -> list[tuple[int, bytes]]:
-        self.drive_faults += 1
         self.want = False
         core = self.core
+        if core.state == ctl.STATE_FAULT:
+            return []                       # already stopped; the first cause is kept
+        self.drive_faults += 1
         core._enter_fault(FAULT_DRIVE)
         core._last_status_us = now_us
         return core._status_frames()
@@ -775,3 +780,51 @@ class Cia402Firmware:
         """The drives follow the core: enabled only while an ARM is pending or ARMED."""
         if self.core.state != ctl.STATE_ARMED and not self.held:
             self.want = False
+
+
+# --- the I/O loop -----------------------------------------------------------------------------
+
+POLL_MS = 2                   # longest wait before the timer work runs again
+
+
+def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
+    """Frames from `bus` into `node`, its answers back onto `bus`, until should_stop().
+
+    Waits with select.poll() on the bus's descriptor in whole milliseconds (integer-only,
+    like firmware_py.node.run_node), never past the node's next deadline."""
+    import can
+    import select
+    poller = select.poll()
+    try:
+        fd = bus.fileno()
+    except Exception:            # the virtual bus has no descriptor: poll() then just waits
+        fd = -1
+    if isinstance(fd, int) and fd >= 0:
+        poller.register(fd, select.POLLIN)
+    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0}
+
+    def send(frames):
+        for arb_id, data in frames:
+            try:
+                bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
+                stats["tx"] += 1
+            except can.CanError:
+                stats["tx_errors"] += 1
+
+    send(node.start(clock_us()))
+    while not should_stop():
+        now = clock_us()
+        send(node.poll(now))
+        wait_us = node.next_deadline_us(now) - clock_us()
+        if wait_us > 0:
+            poller.poll(min(POLL_MS, (wait_us + 999) // 1000))
+        while True:
+            msg = bus.recv(timeout=0)
+            if msg is None:
+                break
+            stats["rx"] += 1
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                stats["skipped"] += 1
+                continue
+            send(node.on_frame(msg.arbitration_id, bytes(msg.data), clock_us()))
+    return stats

@@ -1,0 +1,107 @@
+"""Shared helpers of the tests/test_cia402_*.py files (no tests here): the CiA 402 firmware
+node and the emulated drive pair joined by an in-process, in-order bus on a simulated clock,
+with the harness frames (origin, segments, ARM) sent the way hil does."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from firmware_py import cia402 as p402
+from firmware_py import controller as ctl
+from firmware_py import wire
+from plant_sim.cia402_drive import Cia402PlantNode
+from plant_sim.node import PlantNode
+from plant_sim.scenario import load_scenario
+from test_fw_support import FakeArtifact, Sender, segment_frames
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ROOT / "scenarios" / "short_smoke.toml"
+STEP_US = 50                  # simulated time that passes while the bus is quiet
+
+
+class Pump:
+    """One run: firmware (profile "cia402" or "native") + plant, frames delivered in the order
+    sent, every node seeing every frame but its own (as on CAN)."""
+
+    def __init__(self, profile="cia402", scenario=SMOKE, *, faults=None, plant_kw=None,
+                 mode=ctl.MODE_CLASSICAL, **cfg_overrides):
+        self.sc = load_scenario(scenario)
+        self.core = ctl.Firmware(None, artifact=FakeArtifact())
+        self.rows = []            # plant TickRecords
+        self.fw_rows = []         # firmware trace rows
+        self.profile = profile
+        if profile == "cia402":
+            cfg = p402.Cia402Config.from_calibration(self.core.cal, **cfg_overrides)
+            self.fw = p402.Cia402Firmware(self.core, cfg, lockstep=True,
+                                          trace=self.fw_rows.append)
+            self.plant = Cia402PlantNode(self.sc, trace=self.rows.append, faults=faults,
+                                         node_ids=cfg.node_ids, **(plant_kw or {}))
+        else:
+            self.fw = None
+            self.plant = PlantNode(self.sc, trace=self.rows.append)
+        self.mode = mode
+        self.s = Sender()
+        self.bus = []             # (src, id, data, now_us)
+        self.i = 0
+        self.now = 0
+        self.fw_alive = True
+
+    # the firmware's three entry points, whichever profile
+    def _fw_start(self):
+        return self.fw.start(self.now) if self.fw else self.core.on_timer(self.now)
+
+    def _fw_rx(self, cid, data):
+        if self.fw:
+            return self.fw.on_frame(cid, data, self.now)
+        out = self.core.on_frame(cid, data, self.now)
+        row = self.core.trace_row()
+        if row is not None:
+            self.fw_rows.append(row)
+        return out
+
+    def _fw_poll(self):
+        return self.fw.poll(self.now) if self.fw else self.core.on_timer(self.now)
+
+    def put(self, src, frames):
+        for cid, data in frames:
+            self.bus.append((src, cid, bytes(data), self.now))
+
+    def start(self, arm=True):
+        self.put("fw", self._fw_start())
+        self.put("pl", self.plant.start(self.now / 1e6))
+        s = self.s
+        frames = [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))]
+        for seq, seg in enumerate(self.sc.segments):
+            frames += segment_frames(s, seq, round(seg.duration_s * 1000), seg.v_r,
+                                     seg.omega_r, seg.a_r, seg.alpha_r)
+        self.put("hil", frames)
+        if arm:
+            self.command(ctl.CMD_ARM)
+
+    def command(self, cmd):
+        self.put("hil", [(wire.FW_CMD, self.s.frame(wire.FW_CMD, CMD=cmd, MODE=self.mode))])
+
+    def step(self):
+        while self.i < len(self.bus):
+            src, cid, data, _ = self.bus[self.i]
+            self.i += 1
+            if src != "fw" and self.fw_alive:
+                self.put("fw", self._fw_rx(cid, data))
+            if src != "pl":
+                self.put("pl", self.plant.handle(cid, data, self.now / 1e6))
+        if self.fw_alive:
+            self.put("fw", self._fw_poll())
+        self.put("pl", self.plant.poll(self.now / 1e6))
+        if self.i == len(self.bus):
+            self.now += STEP_US
+
+    def run_until(self, cond, max_us=60_000_000):
+        end = self.now + max_us
+        while not cond() and self.now < end and not self.plant.done:
+            self.step()
+        return cond()
+
+    def run(self, max_us=60_000_000):
+        self.run_until(lambda: False, max_us)
+
+    def frames(self, cid, src=None, since=0):
+        return [(d, t) for s, c, d, t in self.bus[since:] if c == cid and (src is None or s == src)]
