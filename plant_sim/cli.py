@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import signal
 import sys
@@ -77,6 +78,21 @@ def open_bus(interface: str, channel: str):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    # Handlers first: a harness may stop us while imports and bus setup are still running.
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _main(args, stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _main(args, stop) -> int:
     from .scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
@@ -93,6 +109,9 @@ def main(argv=None) -> int:
         return 2
 
     import can
+    can_log = logging.getLogger("can")
+    level = can_log.level
+    can_log.setLevel(logging.CRITICAL)     # python-can logs the same error we print
     try:
         bus = open_bus(args.interface, args.channel)
     except (OSError, can.CanError, ValueError) as exc:
@@ -101,6 +120,8 @@ def main(argv=None) -> int:
               f"sudo ip link set up {args.channel}\n"
               "  (where the kernel has no CAN, run inside `hil sandbox -- ...`)", file=sys.stderr)
         return 3
+    finally:
+        can_log.setLevel(level)
 
     from .node import PlantNode, run
     trace = None
@@ -114,12 +135,6 @@ def main(argv=None) -> int:
     node = PlantNode(sc, mode=args.mode, lockstep_timeout_s=args.lockstep_timeout_ms / 1000,
                      linger=args.linger, trace=trace)
 
-    stop = {"sig": None}
-
-    def on_signal(signum, _frame):
-        stop["sig"] = signum
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     started = time.monotonic()
     idle_limit = args.idle_timeout_s
 
@@ -134,8 +149,6 @@ def main(argv=None) -> int:
     try:
         run(node, bus, time.monotonic, should_stop)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         bus.shutdown()
         if trace:
             trace.close()

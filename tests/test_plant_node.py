@@ -234,3 +234,28 @@ def test_cli_full_run_on_the_virtual_bus(tmp_path, capsys):
     assert lines[0] == ("tick,t,x,y,theta,v,omega,tau_r_cmd,tau_l_cmd,tau_r,tau_l,"
                         "slip_vx,disp_x,missed")
     assert len(lines) == 2001 and lines[-1].startswith("1999,")
+
+
+def test_cli_sigterm_while_idle_exits_cleanly_with_a_summary(capsys):
+    import os
+    import signal
+    channel = f"plant-{uuid.uuid4().hex}"
+
+    def kill_when_idle():
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            while True:
+                msg = bus.recv(timeout=5)
+                if msg is None or msg.arbitration_id == wire.PLANT_STATUS:
+                    break
+        finally:
+            bus.shutdown()
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    th = threading.Thread(target=kill_when_idle, daemon=True)
+    th.start()
+    rc = cli.main(["--scenario", SMOKE, "--interface", "virtual", "--channel", channel])
+    th.join(5)
+    assert rc == 128 + signal.SIGTERM
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["plant-sim: idle, 0 ticks, 0 misses, 0 watchdog trips, 0 rejected, 0 stale"]
