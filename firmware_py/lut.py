@@ -1,0 +1,212 @@
+"""The gain tables (.flut artifact, docs/flut-format.md): integer reader and interpolation.
+
+    art = load_artifact(open("build/paper.flut", "rb").read())   # raises TableError
+    kx, ky, kth, kd = art.gains(ex_q16, ey_q16, eth_q16)         # Q16 gains
+
+Integer only, stdlib only (struct, zlib). Every check of the bytes happens in
+load_artifact, so gains() never fails on a loaded artifact. lut_gen verifies the tables it
+builds through this very code.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from bisect import bisect_right
+
+MAGIC = b"FLUT"
+FORMAT_VERSION = 1
+BAD_TABLE = 2                   # fault code for every table problem
+GAIN_NAMES = ("kx", "ky", "kth", "kd")
+
+HEADER = struct.Struct("<4sHHIBBHBBH32s12x")       # 64 bytes
+INPUT = struct.Struct("<8sB7x")                    # 16 bytes
+CALIB = struct.Struct("<24sB7xq")                  # 40 bytes
+TABLE = struct.Struct("<8sBB3BB3H4x")              # 24 bytes
+CRC = struct.Struct("<I")
+NO_AXIS = 0xFF
+IN_MAGNITUDE = 1                # the input's absolute value is used
+IN_WRAP = 2                     # periodic input (the caller wraps it; informational)
+MAX_AXIS_POINTS = 4096
+
+
+class TableError(Exception):
+    """The artifact is unusable; str() says why. .code is the firmware fault code."""
+
+    def __init__(self, message: str, code: int = BAD_TABLE):
+        super().__init__(message)
+        self.code = code
+
+
+def _name(raw: bytes, what: str) -> str:
+    s = raw.rstrip(b"\0")
+    if b"\0" in s or not s or any(c < 0x21 or c > 0x7E for c in s):
+        raise TableError(f"{what}: name is not printable ASCII: {raw!r}")
+    return s.decode("ascii")
+
+
+class Table:
+    """One output's table: breakpoints per axis (Q16 input units), values in Q16."""
+
+    def __init__(self, name: str, frac_bits: int, axes: tuple, bps: tuple, values_q16: tuple):
+        self.name = name
+        self.frac_bits = frac_bits
+        self.axes = axes            # input index of each axis
+        self.bps = bps              # tuple of tuples of int
+        self.values = values_q16    # row-major, first axis slowest
+        self.stride = []
+        s = 1
+        for b in reversed(bps):
+            self.stride.insert(0, s)
+            s *= len(b)
+
+    def lookup(self, x: tuple) -> int:
+        """Q16 value at inputs x (one int per artifact input), clamped to the table's ends."""
+        base = 0
+        ts = []
+        for a, b, st in zip(self.axes, self.bps, self.stride):
+            v = x[a]
+            n = len(b)
+            if v <= b[0]:
+                i, t = 0, 0
+            elif v >= b[n - 1]:
+                i, t = n - 2, 1 << 16
+            else:
+                # last i with b[i] <= v: never a zero-width interval (repeated breakpoints
+                # hold a jump; v at the repeated value takes the right-hand limit)
+                i = bisect_right(b, v, 1, n - 1) - 1
+                w = b[i + 1] - b[i]
+                t = (((v - b[i]) << 16) + (w >> 1)) // w
+            base += i * st
+            ts.append(t)
+        return self._blend(base, 0, ts)
+
+    def _blend(self, base: int, k: int, ts: list) -> int:
+        if k == len(ts):
+            return self.values[base]
+        lo = self._blend(base, k + 1, ts)
+        t = ts[k]
+        if t == 0:
+            return lo
+        hi = self._blend(base + self.stride[k], k + 1, ts)
+        return lo + (((hi - lo) * t + (1 << 15)) >> 16)
+
+
+class Artifact:
+    """A verified .flut: tables, calibration integers, the source spec's SHA-256."""
+
+    def __init__(self, version, spec_sha256, inputs, input_flags, calibration, frac_bits, tables):
+        self.version = version
+        self.spec_sha256 = spec_sha256
+        self.inputs = inputs                      # input names, in axis-index order
+        self.input_flags = input_flags
+        self.calibration = calibration            # name -> raw integer
+        self.calibration_frac_bits = frac_bits    # name -> fractional bits of that integer
+        self.tables = tables                      # output name -> Table
+        self._gain_tables = tuple(tables[n] for n in GAIN_NAMES)
+        self._mag = tuple(bool(f & IN_MAGNITUDE) for f in input_flags)
+
+    def inputs_q16(self, *x: int) -> tuple:
+        return tuple(-v if (m and v < 0) else v for v, m in zip(x, self._mag))
+
+    def gains(self, ex_q16: int, ey_q16: int, eth_q16: int) -> tuple:
+        """(kx, ky, kth, kd) in Q16 at the error (e_x, e_y in Q16 m, signed ok; e_theta in
+        Q16 rad, (-pi, pi]). Inputs beyond a table's range clamp to its ends."""
+        x = self.inputs_q16(ex_q16, ey_q16, eth_q16)
+        t = self._gain_tables
+        return (t[0].lookup(x), t[1].lookup(x), t[2].lookup(x), t[3].lookup(x))
+
+    def lookup(self, name: str, *x_q16: int) -> int:
+        """One output's Q16 value (any output the artifact holds)."""
+        return self.tables[name].lookup(self.inputs_q16(*x_q16))
+
+
+def load_artifact(data: bytes) -> Artifact:
+    """Parse and verify a .flut image; TableError (code BAD_TABLE) says what is wrong."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise TableError(f"artifact must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) < HEADER.size + CRC.size:
+        raise TableError(f"truncated: {len(data)} bytes is shorter than the {HEADER.size + CRC.size}-byte minimum")
+    (magic, version, hsize, total, n_in, n_out, n_cal, in_frac, out_frac, _flags,
+     sha) = HEADER.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise TableError(f"not a .flut file (magic {magic!r}, expected {MAGIC!r})")
+    if version != FORMAT_VERSION:
+        raise TableError(f"unsupported format version {version} (this firmware reads {FORMAT_VERSION})")
+    if hsize != HEADER.size:
+        raise TableError(f"header size {hsize}, expected {HEADER.size}")
+    if total != len(data):
+        raise TableError(f"truncated or padded: header says {total} bytes, got {len(data)}")
+    (crc,) = CRC.unpack_from(data, total - CRC.size)
+    if zlib.crc32(data[:total - CRC.size]) != crc:
+        raise TableError("CRC32 mismatch: the file is corrupted")
+    if in_frac != 16 or out_frac != 16:
+        raise TableError(f"inputs/outputs must be Q16, file says Q{in_frac}/Q{out_frac}")
+    if n_in != 3:
+        raise TableError(f"{n_in} inputs; the controller needs 3 (ex, ey, eth)")
+    off = HEADER.size
+    need = off + n_in * INPUT.size + n_cal * CALIB.size + n_out * TABLE.size + CRC.size
+    if need > total:
+        raise TableError(f"truncated: directories need {need} bytes, file has {total}")
+    inputs, flags = [], []
+    for k in range(n_in):
+        raw, fl = INPUT.unpack_from(data, off)
+        inputs.append(_name(raw, f"input {k}"))
+        flags.append(fl)
+        off += INPUT.size
+    calib, cfrac = {}, {}
+    for k in range(n_cal):
+        raw, fb, val = CALIB.unpack_from(data, off)
+        nm = _name(raw, f"calibration entry {k}")
+        if nm in calib:
+            raise TableError(f"calibration entry {nm!r} appears twice")
+        if fb > 62:
+            raise TableError(f"calibration entry {nm!r}: {fb} fractional bits")
+        calib[nm], cfrac[nm] = val, fb
+        off += CALIB.size
+    descs = []
+    for k in range(n_out):
+        raw, fb, n_axes, a0, a1, a2, _p, c0, c1, c2 = TABLE.unpack_from(data, off)
+        nm = _name(raw, f"table {k}")
+        axes, counts = (a0, a1, a2)[:n_axes], (c0, c1, c2)[:n_axes]
+        if n_axes > 3 or fb > 16:
+            raise TableError(f"table {nm!r}: {n_axes} axes, Q{fb} (at most 3 axes, Q16)")
+        if len(set(axes)) != n_axes or any(a >= n_in for a in axes):
+            raise TableError(f"table {nm!r}: bad axis list {axes}")
+        if any(c < 2 or c > MAX_AXIS_POINTS for c in counts):
+            raise TableError(f"table {nm!r}: axis sizes {counts} (each 2..{MAX_AXIS_POINTS})")
+        descs.append((nm, fb, axes, counts))
+        off += TABLE.size
+    tables = {}
+    for nm, fb, axes, counts in descs:
+        bps = []
+        for a, c in zip(axes, counts):
+            if off + 4 * c > total - CRC.size:
+                raise TableError(f"table {nm!r}: breakpoints run past the end of the file")
+            b = struct.unpack_from(f"<{c}i", data, off)
+            off += 4 * c
+            if any(y < x for x, y in zip(b, b[1:])):
+                raise TableError(f"table {nm!r}: breakpoints of axis {inputs[a]} not sorted")
+            if b[0] == b[1] or b[-2] == b[-1]:
+                raise TableError(f"table {nm!r}: axis {inputs[a]} repeats an end breakpoint")
+            if any(x == y == z for x, y, z in zip(b, b[1:], b[2:])):
+                raise TableError(f"table {nm!r}: axis {inputs[a]} repeats a breakpoint 3 times")
+            bps.append(b)
+        nv = 1
+        for c in counts:
+            nv *= c
+        if off + 2 * nv > total - CRC.size:
+            raise TableError(f"table {nm!r}: values run past the end of the file")
+        raw_vals = struct.unpack_from(f"<{nv}h", data, off)
+        off += 2 * nv
+        off += (-off) % 4
+        if nm in tables:
+            raise TableError(f"table {nm!r} appears twice")
+        sh = 16 - fb
+        tables[nm] = Table(nm, fb, tuple(axes), tuple(bps), tuple(v << sh for v in raw_vals))
+    if off != total - CRC.size:
+        raise TableError(f"size mismatch: tables end at byte {off}, CRC at {total - CRC.size}")
+    missing = [g for g in GAIN_NAMES if g not in tables]
+    if missing:
+        raise TableError(f"no table for {', '.join(missing)}")
+    return Artifact(version, sha, tuple(inputs), tuple(flags), calib, cfrac, tables)

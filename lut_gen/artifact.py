@@ -1,0 +1,65 @@
+"""Writing the .flut artifact (layout in docs/flut-format.md; the reader is firmware_py.lut)."""
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+
+from firmware_py import lut as fw
+
+# (name, fractional bits, where the value comes from)
+CALIBRATION = (
+    ("wheel_radius_m", 24), ("half_track_m", 24), ("com_offset_m", 24),
+    ("mass_kg", 16), ("inertia_kgm2", 16), ("torque_limit_nm", 16),
+    ("counts_per_rev", 0), ("counter_bits", 0), ("control_period_us", 0),
+    ("kc_x", 16), ("kc_y", 16), ("kc_th", 16), ("kd", 16),
+)
+
+
+def to_fixed(x: float, frac_bits: int) -> int:
+    return int(math.floor(x * (1 << frac_bits) + 0.5))
+
+
+def calibration(vehicle, classical: dict, control_rate_hz: float) -> list:
+    """[(name, frac_bits, integer)] in CALIBRATION order."""
+    src = {
+        "wheel_radius_m": vehicle.wheel_radius_m, "half_track_m": vehicle.half_track_m,
+        "com_offset_m": vehicle.com_offset_m, "mass_kg": vehicle.mass_kg,
+        "inertia_kgm2": vehicle.inertia_kgm2, "torque_limit_nm": vehicle.torque_limit_nm,
+        "counts_per_rev": vehicle.counts_per_rev, "counter_bits": vehicle.counter_bits,
+        "control_period_us": 1e6 / control_rate_hz,
+        "kc_x": classical["kx"], "kc_y": classical["ky"], "kc_th": classical["kth"], "kd": classical["kd"],
+    }
+    return [(n, f, to_fixed(src[n], f)) for n, f in CALIBRATION]
+
+
+def _name(s: str, n: int) -> bytes:
+    b = s.encode("ascii")
+    if len(b) > n:
+        raise ValueError(f"name {s!r} is longer than {n} bytes")
+    return b.ljust(n, b"\0")
+
+
+def pack(spec, tables: list, calib: list) -> bytes:
+    """The artifact bytes. `tables` are lut_gen.tables.Table in the spec's output order."""
+    body = bytearray()
+    for v in spec.inputs:
+        flags = (fw.IN_MAGNITUDE if v.magnitude else 0) | (fw.IN_WRAP if v.wrap else 0)
+        body += fw.INPUT.pack(_name(v.name, 8), flags)
+    for name, f, val in calib:
+        body += fw.CALIB.pack(_name(name, 24), f, val)
+    for t in tables:
+        axes = list(t.axes) + [fw.NO_AXIS] * (3 - len(t.axes))
+        counts = [len(b) for b in t.bps] + [0] * (3 - len(t.bps))
+        body += fw.TABLE.pack(_name(t.name, 8), t.frac_bits, len(t.axes), *axes, 0, *counts)
+    for t in tables:
+        for b in t.bps:
+            body += struct.pack(f"<{len(b)}i", *[int(x) for x in b])
+        vals = [int(v) for v in t.values.ravel(order="C")]
+        body += struct.pack(f"<{len(vals)}h", *vals)
+        body += b"\0" * ((-len(body)) % 4)
+    total = fw.HEADER.size + len(body) + fw.CRC.size
+    head = fw.HEADER.pack(fw.MAGIC, fw.FORMAT_VERSION, fw.HEADER.size, total, len(spec.inputs),
+                          len(tables), len(calib), 16, 16, 0, spec.sha256)
+    data = head + bytes(body)
+    return data + fw.CRC.pack(zlib.crc32(data))

@@ -1,0 +1,128 @@
+"""`lut-gen build`: spec -> tables -> .flut, verified through the firmware reader, + report."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from firmware_py.lut import load_artifact
+
+from . import artifact
+from .mamdani import FIS
+from .spec import Spec
+from .tables import ONE, Compiler, q16
+
+DISCONTINUITY = (
+    "continuous: S+ and S- overlap on [-0.05, 0.05] rad (both 1 at e_theta = 0), so rules 4 "
+    "(K_y = S) and 40 (K_y = M) hand over linearly instead of k_y jumping at e_theta = 0; "
+    "k_y, hence g = 1/k_y (eq. 23), is continuous and piecewise smooth as Theorem III.1's "
+    "proof needs. The .flut format and reader also support a held jump (a repeated "
+    "breakpoint), unused by this spec.")
+
+
+def firmware_values(art, pts_q16: np.ndarray, names) -> np.ndarray:
+    """Outputs (engineering units) through firmware_py.lut at Q16 points (N, n_inputs)."""
+    out = np.empty((len(pts_q16), len(names)))
+    for i, p in enumerate(pts_q16.tolist()):
+        for k, n in enumerate(names):
+            out[i, k] = art.lookup(n, *p)
+    return out / ONE
+
+
+def random_points(fis: FIS, n: int, seed: int) -> np.ndarray:
+    """Q16 points over the input ranges (signed for magnitude inputs: the firmware takes |x|)."""
+    rng = np.random.default_rng(seed)
+    cols = []
+    for v in fis.inputs:
+        lo = -v.hi if v.magnitude else v.lo
+        cols.append(q16(rng.uniform(lo, v.hi, n)))
+    return np.stack(cols, axis=1)
+
+
+def verify(art, fis: FIS, points: int = 2000, seed: int = 12345) -> dict:
+    """Max/RMS error (fraction of range) of the firmware path vs the float FIS at fresh points."""
+    pts = random_points(fis, points, seed)
+    got = firmware_values(art, pts, fis.names)
+    ref = fis.evaluate(*(pts.T / ONE))
+    span = np.array([o.span for o in fis.outputs])
+    e = np.abs(got - ref) / span
+    return {"points": int(points), "seed": seed,
+            "max": {n: float(e[:, k].max()) for k, n in enumerate(fis.names)},
+            "rms": {n: float(np.sqrt(np.mean(e[:, k] ** 2))) for k, n in enumerate(fis.names)}}
+
+
+def theorem_checks(art, fis: FIS, tables) -> dict:
+    res = {}
+    bounds = {}
+    for t in tables:
+        o = fis.outputs[fis.names.index(t.name)]
+        v = t.values.astype(float) / (1 << t.frac_bits)
+        bounds[t.name] = {"min": float(v.min()), "max": float(v.max()), "k_max": o.hi,
+                          "holds": bool(v.min() >= 0 and v.max() <= o.hi)}
+    res["bounds_0_le_k_le_kmax"] = bounds
+    ky = next(t for t in tables if t.name == "ky")
+    ky_min = float(ky.values.min()) / (1 << ky.frac_bits)
+    res["ky_positive_everywhere"] = {"holds": ky_min > 0, "min": ky_min,
+                                     "note": "linear interpolation stays within the node values, so the node minimum is the table minimum"}
+    zero = art.gains(0, 0, 0)
+    res["K_zero_iff_e_zero"] = {
+        "holds": False, "K_at_e0": [g / ONE for g in zero],
+        "note": "centroid defuzzification of sets with positive support never gives 0; at e = 0 "
+                "the gains are the S-set centroids (the classical gains), not 0"}
+    ey_ax = 1
+    if ey_ax in ky.axes:
+        k = ky.axes.index(ey_ax)
+        d = np.diff(ky.values.astype(np.int64), axis=k)
+        res["sign_dky_d_abs_ey"] = {
+            "over": "differences of neighbouring k_y table nodes along |e_y|",
+            "positive": int((d > 0).sum()), "zero": int((d == 0).sum()), "negative": int((d < 0).sum()),
+            "most_negative": float(d.min()) / (1 << ky.frac_bits),
+            "nonnegative_everywhere": bool((d >= 0).all())}
+    else:
+        res["sign_dky_d_abs_ey"] = {"over": "k_y does not depend on |e_y|", "nonnegative_everywhere": True}
+    return res
+
+
+def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
+          control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None):
+    """(artifact bytes, report dict, compiler) for spec."""
+    t0 = time.perf_counter()
+    fis = FIS.from_spec(spec)
+    comp = Compiler(fis, progress=progress)
+    tables = comp.build(tol=tol, max_bytes=max_bytes)
+    calib = artifact.calibration(vehicle, spec.classical, control_rate_hz)
+    data = artifact.pack(spec, tables, calib)
+    t_build = time.perf_counter() - t0
+    art = load_artifact(data)
+    if progress:
+        progress(f"verifying through firmware_py.lut at {verify_points} random points")
+    ver = verify(art, fis, verify_points)
+    uni = comp.uniform(tables)
+    names = [v.name for v in fis.inputs]
+    report = {
+        "spec": spec.path, "spec_sha256": spec.sha256.hex(), "defuzzifier": spec.defuzzifier,
+        "tol": tol, "max_bytes": max_bytes, "file_bytes": len(data),
+        "table_bytes": sum(t.nbytes for t in tables),
+        "build_seconds": round(t_build, 3),
+        "validation_grid": {n: len(g) for n, g in zip(names, comp.grid)},
+        "validation_points": int(np.prod([len(g) for g in comp.grid])),
+        "discontinuity_at_eth_0": DISCONTINUITY,
+        "outputs": {},
+        "uniform_same_bytes": {
+            "bytes": sum(t.nbytes for t in uni),
+            "max": {t.name: t.max_err for t in uni}, "rms": {t.name: t.rms_err for t in uni},
+            "breakpoints": {t.name: {names[a]: len(b) for a, b in zip(t.axes, t.bps)} for t in uni}},
+        "firmware_check": ver,
+        "theorem_III_1": theorem_checks(art, fis, tables),
+        "calibration": {n: {"value": v, "frac_bits": f} for n, f, v in calib},
+    }
+    for t in tables:
+        o = fis.outputs[fis.names.index(t.name)]
+        report["outputs"][t.name] = {
+            "axes": [names[a] for a in t.axes],
+            "dropped_axes": [n for a, n in enumerate(names) if a not in t.axes],
+            "breakpoints": {names[a]: len(b) for a, b in zip(t.axes, t.bps)},
+            "q_format": f"Q{t.frac_bits} int16", "range": [o.lo, o.hi], "bytes": t.nbytes,
+            "max_err": t.max_err, "rms_err": t.rms_err,
+        }
+    return data, report, comp, tables

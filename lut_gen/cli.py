@@ -1,0 +1,328 @@
+"""lut-gen: compile a Mamdani FIS spec into fixed-point lookup tables (.flut) and inspect them."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXAMPLES = """\
+examples:
+  lut-gen build specs/paper_fis.toml -o build/paper.flut --report build
+  lut-gen inspect build/paper.flut
+  lut-gen eval build/paper.flut --ex 0.02 --ey -0.01 --eth 0.3 --spec specs/paper_fis.toml
+  lut-gen verify build/paper.flut --spec specs/paper_fis.toml --points 5000
+  lut-gen export-c build/paper.flut -o build/paper_lut.h
+  lut-gen export-fis specs/paper_fis.toml -o build/paper.fis
+  lut-gen import-fis build/paper.fis -o build/paper_fis.toml
+  lut-gen plot specs/paper_fis.toml -o build/plots
+"""
+
+
+class UserError(Exception):
+    """A problem with what the user gave us: one line on stderr, exit status 2."""
+
+
+def _progress(msg: str) -> None:
+    print(f"lut-gen: {msg}", file=sys.stderr, flush=True)
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {s!r}")
+    return v
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {s!r}")
+    return v
+
+
+def _finite(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if v != v or v in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be finite, got {s!r}")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lut-gen", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Compile the paper's Mamdani fuzzy gain scheduler (a FIS spec in TOML) into "
+                    "fixed-point lookup tables for the integer firmware (a .flut artifact), and "
+                    "inspect, evaluate, verify and export them.",
+        epilog=EXAMPLES)
+    sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
+    sub.required = True
+
+    b = sub.add_parser("build", help="compile SPEC into a .flut artifact (+ report.json, surfaces.png)",
+                       description="Compile SPEC into int16 tables with breakpoints chosen to meet --tol "
+                                   "at the least memory (or the least error under --max-bytes); write "
+                                   "the .flut with the vehicle calibration; verify it through the "
+                                   "firmware's own reader.")
+    b.add_argument("spec", metavar="SPEC", help="FIS spec (TOML), e.g. specs/paper_fis.toml")
+    b.add_argument("-o", "--output", default="build/paper.flut", help="artifact path (default: %(default)s)")
+    b.add_argument("--vehicle", default=None, help="vehicle spec (default: specs/vehicle.toml)")
+    g = b.add_mutually_exclusive_group()
+    g.add_argument("--tol", type=_positive_float, default=None,
+                   help="max abs error per output as a fraction of its range (default 0.005)")
+    g.add_argument("--max-bytes", type=_positive_int, default=None,
+                   help="table memory budget in bytes: least max error that fits")
+    b.add_argument("--control-rate-hz", type=_positive_float, default=1000.0,
+                   help="control rate baked into the calibration as control_period_us (default: %(default)s)")
+    b.add_argument("--report", metavar="DIR", default=None, help="write DIR/report.json and DIR/surfaces.png")
+    b.add_argument("--verify-points", type=_positive_int, default=2000,
+                   help="random points checked through the firmware reader (default: %(default)s)")
+
+    i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut")
+    i.add_argument("file", metavar="FILE")
+    i.add_argument("--json", action="store_true", help="machine-readable output")
+
+    e = sub.add_parser("eval", help="the four gains from the table at one error (firmware integer path)")
+    e.add_argument("file", metavar="FILE")
+    e.add_argument("--ex", type=_finite, required=True, help="e_x [m] (signed ok)")
+    e.add_argument("--ey", type=_finite, required=True, help="e_y [m] (signed ok)")
+    e.add_argument("--eth", type=_finite, required=True, help="e_theta [rad], wrapped to (-pi, pi]")
+    e.add_argument("--spec", default=None, help="also show the float FIS value of SPEC")
+    e.add_argument("--json", action="store_true", help="machine-readable output")
+
+    v = sub.add_parser("verify", help="max/RMS error of FILE against the float FIS of SPEC (JSON)")
+    v.add_argument("file", metavar="FILE")
+    v.add_argument("--spec", required=True)
+    v.add_argument("--points", type=_positive_int, default=5000, help="random points (default: %(default)s)")
+    v.add_argument("--seed", type=int, default=1, help="random seed (default: %(default)s)")
+
+    c = sub.add_parser("export-c", help="write the artifact as a C header")
+    c.add_argument("file", metavar="FILE")
+    c.add_argument("-o", "--output", required=True, help="e.g. paper_lut.h")
+
+    x = sub.add_parser("export-fis", help="write SPEC as a MATLAB .fis (v2.0) file")
+    x.add_argument("spec", metavar="SPEC")
+    x.add_argument("-o", "--output", required=True, help="e.g. paper.fis")
+
+    m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML")
+    m.add_argument("fis", metavar="F.fis")
+    m.add_argument("-o", "--output", required=True, help="e.g. spec.toml")
+
+    pl = sub.add_parser("plot", help="control surfaces of SPEC as PNG (incl. the paper's Fig. 5 views)")
+    pl.add_argument("spec", metavar="SPEC")
+    pl.add_argument("-o", "--output", required=True, metavar="DIR")
+    return p
+
+
+def _load_spec(path):
+    from .spec import load_spec
+    spec = load_spec(path)
+    for w in spec.warnings:
+        print(f"lut-gen: warning: {w}", file=sys.stderr)
+    return spec
+
+
+def _read_artifact(path):
+    from firmware_py.lut import load_artifact
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    return data, load_artifact(data)
+
+
+def _write(path, data, what="file") -> None:
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(data, str):
+            p.write_text(data, encoding="utf-8")
+        else:
+            p.write_bytes(data)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot write {what}: {exc.strerror or exc}") from None
+
+
+def cmd_build(a) -> int:
+    from plant_sim.vehicle import DEFAULT_VEHICLE, load_vehicle
+    from .build import build
+    spec = _load_spec(a.spec)
+    vehicle = load_vehicle(a.vehicle or DEFAULT_VEHICLE)
+    tol = a.tol if a.tol is not None else 0.005
+    try:
+        data, report, comp, tables = build(spec, vehicle, tol=tol, max_bytes=a.max_bytes,
+                                           control_rate_hz=a.control_rate_hz,
+                                           verify_points=a.verify_points, progress=_progress)
+    except ValueError as exc:
+        raise UserError(f"{a.spec}: {exc}") from None
+    _write(a.output, data, "artifact")
+    worst = max(report["firmware_check"]["max"].values())
+    print(f"{a.output}: {len(data)} bytes ({report['table_bytes']} of tables), built in "
+          f"{report['build_seconds']:.1f} s; max error {max(o['max_err'] for o in report['outputs'].values()):.4f} "
+          f"of range on the {report['validation_points']}-point grid, {worst:.4f} at "
+          f"{report['firmware_check']['points']} random points through the firmware reader")
+    if a.report:
+        from .plots import surfaces_png
+        _write(Path(a.report) / "report.json", json.dumps(report, indent=2, sort_keys=True) + "\n", "report")
+        try:
+            surfaces_png(comp.fis, Path(a.report) / "surfaces.png", tables=tables)
+        except OSError as exc:
+            raise UserError(f"{a.report}: cannot write surfaces.png: {exc}") from None
+        print(f"{a.report}/report.json, {a.report}/surfaces.png")
+    return 0
+
+
+def cmd_inspect(a) -> int:
+    import zlib
+    from firmware_py import lut as fw
+    try:
+        data = Path(a.file).read_bytes()
+    except OSError as exc:
+        raise UserError(f"{a.file}: cannot read: {exc.strerror or exc}") from None
+    try:
+        art = fw.load_artifact(data)
+    except fw.TableError as exc:
+        crc_ok = len(data) >= 8 and zlib.crc32(data[:-4]) == int.from_bytes(data[-4:], "little")
+        info = {"file": a.file, "valid": False, "error": str(exc), "bytes": len(data), "crc_ok": crc_ok}
+        if a.json:
+            print(json.dumps(info, indent=2))
+        else:
+            print(f"{a.file}: INVALID: {exc} ({len(data)} bytes, CRC {'ok' if crc_ok else 'bad'})")
+        return 1
+    info = {
+        "file": a.file, "valid": True, "format_version": art.version, "bytes": len(data), "crc_ok": True,
+        "crc32": f"{int.from_bytes(data[-4:], 'little'):08x}", "spec_sha256": art.spec_sha256.hex(),
+        "inputs": [{"name": n, "q": "Q16", "magnitude": bool(f & fw.IN_MAGNITUDE), "wrap": bool(f & fw.IN_WRAP)}
+                   for n, f in zip(art.inputs, art.input_flags)],
+        "tables": [{"name": t.name, "q": f"Q{t.frac_bits} int16",
+                    "axes": {art.inputs[ax]: {"points": len(b), "from": b[0] / 65536, "to": b[-1] / 65536}
+                             for ax, b in zip(t.axes, t.bps)},
+                    "values": len(t.values),
+                    "bytes": 4 * sum(len(b) for b in t.bps) + 2 * len(t.values)} for t in art.tables.values()],
+        "calibration": {n: {"raw": v, "frac_bits": art.calibration_frac_bits[n],
+                            "value": v / (1 << art.calibration_frac_bits[n])} for n, v in art.calibration.items()},
+    }
+    if a.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{a.file}: valid .flut v{art.version}, {len(data)} bytes, CRC32 {info['crc32']} ok")
+    print(f"  spec sha256 {info['spec_sha256']}")
+    print("  inputs: " + ", ".join(f"{i['name']} (Q16{', |x|' if i['magnitude'] else ''}{', wrap' if i['wrap'] else ''})"
+                                   for i in info["inputs"]))
+    for t in info["tables"]:
+        axes = "; ".join(f"{n} {d['points']} pts [{d['from']:g}, {d['to']:g}]" for n, d in t["axes"].items())
+        print(f"  table {t['name']:4s} {t['q']}, {t['values']} values, {t['bytes']} bytes: {axes or 'constant'}")
+    print("  calibration:")
+    for n, d in info["calibration"].items():
+        print(f"    {n:18s} Q{d['frac_bits']:<2d} {d['raw']:>12d}  = {d['value']:g}")
+    return 0
+
+
+def cmd_eval(a) -> int:
+    import math
+    _, art = _read_artifact(a.file)
+    eth = math.remainder(a.eth, 2 * math.pi)
+    if eth <= -math.pi:
+        eth += 2 * math.pi
+    q = [int(math.floor(x * 65536 + 0.5)) for x in (a.ex, a.ey, eth)]
+    g = [k / 65536 for k in art.gains(*q)]
+    names = ("kx", "ky", "kth", "kd")
+    out = {"inputs": {"ex": a.ex, "ey": a.ey, "eth": eth}, "table": dict(zip(names, g))}
+    if a.spec:
+        from .mamdani import FIS
+        fis = FIS.from_spec(_load_spec(a.spec))
+        f = fis.evaluate(*[x / 65536 for x in q])[0]
+        out["fis"] = {n: float(f[fis.names.index(n)]) for n in names}
+    if a.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    for n in names:
+        line = f"{n:4s} {out['table'][n]:10.5f}"
+        if a.spec:
+            line += f"   fis {out['fis'][n]:10.5f}   diff {out['table'][n] - out['fis'][n]:+.5f}"
+        print(line)
+    return 0
+
+
+def cmd_verify(a) -> int:
+    from .build import verify
+    from .mamdani import FIS
+    _, art = _read_artifact(a.file)
+    spec = _load_spec(a.spec)
+    if spec.sha256 != art.spec_sha256:
+        print(f"lut-gen: warning: {a.file} was not built from {a.spec} (SHA-256 differs)", file=sys.stderr)
+    res = verify(art, FIS.from_spec(spec), a.points, a.seed)
+    res["file"], res["spec"] = a.file, a.spec
+    res["spec_matches_artifact"] = spec.sha256 == art.spec_sha256
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+def cmd_export_c(a) -> int:
+    from .cexport import c_header
+    data, art = _read_artifact(a.file)
+    _write(a.output, c_header(data, art, Path(a.output).stem), "C header")
+    print(a.output)
+    return 0
+
+
+def cmd_export_fis(a) -> int:
+    from .fis_io import to_fis
+    _write(a.output, to_fis(_load_spec(a.spec)), ".fis")
+    print(a.output)
+    return 0
+
+
+def cmd_import_fis(a) -> int:
+    from .fis_io import read_fis
+    from .spec import spec_to_toml
+    spec = read_fis(a.fis)
+    _write(a.output, spec_to_toml(spec), "spec")
+    print(a.output)
+    return 0
+
+
+def cmd_plot(a) -> int:
+    from .mamdani import FIS
+    from .plots import plot_all
+    fis = FIS.from_spec(_load_spec(a.spec))
+    try:
+        files = plot_all(fis, Path(a.output))
+    except OSError as exc:
+        raise UserError(f"{a.output}: cannot write plots: {exc}") from None
+    for f in files:
+        print(f)
+    return 0
+
+
+COMMANDS = {"build": cmd_build, "inspect": cmd_inspect, "eval": cmd_eval, "verify": cmd_verify,
+            "export-c": cmd_export_c, "export-fis": cmd_export_fis, "import-fis": cmd_import_fis,
+            "plot": cmd_plot}
+
+
+def main(argv=None) -> int:
+    from plant_sim.specfile import SpecError
+    from firmware_py.lut import TableError
+    args = _parser().parse_args(argv)
+    try:
+        return COMMANDS[args.cmd](args)
+    except (SpecError, UserError) as exc:
+        print(f"lut-gen: error: {exc}", file=sys.stderr)
+    except TableError as exc:
+        print(f"lut-gen: error: {getattr(args, 'file', '')}: invalid table: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("lut-gen: interrupted", file=sys.stderr)
+        return 130
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

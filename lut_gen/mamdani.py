@@ -1,0 +1,264 @@
+"""Vectorized Mamdani evaluator: the float reference ("oracle") for the tables.
+
+    fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
+    k = fis.evaluate(ex, ey, eth)        # ndarray (N, 4): kx, ky, kth, kd
+
+It computes what skfuzzy.control (and MATLAB) compute, on the same sampled universes, for
+many points per call:
+  1. memberships by linear interpolation of each set sampled on its input universe
+     (the samples include every vertex, so for trimf/trapmf this is exact);
+  2. rule firing = min of the antecedent memberships; each output set's cut = max of the
+     firings of the rules that conclude it (min implication, max aggregation);
+  3. the aggregated output set = max over sets of min(cut, set), evaluated on the output
+     universe plus, per set, the points where the set crosses its cut level (as skfuzzy's
+     find_memberships does), taken as piecewise linear between those points;
+  4. defuzzification of that piecewise-linear function (centroid and bisector exactly as
+     skfuzzy.defuzzify computes them; mom/som/lom over the points where it is maximal).
+Signed e_x / e_y are accepted (magnitude inputs take |x|); inputs are clipped to their
+ranges; a wrapped input is folded into its range first. A point where no rule fires gives
+NaN (skfuzzy raises there).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .spec import Spec, membership, universe
+
+CHUNK = 4096
+
+
+class _Output:
+    """One output's sampled universe, its sets, and skfuzzy's cut-crossing bookkeeping."""
+
+    def __init__(self, var, samples: int):
+        self.var = var
+        self.u = universe(var, samples)
+        self.m = np.array([membership(var, s, self.u) for s in var.sets])   # (T, U)
+        self.peak = [int(np.argmax(mt)) for mt in self.m]
+        for t, mt in enumerate(self.m):
+            p = self.peak[t]
+            if np.any(np.diff(mt[:p + 1]) < 0) or np.any(np.diff(mt[p:]) > 0):
+                raise ValueError(f"output set {var.sets[t].label} is not unimodal")
+
+    def crossings(self, t: int, y: np.ndarray) -> np.ndarray:
+        """skfuzzy _interp_universe_fast(u, m[t], y) for many levels y: (N, 2), NaN if absent."""
+        u, mt, p = self.u, self.m[t], self.peak[t]
+        rise, fall = mt[:p + 1], -mt[p:]
+        zero = y == 0.0
+        # first index with m >= y (m > 0 when y == 0), on the rising side
+        k_lo = np.where(zero, np.searchsorted(rise, 0.0, "right"), np.searchsorted(rise, y, "left"))
+        # last index with m >= y (m > 0 when y == 0), on the falling side
+        cnt = np.where(zero, np.searchsorted(fall, 0.0, "left"), np.searchsorted(fall, -y, "right"))
+        k_hi = p + cnt - 1
+        out = np.full((y.shape[0], 2), np.nan)
+        for col, idx, ok in ((0, k_lo - 1, k_lo > 0), (1, k_hi, k_hi < len(u) - 1)):
+            i = np.clip(idx, 0, len(u) - 2)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xc = u[i] + (y - mt[i]) * (u[i + 1] - u[i]) / (mt[i + 1] - mt[i])
+            out[:, col] = np.where(ok, xc, np.nan)
+        return out
+
+
+class FIS:
+    """A compiled spec, ready to evaluate. Build with FIS.from_spec(spec)."""
+
+    def __init__(self, spec: Spec):
+        self.spec = spec
+        self.inputs = spec.inputs
+        self.outputs = spec.outputs
+        self.names = tuple(o.name for o in spec.outputs)
+        self.in_u = [universe(v, spec.input_samples) for v in spec.inputs]
+        self.in_m = [[membership(v, s, uu) for s in v.sets] for v, uu in zip(spec.inputs, self.in_u)]
+        self._out = [_Output(o, spec.output_samples) for o in spec.outputs]
+        n = len(spec.inputs)
+        rules = np.array(spec.rules, dtype=int)
+        self._ante = rules[:, :n]
+        # per output, per set: which rules conclude it
+        self._concl = [[np.flatnonzero(rules[:, n + j] == t) for t in range(len(o.sets))]
+                       for j, o in enumerate(spec.outputs)]
+
+    @classmethod
+    def from_spec(cls, spec: Spec) -> "FIS":
+        return cls(spec)
+
+    @property
+    def ranges(self) -> np.ndarray:
+        """(n_outputs, 2) lo, hi of each output's universe."""
+        return np.array([[o.lo, o.hi] for o in self.outputs])
+
+    def fold(self, i: int, x) -> np.ndarray:
+        """Input i as the evaluator sees it: |x| for magnitudes, wrapped, clipped to range."""
+        v = self.inputs[i]
+        x = np.asarray(x, dtype=float)
+        if v.magnitude:
+            x = np.abs(x)
+        if v.wrap:
+            x = np.where((x >= v.lo) & (x <= v.hi), x, (x - v.lo) % v.span + v.lo)
+        return np.clip(x, v.lo, v.hi)
+
+    def cuts(self, *xs) -> list[np.ndarray]:
+        """Per output, the (N, T) cut level of each of its sets (None-rules sets give NaN)."""
+        xs = [self.fold(i, x) for i, x in enumerate(xs)]
+        mu = [np.stack([np.interp(x, uu, mm) for mm in ms], axis=1)
+              for x, uu, ms in zip(xs, self.in_u, self.in_m)]                  # (N, n_sets)
+        fire = mu[0][:, self._ante[:, 0]]
+        for i in range(1, len(mu)):
+            fire = np.minimum(fire, mu[i][:, self._ante[:, i]])               # (N, R)
+        out = []
+        for concl in self._concl:
+            c = np.full((fire.shape[0], len(concl)), np.nan)
+            for t, rs in enumerate(concl):
+                if len(rs):
+                    c[:, t] = fire[:, rs].max(axis=1)
+            out.append(c)
+        return out
+
+    def evaluate(self, *xs, method: str | None = None, outputs=None) -> np.ndarray:
+        """Crisp outputs at the points (ex, ey, eth): ndarray (N, n_outputs), or the columns
+        named in `outputs`. Arrays of any equal shape are flattened."""
+        method = method or self.spec.defuzzifier
+        arrs = [np.atleast_1d(np.asarray(x, dtype=float)).ravel() for x in xs]
+        if len(arrs) != len(self.inputs):
+            raise ValueError(f"need {len(self.inputs)} inputs, got {len(arrs)}")
+        n = max(a.size for a in arrs)
+        arrs = [np.broadcast_to(a, (n,)) for a in arrs]
+        sel = range(len(self.outputs)) if outputs is None else [self.names.index(o) for o in outputs]
+        res = np.empty((n, len(sel)))
+        for s in range(0, n, CHUNK):
+            cuts = self.cuts(*[a[s:s + CHUNK] for a in arrs])
+            for col, j in enumerate(sel):
+                res[s:s + CHUNK, col] = _defuzz(self._out[j], cuts[j], method)
+        return res
+
+
+def _defuzz(out: _Output, cut: np.ndarray, method: str) -> np.ndarray:
+    n = cut.shape[0]
+    u = out.u
+    active = [t for t in range(cut.shape[1]) if not np.isnan(cut[0, t])]
+    ex = np.concatenate([out.crossings(t, cut[:, t]) for t in active], axis=1)
+    # the aggregated set at the universe samples and at the crossing points
+    fb = np.zeros((n, u.size))
+    fe = np.zeros(ex.shape)
+    exz = np.where(np.isnan(ex), u[0], ex)
+    for t in active:
+        np.maximum(fb, np.minimum(cut[:, t:t + 1], out.m[t][None, :]), out=fb)
+        np.maximum(fe, np.minimum(cut[:, t:t + 1], np.interp(exz, u, out.m[t])), out=fe)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if method == "centroid":
+            return _centroid(out, fb, ex, fe)
+        if method == "bisector":
+            return _bisector_sorted(u, fb, exz, fe)
+        if method in ("mom", "som", "lom"):
+            return _maximum(u, fb, ex, fe, method)
+    raise ValueError(f"unknown defuzzifier {method!r}")
+
+
+def _centroid(out: _Output, fb, ex, fe):
+    # Area and first moment of the piecewise-linear function through the samples (a
+    # weighted sum: the trapezoid rule), then each crossing point inserted in turn, which
+    # replaces the segment (L, R) it falls in by (L, e) and (e, R).
+    u = out.u
+    if not hasattr(out, "_w"):
+        dx = np.diff(u)
+        w0 = np.zeros(u.size)
+        w1 = np.zeros(u.size)
+        w0[:-1] += dx / 2
+        w0[1:] += dx / 2
+        w1[:-1] += dx * (2 * u[:-1] + u[1:]) / 6
+        w1[1:] += dx * (u[:-1] + 2 * u[1:]) / 6
+        out._w = (w0, w1)
+    w0, w1 = out._w
+    area = fb @ w0
+    mom = fb @ w1
+    order = np.argsort(np.where(np.isnan(ex), np.inf, ex), axis=1)
+    ex = np.take_along_axis(ex, order, axis=1)
+    fe = np.take_along_axis(fe, order, axis=1)
+    rows = np.arange(ex.shape[0])
+    prev_x = np.full(ex.shape[0], -np.inf)
+    prev_f = np.zeros(ex.shape[0])
+    for k in range(ex.shape[1]):
+        e, fv = ex[:, k], fe[:, k]
+        ok = ~np.isnan(e)
+        j = np.clip(np.searchsorted(u, np.where(ok, e, u[0]), "right") - 1, 0, u.size - 2)
+        lx, lf = u[j], fb[rows, j]
+        later = prev_x >= lx
+        lx, lf = np.where(later, prev_x, lx), np.where(later, prev_f, lf)
+        rx, rf = u[j + 1], fb[rows, j + 1]
+        da, dm = _insert(lx, lf, e, fv, rx, rf)
+        area += np.where(ok, da, 0.0)
+        mom += np.where(ok, dm, 0.0)
+        prev_x = np.where(ok, e, prev_x)
+        prev_f = np.where(ok, fv, prev_f)
+    return np.where(area > 0, mom / area, np.nan)
+
+
+def _seg(x1, y1, x2, y2):
+    dx = x2 - x1
+    return dx * (y1 + y2) / 2, dx * (y1 * (2 * x1 + x2) + y2 * (x1 + 2 * x2)) / 6
+
+
+def _insert(lx, lf, e, fv, rx, rf):
+    a1, m1 = _seg(lx, lf, e, fv)
+    a2, m2 = _seg(e, fv, rx, rf)
+    a0, m0 = _seg(lx, lf, rx, rf)
+    return a1 + a2 - a0, m1 + m2 - m0
+
+
+def _maximum(u, fb, ex, fe, method):
+    # the points where the aggregated set is maximal, each distinct point once
+    j = np.clip(np.searchsorted(u, np.where(np.isnan(ex), u[0], ex)), 0, u.size - 1)
+    dup = np.isnan(ex) | (u[j] == ex)
+    srt = np.sort(np.where(dup, np.nan, ex), axis=1)     # NaN last
+    order = np.argsort(np.where(dup, np.nan, ex), axis=1)
+    fe = np.take_along_axis(np.where(dup, -1.0, fe), order, axis=1)
+    dup2 = np.zeros(srt.shape, dtype=bool)
+    dup2[:, 1:] = srt[:, 1:] == srt[:, :-1]
+    fe = np.where(dup2 | np.isnan(srt), -1.0, fe)
+    mx = np.maximum(fb.max(axis=1), fe.max(axis=1))
+    tb = fb == mx[:, None]
+    te = fe == mx[:, None]
+    xs = np.where(np.isnan(srt), 0.0, srt)
+    if method == "mom":
+        r = ((tb * u).sum(axis=1) + (te * xs).sum(axis=1)) / (tb.sum(axis=1) + te.sum(axis=1))
+    elif method == "som":
+        r = np.minimum(np.where(tb, u, np.inf).min(axis=1), np.where(te, xs, np.inf).min(axis=1))
+    else:
+        r = np.maximum(np.where(tb, u, -np.inf).max(axis=1), np.where(te, xs, -np.inf).max(axis=1))
+    return np.where(mx > 0, r, np.nan)
+
+
+def _bisector_sorted(u, fb, exz, fe):
+    n = fb.shape[0]
+    x = np.concatenate([np.broadcast_to(u, (n, u.size)), exz], axis=1)
+    f = np.concatenate([fb, fe], axis=1)
+    order = np.argsort(x, axis=1, kind="stable")
+    x = np.take_along_axis(x, order, axis=1)
+    f = np.take_along_axis(f, order, axis=1)
+    x1, x2, y1, y2 = x[:, :-1], x[:, 1:], f[:, :-1], f[:, 1:]
+    dx = x2 - x1
+    return _bisector(x1, x2, dx, y1, y2, 0.5 * dx * (y1 + y2))
+
+
+def _bisector(x1, x2, dx, y1, y2, area):
+    # skfuzzy.defuzzify.bisector, row-wise: running area, first segment reaching half of it,
+    # then the point inside that linear segment that splits the area.
+    # (skfuzzy's universe has no duplicate points; ours does: zero-width segments carry
+    # the running sum on, zero-height ones are left at 0 as skfuzzy leaves them)
+    flat = (y1 == 0) & (y2 == 0)
+    area = np.where(flat | (dx == 0), 0.0, area)
+    acc = np.cumsum(area, axis=1)
+    total = acc[:, -1]
+    acc_sk = np.where(flat, 0.0, acc)
+    half = total / 2.0
+    idx = np.argmax(acc_sk >= half[:, None], axis=1)
+    rows = np.arange(x1.shape[0])
+    before = np.where(idx > 0, acc_sk[rows, np.maximum(idx - 1, 0)], 0.0)
+    sub = half - before
+    a, w, p, q = x1[rows, idx], dx[rows, idx], y1[rows, idx], y2[rows, idx]
+    rect = sub / p + a
+    up = a + np.sqrt(2.0 * sub * w / q)
+    down = x2[rows, idx] - np.sqrt(w * w - 2.0 * sub * w / p)
+    m = (q - p) / w
+    gen = a - (p - np.sqrt(p * p + 2.0 * m * sub)) / m
+    r = np.where(p == q, rect, np.where(p == 0, up, np.where(q == 0, down, gen)))
+    return np.where(total > 0, r, np.nan)

@@ -1,0 +1,293 @@
+"""Breakpoint selection and quantization: from the float FIS to int16 tables.
+
+Every table is built on a candidate grid: per input axis, the MF vertices, `sub` evenly
+spaced points inside every interval between neighbouring vertices (the surface bends most
+there), and an even grid, all rounded to Q16 input units. The float FIS is evaluated once on
+the product of these grids; that is also the dense validation set.
+
+Per output:
+  * an axis the output does not depend on (no variation along it anywhere on the grid) is
+    dropped;
+  * breakpoints start at the MF vertices; then, greedily, the worst-error point of the
+    validation grid names one interval per kept axis, and the candidate that splits one of
+    them (at its middle candidate-grid point) and lowers the max error the most per added
+    byte is taken, until the max error is below the target (--tol mode), or no split fits
+    the byte budget any more (--max-bytes mode, the output with the worst error goes first);
+  * values are int16 in the largest Q format that holds the output's range.
+Errors are measured on the quantized table, interpolated linearly per axis (the firmware's
+arithmetic in float; lut_gen then re-verifies through firmware_py.lut itself).
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import numpy as np
+
+from .mamdani import FIS
+from .spec import var_vertices
+
+Q_IN = 16
+ONE = 1 << Q_IN
+
+
+def q16(x) -> np.ndarray:
+    return np.floor(np.asarray(x, dtype=float) * ONE + 0.5).astype(np.int64)
+
+
+@dataclasses.dataclass
+class Table:
+    name: str
+    axes: tuple                  # input index per kept axis
+    bps: list                    # per axis: np.int64 Q16 breakpoints
+    values: np.ndarray           # int16 raw values, shape = len(bps[i])...
+    frac_bits: int
+    max_err: float = float("nan")   # fraction of the output range, on the validation grid
+    rms_err: float = float("nan")
+
+    @property
+    def nbytes(self) -> int:
+        return table_bytes([len(b) for b in self.bps])
+
+
+def table_bytes(counts) -> int:
+    """Data bytes of one table in the .flut: int32 breakpoints + int16 values, 4-aligned."""
+    nv = int(np.prod(counts)) if len(counts) else 1
+    v = 2 * nv
+    return 4 * int(sum(counts)) + v + (-v) % 4
+
+
+def frac_bits_for(lo: float, hi: float) -> int:
+    m = max(abs(lo), abs(hi))
+    f = 15
+    while f > 0 and m * (1 << f) > 32767:
+        f -= 1
+    return f
+
+
+def candidate_axis(var, sub: int, even: int) -> np.ndarray:
+    """Q16 candidate coordinates of one input axis."""
+    v = var_vertices(var)
+    pts = list(v) + list(np.linspace(var.lo, var.hi, even))
+    for a, b in zip(v, v[1:]):
+        pts += list(np.linspace(a, b, sub + 2)[1:-1])
+    return np.unique(q16(pts))
+
+
+def interp_matrix(x: np.ndarray, bp: np.ndarray) -> np.ndarray:
+    """(len(x), len(bp)) weights of linear interpolation (clamped) at x from nodes bp."""
+    xf = np.clip(x.astype(float), bp[0], bp[-1])
+    i = np.clip(np.searchsorted(bp, xf, "right") - 1, 0, len(bp) - 2)
+    w = (xf - bp[i]) / (bp[i + 1] - bp[i])
+    m = np.zeros((len(x), len(bp)))
+    r = np.arange(len(x))
+    m[r, i] = 1 - w
+    m[r, i + 1] += w
+    return m
+
+
+def apply_separable(values: np.ndarray, mats: list) -> np.ndarray:
+    out = values
+    for k, m in enumerate(mats):
+        out = np.moveaxis(np.tensordot(m, out, axes=([1], [k])), 0, k)
+    return out
+
+
+class Compiler:
+    """Holds the candidate grid, the truth on it, and builds tables for each output."""
+
+    def __init__(self, fis: FIS, sub: int = 6, even: int = 17, progress=None):
+        self.fis = fis
+        self.grid = [candidate_axis(v, sub, even if not v.wrap else 2 * even - 1) for v in fis.inputs]
+        self.verts = [np.unique(q16(var_vertices(v))) for v in fis.inputs]
+        mesh = np.meshgrid(*[g / ONE for g in self.grid], indexing="ij")
+        if progress:
+            progress(f"evaluating the FIS on the {'x'.join(str(len(g)) for g in self.grid)} validation grid")
+        self.truth = fis.evaluate(*[m.ravel() for m in mesh]).reshape(
+            tuple(len(g) for g in self.grid) + (len(fis.outputs),))
+        if np.isnan(self.truth).any():
+            raise ValueError("the FIS gives no output somewhere on its input ranges (no rule fires): fix the sets")
+        self.progress = progress
+        self._ctx = {}
+        self._frac = [frac_bits_for(v.lo, v.hi) for v in fis.outputs]
+
+    def output_index(self, name: str) -> int:
+        return self.fis.names.index(name)
+
+    def depends(self, j: int) -> tuple:
+        """Input axes output j varies along."""
+        t = self.truth[..., j]
+        span = self.fis.outputs[j].span
+        return tuple(a for a in range(t.ndim)
+                     if np.max(np.abs(t - np.take(t, [0], axis=a))) > 1e-9 * span)
+
+    def _sub_truth(self, j, axes):
+        t = self.truth[..., j]
+        idx = tuple(slice(None) if a in axes else 0 for a in range(t.ndim))
+        return t[idx]
+
+    def _quantize(self, j, vals):
+        f = self._frac[j]
+        return np.clip(np.floor(vals * (1 << f) + 0.5), -32768, 32767)
+
+    def context(self, j):
+        """(kept axes, their validation grids, the truth on them) for output j. An output
+        with at most two kept axes gets its own finer grid (it is cheap)."""
+        if j in self._ctx:
+            return self._ctx[j]
+        axes = self.depends(j)
+        if len(axes) <= 2:
+            grids = [candidate_axis(self.fis.inputs[a], 30 if len(axes) == 1 else 12,
+                                    401 if len(axes) == 1 else 61) for a in axes]
+            mesh = np.meshgrid(*[g / ONE for g in grids], indexing="ij")
+            cols = []
+            for a in range(len(self.fis.inputs)):
+                cols.append(mesh[axes.index(a)].ravel() if a in axes
+                            else np.full(max(1, mesh[0].size if mesh else 1), self.grid[a][0] / ONE))
+            truth = self.fis.evaluate(*cols, outputs=[self.fis.names[j]])[:, 0].reshape(
+                tuple(len(g) for g in grids))
+        else:
+            grids = [self.grid[a] for a in axes]
+            truth = self._sub_truth(j, axes)
+        self._ctx[j] = (axes, grids, truth)
+        return self._ctx[j]
+
+    def errors(self, j, axes, sel, truth_sub=None, slab=None):
+        """|table - truth| / range on the validation grid (or, with slab = (k, lo, hi), on
+        the grid rows lo..hi of the k-th kept axis only)."""
+        _, grids, t = self.context(j)
+        vals = t[np.ix_(*sel)] if sel else t
+        qv = self._quantize(j, vals) / (1 << self._frac[j])
+        xs = list(grids)
+        if slab is not None:
+            k, lo, hi = slab
+            xs[k] = xs[k][lo:hi + 1]
+            t = t[(slice(None),) * k + (slice(lo, hi + 1),)]
+        mats = [interp_matrix(x, g[s]) for x, g, s in zip(xs, grids, sel)]
+        return np.abs(apply_separable(qv, mats) - t) / self.fis.outputs[j].span
+
+    def build(self, tol: float = 0.005, max_bytes: int | None = None, margin: float = 0.8) -> list:
+        outs = self.fis.outputs
+        self._frac = [frac_bits_for(o.lo, o.hi) for o in outs]
+        st = []
+        for j, o in enumerate(outs):
+            axes, grids, ts = self.context(j)
+            sel = [sorted(set(np.searchsorted(g, self.verts[a]).tolist())) for a, g in zip(axes, grids)]
+            e = self.errors(j, axes, sel, ts)
+            st.append({"j": j, "axes": axes, "sel": sel, "truth": ts, "err": e, "done": False})
+        target = tol * margin
+        used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
+        if max_bytes is not None and used > max_bytes:
+            raise ValueError(f"--max-bytes {max_bytes} is below the {used} bytes of the vertex-only tables")
+        it = 0
+        while True:
+            live = [x for x in st if not x["done"] and (max_bytes is not None or x["err"].max() > target)]
+            if not live:
+                break
+            x = max(live, key=lambda s: s["err"].max())
+            budget = None if max_bytes is None else max_bytes - used
+            step = self._refine(x, budget)
+            if step is None:
+                x["done"] = True
+                continue
+            used += step
+            it += 1
+            if self.progress and it % 10 == 0:
+                self.progress(f"refining: {it} breakpoints added, {used} bytes, worst "
+                              + ", ".join(f"{outs[s['j']].name} {s['err'].max():.4f}" for s in st))
+        tables = []
+        for x in st:
+            j = x["j"]
+            vals = x["truth"][np.ix_(*x["sel"])] if x["sel"] else x["truth"]
+            tables.append(Table(name=outs[j].name, axes=x["axes"],
+                                bps=[g[s] for g, s in zip(self.context(j)[1], x["sel"])],
+                                values=self._quantize(j, vals).astype(np.int16), frac_bits=self._frac[j],
+                                max_err=float(x["err"].max()), rms_err=float(np.sqrt(np.mean(x["err"] ** 2)))))
+        return tables
+
+    def _refine(self, x, budget):
+        e = x["err"]
+        if not x["axes"]:
+            return None
+        w = np.unravel_index(np.argmax(e), e.shape)
+        best = None
+        for k, a in enumerate(x["axes"]):
+            s = x["sel"][k]
+            pos = np.searchsorted(s, w[k], "right") - 1
+            pos = min(max(pos, 0), len(s) - 2)
+            lo, hi = s[pos], s[pos + 1]
+            if hi - lo < 2:
+                # the worst point sits on a breakpoint of this axis: try the wider neighbour
+                continue
+            mid = (lo + hi) // 2
+            counts = [len(t) for t in x["sel"]]
+            add = table_bytes(counts[:k] + [counts[k] + 1] + counts[k + 1:]) - table_bytes(counts)
+            if budget is not None and add > budget:
+                continue
+            sel = [list(t) for t in x["sel"]]
+            sel[k] = sorted(s + [mid])
+            part = self.errors(x["j"], x["axes"], sel, x["truth"], slab=(k, lo, hi))
+            ne = e.copy()
+            ne[(slice(None),) * k + (slice(lo, hi + 1),)] = part
+            gain = (e.max() - ne.max()) / add
+            local = (e[tuple(w)] - ne[tuple(w)]) / add
+            score = (gain, local)
+            if best is None or score > best[0]:
+                best = (score, sel, ne, add)
+        if best is None:
+            return None
+        _, x["sel"], x["err"], add = best
+        return add
+
+    def uniform(self, tables: list) -> list:
+        """Uniform grids with the same breakpoint counts (so the same bytes) as `tables`."""
+        res = []
+        for t in tables:
+            j = self.output_index(t.name)
+            bps = [np.unique(q16(np.linspace(self.fis.inputs[a].lo, self.fis.inputs[a].hi, len(b))))
+                   for a, b in zip(t.axes, t.bps)]
+            res.append(self.grid_table(j, t.axes, bps))
+        return res
+
+    def uniform_for_bytes(self, budget: int) -> list:
+        """Uniform grids sharing `budget` data bytes: each dependent table gets a share in
+        proportion to its share of the vertex grid, the same count on every axis of it
+        scaled by the axis's vertex count."""
+        res = []
+        deps = [self.depends(j) for j in range(len(self.fis.outputs))]
+        weights = [max(1, int(np.prod([len(self.verts[a]) for a in d]))) for d in deps]
+        for j, d in enumerate(deps):
+            share = budget * weights[j] / sum(weights)
+            base = [len(self.verts[a]) for a in d]
+            s = 1.0
+            while table_bytes([max(2, int(round(b * s * 1.02))) for b in base]) <= share:
+                s *= 1.02
+            counts = [max(2, int(round(b * s))) for b in base]
+            bps = [np.unique(q16(np.linspace(self.fis.inputs[a].lo, self.fis.inputs[a].hi, c)))
+                   for a, c in zip(d, counts)]
+            res.append(self.grid_table(j, d, bps))
+        return res
+
+    def grid_table(self, j: int, axes: tuple, bps: list) -> Table:
+        """A table with the given breakpoints, values from the FIS at the nodes."""
+        o = self.fis.outputs[j]
+        f = frac_bits_for(o.lo, o.hi)
+        self._frac = getattr(self, "_frac", [frac_bits_for(v.lo, v.hi) for v in self.fis.outputs])
+        coords = [None] * len(self.fis.inputs)
+        for a, b in zip(axes, bps):
+            coords[a] = b / ONE
+        pts = []
+        shape = tuple(len(b) for b in bps)
+        mesh = np.meshgrid(*[c for c in coords if c is not None], indexing="ij") if bps else []
+        full = []
+        mi = iter(mesh)
+        for a, v in enumerate(self.fis.inputs):
+            full.append(next(mi).ravel() if coords[a] is not None else np.full(max(1, int(np.prod(shape))), self.grid[a][0] / ONE))
+        vals = self.fis.evaluate(*full, outputs=[o.name])[:, 0].reshape(shape)
+        q = np.clip(np.floor(vals * (1 << f) + 0.5), -32768, 32767)
+        _, grids, t = self.context(j)
+        mats = [interp_matrix(g, b) for g, b in zip(grids, bps)]
+        e = np.abs(apply_separable(q / (1 << f), mats) - t) / o.span
+        del pts
+        return Table(name=o.name, axes=axes, bps=bps, values=q.astype(np.int16), frac_bits=f,
+                     max_err=float(e.max()), rms_err=float(np.sqrt(np.mean(e ** 2))))
