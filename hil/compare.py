@@ -17,6 +17,55 @@ _LOWER_IS_BETTER = ("peak |", "delay time", "settling time", "RMS", "ripple", "s
 _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
 
 
+def matched_effort(sc, target: float, base_gains, *, iters: int = 6, tol: float = 0.02,
+                   lo: float = 1.0, hi: float = 4.0, artifact=None, log=None):
+    """Classical backstepping with every gain times s, s chosen so that its effort matches
+    `target` (the fuzzy run's) within tol: bisection on log s, in-process lockstep runs of
+    the integer firmware (a calibration-only artifact: classical mode reads no table).
+    Returns (s, trace, effort, history); s is the closest found if iters run out, and
+    None if even `hi` gives less effort (or `lo` more) than the target."""
+    from .inprocess import ScaledClassical
+
+    def run(scale):
+        gains = tuple(g * scale for g in base_gains)
+        art = ScaledClassical(artifact, gains, vehicle=sc.vehicle,
+                              control_period_us=int(round(sc.control_period_s * 1e6)))
+        tr = _classical_trace(sc, art)
+        e = metrics.effort(tr["tau_r"], tr["tau_l"], sc.control_period_s)["effort_int_tau2"]
+        if log:
+            log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
+        return tr, e
+
+    history = []
+    tr_lo, e_lo = run(lo)
+    history.append((lo, e_lo))
+    if e_lo >= target * (1 - tol):
+        return (lo if abs(e_lo / target - 1) <= tol else None), tr_lo, e_lo, history
+    tr_hi, e_hi = run(hi)
+    history.append((hi, e_hi))
+    if e_hi < target * (1 - tol):
+        return None, tr_hi, e_hi, history
+    best = min(((lo, tr_lo, e_lo), (hi, tr_hi, e_hi)), key=lambda x: abs(x[2] / target - 1))
+    a, b = lo, hi
+    for _ in range(iters):
+        mid = math.sqrt(a * b)
+        tr_m, e_m = run(mid)
+        history.append((mid, e_m))
+        if abs(e_m / target - 1) < abs(best[2] / target - 1):
+            best = (mid, tr_m, e_m)
+        if abs(e_m / target - 1) <= tol:
+            break
+        a, b = (mid, b) if e_m < target else (a, mid)
+    return best[0], best[1], best[2], history
+
+
+def _classical_trace(sc, art):
+    from . import runner
+    from . import trace as trace_mod
+    _, fw, plant = runner.simulate(sc, "classical", artifact=art)
+    return trace_mod.merge(fw, plant, sc.reference(), sc.control_period_s)
+
+
 def common_bands(m_a: dict, m_b: dict) -> dict:
     return {sig: max(m_a["tracking"][sig]["band"], m_b["tracking"][sig]["band"])
             for sig, _ in metrics.ERRORS}
@@ -50,12 +99,18 @@ def verdict(label: str, ratio, effort_ratio) -> str:
     return "**classical better**"
 
 
-def table_rows(mf: dict, mc: dict):
+def table_rows(mf: dict, mc: dict, mm: dict | None = None):
+    """(label, unit, fuzzy, classical, ratio, effort ratio, verdict, matched, ratio to matched,
+    verdict against matched) per headline figure."""
     eff = _ratio(mf["effort"]["effort_int_tau2"], mc["effort"]["effort_int_tau2"])
+    eff_m = None if mm is None else _ratio(mf["effort"]["effort_int_tau2"], mm["effort"]["effort_int_tau2"])
+    hm = analysis.headline(mm) if mm is not None else [(None, None, None)] * len(analysis.headline(mf))
     rows = []
-    for (label, vf, unit), (_, vc, _) in zip(analysis.headline(mf), analysis.headline(mc)):
+    for (label, vf, unit), (_, vc, _), (_, vm, _) in zip(analysis.headline(mf), analysis.headline(mc), hm):
         r = _ratio(vf, vc)
-        rows.append((label, unit, vf, vc, r, eff, verdict(label, r, eff)))
+        rm = _ratio(vf, vm) if mm is not None else None
+        rows.append((label, unit, vf, vc, r, eff, verdict(label, r, eff),
+                     vm, rm, verdict(label, rm, eff_m) if mm is not None else ""))
     return rows, eff
 
 
@@ -71,7 +126,8 @@ def _describe(name, m) -> str:
     return f"{name} ({m.get('runner', '?')}, {m.get('can_bus', 'in-process')})"
 
 
-def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]) -> str:
+def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str],
+             matched: dict | None = None) -> str:
     mf, mc = runs["fuzzy"]["metrics"], runs["classical"]["metrics"]
     wins = [r[0] for r in rows if r[6].startswith("fuzzy better")]
     losses = [r[0] for r in rows if r[6].startswith("**classical")]
@@ -87,12 +143,26 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
     if eff is not None and eff > 1 + _TIE and wins:
         out.append("- Every fuzzy win here is bought with more torque; a classical controller "
                    "with gains raised to the same effort is the fair baseline (issue 9).")
+    if matched is not None:
+        mw = [r[0] for r in rows if r[9].startswith("fuzzy better")]
+        ml = [r[0] for r in rows if r[9].startswith("**classical")]
+        if matched["scale"] is None:
+            out.append(f"- No classical gain scale in the searched range matched the fuzzy effort "
+                       f"(closest: effort {matched['effort']:.4g}); the matched column shows that run.")
+        else:
+            out.append(f"- Classical at matched effort (every gain x {matched['scale']:.3g}, effort "
+                       f"{matched['effort']:.4g} vs fuzzy {mf['effort']['effort_int_tau2']:.4g}): "
+                       f"fuzzy better on {len(mw)}, classical better on {len(ml)}"
+                       + (f" ({', '.join(ml)})." if ml else "."))
     out += [f"- {n}" for n in notes]
+    mhead = " classical @ matched effort | fuzzy/matched | verdict vs matched |" if matched else ""
+    msep = "---|---|---|" if matched else ""
     out += ["", "## Every metric", "",
-            "| metric | unit | fuzzy | classical | fuzzy/classical | effort fuzzy/classical | verdict |",
-            "|---|---|---|---|---|---|---|"]
-    for label, unit, vf, vc, r, e, v in rows:
-        out.append(f"| {label} | {unit} | {_num(vf)} | {_num(vc)} | {_num(r)} | {_num(e)} | {v} |")
+            "| metric | unit | fuzzy | classical | fuzzy/classical | effort fuzzy/classical | verdict |" + mhead,
+            "|---|---|---|---|---|---|---|" + msep]
+    for label, unit, vf, vc, r, e, v, vm, rm, vvm in rows:
+        extra = f" {_num(vm)} | {_num(rm)} | {vvm} |" if matched else ""
+        out.append(f"| {label} | {unit} | {_num(vf)} | {_num(vc)} | {_num(r)} | {_num(e)} | {v} |" + extra)
     out += ["", "Settling bands (common to both runs): " + ", ".join(
         f"{sig} {_num(mf['tracking'][sig]['band'])}" for sig, _ in metrics.ERRORS) + ".", ""]
     out += ["## Lyapunov monitor (Theorem III.1)", "",
@@ -124,19 +194,28 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
     return "\n".join(out)
 
 
-def print_table(rows, eff) -> str:
+def print_table(rows, eff, matched=None) -> str:
     w = max(len(r[0]) for r in rows)
-    lines = [f"{'metric':<{w}}  {'fuzzy':>10}  {'classical':>10}  {'ratio':>7}  verdict",
-             "-" * (w + 50)]
-    for label, unit, vf, vc, r, e, v in rows:
-        lines.append(f"{label:<{w}}  {_num(vf):>10}  {_num(vc):>10}  {_num(r):>7}  {v}")
-    lines.append(f"effort ratio fuzzy/classical: {_num(eff)}")
+    head = f"{'metric':<{w}}  {'fuzzy':>10}  {'classical':>10}  {'ratio':>7}"
+    if matched:
+        head += f"  {'matched':>10}  {'ratio':>7}"
+    lines = [head + "  verdict", "-" * (len(head) + 30)]
+    for label, unit, vf, vc, r, e, v, vm, rm, vvm in rows:
+        line = f"{label:<{w}}  {_num(vf):>10}  {_num(vc):>10}  {_num(r):>7}"
+        if matched:
+            line += f"  {_num(vm):>10}  {_num(rm):>7}"
+        lines.append(line + f"  {v}" + (f" / vs matched: {vvm}" if matched and vvm else ""))
+    lines.append(f"effort ratio fuzzy/classical: {_num(eff)}"
+                 + (f"; matched classical: gains x {_num(matched['scale'])}, effort {_num(matched['effort'])}"
+                    if matched else ""))
     return "\n".join(lines)
 
 
 def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
-            transient_s: float = analysis.TRANSIENT_S) -> dict:
-    """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical"."""
+            transient_s: float = analysis.TRANSIENT_S, with_matched=True, artifact=None,
+            classical_gains=(20.0, 20.0, 5.0, 30.0), log=print) -> dict:
+    """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
+    matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
@@ -157,8 +236,19 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
         m_o["runner"] = "float oracle"
         runs["oracle"] = {"trace": tr_o, "metrics": m_o}
         deviation = oracle_mod.deviation(runs["fuzzy"]["trace"], tr_o)
-    rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
-    md = markdown(sc, runs, rows, eff, deviation, notes)
+    matched = None
+    if with_matched:
+        target = runs["fuzzy"]["metrics"]["effort"]["effort_int_tau2"]
+        scale, tr_m, e_m, hist = matched_effort(sc, target, classical_gains, artifact=artifact,
+                                                log=log)
+        m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
+        m_m["runner"] = "in-process"
+        m_m["gain_scale"] = scale
+        runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
+        matched = {"scale": scale, "effort": e_m, "search": hist}
+    rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"],
+                           runs["classical_matched"]["metrics"] if matched else None)
+    md = markdown(sc, runs, rows, eff, deviation, notes, matched)
     (out / "compare.md").write_text(md + "\n")
     summary = {
         "scenario": sc.name,
@@ -167,12 +257,15 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
         "effort_ratio": eff,
         "common_bands": bands,
         "oracle_deviation": deviation,
+        "matched_effort": matched,
+        "ratios_vs_matched": {r[0]: r[8] for r in rows} if matched else None,
     }
     (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     ref = sc.reference().sample(dt * 10, max(1, sc.n_ticks // 10))
     plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
-    return {"rows": rows, "effort_ratio": eff, "summary": summary, "table": print_table(rows, eff)}
+    return {"rows": rows, "effort_ratio": eff, "summary": summary,
+            "table": print_table(rows, eff, matched)}
 
 
 def clean_json(o):

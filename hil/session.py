@@ -87,7 +87,10 @@ class Session:
             self.free, self.acked_seq = int(sig["FREE"]), int(sig["NEXT_SEQ"])
         elif name == wire.FW_STATUS:
             self.fw_state, self.fw_fault = int(sig["STATE"]), int(sig["FAULT"])
-            if self.fw_fault and (not self.faults_seen or self.faults_seen[-1] != self.fw_fault):
+            # after FINISHED the encoders stop, and a still-armed firmware soon reports a
+            # stale-encoder fault: that is the end of the run, not a fault in it
+            running = self.plant_state != wire.PLANT_FINISHED
+            if running and self.fw_fault and (not self.faults_seen or self.faults_seen[-1] != self.fw_fault):
                 self.faults_seen.append(self.fw_fault)
         else:
             self.plant_state = int(sig["STATE"])

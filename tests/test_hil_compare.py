@@ -1,0 +1,71 @@
+"""hil compare's report on real in-process runs with a known answer: the "fuzzy" side is the
+classical controller with every gain x 1.5, so the matched-effort search must find 1.5 and
+the report must say the wins were bought with effort."""
+import json
+
+import pytest
+
+from hil import analysis, compare, inprocess, plots, runner, trace as trace_mod
+from plant_sim.scenario import load_scenario
+
+BASE = (20.0, 20.0, 5.0, 30.0)
+
+
+def _classical(sc, scale):
+    art = inprocess.ScaledClassical(None, tuple(g * scale for g in BASE), vehicle=sc.vehicle)
+    _, fw, pl = runner.simulate(sc, "classical", artifact=art)
+    tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
+    m = analysis.run_metrics(tr, sc.control_period_s, sc.vehicle.torque_limit_nm)
+    m["runner"] = "in-process"
+    return {"trace": tr, "metrics": m}
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    sc = load_scenario("scenarios/short_smoke.toml")
+    out = tmp_path_factory.mktemp("cmp")
+    runs = {"fuzzy": _classical(sc, 1.5), "classical": _classical(sc, 1.0)}
+    res = compare.compare(sc, lambda mode: runs[mode], out, with_oracle=False, log=None)
+    return sc, out, res
+
+
+def test_matched_effort_search_recovers_the_known_scale(report):
+    _, _, res = report
+    m = res["summary"]["matched_effort"]
+    assert m["scale"] == pytest.approx(1.5, rel=0.06)
+    target = res["summary"]["runs"]["fuzzy"]["effort"]["effort_int_tau2"]
+    assert m["effort"] == pytest.approx(target, rel=0.02)
+
+
+def test_report_files_and_honest_labels(report):
+    _, out, res = report
+    md = (out / "compare.md").read_text()
+    assert "| peak |e_x| |" in md and "effort fuzzy/classical" in md
+    eff = res["effort_ratio"]
+    assert eff > 1.02                      # higher gains cost torque
+    verdicts = [r[6] for r in res["rows"] if r[6]]
+    # any win of the high-gain side is labelled with its effort
+    assert all(v in ("tie", "**classical better**") or "effort" in v for v in verdicts)
+    summary = json.loads((out / "metrics.json").read_text())   # strict JSON (no NaN/inf)
+    assert set(summary["runs"]) == {"fuzzy", "classical", "classical_matched"}
+    for name in plots.FIGURES:
+        assert (out / name).stat().st_size > 5000
+    assert "effort ratio fuzzy/classical" in res["table"]
+
+
+def test_common_band_is_the_wider_one(report):
+    _, _, res = report
+    s = res["summary"]
+    for sig in ("e_x", "e_y", "e_theta"):
+        band = s["common_bands"][sig]
+        assert s["runs"]["fuzzy"]["tracking"][sig]["band"] == band
+        assert s["runs"]["classical"]["tracking"][sig]["band"] == band
+
+
+def test_verdicts():
+    assert compare.verdict("peak |e_x|", 0.8, 1.0) == "fuzzy better"
+    assert compare.verdict("peak |e_x|", 0.8, 1.4) == "fuzzy better, with 1.40x the effort"
+    assert compare.verdict("delay time e_x", 1.2, 1.4) == "**classical better**"
+    assert compare.verdict("RMS e_y whole run", 1.01, 1.0) == "tie"
+    assert compare.verdict("control effort int tau^2 dt", 0.5, 0.5) == ""
+    assert compare.verdict("settling time e_x", None, 1.0) == ""
