@@ -49,7 +49,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after FINISHED keep sending PLANT_STATUS at 10 Hz until stopped")
     p.add_argument("--idle-timeout-s", type=float, default=0.0,
                    help="give up (exit 4) if no armed firmware is seen within this time; 0 = wait forever")
+    g = p.add_argument_group("drive profile (issue 8)")
+    g.add_argument("--profile", default="native", choices=("native", "cia402"),
+                   help="native: WHEEL_ENC/TORQUE_CMD frames (default); cia402: two emulated "
+                        "CiA 402 drives in cyclic synchronous torque, clocked by the firmware's SYNC "
+                        "(plant_sim/cia402_drive.py; --mode is ignored)")
+    g.add_argument("--node-ids", default="2,3", metavar="RIGHT,LEFT",
+                   help="cia402: CANopen node ids of the right and left drive (default: 2,3)")
+    g.add_argument("--sync-timeout-ms", type=float,
+                   help="cia402: SYNC watchdog of the drives (default: the vehicle's drive.watchdog_ms)")
+    g.add_argument("--drive-fault", action="append", default=[], metavar="TICK:AXIS:CODE",
+                   help="cia402: inject a drive fault at TICK on AXIS (0 right, 1 left) with EMCY "
+                        "CODE (e.g. 0x2310); repeatable")
     return p
+
+
+def _cia402_options(args):
+    """(node_ids, faults) from the cia402 flags; ValueError with a user message."""
+    try:
+        ids = tuple(int(x, 0) for x in args.node_ids.split(","))
+    except ValueError:
+        raise ValueError(f"--node-ids must be two integers like 2,3, got {args.node_ids!r}") from None
+    if len(ids) != 2 or not all(1 <= i <= 127 for i in ids) or ids[0] == ids[1]:
+        raise ValueError(f"--node-ids must be two different node ids in 1..127, got {args.node_ids!r}")
+    faults = {}
+    for spec in args.drive_fault:
+        try:
+            tick, axis, code = (int(x, 0) for x in spec.split(":"))
+        except ValueError:
+            raise ValueError(f"--drive-fault must be TICK:AXIS:CODE, got {spec!r}") from None
+        if tick < 0 or axis not in (0, 1) or not 0 <= code <= 0xFFFF:
+            raise ValueError(f"--drive-fault {spec!r}: TICK >= 0, AXIS 0 or 1, CODE 0..0xFFFF")
+        faults[tick] = (axis, code)
+    if args.sync_timeout_ms is not None and not (math.isfinite(args.sync_timeout_ms)
+                                                 and args.sync_timeout_ms > 0):
+        raise ValueError("--sync-timeout-ms must be > 0")
+    return ids, faults
 
 
 class TraceWriter:
@@ -67,11 +102,9 @@ class TraceWriter:
         self.f.close()
 
 
-def open_bus(interface: str, channel: str):
+def open_bus(interface: str, channel: str, rx_ids):
     import can
-    from . import wire
-    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False}
-               for i in (wire.TORQUE_CMD, wire.FW_STATUS)]
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in rx_ids]
     return can.Bus(interface=interface, channel=channel, can_filters=filters,
                    receive_own_messages=False)
 
@@ -107,13 +140,30 @@ def _main(args, stop) -> int:
     if not (math.isfinite(args.lockstep_timeout_ms) and args.lockstep_timeout_ms > 0):
         print("plant-sim: --lockstep-timeout-ms must be > 0", file=sys.stderr)
         return 2
+    if args.profile == "cia402":
+        try:
+            node_ids, faults = _cia402_options(args)
+        except ValueError as exc:
+            print(f"plant-sim: {exc}", file=sys.stderr)
+            return 2
 
     import can
     can_log = logging.getLogger("can")
     level = can_log.level
     can_log.setLevel(logging.CRITICAL)     # python-can logs the same error we print
+    from . import wire
+    from .node import PlantNode, run
+    if args.profile == "cia402":
+        from .cia402_drive import Cia402PlantNode
+        node = Cia402PlantNode(sc, node_ids=node_ids, sync_timeout_ms=args.sync_timeout_ms,
+                               faults=faults, linger=args.linger)
+        rx_ids = node.rx_ids()
+    else:
+        node = PlantNode(sc, mode=args.mode, lockstep_timeout_s=args.lockstep_timeout_ms / 1000,
+                         linger=args.linger)
+        rx_ids = (wire.TORQUE_CMD, wire.FW_STATUS)
     try:
-        bus = open_bus(args.interface, args.channel)
+        bus = open_bus(args.interface, args.channel, rx_ids)
     except (OSError, can.CanError, ValueError) as exc:
         print(f"plant-sim: cannot open {args.interface} channel {args.channel!r}: {exc}\n"
               f"  create it with: sudo ip link add dev {args.channel} type vcan && "
@@ -123,7 +173,6 @@ def _main(args, stop) -> int:
     finally:
         can_log.setLevel(level)
 
-    from .node import PlantNode, run
     trace = None
     if args.trace:
         try:
@@ -132,8 +181,7 @@ def _main(args, stop) -> int:
             print(f"plant-sim: cannot write trace {args.trace}: {exc}", file=sys.stderr)
             bus.shutdown()
             return 2
-    node = PlantNode(sc, mode=args.mode, lockstep_timeout_s=args.lockstep_timeout_ms / 1000,
-                     linger=args.linger, trace=trace)
+        node.trace = trace
 
     started = time.monotonic()
     idle_limit = args.idle_timeout_s
