@@ -136,6 +136,13 @@ class Calibration:
         self.rate_q16 = fx.div_round(_US << 16, dt)                   # 1/dt, for dv_c/dt
 
 
+_EX, _KX, _VC, _V, _TAU = (TRACE_COLUMNS.index(c) for c in ("ex", "kx", "vc", "v", "tau_r"))
+_CRC = wire.CRC_TABLE
+_ENC_CRC0 = wire.ID_CRC_STATE[wire.WHEEL_ENC]
+_INV_2PI = fx.INV_TWO_PI_Q64
+_B = fx.OVF_BIAS
+
+
 def _seg_value(v0_q32: int, a_q32: int, t_qus: int) -> int:
     """A segment's velocity at t (in quarter microseconds), Q32."""
     return v0_q32 + (a_q32 * t_qus * 2 + 4 * _US) // (8 * _US)
@@ -196,7 +203,7 @@ class Firmware:
         self._last_status_us = None
         self._last_enc_us = 0
         self._last_echo = 0
-        self._row = None
+        self._row = False
         self._reset_run()
 
     # --- public -----------------------------------------------------------------------------
@@ -204,16 +211,27 @@ class Firmware:
     def on_frame(self, arb_id: int, data, now_us: int) -> list[tuple[int, bytes]]:
         """Handle one received frame; returns the frames to send, in order. Never raises for
         any id or byte content (bad frames are dropped and counted)."""
-        self._row = None
-        handler = _HANDLERS.get(arb_id)
-        if handler is None:
-            self.ignored += 1
-            return []
-        try:
-            cnt, sig = wire.unpack(arb_id, data)
-        except wire.WireError as exc:
-            self._drop("length" if "length" in str(exc) else "crc")
-            return []
+        self._row = False
+        if arb_id == wire.WHEEL_ENC and len(data) == 8:
+            # the every-tick frame, decoded without the generic field loop
+            t = _CRC
+            c = t[t[t[t[t[t[t[_ENC_CRC0 ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]] ^ data[5]]
+                    ^ data[6]] ^ data[7]]
+            if data[0] != c ^ 0xFF:
+                self._drop("crc")
+                return []
+            cnt = data[1] & 0xF
+            sig = None
+        else:
+            handler = _HANDLERS.get(arb_id)
+            if handler is None:
+                self.ignored += 1
+                return []
+            try:
+                cnt, sig = wire.unpack(arb_id, data)
+            except wire.WireError as exc:
+                self._drop("length" if "length" in str(exc) else "crc")
+                return []
         last = self._rx_cnt.get(arb_id)
         if last is not None and now_us - last[1] <= self.config.counter_timeout_us:
             step = (cnt - last[0]) & 0xF
@@ -222,6 +240,9 @@ class Firmware:
                 return []
             self.lost += step - 1
         self._rx_cnt[arb_id] = (cnt, now_us)
+        if sig is None:
+            return self._on_enc(cnt, data[2] | (data[3] << 8) | (data[4] << 16),
+                                data[5] | (data[6] << 8) | (data[7] << 16), now_us)
         return handler(self, cnt, sig, now_us)
 
     def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
@@ -242,14 +263,36 @@ class Firmware:
         return out
 
     def trace_row(self):
-        """The trace row (TRACE_COLUMNS, all ints) of the control tick the last on_frame call
-        ran, or None if that call ran no control tick (only ARMED ticks, and the tick that
-        faulted, have rows)."""
-        return self._row
+        """The trace row (TRACE_COLUMNS, all ints, Q16 of SI units, angles wrapped to
+        (-pi, pi]) of the control tick the last on_frame call ran, or None if that call ran
+        no control tick (only ARMED ticks, and the tick that faulted, have rows)."""
+        if not self._row:
+            return None
+        r = self.last
+        r16, rad = fx.rshift_round, fx.bam_to_rad_q16
+        return (r[0], r[1], r[2], r[3], r16(r[4], 16), r16(r[5], 16), rad(r[6] >> 16),
+                r16(r[7], 16), r16(r[8], 16), rad(r[9] >> 16)) + r[10:]
 
     @property
     def overflows(self) -> int:
         return self.sat.count
+
+    # the last tick's values (Q16), for telemetry and tests
+    e = property(lambda self: self.last[_EX:_EX + 3])
+    gains = property(lambda self: self.last[_KX:_KX + 4])
+    vcwc = property(lambda self: self.last[_VC:_VC + 2])
+    vw = property(lambda self: self.last[_V:_V + 2])
+    tau = property(lambda self: self.last[_TAU:_TAU + 2])
+
+    @property
+    def ref_v(self) -> tuple[int, int]:
+        """v_r, w_r (Q16) at the reference's present time."""
+        if self.seg is None:
+            return (0, 0)
+        _, v0, w0, a, alpha = self.seg
+        t4 = 4 * self.seg_t
+        return ((_seg_value(v0, a, t4) + (1 << 15)) >> 16,
+                (_seg_value(w0, alpha, t4) + (1 << 15)) >> 16)
 
     def summary(self) -> str:
         hist = ",".join(FAULT_NAMES[f] for f in self.fault_history[-5:]) or "none"
@@ -302,7 +345,7 @@ class Firmware:
         self._last_enc_us = now_us
         self._rx_cnt.pop(wire.WHEEL_ENC, None)   # the first WHEEL_ENC after arming is tick 0
 
-    def _on_enc(self, cnt, sig, now_us):
+    def _on_enc(self, cnt, enc_r, enc_l, now_us):
         self._last_echo = cnt
         if self.state != STATE_ARMED:
             return [self._torque_frame(cnt, 0, 0)]
@@ -311,7 +354,7 @@ class Firmware:
         if late:
             self._enter_fault(FAULT_STALE_ENCODER)
             return [self._torque_frame(cnt, 0, 0)] + self._status_frames()
-        return self._tick(cnt, sig["ENC_R"], sig["ENC_L"])
+        return self._tick(cnt, enc_r, enc_l)
 
     def _on_pose(self, cnt, sig, now_us):
         fix = (sig["X"], sig["Y"], sig["TH"])
@@ -363,11 +406,7 @@ class Firmware:
         self._win_i = 0
         self._sum_s = self._sum_d = 0
         self.vc_prev = self.wc_prev = 0
-        self.gains = (0, 0, 0, 0)
-        self.e = (0, 0, 0)
-        self.vw = (0, 0)
-        self.vcwc = (0, 0)
-        self.tau = (0, 0)
+        self.last = (0,) * len(TRACE_COLUMNS)   # the last tick's row, pose in Q32 / 48-bit
 
     def _start_run(self, enc_r: int, enc_l: int) -> None:
         self.enc = (enc_r, enc_l)
@@ -385,7 +424,12 @@ class Firmware:
             self.seg_t = 0
 
     def _advance_reference(self, us: int) -> bool:
-        """Integrate the reference over `us` microseconds; False on an underrun."""
+        """Integrate the reference over `us` microseconds; False on an underrun.
+
+        Within a segment v and omega are linear in time, so the heading increment is exact
+        (omega at the step's middle times the step) and the position uses the midpoint rule
+        (v and heading at the middle): error ~ v omega**2 dt**3 / 24 per step, below 1e-12 m
+        at 1 ms."""
         while us > 0:
             dur, v0, w0, a, alpha = self.seg
             t = self.seg_t
@@ -404,17 +448,16 @@ class Firmware:
                     self.seg = (_FOREVER_US, 0, 0, 0, 0)
                 self.seg_t = 0
                 continue
-            s = min(us, dur - t)
-            # midpoint rule: v and theta at the middle of the step (omega is linear, so the
-            # heading increments are exact integrals of omega)
-            v_mid = _seg_value(v0, a, 4 * t + 2 * s)
-            w_mid = _seg_value(w0, alpha, 4 * t + 2 * s)
-            w_q1 = _seg_value(w0, alpha, 4 * t + s)
-            th_mid = (self.thr + fx.rad_to_angle(_scale_us(w_q1, s) >> 1, 32, 48)) >> 16
-            dist = _scale_us(v_mid, s)
-            self.xr += (dist * cos_q30(th_mid) + (1 << 29)) >> 30
-            self.yr += (dist * sin_q30(th_mid) + (1 << 29)) >> 30
-            self.thr = (self.thr + fx.rad_to_angle(_scale_us(w_mid, s), 32, 48)) & MASK48
+            s = us if us < dur - t else dur - t
+            tm = 2 * t + s                                   # twice the step's middle, us
+            v_mid = v0 + (a * tm + _US) // (2 * _US)         # Q32
+            w_mid = w0 + (alpha * tm + _US) // (2 * _US)
+            dth = ((w_mid * s + _US // 2) // _US * _INV_2PI + (1 << 47)) >> 48   # 48-bit angle
+            sn, cs = fx.sincos_q30(((self.thr + (dth >> 1)) & MASK48) >> 16)
+            dist = (v_mid * s + _US // 2) // _US             # Q32 m
+            self.xr += (dist * cs + (1 << 29)) >> 30
+            self.yr += (dist * sn + (1 << 29)) >> 30
+            self.thr = (self.thr + dth) & MASK48
             self.seg_t = t + s
             us -= s
         return True
@@ -431,25 +474,22 @@ class Firmware:
 
     def _tick(self, echo: int, enc_r: int, enc_l: int):
         cal = self.cal
-        sat = self.sat.sat32
-        ovf0 = self.sat.count
         first = self.run_tick == 0
+        self.run_tick += 1
+        self.ticks += 1
         if first:
             self._start_run(enc_r, enc_l)
             dr = dl = 0
         else:
             pr, pl = self.enc
             mask, half = cal.enc_mask, cal.enc_half
-            dr = ((enc_r - pr + half) & mask) - half
+            dr = ((enc_r - pr + half) & mask) - half       # wrap-safe counter deltas
             dl = ((enc_l - pl + half) & mask) - half
             self.enc = (enc_r, enc_l)
             if not self._advance_reference(cal.period_us):
-                self.run_tick += 1
-                self.ticks += 1
-                self._enter_fault(FAULT_REF_UNDERRUN)
-                self._record(0, 0)
-                return [self._torque_frame(echo, 0, 0)] + self._status_frames()
-        self._skip_finished_segments()
+                return self._fault_tick(echo, FAULT_REF_UNDERRUN)
+            if self.seg_t >= self.seg[0]:
+                self._skip_finished_segments()
 
         # measured speeds: mean over the last speed_window ticks
         s1, d1 = dr + dl, dr - dl
@@ -458,29 +498,32 @@ class Firmware:
         self._sum_d += d1 - self._win_d[i]
         self._win_s[i] = s1
         self._win_d[i] = d1
-        self._win_i = (i + 1) % len(self._win_s)
-        v = sat((self._sum_s * cal.kv + (1 << 31)) >> 32)
-        w = sat((self._sum_d * cal.kw + (1 << 31)) >> 32)
+        self._win_i = i + 1 if i + 1 < len(self._win_s) else 0
+        v = (self._sum_s * cal.kv + (1 << 31)) >> 32
+        w = (self._sum_d * cal.kw + (1 << 31)) >> 32
 
-        # odometry of P (eq. 7), midpoint heading
-        dth = d1 * cal.th48_per_count
-        th_mid = ((self.th + (dth >> 1)) & MASK48) >> 16
-        ds = (s1 * cal.m_per_count_q48 + (1 << 16)) >> 17          # Q32 m
-        self.x += (ds * cos_q30(th_mid) + (1 << 29)) >> 30
-        self.y += (ds * sin_q30(th_mid) + (1 << 29)) >> 30
-        self.th = (self.th + dth) & MASK48
+        # odometry of P (eq. 7), heading at the middle of the step
+        if s1 or d1:
+            dth = d1 * cal.th48_per_count
+            sn, cs = fx.sincos_q30(((self.th + (dth >> 1)) & MASK48) >> 16)
+            ds = (s1 * cal.m_per_count_q48 + (1 << 16)) >> 17          # Q32 m
+            self.x += (ds * cs + (1 << 29)) >> 30
+            self.y += (ds * sn + (1 << 29)) >> 30
+            self.th = (self.th + dth) & MASK48
 
-        # reference at this tick
-        dur, v0, w0, a, alpha = self.seg
-        vr = sat((_seg_value(v0, a, 4 * self.seg_t) + (1 << 15)) >> 16)
-        wr = sat((_seg_value(w0, alpha, 4 * self.seg_t) + (1 << 15)) >> 16)
+        # reference velocities at this tick (linear in the segment's time)
+        _, v0, w0, a, alpha = self.seg
+        t2 = 2 * self.seg_t
+        vr = (v0 + (a * t2 + _US) // (2 * _US) + (1 << 15)) >> 16
+        wr = (w0 + (alpha * t2 + _US) // (2 * _US) + (1 << 15)) >> 16
 
         # body-frame error e = R(theta)^T (q_r - q), e_theta wrapped to (-pi, pi]
-        dx = sat((self.xr - self.x + (1 << 15)) >> 16)
-        dy = sat((self.yr - self.y + (1 << 15)) >> 16)
-        ex, ey = laws.body_error(dx, dy, self.th >> 16, sat)
-        eth_bam = ((self.thr - self.th) & MASK48) >> 16
-        eth = fx.bam_to_rad_q16(eth_bam)
+        th = self.th
+        ex, ey, o1 = laws.body_error((self.xr - self.x + (1 << 15)) >> 16,
+                                     (self.yr - self.y + (1 << 15)) >> 16, th >> 16)
+        eth_bam = ((self.thr - th) & MASK48) >> 16
+        eth = ((eth_bam - (1 << 32) if eth_bam > fx.HALF_BAM else eth_bam) * fx.TWO_PI_Q62
+               + (1 << 77)) >> 78                                  # fx.bam_to_rad_q16
 
         if self.mode == MODE_FUZZY:
             kx, ky, kth, kd = self.artifact.gains(ex if ex >= 0 else -ex,
@@ -488,50 +531,44 @@ class Firmware:
         else:
             kx, ky, kth, kd = cal.classical
 
-        vc, wc = laws.kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth, sat)
+        vc, wc, o2 = laws.kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth)
         if first:                 # no previous v_c: no feed-forward on tick 0
-            dvc = dwc = 0
-        else:
-            dvc = laws.difference_rate(vc, self.vc_prev, cal.rate_q16, sat)
-            dwc = laws.difference_rate(wc, self.wc_prev, cal.rate_q16, sat)
+            self.vc_prev, self.wc_prev = vc, wc
+        uv, uw, o3 = laws.acceleration(vc, wc, self.vc_prev, self.wc_prev, v, w, kd,
+                                       cal.rate_q16)
         self.vc_prev, self.wc_prev = vc, wc
-        uv, uw = laws.acceleration(vc, wc, dvc, dwc, v, w, kd, sat)
-        tau_r, tau_l = laws.computed_torque(uv, uw, v, w, cal.m_q16, cal.i_q16, cal.md_q16,
-                                            cal.r_q24, cal.r_over_half_track_q24, sat)
+        tau_r, tau_l, o4 = laws.computed_torque(uv, uw, v, w, cal.m_q16, cal.i_q16,
+                                                cal.md_q16, cal.r_q24,
+                                                cal.r_over_half_track_q24)
         lim = cal.tau_limit_q16
         tau_r = -lim if tau_r < -lim else lim if tau_r > lim else tau_r
         tau_l = -lim if tau_l < -lim else lim if tau_l > lim else tau_l
 
-        self.e = (ex, ey, eth)
-        self.gains = (kx, ky, kth, kd)
-        self.vw = (v, w)
-        self.vcwc = (vc, wc)
-        self.ref_v = (vr, wr)
-        self.run_tick += 1
-        self.ticks += 1
-        if self.sat.count != ovf0:
-            self._enter_fault(FAULT_OVERFLOW)
-            self._record(0, 0)
-            return [self._torque_frame(echo, 0, 0)] + self._status_frames()
-        self._record(tau_r, tau_l)
-        out = [self._torque_frame(echo, (tau_r * 1000 + (1 << 15)) >> 16,
-                                  (tau_l * 1000 + (1 << 15)) >> 16)]
+        self.last = (self.run_tick - 1, STATE_ARMED, self.mode, self.fault, self.x, self.y,
+                     th, self.xr, self.yr, self.thr, ex, ey, eth, kx, ky, kth, kd,
+                     vc, wc, v, w, tau_r, tau_l)
+        self._row = True
+        if o1 | o2 | o3 | o4 | (((v + _B) | (w + _B) | (vr + _B) | (wr + _B)) >> 32):
+            self.sat.count += 1
+            return self._fault_tick(echo, FAULT_OVERFLOW)
+        c = self._tx_cnt[wire.TORQUE_CMD]
+        self._tx_cnt[wire.TORQUE_CMD] = (c + 1) & 0xF
+        out = [(wire.TORQUE_CMD, wire.pack_torque(c, echo, (tau_r * 1000 + (1 << 15)) >> 16,
+                                                  (tau_l * 1000 + (1 << 15)) >> 16))]
         if (self.run_tick - 1) % self.config.telemetry_every == 0:
             out.extend(self._status_frames())
             out.append(self._telem_e())
             out.append(self._telem_k())
         return out
 
-    def _record(self, tau_r: int, tau_l: int) -> None:
-        self.tau = (tau_r, tau_l)
-        r16 = fx.rshift_round
-        ex, ey, eth = self.e
-        kx, ky, kth, kd = self.gains
-        self._row = (self.run_tick - 1 if self.run_tick else 0, self.state, self.mode,
-                     self.fault, r16(self.x, 16), r16(self.y, 16),
-                     fx.bam_to_rad_q16(self.th >> 16), r16(self.xr, 16), r16(self.yr, 16),
-                     fx.bam_to_rad_q16(self.thr >> 16), ex, ey, eth, kx, ky, kth, kd,
-                     self.vcwc[0], self.vcwc[1], self.vw[0], self.vw[1], tau_r, tau_l)
+    def _fault_tick(self, echo: int, code: int):
+        """End a tick in FAULT: zero torque, the status at once, a trace row with the code."""
+        self._enter_fault(code)
+        r = self.last
+        self.last = (self.run_tick - 1, self.state, self.mode, self.fault, self.x, self.y,
+                     self.th, self.xr, self.yr, self.thr) + r[_EX:_TAU] + (0, 0)
+        self._row = True
+        return [self._torque_frame(echo, 0, 0)] + self._status_frames()
 
     def _enter_fault(self, code: int) -> None:
         self.state = STATE_FAULT
@@ -552,37 +589,37 @@ class Firmware:
 
     def _ack_frame(self):
         q = len(self.queue)
-        return (wire.REF_ACK, wire.pack(wire.REF_ACK, self._next_cnt(wire.REF_ACK),
-                                        NEXT_SEQ=self.next_seq,
-                                        FREE=self.config.queue_depth - q, QUEUED=q))
+        word = (self._next_cnt(wire.REF_ACK) << 8) | (self.next_seq << 12) \
+            | ((self.config.queue_depth - q) << 16) | (q << 24)
+        return (wire.REF_ACK, wire.seal(wire.REF_ACK, 4, word))
 
     def _status_frames(self):
-        st = wire.pack(wire.FW_STATUS, self._next_cnt(wire.FW_STATUS), STATE=self.state,
-                       MODE=self.mode, FAULT=self.fault, DROPS=min(self.drops, 0xFFFF),
-                       OVERFLOWS=min(self.sat.count, 0xFFFF), TICK=self.run_tick & 0xFF)
-        return [(wire.FW_STATUS, st), self._ack_frame()]
+        drops = self.drops if self.drops < 0xFFFF else 0xFFFF
+        ovf = self.sat.count if self.sat.count < 0xFFFF else 0xFFFF
+        word = (self._next_cnt(wire.FW_STATUS) << 8) | (self.state << 12) | (self.mode << 14) \
+            | (self.fault << 16) | (drops << 24) | (ovf << 40) | ((self.run_tick & 0xFF) << 56)
+        return [(wire.FW_STATUS, wire.seal(wire.FW_STATUS, 8, word)), self._ack_frame()]
 
     def _telem_e(self):
-        ex, ey, eth = self.e
+        ex, ey, _ = self.e
         sh = 16 - wire.TELEM_E_BITS
-        lo, hi = -(1 << 15), (1 << 15) - 1
-        data = wire.pack(wire.FW_TELEM_E, self._next_cnt(wire.FW_TELEM_E),
-                         EX=fx.clamp(fx.rshift_round(ex, sh), lo, hi),
-                         EY=fx.clamp(fx.rshift_round(ey, sh), lo, hi),
-                         ETH=((((self.thr - self.th) & MASK48) >> 16) + (1 << 15)) >> 16)
-        return (wire.FW_TELEM_E, data)
+        ex = fx.clamp(fx.rshift_round(ex, sh), -32768, 32767) & 0xFFFF
+        ey = fx.clamp(fx.rshift_round(ey, sh), -32768, 32767) & 0xFFFF
+        eth = (((((self.thr - self.th) & MASK48) >> 16) + (1 << 15)) >> 16) & 0xFFFF
+        word = (self._next_cnt(wire.FW_TELEM_E) << 8) | (ex << 16) | (ey << 32) | (eth << 48)
+        return (wire.FW_TELEM_E, wire.seal(wire.FW_TELEM_E, 8, word))
 
     def _telem_k(self):
         sh = 16 - wire.TELEM_K_BITS
-        k = [fx.clamp(fx.rshift_round(g, sh), 0, 8191) for g in self.gains]
-        data = wire.pack(wire.FW_TELEM_K, self._next_cnt(wire.FW_TELEM_K),
-                         KX=k[0], KY=k[1], KTH=k[2], KD=k[3])
-        return (wire.FW_TELEM_K, data)
+        word = self._next_cnt(wire.FW_TELEM_K) << 8
+        for g, start in zip(self.gains, (12, 25, 38, 51)):
+            word |= fx.clamp(fx.rshift_round(g, sh), 0, 8191) << start
+        return (wire.FW_TELEM_K, wire.seal(wire.FW_TELEM_K, 8, word))
 
 
 _HANDLERS = {
     wire.FW_CMD: Firmware._on_cmd,
-    wire.WHEEL_ENC: Firmware._on_enc,
+    wire.WHEEL_ENC: None,            # decoded inline in on_frame
     wire.POSE_FIX: Firmware._on_pose,
     wire.REF_ORIGIN: Firmware._on_origin,
     wire.REF_SEG_A: Firmware._on_seg_a,

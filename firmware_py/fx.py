@@ -73,6 +73,13 @@ class Saturator:
         return x
 
 
+# Overflow check of many values at once: x fits an int32 iff 0 <= x + 2**31 < 2**32, so
+# ((a + OVF_BIAS) | (b + OVF_BIAS) | ...) >> 32 is 0 iff every one of them fits (a negative
+# term makes the OR negative, a term >= 2**32 sets a bit above bit 31). The control tick
+# uses this instead of clamping each intermediate: any overflow faults the tick anyway.
+OVF_BIAS = 1 << 31
+
+
 def clamp(x: int, lo: int, hi: int) -> int:
     return lo if x < lo else hi if x > hi else x
 
@@ -132,6 +139,19 @@ def sin_q30(bam: int) -> int:
     i = bam >> _FRAC_BITS
     s0 = SIN_TABLE_Q30[i]
     return s0 + (((SIN_TABLE_Q30[i + 1] - s0) * (bam & _FRAC_MASK) + _FRAC_HALF) >> _FRAC_BITS)
+
+
+def sincos_q30(bam: int) -> tuple[int, int]:
+    """(sin, cos) of a 32-bit binary angle in one call, Q30, the sin_q30 bound each."""
+    t = SIN_TABLE_Q30
+    bam &= MASK32
+    i = bam >> _FRAC_BITS
+    f = bam & _FRAC_MASK
+    s0 = t[i]
+    j = (i + (_SIN_N >> 2)) & (_SIN_N - 1)
+    c0 = t[j]
+    return (s0 + (((t[i + 1] - s0) * f + _FRAC_HALF) >> _FRAC_BITS),
+            c0 + (((t[j + 1] - c0) * f + _FRAC_HALF) >> _FRAC_BITS))
 
 
 def cos_q30(bam: int) -> int:

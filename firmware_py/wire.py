@@ -33,11 +33,18 @@ def crc8(data: bytes, init: int = 0xFF) -> int:
     return c ^ 0xFF
 
 
+def _id_state(arb_id: int) -> int:
+    c = CRC_TABLE[0xFF ^ (arb_id & 0xFF)]
+    return CRC_TABLE[c ^ ((arb_id >> 8) & 0xFF)]
+
+
+ID_CRC_STATE = tuple(_id_state(i) for i in range(2048))   # CRC state after the 2 id bytes
+
+
 def frame_crc(arb_id: int, data) -> int:
     """The CRC byte of a frame: over the id as 2 LE bytes, then payload bytes 1..DLC-1."""
     t = CRC_TABLE
-    c = t[0xFF ^ (arb_id & 0xFF)]
-    c = t[c ^ ((arb_id >> 8) & 0xFF)]
+    c = ID_CRC_STATE[arb_id] if 0 <= arb_id < 2048 else _id_state(arb_id)
     for i in range(1, len(data)):
         c = t[c ^ data[i]]
     return c ^ 0xFF
@@ -84,6 +91,7 @@ FRAMES: dict[int, tuple[str, int, tuple[tuple[str, int, int, bool], ...]]] = {
     PLANT_STATUS: ("PLANT_STATUS", 8, (("STATE", 12, 4, False), ("WDOG_TRIPS", 16, 16, False),
                                        ("TICK", 32, 32, False))),
 }
+_TORQUE_CRC0 = ID_CRC_STATE[TORQUE_CMD]
 FRAME_IDS = {name: arb_id for arb_id, (name, _, _) in FRAMES.items()}
 
 # Scales of the physical values (physical = raw * numerator / denominator), for docs and tests.
@@ -137,14 +145,22 @@ def sign_extend(v: int, bits: int) -> int:
 
 def pack_torque(counter: int, echo: int, tau_r_mnm: int, tau_l_mnm: int) -> bytes:
     """TORQUE_CMD, the every-tick frame, without the generic loop (values already in range)."""
-    data = bytearray(6)
-    data[1] = (counter & 0xF) | ((echo & 0xF) << 4)
-    data[2] = tau_r_mnm & 0xFF
-    data[3] = (tau_r_mnm >> 8) & 0xFF
-    data[4] = tau_l_mnm & 0xFF
-    data[5] = (tau_l_mnm >> 8) & 0xFF
-    data[0] = frame_crc(TORQUE_CMD, data)
-    return bytes(data)
+    t = CRC_TABLE
+    b1 = (counter & 0xF) | ((echo & 0xF) << 4)
+    b2, b3 = tau_r_mnm & 0xFF, (tau_r_mnm >> 8) & 0xFF
+    b4, b5 = tau_l_mnm & 0xFF, (tau_l_mnm >> 8) & 0xFF
+    c = t[t[t[t[t[_TORQUE_CRC0 ^ b1] ^ b2] ^ b3] ^ b4] ^ b5]
+    return bytes((c ^ 0xFF, b1, b2, b3, b4, b5))
+
+
+def seal(arb_id: int, dlc: int, word: int) -> bytes:
+    """A frame from its payload as one little-endian integer (byte 0, the CRC, left 0)."""
+    data = word.to_bytes(dlc, "little")
+    t = CRC_TABLE
+    c = ID_CRC_STATE[arb_id]
+    for i in range(1, dlc):
+        c = t[c ^ data[i]]
+    return bytes((c ^ 0xFF,)) + data[1:]
 
 
 def frame_bits_worst(dlc: int) -> int:

@@ -122,3 +122,8 @@ def test_parse_fixed(text, bits, want):
 def test_parse_fixed_rejects(text):
     with pytest.raises(ValueError, match="not a decimal"):
         fx.parse_fixed(text, 16)
+
+
+def test_sincos_equals_sin_and_cos():
+    for b in BAMS:
+        assert fx.sincos_q30(b) == (fx.sin_q30(b), fx.cos_q30(b))

@@ -124,3 +124,11 @@ def test_unpack_rejects_bad_frames():
 
 def test_worst_case_frame_bits():
     assert [wire.frame_bits_worst(n) for n in (0, 3, 4, 6, 8)] == [55, 85, 95, 115, 135]
+
+
+def test_seal_equals_generic_pack():
+    for _ in range(500):
+        x, y, th = RNG.randint(-(1 << 19), (1 << 19) - 1), RNG.randint(0, 5), RNG.randrange(4096)
+        word = (3 << 8) | ((x & 0xFFFFF) << 12) | (y << 32) | (th << 52)
+        assert wire.seal(wire.POSE_FIX, 8, word) == wire.pack(wire.POSE_FIX, 3, X=x, Y=y,
+                                                               TH=th)
