@@ -23,9 +23,9 @@ class Pump:
     sent, every node seeing every frame but its own (as on CAN)."""
 
     def __init__(self, profile="cia402", scenario=SMOKE, *, faults=None, plant_kw=None,
-                 mode=ctl.MODE_CLASSICAL, **cfg_overrides):
+                 mode=ctl.MODE_CLASSICAL, core_config=None, **cfg_overrides):
         self.sc = load_scenario(scenario)
-        self.core = ctl.Firmware(None, artifact=FakeArtifact())
+        self.core = ctl.Firmware(None, core_config, artifact=FakeArtifact())
         self.rows = []            # plant TickRecords
         self.fw_rows = []         # firmware trace rows
         self.profile = profile
