@@ -22,8 +22,9 @@ scenario's duration, sends PLANT_STATUS(FINISHED) and exits (or stays with --lin
             miss and the last torque holds. Latency percentiles in the summary.
 
 Exit status: 0 the run finished (also when stopped while lingering), 2 bad scenario or
-arguments, 3 the CAN channel cannot be opened, 130/143 stopped by SIGINT/SIGTERM before
-the run finished. The summary line goes to stderr.
+arguments, 3 the CAN channel cannot be opened, 4 no armed firmware within
+--idle-timeout-s, 5 the firmware stopped answering (--give-up-s), 130/143 stopped by
+SIGINT/SIGTERM before the run finished. The summary line goes to stderr.
 
 Without kernel CAN support (containers), create a vcan inside the sandbox:
   hil sandbox -- plant-sim --channel vcan0 --scenario scenarios/paper_mixed.toml
@@ -43,8 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clock role (default: lockstep)")
     p.add_argument("--trace", type=Path, help="write a per-tick CSV trace here (docs/contracts.md)")
     p.add_argument("--seed", type=int, help="pose-fix noise seed (overrides sensors.pose.seed)")
-    p.add_argument("--lockstep-timeout-ms", type=float, default=50.0,
-                   help="lockstep: how long to wait for a tick's TORQUE_CMD (default: 50)")
+    p.add_argument("--lockstep-timeout-ms", type=float, default=100.0,
+                   help="lockstep: how long to wait for a tick's TORQUE_CMD before counting a "
+                        "miss and integrating without it (default: 100)")
+    p.add_argument("--give-up-s", type=float, default=5.0,
+                   help="while running, stop (exit 5) after this long without a valid "
+                        "TORQUE_CMD: the firmware is gone (default: 5; 0 = never)")
     p.add_argument("--linger", action="store_true",
                    help="after FINISHED keep sending PLANT_STATUS at 10 Hz until stopped")
     p.add_argument("--idle-timeout-s", type=float, default=0.0,
@@ -140,6 +145,10 @@ def _main(args, stop) -> int:
     if not (math.isfinite(args.lockstep_timeout_ms) and args.lockstep_timeout_ms > 0):
         print("plant-sim: --lockstep-timeout-ms must be > 0", file=sys.stderr)
         return 2
+    for flag, val in (("--give-up-s", args.give_up_s), ("--idle-timeout-s", args.idle_timeout_s)):
+        if not (math.isfinite(val) and val >= 0):
+            print(f"plant-sim: {flag} must be >= 0", file=sys.stderr)
+            return 2
     if args.profile == "cia402":
         try:
             node_ids, faults = _cia402_options(args)
@@ -189,8 +198,13 @@ def _main(args, stop) -> int:
     def should_stop():
         if stop["sig"] is not None:
             return True
-        if idle_limit > 0 and node.state == 0 and time.monotonic() - started > idle_limit:
+        now = time.monotonic()
+        if idle_limit > 0 and node.state == 0 and now - started > idle_limit:
             stop["sig"] = "idle"
+            return True
+        if (args.give_up_s > 0 and node.state == 1 and hasattr(node, "last_rx")
+                and now - node.last_rx > args.give_up_s):
+            stop["sig"] = "gone"
             return True
         return False
 
@@ -206,6 +220,10 @@ def _main(args, stop) -> int:
     if stop["sig"] == "idle":
         print(f"plant-sim: no armed firmware seen within {idle_limit:g} s", file=sys.stderr)
         return 4
+    if stop["sig"] == "gone":
+        print(f"plant-sim: no valid TORQUE_CMD for {args.give_up_s:g} s while running: "
+              "is fw-node still up?", file=sys.stderr)
+        return 5
     return 128 + int(stop["sig"]) if stop["sig"] is not None else 1
 
 

@@ -3,7 +3,7 @@
 `PlantNode` takes frames and the time and returns frames; it never touches a bus or a
 clock itself, so tests drive it frame by frame and the loop (`run`) is thin.
 
-    node = PlantNode(scenario, mode="lockstep", lockstep_timeout_s=0.05, trace=rows.append)
+    node = PlantNode(scenario, mode="lockstep", lockstep_timeout_s=0.1, trace=rows.append)
     out = node.start(now)              # [(can_id, data)]: PLANT_STATUS(IDLE)
     out = node.handle(can_id, data, now)
     out = node.poll(now)               # time-driven output; call by node.next_deadline()
@@ -45,7 +45,7 @@ def percentiles(samples, ps=(50, 90, 99, 100)) -> dict:
 
 class PlantNode:
     def __init__(self, scenario: Scenario, *, mode: str = "lockstep",
-                 lockstep_timeout_s: float = 0.05, linger: bool = False, trace=None,
+                 lockstep_timeout_s: float = 0.1, linger: bool = False, trace=None,
                  vehicle=None):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be lockstep or realtime, got {mode!r}")
@@ -69,6 +69,7 @@ class PlantNode:
         self.stale = 0               # valid TORQUE_CMD whose ECHO is not the current CNT
         self.overruns = 0            # realtime: the plant itself fell a period behind
         self.latencies: list[float] = []
+        self.last_rx = 0.0           # wall time of the last valid TORQUE_CMD (or the start)
 
     # --- the core -------------------------------------------------------------------
 
@@ -86,6 +87,7 @@ class PlantNode:
         cmd = self.rx.accept(data)
         if cmd is None:
             return []
+        self.last_rx = now
         ours = cmd.echo == self.plant.tick & 0xF
         if self.mode == "lockstep":
             if not ours:
@@ -139,7 +141,7 @@ class PlantNode:
 
     def _run(self, now: float):
         self.state = wire.PLANT_RUNNING
-        self.t0 = now
+        self.t0 = self.last_rx = now
         return [self._status()] + self._tick_frames(now)
 
     def _tick_frames(self, now: float):

@@ -259,3 +259,29 @@ def test_cli_sigterm_while_idle_exits_cleanly_with_a_summary(capsys):
     assert rc == 128 + signal.SIGTERM
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["plant-sim: idle, 0 ticks, 0 misses, 0 watchdog trips, 0 rejected, 0 stale"]
+
+
+def test_cli_gives_up_when_the_firmware_stops_answering(capsys):
+    channel = f"plant-{uuid.uuid4().hex}"
+
+    def arm_then_vanish():
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            while True:          # arm on the first IDLE status, then answer nothing
+                msg = bus.recv(timeout=5)
+                if msg is None or msg.arbitration_id == wire.PLANT_STATUS:
+                    bus.send(can.Message(arbitration_id=wire.FW_STATUS, data=fw_status(1),
+                                         is_extended_id=False))
+                    return
+        finally:
+            bus.shutdown()
+
+    th = threading.Thread(target=arm_then_vanish, daemon=True)
+    th.start()
+    rc = cli.main(["--scenario", SMOKE, "--interface", "virtual", "--channel", channel,
+                   "--give-up-s", "0.3", "--lockstep-timeout-ms", "10"])
+    th.join(5)
+    assert rc == 5
+    err = capsys.readouterr().err
+    assert "running" in err and "is fw-node still up?" in err
+    assert "watchdog trips" in err
