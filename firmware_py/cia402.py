@@ -659,7 +659,7 @@ class Cia402Firmware:
         m = self.master
         out = m.poll(now_us)
         if m.phase == "operational":
-            if self.cycle_open and now_us - self.cycle_started_us >= self.cfg.tpdo_timeout_us:
+            if self.cycle_open and now_us >= self._cycle_deadline_us():
                 self.missed += 1
                 out += self._finish_cycle(now_us)
             if not self.cycle_open and now_us >= self.next_sync_us:
@@ -674,8 +674,16 @@ class Cia402Firmware:
         if self.master.phase != "operational":
             return now_us + 10000
         if self.cycle_open:
-            return self.cycle_started_us + self.cfg.tpdo_timeout_us
+            return self._cycle_deadline_us()
         return self.next_sync_us
+
+    def _cycle_deadline_us(self) -> int:
+        """When an incomplete cycle is given up: after tpdo_timeout_us in lockstep while
+        ARMED; on the clock, at the latest when the next SYNC is due."""
+        t = self.cycle_started_us + self.cfg.tpdo_timeout_us
+        if not (self.lockstep and self.core.state == ctl.STATE_ARMED):
+            t = min(t, self.cycle_started_us + self.cfg.period_us)
+        return t
 
     def summary(self) -> str:
         m = self.master

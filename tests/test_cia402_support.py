@@ -23,9 +23,9 @@ class Pump:
     sent, every node seeing every frame but its own (as on CAN)."""
 
     def __init__(self, profile="cia402", scenario=SMOKE, *, faults=None, plant_kw=None,
-                 mode=ctl.MODE_CLASSICAL, core_config=None, **cfg_overrides):
+                 mode=ctl.MODE_CLASSICAL, core_config=None, artifact=None, **cfg_overrides):
         self.sc = load_scenario(scenario)
-        self.core = ctl.Firmware(None, core_config, artifact=FakeArtifact())
+        self.core = ctl.Firmware(None, core_config, artifact=artifact or FakeArtifact())
         self.rows = []            # plant TickRecords
         self.fw_rows = []         # firmware trace rows
         self.profile = profile
@@ -69,13 +69,26 @@ class Pump:
         self.put("fw", self._fw_start())
         self.put("pl", self.plant.start(self.now / 1e6))
         s = self.s
-        frames = [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))]
-        for seq, seg in enumerate(self.sc.segments):
-            frames += segment_frames(s, seq, round(seg.duration_s * 1000), seg.v_r,
-                                     seg.omega_r, seg.a_r, seg.alpha_r)
-        self.put("hil", frames)
+        self.put("hil", [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))])
+        self.next_seg = 0
+        while self.next_seg < min(4, len(self.sc.segments)):
+            self._send_segment()
         if arm:
             self.command(ctl.CMD_ARM)
+
+    def _send_segment(self):
+        seg = self.sc.segments[self.next_seg]
+        self.put("hil", segment_frames(self.s, self.next_seg & 0xF, round(seg.duration_s * 1000),
+                                       seg.v_r, seg.omega_r, seg.a_r, seg.alpha_r))
+        self.next_seg += 1
+
+    def _harness_rx(self, cid, data):
+        """Keep the firmware's segment queue topped up, as hil's session does."""
+        if cid != wire.REF_ACK or self.next_seg >= len(self.sc.segments):
+            return
+        _, sig = wire.unpack(cid, data)
+        if sig["FREE"] > 0 and sig["NEXT_SEQ"] == self.next_seg & 0xF:
+            self._send_segment()
 
     def command(self, cmd):
         self.put("hil", [(wire.FW_CMD, self.s.frame(wire.FW_CMD, CMD=cmd, MODE=self.mode))])
@@ -88,6 +101,8 @@ class Pump:
                 self.put("fw", self._fw_rx(cid, data))
             if src != "pl":
                 self.put("pl", self.plant.handle(cid, data, self.now / 1e6))
+            if src == "fw":
+                self._harness_rx(cid, data)
         if self.fw_alive:
             self.put("fw", self._fw_poll())
         self.put("pl", self.plant.poll(self.now / 1e6))
