@@ -475,6 +475,7 @@ class Firmware:
     def _tick(self, echo: int, enc_r: int, enc_l: int):
         cal = self.cal
         first = self.run_tick == 0
+        queued = len(self.queue)
         self.run_tick += 1
         self.ticks += 1
         if first:
@@ -556,9 +557,11 @@ class Firmware:
         out = [(wire.TORQUE_CMD, wire.pack_torque(c, echo, (tau_r * 1000 + (1 << 15)) >> 16,
                                                   (tau_l * 1000 + (1 << 15)) >> 16))]
         if (self.run_tick - 1) % self.config.telemetry_every == 0:
-            out.extend(self._status_frames())
+            out.extend(self._status_frames())          # FW_STATUS and REF_ACK
             out.append(self._telem_e())
             out.append(self._telem_k())
+        elif len(self.queue) != queued:
+            out.append(self._ack_frame())               # a segment started: a slot is free
         return out
 
     def _fault_tick(self, echo: int, code: int):

@@ -377,3 +377,14 @@ def test_telemetry_values_match_the_trace():
     assert e["EY"] == pytest.approx(row["ey"] * LSB, abs=1e-4)
     assert e["ETH"] == pytest.approx(row["eth"] * LSB, abs=1e-4)
     assert (k["KX"], k["KY"], k["KTH"], k["KD"]) == (20, 20, 5, 30)
+
+
+def test_starting_a_segment_frees_a_slot_and_says_so():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((2, 0.5, 0.0), (2, 0.5, 0.0), (50, 0.5, 0.0)))
+    acks = []
+    for k in range(6):
+        acks += frames_of(enc(fw, s, 0, 0, k * DT_US), wire.REF_ACK)
+    # tick 0 (with the status) shows 2 waiting; at t = 2 ms and 4 ms a segment starts
+    assert [a["QUEUED"] for a in acks] == [2, 1, 0]
+    assert acks[-1]["FREE"] == 8

@@ -132,3 +132,14 @@ def test_seal_equals_generic_pack():
         word = (3 << 8) | ((x & 0xFFFFF) << 12) | (y << 32) | (th << 52)
         assert wire.seal(wire.POSE_FIX, 8, word) == wire.pack(wire.POSE_FIX, 3, X=x, Y=y,
                                                                TH=th)
+
+
+def test_bus_load_at_1_khz_is_below_35_percent():
+    """docs/protocol.md's table: 1 kHz ticks, 100 Hz pose, telemetry every 10 ticks."""
+    per_s = {"WHEEL_ENC": 1000, "TORQUE_CMD": 1000, "POSE_FIX": 100, "FW_STATUS": 100,
+             "REF_ACK": 110, "FW_TELEM_E": 100, "FW_TELEM_K": 100, "PLANT_STATUS": 10,
+             "REF_SEG_A": 10, "REF_SEG_B": 10, "FW_CMD": 1}
+    bits = sum(wire.frame_bits_worst(DBC.get_message_by_name(n).length) * r
+               for n, r in per_s.items())
+    assert bits == 318385
+    assert bits / 1e6 <= 0.35
