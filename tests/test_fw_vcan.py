@@ -1,0 +1,66 @@
+"""fw-node as its own process on a real SocketCAN vcan0 (run inside `hil sandbox`)."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_py import controller as ctl
+from firmware_py import wire
+from test_fw_support import Sender, q
+from test_fw_table import coarse_artifact
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.vcan
+def test_fw_node_over_vcan0(tmp_path):
+    import can
+    table = ROOT / "build" / "paper.flut"
+    if not table.exists():
+        table = tmp_path / "coarse.flut"
+        table.write_bytes(coarse_artifact())
+    trace = tmp_path / "fw.csv"
+    peer = can.Bus(interface="socketcan", channel="vcan0")
+    p = subprocess.Popen([sys.executable, "-m", "firmware_py", "--channel", "vcan0",
+                          "--table", str(table), "--trace", str(trace)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    s = Sender()
+
+    def send(arb_id, **v):
+        peer.send(can.Message(arbitration_id=arb_id, data=s.frame(arb_id, **v),
+                              is_extended_id=False))
+
+    def wait_for(arb_id, pred=lambda sig: True, timeout=10.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = peer.recv(timeout=0.2)
+            if m is not None and m.arbitration_id == arb_id:
+                sig = wire.unpack(arb_id, bytes(m.data))[1]
+                if pred(sig):
+                    return sig
+        raise AssertionError(f"no frame 0x{arb_id:X} from fw-node")
+
+    try:
+        wait_for(wire.FW_STATUS, lambda st: st["STATE"] == ctl.STATE_DISARMED)
+        send(wire.REF_SEG_A, SEQ=0, DUR=10000, V_R=q(0.5, 12))
+        send(wire.REF_SEG_B, SEQ=0)
+        wait_for(wire.REF_ACK, lambda a: a["QUEUED"] == 1)
+        send(wire.FW_CMD, CMD=ctl.CMD_ARM, MODE=ctl.MODE_FUZZY)
+        wait_for(wire.FW_STATUS, lambda st: st["STATE"] == ctl.STATE_ARMED)
+        for k in range(30):
+            send(wire.WHEEL_ENC, ENC_R=5 * k, ENC_L=5 * k)
+            assert wait_for(wire.TORQUE_CMD)["ECHO"] == k & 0xF
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        peer.shutdown()
+    assert p.returncode == 0, err
+    assert "ticks=30 drops=0" in out
+    assert len(trace.read_text().splitlines()) == 31
