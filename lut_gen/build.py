@@ -84,11 +84,12 @@ def theorem_checks(art, fis: FIS, tables) -> dict:
 
 
 def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
-          control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None):
+          control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None,
+          grid_sub: int = 5, grid_even: int = 15):
     """(artifact bytes, report dict, compiler) for spec."""
     t0 = time.perf_counter()
     fis = FIS.from_spec(spec)
-    comp = Compiler(fis, progress=progress)
+    comp = Compiler(fis, sub=grid_sub, even=grid_even, progress=progress)
     tables = comp.build(tol=tol, max_bytes=max_bytes)
     calib = artifact.calibration(vehicle, spec.classical, control_rate_hz)
     data = artifact.pack(spec, tables, calib)

@@ -83,6 +83,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--control-rate-hz", type=_positive_float, default=1000.0,
                    help="control rate baked into the calibration as control_period_us (default: %(default)s)")
     b.add_argument("--report", metavar="DIR", default=None, help="write DIR/report.json and DIR/surfaces.png")
+    b.add_argument("--grid-sub", type=_positive_int, default=5,
+                   help="candidate/validation grid: points inside each interval between MF vertices (default: %(default)s)")
+    b.add_argument("--grid-even", type=_positive_int, default=15,
+                   help="candidate/validation grid: evenly spaced points per input (twice for a wrapped one) (default: %(default)s)")
     b.add_argument("--verify-points", type=_positive_int, default=2000,
                    help="random points checked through the firmware reader (default: %(default)s)")
 
@@ -160,7 +164,8 @@ def cmd_build(a) -> int:
     try:
         data, report, comp, tables = build(spec, vehicle, tol=tol, max_bytes=a.max_bytes,
                                            control_rate_hz=a.control_rate_hz,
-                                           verify_points=a.verify_points, progress=_progress)
+                                           verify_points=a.verify_points, progress=_progress,
+                                           grid_sub=a.grid_sub, grid_even=a.grid_even)
     except ValueError as exc:
         raise UserError(f"{a.spec}: {exc}") from None
     _write(a.output, data, "artifact")

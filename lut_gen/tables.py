@@ -96,7 +96,7 @@ def apply_separable(values: np.ndarray, mats: list) -> np.ndarray:
 class Compiler:
     """Holds the candidate grid, the truth on it, and builds tables for each output."""
 
-    def __init__(self, fis: FIS, sub: int = 6, even: int = 17, progress=None):
+    def __init__(self, fis: FIS, sub: int = 5, even: int = 15, progress=None):
         self.fis = fis
         self.grid = [candidate_axis(v, sub, even if not v.wrap else 2 * even - 1) for v in fis.inputs]
         self.verts = [np.unique(q16(var_vertices(v))) for v in fis.inputs]

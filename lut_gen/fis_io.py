@@ -1,0 +1,236 @@
+"""MATLAB .fis (Fuzzy Logic Toolbox text format, Version=2.0) export and import.
+
+    [System]  Name, Type='mamdani', Version=2.0, NumInputs, NumOutputs, NumRules,
+              AndMethod, OrMethod, ImpMethod, AggMethod, DefuzzMethod
+    [InputN] / [OutputN]  Name, Range=[lo hi], NumMFs, MFk='label':'trimf',[a b c]
+    [Rules]   one line per rule: input MF indices, output MF indices (weight) : connection
+              e.g. "1 1 2, 1 1 1 1 (1) : 1"   (1-based; 0 = not used; connection 1 = AND)
+
+Two things MATLAB has no field for travel in `%` comment lines (which readfis skips) and
+in names: the spec's [classical] gains, sample counts and magnitude flags
+(`% lut_gen: ...`), and a wrapped (periodic) input. A wrapped set that extends past the
+range is written as two MFs, LABEL and LABEL~wrap (the part shifted by one period), and
+every rule using it twice, once with each: with min-and, min-implication and
+max-aggregation that is exactly the same system, so MATLAB evaluates it faithfully. The
+importer folds such pairs back, so spec -> .fis -> spec is lossless.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from plant_sim.specfile import SpecError
+
+from .spec import MF, Spec, Variable, spec_from_dict
+
+WRAP = "~wrap"
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def _split_wrapped(v: Variable):
+    """MF list for the .fis plus, per original set, the .fis MF indices (1-based) it maps to."""
+    mfs, index = [], []
+    for s in v.sets:
+        idx = [len(mfs) + 1]
+        mfs.append((s.label, s.kind, s.params))
+        if v.wrap:
+            for shift in (-v.span, v.span):
+                sh = tuple(p + shift for p in s.params)
+                if sh[0] < v.hi and sh[-1] > v.lo:        # the shifted copy reaches the range
+                    idx.append(len(mfs) + 1)
+                    mfs.append((s.label + WRAP, s.kind, sh))
+        index.append(idx)
+    return mfs, index
+
+
+def to_fis(spec: Spec) -> str:
+    ins = [_split_wrapped(v) for v in spec.inputs]
+    outs = [_split_wrapped(v) for v in spec.outputs]
+    rule_lines = []
+    import itertools
+    for r in spec.rules:
+        n = len(spec.inputs)
+        choices = [ins[i][1][r[i]] for i in range(n)]
+        for combo in itertools.product(*choices):
+            o = [outs[j][1][r[n + j]][0] for j in range(len(spec.outputs))]
+            rule_lines.append(" ".join(map(str, combo)) + ", " + " ".join(map(str, o)) + " (1) : 1")
+    lines = ["% Written by lut-gen from " + Path(spec.path).name,
+             "% lut_gen: classical " + " ".join(f"{k}={_num(v)}" for k, v in spec.classical.items()),
+             f"% lut_gen: samples input={spec.input_samples} output={spec.output_samples}",
+             "[System]", f"Name='{spec.name}'", "Type='mamdani'", "Version=2.0",
+             f"NumInputs={len(spec.inputs)}", f"NumOutputs={len(spec.outputs)}", f"NumRules={len(rule_lines)}",
+             f"AndMethod='{spec.and_method}'", "OrMethod='max'", f"ImpMethod='{spec.implication}'",
+             f"AggMethod='{spec.aggregation}'", f"DefuzzMethod='{spec.defuzzifier}'", ""]
+    for kind, vs, packs in (("Input", spec.inputs, ins), ("Output", spec.outputs, outs)):
+        for k, (v, (mfs, _)) in enumerate(zip(vs, packs), 1):
+            flags = [f for f, on in (("magnitude", v.magnitude), ("wrap", v.wrap)) if on]
+            if flags or v.description or v.unit:
+                lines.append(f"% lut_gen: {kind.lower()} {v.name} flags={','.join(flags) or '-'}"
+                             f" unit={v.unit or '-'} description={v.description}")
+            lines += [f"[{kind}{k}]", f"Name='{v.name}'", f"Range=[{_num(v.lo)} {_num(v.hi)}]", f"NumMFs={len(mfs)}"]
+            for m, (lab, typ, ps) in enumerate(mfs, 1):
+                lines.append(f"MF{m}='{lab}':'{typ}',[{' '.join(map(_num, ps))}]")
+            lines.append("")
+    lines += ["[Rules]"] + rule_lines
+    return "\n".join(lines) + "\n"
+
+
+_KV = re.compile(r"^(\w+)\s*=\s*(.*)$")
+_MF = re.compile(r"^'([^']*)'\s*:\s*'(\w+)'\s*,\s*\[([^\]]*)\]$")
+_RULE = re.compile(r"^([\d\s\-]+),([\d\s\-]+)\((\s*[\d.eE+\-]+\s*)\)\s*:\s*(\d+)$")
+
+
+def read_fis(path) -> Spec:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SpecError(p, None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(p, None, f"cannot read: {exc}") from None
+    sections: dict = {}
+    meta = {"classical": {}, "samples": {}, "vars": {}}
+    cur = None
+    for ln, raw in enumerate(text.splitlines(), 1):
+        line = raw.strip()
+        if not line:
+            continue
+        if line.startswith("%"):
+            m = re.match(r"%\s*lut_gen:\s*(\w+)\s+(.*)$", line)
+            if m and m.group(1) in ("classical", "samples"):
+                for kv in m.group(2).split():
+                    k, _, val = kv.partition("=")
+                    meta[m.group(1)][k] = val
+            elif m and m.group(1) in ("input", "output"):
+                mm = re.match(r"(\w+) flags=(\S+) unit=(\S+) description=(.*)$", m.group(2))
+                if mm:
+                    meta["vars"][mm.group(1)] = (mm.group(2), mm.group(3), mm.group(4))
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            cur = line[1:-1]
+            sections[cur] = [] if cur == "Rules" else {}
+            continue
+        if cur is None:
+            raise SpecError(p, f"line {ln}", "text before the first [Section]")
+        if cur == "Rules":
+            sections[cur].append((ln, line))
+            continue
+        m = _KV.match(line)
+        if not m:
+            raise SpecError(p, f"[{cur}] line {ln}", f"expected Key=Value, got {line!r}")
+        sections[cur][m.group(1)] = (ln, m.group(2).strip())
+
+    def get(sec, key, conv=str):
+        if sec not in sections or key not in sections[sec]:
+            raise SpecError(p, f"[{sec}] {key}", "missing")
+        ln, v = sections[sec][key]
+        try:
+            return conv(v)
+        except ValueError:
+            raise SpecError(p, f"[{sec}] {key} (line {ln})", f"cannot read {v!r}") from None
+
+    def s(v):
+        if not (len(v) >= 2 and v[0] == v[-1] == "'"):
+            raise ValueError(v)
+        return v[1:-1]
+
+    def vec(v):
+        v = v.strip()
+        if not (v.startswith("[") and v.endswith("]")):
+            raise ValueError(v)
+        return [float(x) for x in v[1:-1].replace(",", " ").split()]
+
+    if get("System", "Type", s).lower() != "mamdani":
+        raise SpecError(p, "[System] Type", "only 'mamdani' systems are supported")
+    n_in, n_out, n_rules = get("System", "NumInputs", int), get("System", "NumOutputs", int), get("System", "NumRules", int)
+    doc = {"system": {"name": get("System", "Name", s),
+                      "and_method": get("System", "AndMethod", s), "implication": get("System", "ImpMethod", s),
+                      "aggregation": get("System", "AggMethod", s), "defuzzifier": get("System", "DefuzzMethod", s)},
+           "inputs": {}, "outputs": {}, "rules": {}}
+    for k, key in (("input", "input_samples"), ("output", "output_samples")):
+        if k in meta["samples"]:
+            doc["system"][key] = int(meta["samples"][k])
+    try:
+        doc["classical"] = {k: float(v) for k, v in meta["classical"].items()}
+    except ValueError:
+        raise SpecError(p, "% lut_gen: classical", "not numbers") from None
+    if not doc["classical"]:
+        raise SpecError(p, "% lut_gen: classical", "missing: a spec needs the classical gains "
+                        "(add a line like '% lut_gen: classical kx=20 ky=20 kth=5 kd=30')")
+    fold = {}            # (kind, var index) -> list mapping .fis MF index -> spec set index
+    names = {}
+    for kind, n, dest in (("Input", n_in, "inputs"), ("Output", n_out, "outputs")):
+        for k in range(1, n + 1):
+            sec = f"{kind}{k}"
+            name = get(sec, "Name", s)
+            lo, hi = get(sec, "Range", vec)
+            nmf = get(sec, "NumMFs", int)
+            flags, unit, desc = meta["vars"].get(name, ("-", "-", ""))
+            v = {"range": [lo, hi], "sets": {}}
+            if "magnitude" in flags.split(","):
+                v["magnitude"] = True
+            if "wrap" in flags.split(","):
+                v["wrap"] = True
+            if unit != "-":
+                v["unit"] = unit
+            if desc:
+                v["description"] = desc
+            mapping, labels = [], []
+            for m in range(1, nmf + 1):
+                ln, raw = sections[sec].get(f"MF{m}", (None, None))
+                if raw is None:
+                    raise SpecError(p, f"[{sec}] MF{m}", "missing")
+                mm = _MF.match(raw)
+                if not mm:
+                    raise SpecError(p, f"[{sec}] MF{m} (line {ln})", f"expected 'label':'type',[params], got {raw!r}")
+                lab, typ = mm.group(1), mm.group(2)
+                try:
+                    ps = [float(x) for x in mm.group(3).replace(",", " ").split()]
+                except ValueError:
+                    raise SpecError(p, f"[{sec}] MF{m} (line {ln})", f"bad parameters {mm.group(3)!r}") from None
+                if lab.endswith(WRAP) and v.get("wrap") and lab[:-len(WRAP)] in labels:
+                    mapping.append(labels.index(lab[:-len(WRAP)]))
+                    continue
+                mapping.append(len(labels))
+                labels.append(lab)
+                v["sets"][lab] = {"type": typ, "params": ps}
+            doc[dest][name] = v
+            fold[(kind, k - 1)] = mapping
+            names[(kind, k - 1)] = (name, labels)
+    rows, seen = [], set()
+    for ln, line in sections.get("Rules", []):
+        m = _RULE.match(line)
+        if not m:
+            raise SpecError(p, f"[Rules] line {ln}", f"expected 'i1 i2 ..., o1 o2 ... (weight) : 1', got {line!r}")
+        try:
+            a = [int(x) for x in m.group(1).split()]
+            c = [int(x) for x in m.group(2).split()]
+            w = float(m.group(3))
+        except ValueError:
+            raise SpecError(p, f"[Rules] line {ln}", f"bad numbers in {line!r}") from None
+        if len(a) != n_in or len(c) != n_out:
+            raise SpecError(p, f"[Rules] line {ln}", f"needs {n_in} input and {n_out} output indices")
+        if w != 1.0 or m.group(4) != "1":
+            raise SpecError(p, f"[Rules] line {ln}", "only weight 1 and AND (connection 1) are supported")
+        if any(x <= 0 for x in a + c):
+            raise SpecError(p, f"[Rules] line {ln}", "index 0 / negative (unused or NOT) is not supported")
+        row = []
+        for kind, idx in [("Input", a), ("Output", c)]:
+            for i, x in enumerate(idx):
+                mp = fold[(kind, i)]
+                if x > len(mp):
+                    raise SpecError(p, f"[Rules] line {ln}", f"{kind} {i + 1} has no MF {x}")
+                row.append(names[(kind, i)][1][mp[x - 1]])
+        if tuple(row) in seen:        # the twin of a rule through a ~wrap MF
+            continue
+        seen.add(tuple(row))
+        rows.append(row)
+    if len(sections.get("Rules", [])) != n_rules:
+        raise SpecError(p, "[System] NumRules", f"says {n_rules}, [Rules] has {len(sections.get('Rules', []))}")
+    cols = [names[("Input", i)][0] for i in range(n_in)] + [names[("Output", i)][0] for i in range(n_out)]
+    doc["rules"] = {"columns": cols, "table": rows}
+    spec = spec_from_dict(doc, p)
+    return spec
