@@ -58,8 +58,8 @@ EFFORT = "effort.effort_int_tau2"      # the column effort matching equalises
 # (final errors, convergence, effort matching), then the error text of a failed run.
 CASE_COLUMNS = ("case", "pose_seed") + tuple(VARY_FIELDS)
 RUN_COLUMNS = ("controller", "role", "scale", "kc_x", "kc_y", "kc_th", "kd")
-SWEEP_COLUMNS = ("final.e_x", "final.e_y", "final.e_theta", "rms_pos_total", "converged",
-                 "match.iterations", "match.effort_ratio")
+SWEEP_COLUMNS = ("final.e_x", "final.e_y", "final.e_theta", "rms_pos_total", "fw_fault",
+                 "converged", "match.iterations", "match.effort_ratio")
 
 
 def flatten(d: dict, prefix: str = "") -> dict:
@@ -239,12 +239,15 @@ def classical_gains(scale: float) -> tuple[float, float, float, float]:
 
 def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=None,
                   converge_m: float = 0.05, converge_rad: float = 0.1,
-                  transient_s: float = analysis.TRANSIENT_S) -> dict:
+                  transient_s: float = analysis.TRANSIENT_S, n_ticks: int | None = None) -> dict:
     """The row's metrics from a run's merged trace (hil.trace columns): run_metrics
     flattened, plus `final.<e>` = max |e| over the last 10 % of the run, the RMS of the
-    position error over the whole run, and `converged` = 1 when the final position errors
-    are within converge_m and the heading error within converge_rad (0 otherwise, or when
-    anything is NaN)."""
+    position error over the whole run, `fw_fault` = the name of the first firmware fault
+    (blank if none: a fault is a result, the firmware failing safe, not a harness error;
+    the trace, and so every metric, ends at the faulting tick), and `converged` = 1 when
+    the run went the full n_ticks without a fault and its final position errors are within
+    converge_m and the heading error within converge_rad (0 otherwise, or on any NaN)."""
+    from firmware_py.controller import FAULT_NAMES
     m = flatten(analysis.run_metrics(trace, dt, torque_limit, band_override=band_override,
                                      transient_s=transient_s))
     row = {k: m.get(k) for k in METRIC_COLUMNS if k not in SWEEP_COLUMNS}
@@ -255,7 +258,12 @@ def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=Non
         final[name] = float(np.max(np.abs(np.asarray(trace[col], dtype=float)[tail])))
         row[f"final.{name}"] = final[name]
     row["rms_pos_total"] = math.hypot(m["tracking.e_x.rms_total"], m["tracking.e_y.rms_total"])
-    ok = all(math.isfinite(v) for v in final.values())
+    codes = np.asarray(trace["fault"], dtype=float)
+    first = codes[np.nonzero(codes)[0][0]] if np.any(codes) else 0
+    row["fw_fault"] = (FAULT_NAMES[int(first)] if 0 < first < len(FAULT_NAMES)
+                       else f"fault {int(first)}") if first else ""
+    full = n_ticks is None or t.size >= n_ticks
+    ok = full and not first and all(math.isfinite(v) for v in final.values())
     row["converged"] = int(ok and final["e_x"] <= converge_m and final["e_y"] <= converge_m
                            and final["e_theta"] <= converge_rad)
     return row
@@ -272,7 +280,8 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.
                  max_iter: int = 40, max_expand: int = 2):
     """Bisection (on log scale) for the scale s with |effort_at(s) / target - 1| <= tol.
 
-    effort_at(s) -> (effort, payload). The bracket [lo, hi] is widened by 4x at either end
+    effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and
+    too high (the firmware faulted there), so bisection moves below it. The bracket [lo, hi] is widened by 4x at either end
     up to max_expand times (default 2: from 0.25..4 to 1/64..64) if it does not contain the target. Returns (scale, effort,
     payload, evaluations). Raises MatchError when no scale in reach gives that effort
     (e.g. a torque limit caps classical effort below the fuzzy run's) or bisection runs out.
@@ -286,8 +295,8 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.
         nonlocal evals
         evals += 1
         e, payload = effort_at(s)
-        if not math.isfinite(e):
-            raise MatchError(f"effort at scale {s:.6g} is {e!r}")
+        if math.isnan(e):
+            raise MatchError(f"effort at scale {s:.6g} is NaN")
         return e, payload
 
     def close(e):
@@ -374,7 +383,8 @@ def run_one(settings: Settings, case: Case, scale, band_override=None) -> dict:
     gains = None if scale is None else classical_gains(scale)
     trace = settings.simulate(sc, gains)
     return trace_metrics(trace, sc.control_period_s, sc.vehicle.torque_limit_nm, band_override,
-                         settings.converge_m, settings.converge_rad, settings.transient_s)
+                         settings.converge_m, settings.converge_rad, settings.transient_s,
+                         sc.n_ticks)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -420,7 +430,9 @@ def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[
 
     def effort_at(s):
         m = run_one(settings, case, s, bands)
-        return m[EFFORT], m
+        # a run the firmware aborted (e.g. int32 overflow at high gains) is no candidate:
+        # it counts as "too much gain", which is where such faults happen
+        return (math.inf if m["fw_fault"] else m[EFFORT]), m
 
     try:
         s, e, m, n = match_effort(effort_at, target, min(settings.scales), max(settings.scales),
@@ -570,7 +582,7 @@ def read_rows(path) -> list[dict]:
         for r in reader:
             row = {}
             for k, v in r.items():
-                if k in ("controller", "role", "error"):
+                if k in ("controller", "role", "error", "fw_fault"):
                     row[k] = v
                 elif v == "" or v is None:
                     row[k] = None

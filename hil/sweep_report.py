@@ -30,8 +30,13 @@ PARETO_METRIC = "rms_pos_total"
 EFFORT = "effort.effort_int_tau2"
 
 
+def faulted_run(r) -> bool:
+    return bool(r.get("fw_fault"))
+
+
 def _ok(rows, role):
-    return [r for r in rows if r["role"] == role and not r.get("error")]
+    """Rows of a role that ran to an end: no harness error, no firmware fault."""
+    return [r for r in rows if r["role"] == role and not r.get("error") and not faulted_run(r)]
 
 
 def by_case(rows, role, scale=None) -> dict[int, dict]:
@@ -101,7 +106,8 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
         f"- torque limit {meta.get('torque_limit_nm', '?')} N*m per wheel (active in every run)",
         "- ratios are fuzzy / classical per case (< 1: fuzzy lower, i.e. better for every row "
         "below; for effort, lower means cheaper). Settling times use the fuzzy run's band for "
-        "both controllers of a case.",
+        "both controllers of a case. A case where either run failed or the firmware faulted "
+        "is left out of that comparison (see the faults table below).",
         "",
         "## Fuzzy vs the paper's classical gains (s = 1)",
         "",
@@ -118,13 +124,25 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
                      f"({len(ms)} of {len(fz)} fuzzy cases matched).")
     else:
         lines.append("No case was effort-matched.")
-    lines += ["", "## Convergence (final |e_x|, |e_y| and |e_theta| within the thresholds)", "",
-              "| controller | converged | runs |", "|---|---:|---:|"]
+    lines += ["", "## Convergence and firmware faults", "",
+              "Converged: the run went its full length without a firmware fault and its final "
+              "|e_x|, |e_y|, |e_theta| (max over the last 10 %) are within the thresholds. A "
+              "firmware fault (the node's safe state, e.g. OVERFLOW of its int32 arithmetic) "
+              "ends the run at that tick.", "",
+              "| controller | converged | firmware faulted | runs |", "|---|---:|---:|---:|"]
     for role, label in (("fuzzy", "fuzzy"), ("paper", "classical s = 1"),
+                        ("front", "classical on the front (all scales)"),
                         ("matched", "classical, matched effort")):
         rs = [r for r in rows if r["role"] == role]
         conv = sum(1 for r in rs if not r.get("error") and r.get("converged") == 1)
-        lines.append(f"| {label} | {conv} | {len(rs)} |")
+        faulted = [r for r in rs if faulted_run(r)]
+        lines.append(f"| {label} | {conv} | {len(faulted)} | {len(rs)} |")
+    front_faults = sorted({r["scale"] for r in rows if r["role"] == "front" and faulted_run(r)})
+    if front_faults:
+        lines += ["", "The firmware faulted on the front at s = "
+                  + ", ".join(f"{s:.3g}" for s in front_faults)
+                  + " (in some cases); those runs are left out of the front's median in "
+                  "pareto.png and effort matching never picks a faulted run."]
     if errors:
         lines += ["", "## Failed runs", ""]
         for r in errors[:20]:
@@ -168,6 +186,10 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
         if rs:
             ax.scatter([r[EFFORT] for r in rs], [r[metric] for r in rs], label=label,
                        **style)
+    bad = [r for r in rows if r["role"] == "front" and faulted_run(r) and r.get(metric) is not None]
+    if bad:
+        ax.scatter([max(r[EFFORT], 1e-9) for r in bad], [r[metric] for r in bad], s=14,
+                   marker="x", color="grey", label="classical, firmware faulted (left out)")
     ax.set_xscale("log")
     ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
     ax.set_ylabel(f"{metric}  [m]" if metric == PARETO_METRIC else metric)

@@ -72,10 +72,10 @@ def settings(simulate=standin, scales="0.25:4:5"):
                           scales=sweep.parse_scales(scales), duration_s=1.0)
 
 
-def run(tmp_path, name, cases, client=None, simulate=standin):
+def run(tmp_path, name, cases, client=None, simulate=standin, report=False):
     out = tmp_path / name
     sweep.sweep(settings(simulate), cases, out, client=client, progress=False,
-                meta={"scenario": "short_smoke"})
+                meta={"scenario": "short_smoke"}, report=report)
     return out
 
 
@@ -177,7 +177,7 @@ def test_match_effort_reports_unreachable_effort():
 
 def test_sweep_rows_and_report(tmp_path):
     cases = sweep.make_cases(3, 1, sweep.parse_vary("start.e_y=-0.3:0.3,start.e_theta=-1:1"))
-    out = run(tmp_path, "a", cases)
+    out = run(tmp_path, "a", cases, report=True)
     rows = sweep.read_rows(out / "runs.csv")
     # per case: fuzzy, paper, 5 front scales, matched
     assert len(rows) == 3 * 8
@@ -202,8 +202,8 @@ def test_sweep_rows_and_report(tmp_path):
 
 def test_same_seed_same_bytes(tmp_path):
     vary = sweep.parse_vary(VARY)
-    a = run(tmp_path, "a", sweep.make_cases(3, 5, vary))
-    b = run(tmp_path, "b", sweep.make_cases(3, 5, vary))
+    a = run(tmp_path, "a", sweep.make_cases(3, 5, vary), report=True)
+    b = run(tmp_path, "b", sweep.make_cases(3, 5, vary), report=True)
     c = run(tmp_path, "c", sweep.make_cases(3, 6, vary))
     assert (a / "runs.csv").read_bytes() == (b / "runs.csv").read_bytes()
     assert (a / "summary.md").read_bytes() == (b / "summary.md").read_bytes()
@@ -214,7 +214,7 @@ def test_failing_case_is_a_row_and_the_sweep_goes_on(tmp_path):
     cases = [sweep.Case(0, 11, (("mismatch.m", 1.0),)),
              sweep.Case(1, 12, (("mismatch.m", 2.0),)),    # the stand-in raises here
              sweep.Case(2, 13, (("mismatch.m", 0.9),))]
-    out = run(tmp_path, "f", cases)
+    out = run(tmp_path, "f", cases, report=True)
     rows = sweep.read_rows(out / "runs.csv")
     bad = [r for r in rows if r["case"] == 1]
     good = [r for r in rows if r["case"] != 1]
@@ -270,3 +270,23 @@ def test_case_scenario_file_loads_back_to_the_same_scenario(tmp_path):
     want = sweep.apply_case(load_scenario(SMOKE), case, 1.5)
     for field in ("run", "start", "noise", "mismatch", "pose_sensor", "segments", "vehicle"):
         assert getattr(got, field) == getattr(want, field), field
+
+
+def test_match_effort_treats_faulted_scales_as_too_high():
+    # effort rises with the scale; above 5 the "firmware faults" (inf): bisect below it
+    def effort_at(s):
+        return (math.inf if s > 5 else 10.0 * s), s
+
+    s, e, _, _ = sweep.match_effort(effort_at, 45.0, 0.25, 2.0, tol=0.01)
+    assert abs(e / 45.0 - 1) <= 0.01 and s < 5
+
+
+def test_fault_in_trace_is_named_and_not_converged():
+    sc = load_scenario(SMOKE)
+    tr = standin(sweep.apply_case(sc, sweep.Case(0, 1, ()), 0.5), (20.0, 20.0, 5.0, 30.0))
+    ok = sweep.trace_metrics(tr, 0.001, 15.0, n_ticks=500)
+    assert ok["fw_fault"] == "" and ok["converged"] == 1
+    cut = {k: v[:100].copy() for k, v in tr.items()}
+    cut["fault"][-1] = 4                      # the firmware's OVERFLOW fault on its last tick
+    bad = sweep.trace_metrics(cut, 0.001, 15.0, n_ticks=500)
+    assert bad["fw_fault"] == "OVERFLOW" and bad["converged"] == 0 and bad["ticks"] == 100

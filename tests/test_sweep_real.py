@@ -1,0 +1,76 @@
+"""hil sweep with the real closed loop: the integer firmware (tables built by lut-gen from
+specs/paper_fis.toml) against the plant, in process. Short runs, few cases."""
+import functools
+import subprocess
+import sys
+
+import pytest
+
+from hil import cli, sweep
+
+SMOKE = "scenarios/short_smoke.toml"
+VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04"
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flut") / "paper.flut"
+    # a coarse tolerance and few verification points: these tests check the sweep, not the
+    # tables, and a full build takes ~20 s
+    subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml", "-o", str(out),
+                    "--tol", "0.05", "--verify-points", "10"], check=True, capture_output=True)
+    return out
+
+
+def _settings(table):
+    return sweep.Settings(scenario_path=SMOKE,
+                          simulate=functools.partial(sweep.simulate_inprocess, table_path=str(table)),
+                          scales=(0.5, 2.0), duration_s=0.5)
+
+
+@pytest.fixture(scope="module")
+def serial_run(table, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    cases = sweep.make_cases(2, 4, sweep.parse_vary(VARY))
+    sweep.sweep(_settings(table), cases, out, progress=False)
+    return out, cases
+
+
+def test_real_sweep_rows(serial_run):
+    out, _ = serial_run
+    rows = sweep.read_rows(out / "runs.csv")
+    assert [r["role"] for r in rows] == ["fuzzy", "paper", "front", "front", "matched"] * 2
+    assert not any(r["error"] for r in rows), [r["error"] for r in rows if r["error"]]
+    fz = {r["case"]: r for r in rows if r["role"] == "fuzzy"}
+    for r in rows:
+        assert r["ticks"] == 500 and r["timing.deadline_misses"] == 0
+        assert r["timing.fault_ticks"] == 0
+        if r["role"] == "matched":
+            assert abs(r[sweep.EFFORT] / fz[r["case"]][sweep.EFFORT] - 1) <= 0.01
+    # the classical effort rises along the gain line in every case
+    for c in fz:
+        front = sorted((r["scale"], r[sweep.EFFORT]) for r in rows
+                       if r["case"] == c and r["role"] in ("front", "paper"))
+        assert [e for _, e in front] == sorted(e for _, e in front)
+    assert "Fuzzy vs classical at matched effort" in (out / "summary.md").read_text()
+
+
+@pytest.mark.timeout(300)
+def test_real_sweep_dask_processes_equal_serial(serial_run, table, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    out, cases = serial_run
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None, silence_logs=40) as cluster, \
+            distributed.Client(cluster) as client:
+        sweep.sweep(_settings(table), cases, tmp_path, client=client, progress=False)
+    assert (tmp_path / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
+
+
+def test_cli_serial_sweep(table, tmp_path, capsys):
+    rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--mc", "1",
+                   "--classical-scale", "0.5:2:2", "--duration", "0.3", "--serial", "--quiet",
+                   "--out", str(tmp_path)])
+    assert rc == 0
+    assert "5 runs (0 failed)" in capsys.readouterr().out
+    for name in ("runs.csv", "summary.md", "pareto.png", "roa.png"):
+        assert (tmp_path / name).stat().st_size > 0

@@ -1,0 +1,44 @@
+"""A sample of sweep cases gives the same torque bytes through the sweep's in-process path as
+the same case run by `hil run` over a real vcan0 (fw-node and plant-sim as processes).
+Needs SocketCAN: `.venv/bin/hil sandbox -- .venv/bin/python -m pytest -m vcan
+tests/test_sweep_vcan.py`. tests/test_hil_vcan.py proves it for the plain smoke scenario;
+this covers what a sweep changes: drawn start offsets, noise, plant mismatch, pose seed, and
+the classical gains put into the artifact."""
+import subprocess
+import sys
+
+import pytest
+
+from hil import buslog, inprocess, runner, sweep
+from plant_sim.scenario import load_scenario
+
+pytestmark = pytest.mark.vcan
+
+SMOKE = "scenarios/short_smoke.toml"
+VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04,mismatch.m=0.9:1.1"
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    out = tmp_path_factory.mktemp("flut") / "paper.flut"
+    subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml", "-o", str(out)],
+                   check=True, capture_output=True)
+    return out
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("index, mode", [(0, "fuzzy"), (1, "classical")])
+def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
+    case = sweep.make_cases(2, 3, sweep.parse_vary(VARY))[index]
+    path = sweep.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.0)
+    res = runner.run_processes(path, mode, channel="vcan0", interface="socketcan",
+                               table=table, out=tmp_path / "run", progress=False)
+    over_vcan = buslog.torque_frames(buslog.read_log(tmp_path / "run" / "bus.log"))
+
+    sc = sweep.apply_case(load_scenario(SMOKE), case, 1.0)
+    art = runner.load_artifact(table)
+    if mode == "classical":           # what simulate_inprocess does for scale 1
+        art = inprocess.ScaledClassical(art, sweep.classical_gains(1.0))
+    r, _, _ = runner.simulate(sc, mode, artifact=art, link="direct")
+    assert len(over_vcan) == sc.n_ticks == res["metrics"]["ticks"]
+    assert over_vcan == r.torque_frames()
