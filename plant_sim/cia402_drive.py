@@ -77,6 +77,7 @@ class EmulatedDrive:
         # the emulated drive measures in the plant's encoder counts
         self.node.set_data(p402.ENCODER_RESOLUTION, 1, counts_per_rev.to_bytes(4, "little"))
         self.counts_per_rev = counts_per_rev
+        self.sync_timeout_ms = self._u(SYNC_LOSS_TIMEOUT)
         self.state = p402.SWITCH_ON_DISABLED    # NOT READY passes by itself at power-up
         self.rx_cw = None            # RPDO1 received since the last SYNC
         self.rx_torque = 0
@@ -166,6 +167,23 @@ class EmulatedDrive:
             elif st == p402.READY_TO_SWITCH_ON:
                 self.state = p402.SWITCHED_ON
 
+    def left_operational(self) -> None:
+        """NMT took the drive out of OPERATIONAL (no more PDOs): power stage off, as with
+        abort connection option code 2 (disable voltage); after a reset command, boot."""
+        self.syncs = 0
+        self.rx_cw = None
+        self.last_sync = None
+        if self.state not in (p402.FAULT, p402.FAULT_REACTION_ACTIVE):
+            self.state = p402.SWITCH_ON_DISABLED
+        if self.node.nmt.state == "INITIALISING":           # reset node / communication
+            self.state = p402.SWITCH_ON_DISABLED
+            self.fault_code = 0
+            self.node.data_store.clear()
+            self.node.set_data(p402.ENCODER_RESOLUTION, 1, self.counts_per_rev.to_bytes(4, "little"))
+            self.node.set_data(SYNC_LOSS_TIMEOUT, 0, self.sync_timeout_ms.to_bytes(2, "little"))
+            self.node.nmt.state = "PRE-OPERATIONAL"
+            self.node.network.send_message(p402.HEARTBEAT_BASE + self.node_id, b"\x00")
+
     def fault(self, code: int) -> None:
         if self.state in (p402.FAULT, p402.FAULT_REACTION_ACTIVE):
             return
@@ -232,7 +250,8 @@ class Cia402PlantNode:
         self.drives = [EmulatedDrive(self.network, n, eds_path, self.cpr) for n in node_ids]
         timeout = v.watchdog_ms if sync_timeout_ms is None else sync_timeout_ms
         for d in self.drives:
-            d.node.set_data(SYNC_LOSS_TIMEOUT, 0, int(round(timeout)).to_bytes(2, "little"))
+            d.sync_timeout_ms = int(round(timeout))
+            d.node.set_data(SYNC_LOSS_TIMEOUT, 0, d.sync_timeout_ms.to_bytes(2, "little"))
         self.rpdo_of = {p402.RPDO1_BASE + d.node_id: d for d in self.drives}
         self.faults = dict(faults or {})        # tick -> (axis index, EMCY code)
         self.linger = linger
@@ -275,7 +294,7 @@ class Cia402PlantNode:
         self.network.notify(can_id, bytearray(data), now)     # SDO requests, NMT
         for d in self.drives:
             if not d.operational:
-                d.syncs = 0
+                d.left_operational()
         return self._take()
 
     def poll(self, now: float):

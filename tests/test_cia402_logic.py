@@ -296,3 +296,57 @@ def test_missing_sync_trips_the_drive_watchdog():
     run.fw_alive = True                           # the firmware comes back: it sees the EMCY
     run.run(50_000)
     assert run.core.state == ctl.STATE_FAULT and run.core.fault == p.FAULT_DRIVE
+
+
+def test_on_the_clock_sync_comes_every_control_period():
+    run = Pump("cia402", lockstep=False)
+    run.start()
+    run.run_until(lambda: len(run.rows) >= 200)
+    t = [t for _, t in run.frames(p.SYNC_ID)]
+    steps = {b - a for a, b in zip(t[5:], t[6:])}
+    assert steps == {1000}                            # the calibration's period, no faster
+    assert run.core.state == ctl.STATE_ARMED
+
+
+def test_a_drive_reset_is_configured_and_started_again():
+    run = Pump("cia402")
+    run.start(arm=False)
+    run.run_until(lambda: run.fw.master.phase == "operational" and len(run.frames(p.SYNC_ID)) > 5)
+    run.put("hil", [p.nmt_frame(p.NMT_RESET_NODE, 3)])
+    mark = len(run.bus)
+    run.run(100_000)
+    boot = run.frames(p.HEARTBEAT_BASE + 3, "pl", since=mark)
+    assert boot and boot[0][0] == b"\x00"
+    assert run.fw.master.axes[1].boots >= 1 and run.fw.master.axes[1].configured
+    assert run.frames(p.NMT_ID, "fw", since=mark) == [(bytes((1, 3)), run.frames(
+        p.NMT_ID, "fw", since=mark)[0][1])]
+    assert run.plant.drives[1].mode == p.MODE_CST and run.plant.drives[1].operational
+
+
+def test_stopping_the_node_quick_stops_and_silences_the_drives():
+    run = Pump("cia402")
+    run.start()
+    run.run_until(lambda: len(run.rows) >= 100)
+    run.put("fw", run.fw.shutdown_frames())
+    run.fw_alive = False
+    run.run(10_000)
+    assert all(d.state in (p.QUICK_STOP_ACTIVE, p.SWITCH_ON_DISABLED) for d in run.plant.drives)
+    assert not any(d.operational for d in run.plant.drives)
+    assert run.plant.sync_losses == 0                 # pre-operational: no watchdog
+
+
+def test_no_byte_sequence_crashes_the_profile():
+    import random
+    rnd = random.Random(8)
+    run = Pump("cia402")
+    run.start()
+    run.run_until(lambda: len(run.rows) >= 50)
+    ids = [0x000, 0x080, 0x082, 0x083, 0x182, 0x183, 0x282, 0x283, 0x582, 0x583, 0x702, 0x703,
+           wire.FW_CMD, wire.POSE_FIX, wire.REF_SEG_A]
+    for _ in range(3000):
+        cid = rnd.choice(ids)
+        data = bytes(rnd.randrange(256) for _ in range(rnd.randrange(9)))
+        run.fw.on_frame(cid, data, run.now)
+        run.fw.poll(run.now)
+        run.now += 37
+    assert run.core.state in (ctl.STATE_ARMED, ctl.STATE_DISARMED, ctl.STATE_FAULT)

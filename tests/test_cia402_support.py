@@ -23,7 +23,8 @@ class Pump:
     sent, every node seeing every frame but its own (as on CAN)."""
 
     def __init__(self, profile="cia402", scenario=SMOKE, *, faults=None, plant_kw=None,
-                 mode=ctl.MODE_CLASSICAL, core_config=None, artifact=None, **cfg_overrides):
+                 mode=ctl.MODE_CLASSICAL, core_config=None, artifact=None, lockstep=True,
+                 **cfg_overrides):
         self.sc = load_scenario(scenario)
         self.core = ctl.Firmware(None, core_config, artifact=artifact or FakeArtifact())
         self.rows = []            # plant TickRecords
@@ -31,7 +32,7 @@ class Pump:
         self.profile = profile
         if profile == "cia402":
             cfg = p402.Cia402Config.from_calibration(self.core.cal, **cfg_overrides)
-            self.fw = p402.Cia402Firmware(self.core, cfg, lockstep=True,
+            self.fw = p402.Cia402Firmware(self.core, cfg, lockstep=lockstep,
                                           trace=self.fw_rows.append)
             self.plant = Cia402PlantNode(self.sc, trace=self.rows.append, faults=faults,
                                          node_ids=cfg.node_ids, **(plant_kw or {}))
