@@ -298,7 +298,7 @@ def _noise(doc: dict, path) -> Noise | None:
               amplitude=number(doc, "amplitude", path, lo=0, hi=100, prefix=p),
               period_s=number(doc, "period_s", path, lo=0, lo_open=True, hi=1e6, prefix=p),
               start_s=number(doc, "start_s", path, default=0.0, lo=0, hi=1e6, prefix=p),
-              end_s=number(doc, "end_s", path, default=1e9, lo=0, hi=1e9, prefix=p))
+              end_s=number(doc, "end_s", path, default=math.inf, lo=0, hi=1e9, prefix=p))
     if n.end_s <= n.start_s:
         raise SpecError(path, p + "end_s", "must be after start_s")
     return n

@@ -178,3 +178,24 @@ def test_fast_rk4_matches_the_general_one(tmp_path):
         assert fast == pytest.approx(general, rel=1e-13, abs=1e-15)
         xs.append(fast[0])
     assert abs(xs[1] - xs[0]) > 1e-3          # the slip case did slip
+
+
+def test_coulomb_friction_and_moment_disturbance(tmp_path):
+    sc = scenario(tmp_path, "[start]\nv = -1.0\nomega = 0.5\n[disturbance.friction]\ncoulomb_v = 3.0\n"
+                            "[disturbance.torque]\nmoment_nm = 1.5\n")
+    plant = Plant(None, sc)
+    plant.step(0.0, 0.0)
+    v, w = plant.velocity()
+    # v' = d w^2 + coulomb/m (opposes v < 0); w' = (-m d w v - moment)/I
+    assert v == pytest.approx(-1.0 + (0.5 * 0.25 + 3.0 / 30) * 1e-3, rel=1e-5)
+    assert w == pytest.approx(0.5 + (-30 * 0.5 * 0.5 * -1.0 - 1.5) / 15 * 1e-3, rel=1e-5)
+
+
+def test_wheel_radius_mismatch_reaches_the_encoders(tmp_path):
+    sc = scenario(tmp_path, "[mismatch]\nwheel_radius_m = 1.1\n")
+    plant = Plant(None, sc)
+    for _ in range(300):
+        plant.step(1.0, 1.0)
+    r = 0.1 * 1.1
+    assert plant.wheel_angles()[0] == pytest.approx(plant.pose()[0] / r, rel=1e-12)
+    assert plant.velocity()[0] == pytest.approx(2 * 1.0 / (r * 30) * 0.3, rel=1e-12)
