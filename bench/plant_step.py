@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/plant_step.py [--scenario scenarios/paper_mixed.toml] [--seconds 5]
 
-Writes bench/results/plant.json. Three figures, each for `--seconds` simulated seconds:
+Writes bench/results/plant.json. Three figures, each for `--seconds` simulated seconds,
+best of `--repeat` runs (median beside it):
   model       Plant.step + encoder_counts + pose_fix per tick (the in-process oracle path)
   node_core   PlantNode in lockstep with a fake firmware answering in-process: adds the
               frame packing (cantools + CRC) of WHEEL_ENC/POSE_FIX and the TORQUE_CMD checks
@@ -103,6 +104,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="scenarios/paper_mixed.toml")
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per figure")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs per figure; the best is reported (the machine is shared)")
     ap.add_argument("--out", default="bench/results/plant.json")
     args = ap.parse_args()
     import dataclasses
@@ -110,8 +113,10 @@ def main():
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=args.seconds))
     results = {}
     for name, fn in (("model", bench_model), ("node_core", bench_core), ("virtual_bus", bench_virtual)):
-        wall = fn(sc)
-        results[name] = {"wall_s": round(wall, 4), "sim_s": args.seconds,
+        walls = sorted(fn(sc) for _ in range(max(1, args.repeat)))
+        wall = walls[0]
+        results[name] = {"wall_s": round(wall, 4), "wall_s_median": round(walls[len(walls) // 2], 4),
+                         "sim_s": args.seconds,
                          "sim_s_per_wall_s": round(args.seconds / wall, 3),
                          "us_per_tick": round(wall / sc.n_ticks * 1e6, 2)}
         print(f"{name:12s} {results[name]['sim_s_per_wall_s']:8.3f} sim s / wall s"
