@@ -285,3 +285,14 @@ def test_cli_gives_up_when_the_firmware_stops_answering(capsys):
     err = capsys.readouterr().err
     assert "running" in err and "is fw-node still up?" in err
     assert "watchdog trips" in err
+
+
+def test_cli_cia402_profile_is_wired_and_checks_its_flags(capsys):
+    channel = f"plant-{uuid.uuid4().hex}"
+    rc = cli.main(["--scenario", SMOKE, "--interface", "virtual", "--channel", channel,
+                   "--profile", "cia402", "--node-ids", "4,5", "--idle-timeout-s", "0.2"])
+    err = capsys.readouterr().err
+    assert rc == 4 and "plant-sim (cia402): idle" in err and "drive 4" in err and "drive 5" in err
+    for bad in (["--node-ids", "4"], ["--drive-fault", "10:2:0x2310"], ["--drive-fault", "x"]):
+        assert cli.main(["--scenario", SMOKE, "--interface", "virtual", "--profile", "cia402", *bad]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
