@@ -58,12 +58,12 @@ def bench_model(sc):
 def bench_core(sc):
     node = PlantNode(sc)
     node.start(0.0)
-    out = node.handle(wire.FW_STATUS, ARMED, 0.0)
+    node.handle(wire.FW_STATUS, ARMED, 0.0)
     answers = [torque(k, k & 15) for k in range(16)]   # precomputed: measure the plant
     k = 0
     t = time.perf_counter()
     while not node.done:
-        out = node.handle(wire.TORQUE_CMD, answers[k & 15], 0.0)
+        node.handle(wire.TORQUE_CMD, answers[k & 15], 0.0)
         k += 1
     return time.perf_counter() - t
 

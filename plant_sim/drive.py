@@ -39,9 +39,9 @@ class Drive:
 
     def update(self, command) -> tuple[float, float]:
         if command is not None:
-            r, l = (self._clamp(c) for c in command)
-            self.limited = (r, l) != tuple(float(c) for c in command)
-            self.cmd = (r, l)
+            clamped = tuple(self._clamp(c) for c in command)
+            self.limited = clamped != tuple(float(c) for c in command)
+            self.cmd = clamped
             self.missing = 0
             self.tripped = False
         else:

@@ -79,7 +79,7 @@ class Dynamics:
     def __init__(self, vehicle: Vehicle, scenario: Scenario):
         p = vehicle
         self.r, self.R, self.d = p.wheel_radius_m, p.half_track_m, p.com_offset_m
-        self.m, self.I = p.mass_kg, p.inertia_kgm2
+        self.m, self.J = p.mass_kg, p.inertia_kgm2   # J: the paper's I (inertia about P)
         self.slip = scenario.noise if scenario.noise and scenario.noise.kind == "slip" else None
         self.torque = scenario.torque if scenario.torque.active else None
         fr = scenario.friction
@@ -92,7 +92,7 @@ class Dynamics:
     def deriv(self, t, s, tau_r, tau_l):
         """s = (x, y, th, v, w, phi_r, phi_l) -> ds/dt."""
         _, _, th, v, w, _, _ = s
-        r, R, d, m, I = self.r, self.R, self.d, self.m, self.I
+        r, R, d, m, J = self.r, self.R, self.d, self.m, self.J
         fv = fw = 0.0
         if self.friction:
             fv, fw = self.friction.value(v, w)
@@ -104,7 +104,7 @@ class Dynamics:
                 v * math.sin(th),
                 w,
                 (tau_r + tau_l) / (r * m) + d * w * w - fv / m,
-                (R * (tau_r - tau_l) / r - m * d * w * v - fw) / I,
+                (R * (tau_r - tau_l) / r - m * d * w * v - fw) / J,
                 (v + R * w) / r,
                 (v - R * w) / r)
 
@@ -130,23 +130,23 @@ class Dynamics:
         """The same RK4 written out for the model without tau_d and friction (the 1 kHz
         hot path; a test checks it against _rk4_general to round-off). The slip enters
         x' additively, so its RK4 contribution is h/6 (s(t) + 4 s(t + h/2) + s(t + h))."""
-        r, R, d, m, I = self.r, self.R, self.d, self.m, self.I
+        r, R, d, m, J = self.r, self.R, self.d, self.m, self.J
         cos, sin = math.cos, math.sin
         acc = (tau_r + tau_l) / (r * m)            # constant over the period
-        rot = R * (tau_r - tau_l) / (r * I)
-        mdI = m * d / I
+        rot = R * (tau_r - tau_l) / (r * J)
+        mdJ = m * d / J
         h2, h6 = h / 2, h / 6
         slip = self.slip.value if self.slip else None
         x, y, th, v, w, pr, pl = s
         for _ in range(n):
             # stage derivatives of (x, y, th, v, w); wheel angles are linear in v, w
-            dx1, dy1, dv1, dw1 = v * cos(th), v * sin(th), acc + d * w * w, rot - mdI * w * v
+            dx1, dy1, dv1, dw1 = v * cos(th), v * sin(th), acc + d * w * w, rot - mdJ * w * v
             th2, v2, w2 = th + h2 * w, v + h2 * dv1, w + h2 * dw1
-            dx2, dy2, dv2, dw2 = v2 * cos(th2), v2 * sin(th2), acc + d * w2 * w2, rot - mdI * w2 * v2
+            dx2, dy2, dv2, dw2 = v2 * cos(th2), v2 * sin(th2), acc + d * w2 * w2, rot - mdJ * w2 * v2
             th3, v3, w3 = th + h2 * w2, v + h2 * dv2, w + h2 * dw2
-            dx3, dy3, dv3, dw3 = v3 * cos(th3), v3 * sin(th3), acc + d * w3 * w3, rot - mdI * w3 * v3
+            dx3, dy3, dv3, dw3 = v3 * cos(th3), v3 * sin(th3), acc + d * w3 * w3, rot - mdJ * w3 * v3
             th4, v4, w4 = th + h * w3, v + h * dv3, w + h * dw3
-            dx4, dy4, dv4, dw4 = v4 * cos(th4), v4 * sin(th4), acc + d * w4 * w4, rot - mdI * w4 * v4
+            dx4, dy4, dv4, dw4 = v4 * cos(th4), v4 * sin(th4), acc + d * w4 * w4, rot - mdJ * w4 * v4
             vs = v + 2 * v2 + 2 * v3 + v4
             ws = w + 2 * w2 + 2 * w3 + w4
             x += h6 * (dx1 + 2 * dx2 + 2 * dx3 + dx4)

@@ -61,7 +61,11 @@ def test_kinetic_energy_is_conserved_without_torque(tmp_path):
     # exchange energy between v and w; a wrong sign in either makes it grow or decay.
     sc = scenario(tmp_path, "[start]\nv = 0.5\nomega = 1.0\n")
     plant = Plant(None, sc)
-    energy = lambda: 0.5 * 30 * plant.velocity()[0] ** 2 + 0.5 * 15 * plant.velocity()[1] ** 2
+
+    def energy():
+        v, w = plant.velocity()
+        return 0.5 * 30 * v * v + 0.5 * 15 * w * w
+
     e0 = energy()
     for _ in range(2000):
         plant.step(0.0, 0.0)
@@ -72,16 +76,16 @@ def test_kinetic_energy_is_conserved_without_torque(tmp_path):
 def test_pure_rotation_torques_give_the_predicted_rate(tmp_path):
     sc = scenario(tmp_path)
     plant = Plant(None, sc)
-    tau, r, R, m, I, d = 1.0, 0.1, 0.4, 30.0, 15.0, 0.5
+    tau, r, R, m, J, d = 1.0, 0.1, 0.4, 30.0, 15.0, 0.5   # J: the paper's I
     plant.step(tau, -tau)
-    rate = 2 * R * tau / (r * I)          # rad/s^2 from B: R (tau_r - tau_l) / r / I
+    rate = 2 * R * tau / (r * J)          # rad/s^2 from B: R (tau_r - tau_l) / r / I
     assert plant.velocity()[1] == pytest.approx(rate * 1e-3, rel=1e-9)
     for _ in range(999):
         plant.step(tau, -tau)
 
     def f(t, s):                           # the same model written out independently
         v, w = s
-        return [d * w * w, (2 * R * tau / r - m * d * w * v) / I]
+        return [d * w * w, (2 * R * tau / r - m * d * w * v) / J]
 
     sol = solve_ivp(f, (0, 1.0), [0.0, 0.0], rtol=1e-12, atol=1e-14)
     v_ref, w_ref = sol.y[:, -1]

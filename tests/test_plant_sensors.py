@@ -39,10 +39,10 @@ def test_plant_encoders_wrap_when_driving_backwards(tmp_path):
     p = plant(tmp_path, start="[start]\nv = -0.5\n")
     for _ in range(100):
         p.step(0.0, 0.0)
-    r, l = p.encoder_counts()
+    right, left = p.encoder_counts()
     travelled = -0.5 * 0.1                        # 100 ms at -0.5 m/s
     expect = math.floor(travelled / 0.1 / (2 * math.pi) * 65536) % (1 << 24)
-    assert r == l == expect and r > (1 << 23)
+    assert right == left == expect and right > (1 << 23)
 
 
 def test_pose_fix_rate_quantization_and_no_noise(tmp_path):
