@@ -39,9 +39,9 @@ class Drive:
 
     def update(self, command) -> tuple[float, float]:
         if command is not None:
-            clamped = tuple(self._clamp(c) for c in command)
-            self.limited = clamped != tuple(float(c) for c in command)
-            self.cmd = clamped
+            cr, cl = self._clamp(command[0]), self._clamp(command[1])
+            self.limited = cr != command[0] or cl != command[1]
+            self.cmd = (cr, cl)
             self.missing = 0
             self.tripped = False
         else:
@@ -53,8 +53,15 @@ class Drive:
             if self.tripped:
                 self.cmd = (0.0, 0.0)
         g = self.lag_gain
-        self.state = tuple(s + g * (c - s) for s, c in zip(self.state, self.cmd))
-        return tuple(0.0 if abs(t) < self.deadband else t for t in self.state)
+        if g == 1.0:                 # no lag: exactly the command, not cmd +- 1 ulp
+            sr, sl = self.cmd
+        else:
+            sr, sl = self.state
+            sr += g * (self.cmd[0] - sr)
+            sl += g * (self.cmd[1] - sl)
+        self.state = (sr, sl)
+        db = self.deadband
+        return (0.0 if abs(sr) < db else sr, 0.0 if abs(sl) < db else sl)
 
     def take_flags(self) -> int:
         """FLAGS of the next WHEEL_ENC: bit 0 tripped since the last frame, bit 1 limited."""
@@ -63,7 +70,7 @@ class Drive:
         return flags
 
     def _clamp(self, t: float) -> float:
-        t = float(t)
         if not math.isfinite(t):
             return 0.0
-        return max(-self.limit, min(self.limit, t))
+        lim = self.limit
+        return -lim if t < -lim else lim if t > lim else float(t)

@@ -62,3 +62,9 @@ def test_deadband():
     d = Drive(dataclasses.replace(VEH, deadband_nm=0.5), DT)
     assert d.update((0.4, -0.49)) == (0.0, 0.0)
     assert d.update((0.6, -2.0)) == (0.6, -2.0)
+
+
+def test_without_lag_the_output_is_exactly_the_command():
+    d = Drive(VEH, DT)
+    for cmd in ((0.1, 0.7), (0.3, -0.2), (1e-3, 14.999), (0.30000000000000004, 0.1)):
+        assert d.update(cmd) == cmd
