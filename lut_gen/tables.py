@@ -178,7 +178,14 @@ class Compiler:
         target = tol * margin
         used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
         if max_bytes is not None and used > max_bytes:
-            raise ValueError(f"--max-bytes {max_bytes} is below the {used} bytes of the vertex-only tables")
+            # the vertex grid alone does not fit: start from the range ends instead
+            for x in st:
+                grids = self.context(x["j"])[1]
+                x["sel"] = [[0, len(g) - 1] for g in grids]
+                x["err"] = self.errors(x["j"], x["axes"], x["sel"], x["truth"])
+            used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
+            if used > max_bytes:
+                raise ValueError(f"--max-bytes {max_bytes} is below the {used} bytes of the smallest tables")
         it = 0
         while True:
             live = [x for x in st if not x["done"] and (max_bytes is not None or x["err"].max() > target)]
