@@ -150,8 +150,12 @@ class Scenario:
         return int(round(self.run.duration_s * self.run.control_rate_hz))
 
     def reference_origin(self) -> tuple[float, float, float]:
+        """World pose of the reference at t = 0, theta wrapped to [-pi, pi) as REF_ORIGIN.TH."""
         s = self.start
-        return ref.body_to_world_offset(s.x, s.y, s.theta, s.e_x, s.e_y, s.e_theta)
+        x, y, th = ref.body_to_world_offset(s.x, s.y, s.theta, s.e_x, s.e_y, s.e_theta)
+        if not -math.pi <= th < math.pi:
+            th = (th + math.pi) % (2 * math.pi) - math.pi
+        return x, y, th
 
     def reference(self) -> Reference:
         return Reference(self.segments, self.reference_origin())

@@ -164,3 +164,8 @@ def test_generated_shapes_are_continuous_and_whole_ms(tmp_path):
         for a, b in zip(segs, segs[1:]):
             assert a.end_velocities() == pytest.approx((b.v_r, b.omega_r), abs=1e-9)
         assert all(abs(s.duration_s * 1000 - round(s.duration_s * 1000)) < 1e-9 for s in segs)
+
+
+def test_reference_origin_heading_is_wrapped_for_the_wire(tmp_path):
+    sc = load_scenario(write(tmp_path, BASE + "[start]\ntheta = 3.0\ne_theta = 1.0\n"))
+    assert sc.reference_origin()[2] == pytest.approx(4.0 - 2 * math.pi)
