@@ -38,6 +38,9 @@ MASK48 = (1 << 48) - 1
 _HALF48 = 1 << 47
 _FOREVER_US = 1 << 62            # the duration of a held (or stopped) reference segment
 _US = 1000000
+_2US = 2 * _US
+_HALF_US = _US // 2
+_R29, _R47 = 1 << 29, 1 << 47
 
 # Calibration fields of the artifact and the Q format the firmware works in (lut.py docs).
 CALIBRATION_Q = {
@@ -134,10 +137,21 @@ class Calibration:
         self.kv = fx.div_round(self.m_per_count_q48 * _US, 2 * w * dt)
         self.kw = fx.div_round((self.m_per_count_q48 * _US) << 24, 2 * half_track * w * dt)
         self.rate_q16 = fx.div_round(_US << 16, dt)                   # 1/dt, for dv_c/dt
+        # what the tick reads, in one tuple (one attribute lookup per tick)
+        self.tick_consts = (self.enc_mask, self.enc_half, self.period_us, self.kv, self.kw,
+                            self.th48_per_count, self.m_per_count_q48, self.rate_q16,
+                            self.m_q16, self.i_q16, self.md_q16, self.r_q24,
+                            self.r_over_half_track_q24, self.tau_limit_q16)
 
 
 _EX, _KX, _VC, _V, _TAU = (TRACE_COLUMNS.index(c) for c in ("ex", "kx", "vc", "v", "tau_r"))
 _CRC = wire.CRC_TABLE
+_sincos = fx.sincos_q30
+_body_error, _kinematic = laws.body_error, laws.kinematic
+_acceleration, _computed_torque = laws.acceleration, laws.computed_torque
+_pack_torque = wire.pack_torque
+_TWO_PI_Q62 = fx.TWO_PI_Q62
+_HALF_BAM = fx.HALF_BAM
 _ENC_CRC0 = wire.ID_CRC_STATE[wire.WHEEL_ENC]
 _INV_2PI = fx.INV_TWO_PI_Q64
 _B = fx.OVF_BIAS
@@ -248,7 +262,8 @@ class Firmware:
     def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
         """Call often (the node does every few ms): the stale-encoder check and 10 Hz status."""
         out = []
-        if self.state == STATE_ARMED and self.cal is not None:
+        if self.state == STATE_ARMED and self.run_tick > 0:
+            # armed and waiting for tick 0 is not stale: nothing has been commanded yet
             if now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
                 self._enter_fault(FAULT_STALE_ENCODER)
                 out.append(self._torque_frame(self._last_echo, 0, 0))
@@ -349,7 +364,8 @@ class Firmware:
         self._last_echo = cnt
         if self.state != STATE_ARMED:
             return [self._torque_frame(cnt, 0, 0)]
-        late = now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us
+        late = (self.run_tick > 0
+                and now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us)
         self._last_enc_us = now_us
         if late:
             self._enter_fault(FAULT_STALE_ENCODER)
@@ -358,10 +374,9 @@ class Firmware:
 
     def _on_pose(self, cnt, sig, now_us):
         fix = (sig["X"], sig["Y"], sig["TH"])
+        self.last_fix = fix                 # the start pose of the next run's tick 0
         if self.state == STATE_ARMED and self.run_tick > 0:
             self._fuse(fix)
-        else:
-            self.last_fix = fix
         return []
 
     def _on_origin(self, cnt, sig, now_us):
@@ -449,14 +464,17 @@ class Firmware:
                 self.seg_t = 0
                 continue
             s = us if us < dur - t else dur - t
-            tm = 2 * t + s                                   # twice the step's middle, us
-            v_mid = v0 + (a * tm + _US) // (2 * _US)         # Q32
-            w_mid = w0 + (alpha * tm + _US) // (2 * _US)
-            dth = ((w_mid * s + _US // 2) // _US * _INV_2PI + (1 << 47)) >> 48   # 48-bit angle
-            sn, cs = fx.sincos_q30(((self.thr + (dth >> 1)) & MASK48) >> 16)
-            dist = (v_mid * s + _US // 2) // _US             # Q32 m
-            self.xr += (dist * cs + (1 << 29)) >> 30
-            self.yr += (dist * sn + (1 << 29)) >> 30
+            if a or alpha:                                   # velocities at the step's middle
+                tm = 2 * t + s
+                v_mid = v0 + (a * tm + _US) // _2US          # Q32
+                w_mid = w0 + (alpha * tm + _US) // _2US
+            else:
+                v_mid, w_mid = v0, w0
+            dth = ((w_mid * s + _HALF_US) // _US * _INV_2PI + _R47) >> 48     # 48-bit angle
+            sn, cs = _sincos(((self.thr + (dth >> 1)) & MASK48) >> 16)
+            dist = (v_mid * s + _HALF_US) // _US             # Q32 m
+            self.xr += (dist * cs + _R29) >> 30
+            self.yr += (dist * sn + _R29) >> 30
             self.thr = (self.thr + dth) & MASK48
             self.seg_t = t + s
             us -= s
@@ -473,7 +491,8 @@ class Firmware:
         self.th = (self.th + (d * self.config.pose_gain_theta_q16 >> 16)) & MASK48
 
     def _tick(self, echo: int, enc_r: int, enc_l: int):
-        cal = self.cal
+        (mask, half, period_us, kv, kw, th48_per_count, m_per_count, rate_q16, m_q16, i_q16,
+         md_q16, r_q24, r_over_half_track, lim) = self.cal.tick_consts
         first = self.run_tick == 0
         queued = len(self.queue)
         self.run_tick += 1
@@ -483,11 +502,10 @@ class Firmware:
             dr = dl = 0
         else:
             pr, pl = self.enc
-            mask, half = cal.enc_mask, cal.enc_half
             dr = ((enc_r - pr + half) & mask) - half       # wrap-safe counter deltas
             dl = ((enc_l - pl + half) & mask) - half
             self.enc = (enc_r, enc_l)
-            if not self._advance_reference(cal.period_us):
+            if not self._advance_reference(period_us):
                 return self._fault_tick(echo, FAULT_REF_UNDERRUN)
             if self.seg_t >= self.seg[0]:
                 self._skip_finished_segments()
@@ -500,14 +518,14 @@ class Firmware:
         self._win_s[i] = s1
         self._win_d[i] = d1
         self._win_i = i + 1 if i + 1 < len(self._win_s) else 0
-        v = (self._sum_s * cal.kv + (1 << 31)) >> 32
-        w = (self._sum_d * cal.kw + (1 << 31)) >> 32
+        v = (self._sum_s * kv + (1 << 31)) >> 32
+        w = (self._sum_d * kw + (1 << 31)) >> 32
 
         # odometry of P (eq. 7), heading at the middle of the step
         if s1 or d1:
-            dth = d1 * cal.th48_per_count
-            sn, cs = fx.sincos_q30(((self.th + (dth >> 1)) & MASK48) >> 16)
-            ds = (s1 * cal.m_per_count_q48 + (1 << 16)) >> 17          # Q32 m
+            dth = d1 * th48_per_count
+            sn, cs = _sincos(((self.th + (dth >> 1)) & MASK48) >> 16)
+            ds = (s1 * m_per_count + (1 << 16)) >> 17                  # Q32 m
             self.x += (ds * cs + (1 << 29)) >> 30
             self.y += (ds * sn + (1 << 29)) >> 30
             self.th = (self.th + dth) & MASK48
@@ -520,28 +538,25 @@ class Firmware:
 
         # body-frame error e = R(theta)^T (q_r - q), e_theta wrapped to (-pi, pi]
         th = self.th
-        ex, ey, o1 = laws.body_error((self.xr - self.x + (1 << 15)) >> 16,
+        ex, ey, o1 = _body_error((self.xr - self.x + (1 << 15)) >> 16,
                                      (self.yr - self.y + (1 << 15)) >> 16, th >> 16)
         eth_bam = ((self.thr - th) & MASK48) >> 16
-        eth = ((eth_bam - (1 << 32) if eth_bam > fx.HALF_BAM else eth_bam) * fx.TWO_PI_Q62
+        eth = ((eth_bam - (1 << 32) if eth_bam > _HALF_BAM else eth_bam) * _TWO_PI_Q62
                + (1 << 77)) >> 78                                  # fx.bam_to_rad_q16
 
         if self.mode == MODE_FUZZY:
             kx, ky, kth, kd = self.artifact.gains(ex if ex >= 0 else -ex,
                                                   ey if ey >= 0 else -ey, eth)
         else:
-            kx, ky, kth, kd = cal.classical
+            kx, ky, kth, kd = self.cal.classical
 
-        vc, wc, o2 = laws.kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth)
+        vc, wc, o2 = _kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth)
         if first:                 # no previous v_c: no feed-forward on tick 0
             self.vc_prev, self.wc_prev = vc, wc
-        uv, uw, o3 = laws.acceleration(vc, wc, self.vc_prev, self.wc_prev, v, w, kd,
-                                       cal.rate_q16)
+        uv, uw, o3 = _acceleration(vc, wc, self.vc_prev, self.wc_prev, v, w, kd, rate_q16)
         self.vc_prev, self.wc_prev = vc, wc
-        tau_r, tau_l, o4 = laws.computed_torque(uv, uw, v, w, cal.m_q16, cal.i_q16,
-                                                cal.md_q16, cal.r_q24,
-                                                cal.r_over_half_track_q24)
-        lim = cal.tau_limit_q16
+        tau_r, tau_l, o4 = _computed_torque(uv, uw, v, w, m_q16, i_q16, md_q16, r_q24,
+                                            r_over_half_track)
         tau_r = -lim if tau_r < -lim else lim if tau_r > lim else tau_r
         tau_l = -lim if tau_l < -lim else lim if tau_l > lim else tau_l
 
@@ -554,8 +569,8 @@ class Firmware:
             return self._fault_tick(echo, FAULT_OVERFLOW)
         c = self._tx_cnt[wire.TORQUE_CMD]
         self._tx_cnt[wire.TORQUE_CMD] = (c + 1) & 0xF
-        out = [(wire.TORQUE_CMD, wire.pack_torque(c, echo, (tau_r * 1000 + (1 << 15)) >> 16,
-                                                  (tau_l * 1000 + (1 << 15)) >> 16))]
+        out = [(wire.TORQUE_CMD, _pack_torque(c, echo, (tau_r * 1000 + (1 << 15)) >> 16,
+                                              (tau_l * 1000 + (1 << 15)) >> 16))]
         if (self.run_tick - 1) % self.config.telemetry_every == 0:
             out.extend(self._status_frames())          # FW_STATUS and REF_ACK
             out.append(self._telem_e())

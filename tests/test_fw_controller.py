@@ -125,6 +125,28 @@ def test_stale_encoder_fault_needs_rearm():
     assert fw.faults == 1
 
 
+def test_waiting_for_tick_0_is_not_stale():
+    fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
+    arm(fw, s)
+    assert not frames_of(fw.on_timer(10 ** 6), wire.FW_STATUS)       # still ARMED, no fault
+    enc(fw, s, 0, 0, 10 ** 6)
+    assert fw.state == ctl.STATE_ARMED
+    fw.on_timer(10 ** 6 + 6 * DT_US)
+    assert fw.fault == ctl.FAULT_STALE_ENCODER
+
+
+def test_a_new_run_starts_at_the_latest_pose_fix():
+    fw, s = make(), Sender()
+    arm(fw, s)
+    enc(fw, s, 0, 0, 0)
+    fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(1.0, 12), Y=q(2.0, 12)), 500)
+    cmd(fw, s, ctl.CMD_DISARM, now=1000)
+    feed(fw, segment_frames(s, 1, 1000, 0.0, 0.0), 1000)
+    cmd(fw, s, ctl.CMD_ARM, now=2000)
+    enc(fw, s, 0, 0, 2000)
+    assert (fw.x, fw.y) == (1 << 32, 2 << 32)
+
+
 def test_late_encoder_frame_is_a_stale_fault_too():
     fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
     arm(fw, s)
