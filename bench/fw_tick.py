@@ -7,13 +7,14 @@ status and telemetry frames. The encoder counts come from a small float plant ru
 closed loop (outside the timed region), so the tick sees realistic, changing inputs.
 Target (DESIGN 9): median <= 50 us.
 
-    .venv/bin/python bench/fw_tick.py [--table build/paper.flut] [--ticks 20000]
+    .venv/bin/python bench/fw_tick.py [--table build/paper.flut] [--ticks 20000] [--repeat 3]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import platform
 import statistics
 import sys
@@ -86,13 +87,21 @@ def bench(fw, mode: int, ticks: int) -> dict:
         _, sig = wire.unpack(wire.TORQUE_CMD, out[0][1])
         plant.step(sig["TAU_R"] / 1000, sig["TAU_L"] / 1000)
     assert fw.state == ctl.STATE_ARMED, fw.summary()
-    times.sort()
-    telem = times  # all ticks, telemetry ticks included
-    return {"median_us": round(statistics.median(telem), 2),
-            "p99_us": round(telem[int(0.99 * (len(telem) - 1))], 2),
-            "mean_us": round(statistics.fmean(telem), 2),
-            "max_us": round(telem[-1], 2), "ticks": ticks,
-            "overflows": fw.overflows, "faults": fw.faults}
+    return {"times": times, "overflows": fw.overflows, "faults": fw.faults}
+
+
+def bench_repeated(make_fw, mode: int, ticks: int, repeat: int) -> dict:
+    """`repeat` closed-loop runs; all ticks pooled (telemetry ticks included), and the
+    least disturbed run's median (the machine is shared: load shows in the pooled p99)."""
+    runs = [bench(make_fw(), mode, ticks) for _ in range(repeat)]
+    pooled = sorted(t for r in runs for t in r["times"])
+    return {"median_us": round(statistics.median(pooled), 2),
+            "p99_us": round(pooled[int(0.99 * (len(pooled) - 1))], 2),
+            "mean_us": round(statistics.fmean(pooled), 2),
+            "best_run_median_us": round(min(statistics.median(r["times"]) for r in runs), 2),
+            "run_medians_us": [round(statistics.median(r["times"]), 2) for r in runs],
+            "ticks": ticks * repeat, "overflows": sum(r["overflows"] for r in runs),
+            "faults": sum(r["faults"] for r in runs)}
 
 
 class ClassicalOnly:
@@ -114,10 +123,12 @@ class ClassicalOnly:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", default=str(ROOT / "build" / "paper.flut"))
-    ap.add_argument("--ticks", type=int, default=20000)
+    ap.add_argument("--ticks", type=int, default=20000, help="ticks per run")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per mode")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "fw_tick.json"))
     args = ap.parse_args()
     result = {"python": platform.python_version(), "machine": platform.machine(),
+              "cpus": os.cpu_count(), "load_average_1min_before": round(os.getloadavg()[0], 2),
               "target_median_us": 50, "command": "python bench/fw_tick.py"}
     table = Path(args.table)
     if table.exists():
@@ -126,22 +137,31 @@ def main() -> int:
         if fw.table_error:
             print(f"fw_tick: table {table} rejected: {fw.table_error}", file=sys.stderr)
             return 2
-        result["fuzzy"] = bench(fw, ctl.MODE_FUZZY, args.ticks)
-        result["classical"] = bench(ctl.Firmware(data), ctl.MODE_CLASSICAL, args.ticks)
+        result["fuzzy"] = bench_repeated(lambda: ctl.Firmware(data), ctl.MODE_FUZZY,
+                                         args.ticks, args.repeat)
+        result["classical"] = bench_repeated(lambda: ctl.Firmware(data), ctl.MODE_CLASSICAL,
+                                             args.ticks, args.repeat)
+        art = fw.artifact
+        n = 2000
+        t0 = time.perf_counter_ns()
+        for i in range(n):
+            art.gains(i * 7, i * 5, i * 31 - 30000)
+        result["table_gains_call_us"] = round((time.perf_counter_ns() - t0) / n / 1000, 2)
         result["table"] = str(table.relative_to(ROOT) if table.is_relative_to(ROOT) else table)
     else:
         print(f"fw_tick: {table} not found (lut-gen build specs/paper_fis.toml -o "
               f"build/paper.flut): classical mode only", file=sys.stderr)
-        result["classical"] = bench(ctl.Firmware(None, artifact=ClassicalOnly()),
-                                    ctl.MODE_CLASSICAL, args.ticks)
+        result["classical"] = bench_repeated(lambda: ctl.Firmware(None, artifact=ClassicalOnly()),
+                                             ctl.MODE_CLASSICAL, args.ticks, args.repeat)
         result["fuzzy"] = None
+    result["load_average_1min_after"] = round(os.getloadavg()[0], 2)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     for mode in ("fuzzy", "classical"):
         r = result.get(mode)
         if r:
-            print(f"fw_tick {mode}: median {r['median_us']} us, p99 {r['p99_us']} us "
-                  f"({r['ticks']} ticks, overflows {r['overflows']})")
+            print(f"fw_tick {mode}: median {r['median_us']} us (best run {r['best_run_median_us']}),"
+                  f" p99 {r['p99_us']} us ({r['ticks']} ticks, overflows {r['overflows']})")
     print(f"-> {args.out}")
     return 0
 
