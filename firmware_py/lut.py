@@ -27,6 +27,7 @@ NO_AXIS = 0xFF
 IN_MAGNITUDE = 1                # the input's absolute value is used
 IN_WRAP = 2                     # periodic input (the caller wraps it; informational)
 MAX_AXIS_POINTS = 4096
+HALF = 1 << 15                  # rounding constant of the Q16 blend
 
 
 class TableError(Exception):
@@ -78,17 +79,28 @@ class Table:
                 t = (((v - b[i]) << 16) + (w >> 1)) // w
             base += i * st
             ts.append(t)
+        val = self.values
+        if len(ts) == 3:
+            s0, s1, s2 = self.stride
+            t0, t1, t2 = ts
+            c = [val[base], val[base + s2], val[base + s1], val[base + s1 + s2],
+                 val[base + s0], val[base + s0 + s2], val[base + s0 + s1], val[base + s0 + s1 + s2]]
+            a00 = c[0] + (((c[1] - c[0]) * t2 + HALF) >> 16)
+            a01 = c[2] + (((c[3] - c[2]) * t2 + HALF) >> 16)
+            a10 = c[4] + (((c[5] - c[4]) * t2 + HALF) >> 16)
+            a11 = c[6] + (((c[7] - c[6]) * t2 + HALF) >> 16)
+            b0 = a00 + (((a01 - a00) * t1 + HALF) >> 16)
+            b1 = a10 + (((a11 - a10) * t1 + HALF) >> 16)
+            return b0 + (((b1 - b0) * t0 + HALF) >> 16)
         return self._blend(base, 0, ts)
 
     def _blend(self, base: int, k: int, ts: list) -> int:
+        # the same blend as the 3-axis case (last axis first), for any number of axes
         if k == len(ts):
             return self.values[base]
         lo = self._blend(base, k + 1, ts)
-        t = ts[k]
-        if t == 0:
-            return lo
-        hi = self._blend(base + self.stride[k], k + 1, ts)
-        return lo + (((hi - lo) * t + (1 << 15)) >> 16)
+        hi = self._blend(base + self.stride[k], k + 1, ts) if ts[k] else lo
+        return lo + (((hi - lo) * ts[k] + HALF) >> 16)
 
 
 class Artifact:
