@@ -18,7 +18,6 @@ from collections import deque
 from . import fx
 from . import laws
 from . import wire
-from .fx import cos_q30, sin_q30
 
 STATE_DISARMED, STATE_ARMED, STATE_FAULT = 0, 1, 2
 STATE_NAMES = ("DISARMED", "ARMED", "FAULT")
@@ -162,11 +161,6 @@ def _seg_value(v0_q32: int, a_q32: int, t_qus: int) -> int:
     return v0_q32 + (a_q32 * t_qus * 2 + 4 * _US) // (8 * _US)
 
 
-def _scale_us(x_q32: int, us: int) -> int:
-    """x * us microseconds, rounded (a rate times a duration)."""
-    return (x_q32 * us * 2 + _US) // (2 * _US)
-
-
 class Firmware:
     """One controller node. Feed it every received frame; send what it returns."""
 
@@ -206,7 +200,7 @@ class Firmware:
         self.ignored = 0              # frames of ids the firmware does not receive
         self.faults = 0               # entries into FAULT
         self.fault_history: list[int] = []
-        self._rx_cnt: dict[int, int] = {}
+        self._rx_cnt: dict[int, tuple[int, int]] = {}   # id -> (last counter, when)
         self._tx_cnt = [0] * 2048
         # inputs kept while disarmed
         self.origin = (0, 0, 0)       # REF_ORIGIN raw X, Y, TH
