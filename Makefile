@@ -39,6 +39,11 @@ bench: $(STAMP) sysdeps
 	$(PY) bench/plant_step.py
 	$(ON_VCAN) sh -c '$(PY) bench/vcan_rtt.py && $(PY) bench/hil_rate.py'
 
+# The long fuzz run (the short one is part of `make test`).
+fuzz: $(STAMP)
+	test -f build/paper.flut || $(VENV)/bin/lut-gen build specs/paper_fis.toml -o build/paper.flut
+	$(PY) -m hil.fuzz --frames 200000 --table build/paper.flut
+
 lint: $(STAMP)
 	$(PY) -m pip install -q ruff
 	$(VENV)/bin/ruff check lut_gen firmware_py plant_sim hil tests bench

@@ -1,0 +1,242 @@
+"""Seeded frame fuzzing of the two frame handlers (firmware and plant) and the file loaders.
+
+Frames come from four sources, mixed: pure noise (any id, any length, any bytes), valid
+frames of every DBC message with random signal values (correct CRC and counter: they test
+the content checks), mutations of valid frames (bit flips, truncation, extension, a foreign
+id, a repeated or jumping counter, and bit flips with the CRC recomputed so only the
+content is wrong), and the harness's own arm/reference sequence so the firmware spends time
+ARMED, where most of its code is. After every frame the handler must not have raised and
+its state machine must be in a legal state; every torque it emits while not ARMED is zero.
+
+`python -m hil.fuzz --frames 200000` (also `make fuzz`) runs the long version.
+"""
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+
+from . import wire
+
+_DBC_IDS = None
+
+
+def _ids():
+    global _DBC_IDS
+    if _DBC_IDS is None:
+        _DBC_IDS = [m.frame_id for m in wire.database().messages]
+    return _DBC_IDS
+
+
+def _random_valid(rng: random.Random, enc: wire.Encoder, name: str | None = None):
+    db = wire.database()
+    m = db.get_message_by_name(name) if name else rng.choice(db.messages)
+    values = {}
+    for s in m.signals:
+        if s.name in ("CRC", "CNT"):
+            continue
+        lo = s.minimum if s.minimum is not None else 0
+        hi = s.maximum if s.maximum is not None else 0
+        raw = rng.uniform(lo, hi)
+        values[s.name] = round(raw / s.scale) * s.scale if s.scale != 1 else int(raw)
+    msg = enc.encode(m.name, **values)
+    return msg.arbitration_id, bytes(msg.data)
+
+
+def frames(seed: int, n: int, arm_every: int = 500):
+    """Yield (arb_id, data) n times, deterministically from seed."""
+    rng = random.Random(seed)
+    enc = wire.Encoder()
+    recent: list[tuple[int, bytes]] = []
+    enc_r = enc_l = 0
+    for i in range(n):
+        if i % arm_every == 0:
+            # a burst of what a harness sends to arm, so the firmware reaches ARMED
+            for name, sig in (("REF_ORIGIN", {}), ("REF_SEG_A", {"SEQ": 0, "DUR": 60000, "V_R": 0.5}),
+                              ("REF_SEG_B", {"SEQ": 0}), ("FW_CMD", {"CMD": wire.CMD_REARM}),
+                              ("FW_CMD", {"CMD": wire.CMD_ARM, "MODE": rng.randrange(2)})):
+                msg = enc.encode(name, **sig)
+                yield msg.arbitration_id, bytes(msg.data)
+        kind = rng.random()
+        if kind < 0.25:
+            arb = rng.choice(_ids()) if rng.random() < 0.7 else rng.randrange(0x800)
+            data = bytes(rng.randrange(256) for _ in range(rng.randrange(9)))
+        elif kind < 0.45:
+            # wheels that turn as wheels do (a few counts a tick), so control ticks run
+            enc_r = (enc_r + rng.randint(-3, 3)) % (1 << 24)
+            enc_l = (enc_l + rng.randint(-3, 3)) % (1 << 24)
+            msg = enc.encode("WHEEL_ENC", ENC_R=enc_r, ENC_L=enc_l)
+            arb, data = msg.arbitration_id, bytes(msg.data)
+        elif kind < 0.5:
+            # pose fixes near the estimate (far ones are the outlier case, below)
+            msg = enc.encode("POSE_FIX", X=round(rng.uniform(-0.05, 0.05) * 4096) / 4096,
+                             Y=round(rng.uniform(-0.05, 0.05) * 4096) / 4096)
+            arb, data = msg.arbitration_id, bytes(msg.data)
+        elif kind < 0.55:
+            arb, data = _random_valid(rng, enc, rng.choice(("WHEEL_ENC", "POSE_FIX", None)))
+        elif kind < 0.9 and recent:
+            arb, data = rng.choice(recent)
+            buf = bytearray(data)
+            op = rng.randrange(6)
+            if op == 0 and buf:
+                for _ in range(rng.randint(1, 3)):
+                    b = rng.randrange(len(buf) * 8)
+                    buf[b // 8] ^= 1 << (b % 8)
+            elif op == 1:
+                buf = buf[:rng.randrange(len(buf) + 1)]
+            elif op == 2:
+                buf += bytes(rng.randrange(256) for _ in range(rng.randint(1, 4)))
+                buf = buf[:8]
+            elif op == 3:
+                arb = rng.choice(_ids())
+            elif op == 4 and len(buf) > 1:   # wrong content, right CRC
+                b = 8 + rng.randrange((len(buf) - 1) * 8)
+                buf[b // 8] ^= 1 << (b % 8)
+                buf[0] = wire.frame_crc(arb, bytes(buf))
+            # op 5: replay unchanged (a repeated counter)
+            data = bytes(buf)
+        else:
+            arb, data = _random_valid(rng, enc)
+        recent.append((arb, data))
+        if len(recent) > 64:
+            recent.pop(0)
+        yield arb, data
+
+
+def _check_out(out, where: str, zero_torque: bool):
+    for arb, data in out:
+        if not (0 <= arb <= 0x7FF and isinstance(data, (bytes, bytearray)) and len(data) <= 8):
+            raise AssertionError(f"{where}: malformed output frame {arb!r} {data!r}")
+        if zero_torque and arb == wire.frame_id(wire.TORQUE_CMD) and any(data[2:6]):
+            raise AssertionError(f"{where}: non-zero torque while not ARMED: {data.hex()}")
+
+
+def fuzz_firmware(seed: int, n: int, table_bytes: bytes | None) -> dict:
+    from firmware_py.controller import FAULT_NAMES, STATE_ARMED, STATE_NAMES, Firmware
+    fw = Firmware(table_bytes)
+    now = 0
+    armed_frames = 0
+    for i, (arb, data) in enumerate(frames(seed, n)):
+        now += random.Random(seed * 7919 + i).randrange(0, 1500)
+        was_armed = fw.state == STATE_ARMED
+        try:
+            out = fw.on_frame(arb, data, now)
+            if i % 17 == 0:
+                out = out + fw.on_timer(now)
+        except Exception as exc:   # the finding the fuzzer is for
+            raise AssertionError(f"firmware raised on frame {i} id=0x{arb:X} data={data.hex()}: "
+                                 f"{type(exc).__name__}: {exc}") from exc
+        if fw.state not in range(len(STATE_NAMES)) or fw.fault not in range(len(FAULT_NAMES)):
+            raise AssertionError(f"frame {i}: illegal state {fw.state}/{fw.fault}")
+        _check_out(out, f"firmware frame {i}", zero_torque=not was_armed and fw.state != STATE_ARMED)
+        armed_frames += was_armed
+    return {"frames": n, "armed_frames": armed_frames, "drops": fw.drops,
+            "drop_reasons": dict(fw.drop_reasons), "faults": fw.faults, "ticks": fw.ticks}
+
+
+def fuzz_plant(seed: int, n: int, scenario) -> dict:
+    from plant_sim.node import PlantNode
+    node = PlantNode(scenario, mode="lockstep", lockstep_timeout_s=0.01)
+    now = 0.0
+    node.start(now)
+    legal = {wire.PLANT_IDLE, wire.PLANT_RUNNING, wire.PLANT_FINISHED}
+    for i, (arb, data) in enumerate(frames(seed + 1, n)):
+        now += random.Random(seed * 104729 + i).randrange(0, 3000) * 1e-6
+        try:
+            out = node.handle(arb, data, now)
+            if i % 5 == 0:
+                out = out + node.poll(now)
+        except Exception as exc:
+            raise AssertionError(f"plant raised on frame {i} id=0x{arb:X} data={data.hex()}: "
+                                 f"{type(exc).__name__}: {exc}") from exc
+        if node.state not in legal:
+            raise AssertionError(f"frame {i}: illegal plant state {node.state}")
+        _check_out(out, f"plant frame {i}", zero_torque=False)
+    return {"frames": n, "rejected": node.rx.rejected if hasattr(node.rx, "rejected") else None,
+            "ticks": node.plant.tick}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.fuzz", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--frames", type=int, default=200_000, help="frames per handler (default 200000)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--table", default="build/paper.flut")
+    p.add_argument("--scenario", default="scenarios/short_smoke.toml")
+    args = p.parse_args(argv)
+    from plant_sim.scenario import load_scenario
+    try:
+        table = open(args.table, "rb").read()
+    except OSError as exc:
+        print(f"fuzz: cannot read table {args.table}: {exc.strerror}; build it with "
+              "`lut-gen build specs/paper_fis.toml -o build/paper.flut`", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    print("firmware:", fuzz_firmware(args.seed, args.frames, table), flush=True)
+    print("plant:   ", fuzz_plant(args.seed, args.frames, load_scenario(args.scenario)), flush=True)
+    print(f"fuzz: {2 * args.frames} frames, no exception, states legal "
+          f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+_TOKENS = ("nan", "inf", "-inf", "-1", "0", "1e999", "1e-320", '"x"', "[]", "{}", "true",
+           "[1, 2]", '""', "-0.0", "99999999999999999999")
+
+
+def mutate_toml(text: str, rng: random.Random) -> str:
+    """One random edit of a TOML file: the kind of mistake a user makes by hand."""
+    lines = text.splitlines()
+    if not lines:
+        return text
+    op = rng.randrange(7)
+    i = rng.randrange(len(lines))
+    line = lines[i]
+    if op == 0:
+        del lines[i]
+    elif op == 1:
+        lines.insert(i, line)
+    elif op == 2 and "=" in line:
+        key, _, _ = line.partition("=")
+        lines[i] = f"{key}= {rng.choice(_TOKENS)}"
+    elif op == 3 and "=" in line:
+        key, sep, val = line.partition("=")
+        lines[i] = key.strip() + "_x " + sep + val      # a misspelt field
+    elif op == 4:
+        return text[:rng.randrange(len(text))]          # truncated save
+    elif op == 5 and "[" in line:
+        lines[i] = line.replace("[", "[x", 1)           # a misspelt table
+    else:
+        j = rng.randrange(len(lines))
+        lines[i], lines[j] = lines[j], lines[i]
+    return "\n".join(lines) + "\n"
+
+
+def fuzz_loader(load, source_path, seed: int, n: int, tmp_dir) -> dict:
+    """Mutate a good file n times; `load` must accept it or raise SpecError, nothing else."""
+    from pathlib import Path
+
+    from plant_sim.specfile import SpecError
+    rng = random.Random(seed)
+    src = Path(source_path)
+    text = src.read_text()
+    accepted = rejected = 0
+    target = Path(tmp_dir) / src.name
+    for i in range(n):
+        mutated = mutate_toml(text, rng)
+        target.write_text(mutated)
+        try:
+            load(target)
+            accepted += 1
+        except SpecError as exc:
+            if str(target) not in str(exc):
+                raise AssertionError(f"mutation {i}: error does not name the file: {exc}") from exc
+            rejected += 1
+        except Exception as exc:
+            raise AssertionError(f"mutation {i} of {src.name} raised {type(exc).__name__}: {exc}\n"
+                                 f"--- file ---\n{mutated}") from exc
+    return {"mutations": n, "accepted": accepted, "rejected": rejected}
