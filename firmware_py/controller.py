@@ -58,6 +58,7 @@ class FirmwareConfig:
     telemetry_every: int = 10         # FW_STATUS + FW_TELEM_E + FW_TELEM_K + REF_ACK period
     pose_gain_q16: int = 16384        # x/y complementary gain per POSE_FIX (0.25)
     pose_gain_theta_q16: int = 4096   # heading gain per POSE_FIX (0.0625)
+    pose_spread_ticks: int = 1        # apply each fix's correction over this many ticks
     speed_window: int = 4             # ticks averaged for the measured v, omega
     queue_depth: int = 8              # reference segments held
     ref_end: str = "fault"            # queue empty at a segment's end: fault | hold | stop
@@ -75,6 +76,8 @@ class FirmwareConfig:
         for name in ("pose_gain_q16", "pose_gain_theta_q16"):
             if not 0 <= getattr(self, name) <= fx.ONE_Q16:
                 p.append(f"{name} must be 0..65536 (a gain 0..1)")
+        if not 1 <= self.pose_spread_ticks <= 10000:
+            p.append("pose_spread_ticks must be 1..10000")
         if not 1 <= self.speed_window <= 256:
             p.append("speed_window must be 1..256")
         if not 1 <= self.queue_depth <= 255:
@@ -408,6 +411,7 @@ class Firmware:
         self.thr = 0
         self.seg = None               # (dur_us, v0, w0, a, alpha), Q32
         self.seg_t = 0                # microseconds into seg
+        self._pend = None             # pose-fix correction still to apply (x, y, th, ticks)
         self.enc = (0, 0)
         w = self.config.speed_window
         self._win_s = [0] * w
@@ -475,14 +479,30 @@ class Firmware:
         return True
 
     def _fuse(self, fix) -> None:
-        """Complementary correction towards an absolute pose fix (Q12 m, 12-bit angle)."""
+        """Complementary correction towards an absolute pose fix (Q12 m, 12-bit angle):
+        q += g (fix - q), at once or spread over pose_spread_ticks ticks (a step in q would
+        otherwise go through the one-tick dv_c/dt of law (19) as a torque spike)."""
+        while self._pend is not None:           # finish the previous fix's correction first
+            self._apply_pending()
         g = self.config.pose_gain_q16
-        self.x += ((fix[0] << 20) - self.x) * g >> 16
-        self.y += ((fix[1] << 20) - self.y) * g >> 16
+        cx = ((fix[0] << 20) - self.x) * g >> 16
+        cy = ((fix[1] << 20) - self.y) * g >> 16
         d = ((fix[2] << 36) - self.th) & MASK48
         if d >= _HALF48:
             d -= 1 << 48
-        self.th = (self.th + (d * self.config.pose_gain_theta_q16 >> 16)) & MASK48
+        self._pend = (cx, cy, d * self.config.pose_gain_theta_q16 >> 16,
+                      self.config.pose_spread_ticks)
+        if self.config.pose_spread_ticks == 1:
+            self._apply_pending()
+
+    def _apply_pending(self) -> None:
+        """One tick's share of the pending correction; the last share is what is left."""
+        cx, cy, cth, k = self._pend
+        px, py, pth = cx // k, cy // k, cth // k
+        self.x += px
+        self.y += py
+        self.th = (self.th + pth) & MASK48
+        self._pend = None if k == 1 else (cx - px, cy - py, cth - pth, k - 1)
 
     def _tick(self, echo: int, enc_r: int, enc_l: int):
         (mask, half, period_us, kv, kw, th48_per_count, m_per_count, rate_q16, m_q16, i_q16,
@@ -523,6 +543,9 @@ class Firmware:
             self.x += (ds * cs + (1 << 29)) >> 30
             self.y += (ds * sn + (1 << 29)) >> 30
             self.th = (self.th + dth) & MASK48
+
+        if self._pend is not None:
+            self._apply_pending()
 
         # reference velocities at this tick (linear in the segment's time)
         _, v0, w0, a, alpha = self.seg

@@ -106,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      f"(default: {d.pose_gain_theta_q16}/65536 = 0.0625)")
     g.add_argument("--pose-gain-theta-q16", type=_int_in(0, 65536), dest="pose_gain_theta_q16",
                    metavar="N", help="the same gain as an integer N/65536")
+    ctrl.add_argument("--pose-spread-ticks", type=_int_in(1, 10000), default=d.pose_spread_ticks,
+                      help="apply each POSE_FIX correction in equal parts over N ticks (1 = at "
+                           "once); spreading keeps the pose step out of the one-tick dv_c/dt of "
+                           "law (19), which turns it into a torque spike (default: %(default)s)")
     ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
@@ -138,7 +142,7 @@ def config_from_args(args) -> ctl.FirmwareConfig:
         pose_gain_q16=d.pose_gain_q16 if args.pose_gain_q16 is None else args.pose_gain_q16,
         pose_gain_theta_q16=(d.pose_gain_theta_q16 if args.pose_gain_theta_q16 is None
                              else args.pose_gain_theta_q16),
-        speed_window=args.speed_window, queue_depth=args.queue_depth, ref_end=args.ref_end,
+        pose_spread_ticks=args.pose_spread_ticks, speed_window=args.speed_window, queue_depth=args.queue_depth, ref_end=args.ref_end,
         status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us)
 
 

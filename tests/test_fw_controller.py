@@ -410,3 +410,34 @@ def test_starting_a_segment_frees_a_slot_and_says_so():
     # tick 0 (with the status) shows 2 waiting; at t = 2 ms and 4 ms a segment starts
     assert [a["QUEUED"] for a in acks] == [2, 1, 0]
     assert acks[-1]["FREE"] == 8
+
+
+def test_pose_correction_spread_over_ticks():
+    def run(spread):
+        fw, s = make(ctl.FirmwareConfig(pose_spread_ticks=spread)), Sender()
+        arm(fw, s, segments=((60000, 0.0, 0.0),))
+        enc(fw, s, 0, 0, 0)
+        fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(0.1, 12), TH=100), 500)
+        xs = []
+        for k in range(1, 13):
+            enc(fw, s, 0, 0, k * DT_US)
+            xs.append((fw.x, fw.th))
+        return xs
+    at_once, spread = run(1), run(10)
+    assert at_once[0] == at_once[-1] != (0, 0)              # the whole step on receipt
+    assert spread[9] == spread[-1] == at_once[-1]           # the same total, after 10 ticks
+    steps = [b[0] - a[0] for a, b in zip(spread, spread[1:10])]
+    assert len(set(steps)) <= 2 and all(st > 0 for st in steps)   # equal shares
+
+
+def test_spreading_the_fix_removes_torque_spikes():
+    def largest_tick_to_tick_torque_step(spread):
+        fw, s = make(ctl.FirmwareConfig(pose_spread_ticks=spread)), Sender()
+        arm(fw, s, segments=((3000, 0.3, 0.0),))
+        # a 2 mm push in X every 100 ticks: the next fix sees it, odometry cannot
+        rows = run_closed_loop(fw, FloatPlant(), s, 2000,
+                               push=lambda k: 0.002 if k % 100 == 50 else 0.0)
+        i = ctl.TRACE_COLUMNS.index("tau_r")
+        return max(abs(b[i] - a[i]) for a, b in zip(rows[500:], rows[501:])) * LSB
+    at_once, spread = largest_tick_to_tick_torque_step(1), largest_tick_to_tick_torque_step(10)
+    assert spread < at_once / 3, (at_once, spread)
