@@ -23,14 +23,24 @@ def torque_frames(messages) -> list[bytes]:
     return [bytes(m.data) for m in messages if m.arbitration_id == tid]
 
 
-def torques(messages) -> np.ndarray:
-    """(n, 2) array of decoded (TAU_R, TAU_L) in N*m, one row per TORQUE_CMD."""
-    out = []
+def loop_torque_frames(messages) -> list[bytes]:
+    """The TORQUE_CMD payloads of the control loop: as many as there were WHEEL_ENC frames,
+    in order. (After the run a still-armed firmware may add a zero-torque frame when it
+    declares the encoders stale; that one is not part of the loop.)"""
+    eid = wire.frame_id(wire.WHEEL_ENC)
+    n = sum(1 for m in messages if m.arbitration_id == eid)
+    return torque_frames(messages)[:n]
+
+
+def torques(messages, loop_only: bool = False) -> np.ndarray:
+    """(n, 2) array of (TAU_R, TAU_L) in N*m decoded with cantools, one row per TORQUE_CMD
+    (only the control loop's with loop_only)."""
     tid = wire.frame_id(wire.TORQUE_CMD)
-    for m in messages:
-        if m.arbitration_id == tid:
-            _, sig = wire.decode(m)
-            out.append((sig["TAU_R"], sig["TAU_L"]))
+    payloads = loop_torque_frames(messages) if loop_only else torque_frames(messages)
+    out = []
+    for data in payloads:
+        _, sig = wire.decode(can.Message(arbitration_id=tid, data=data, is_extended_id=False))
+        out.append((sig["TAU_R"], sig["TAU_L"]))
     return np.array(out, dtype=float).reshape(-1, 2)
 
 

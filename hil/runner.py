@@ -15,11 +15,13 @@ bus, same outputs."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 import can
+import numpy as np
 
 from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
 from .errors import UserError
@@ -44,10 +46,21 @@ def check_table(table) -> Path:
     return p
 
 
-def firmware_flags(sc) -> list[str]:
+# Lockstep: the plant waits this long for a tick's TORQUE_CMD before counting a miss. Wall
+# time means nothing in lockstep, so the guard is generous (a slow sandbox, a loaded
+# machine must not change the run); the firmware's stale-encoder guard is set to twice it.
+LOCKSTEP_TIMEOUT_MS = 2000.0
+
+
+def firmware_flags(sc, clock: str = "lockstep",
+                   lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS) -> list[str]:
     """The scenario's [firmware] table and run settings as fw-node flags."""
     flags = ["--telemetry-every", str(sc.run.telemetry_every)]
-    for key, val in sorted(sc.firmware.items()):
+    fw = dict(sc.firmware)
+    if clock == "lockstep" and "stale_ticks" not in fw:
+        period_ms = sc.control_period_s * 1e3
+        flags += ["--stale-ticks", str(int(math.ceil(2 * lockstep_timeout_ms / period_ms)))]
+    for key, val in sorted(fw.items()):
         v = int(val) if float(val).is_integer() else val
         flags += [f"--{key.replace('_', '-')}", str(v)]
     return flags
@@ -75,6 +88,12 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=No
     trace_mod.write_csv(tr, out / "trace.csv")
     m = analysis.run_metrics(tr, dt, sc.vehicle.torque_limit_nm, messages,
                              bounds=gain_bounds(table), transient_s=transient_s)
+    # The merged trace holds the ticks both nodes traced; a firmware that faulted (e.g. a
+    # real-time run it could not keep up with) stops tracing, the plant runs on. Count the
+    # plant's misses over all its ticks, and say how many ticks each node ran.
+    m["timing"]["deadline_misses"] = int(np.nansum(plant["missed"]))
+    m["plant_ticks"] = int(len(plant["tick"]))
+    m["firmware_ticks"] = int(len(fw["tick"]))
     m = {"scenario": sc.name, **extra, **m}
     from .compare import clean_json
     (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
@@ -101,7 +120,8 @@ class _Progress:
 
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
-                  node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S) -> dict:
+                  node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
+                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS) -> dict:
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -120,14 +140,26 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     bar = _Progress(sc.n_ticks, progress, f"{sc.name} {mode}")
     py = sys.executable
     fw_argv = [py, "-m", "firmware_py", "--channel", channel, "--interface", interface,
-               "--table", str(table), "--trace", str(fw_trace), *firmware_flags(sc)]
+               "--table", str(table), "--trace", str(fw_trace),
+               *firmware_flags(sc, clock, lockstep_timeout_ms)]
     plant_argv = [py, "-m", "plant_sim", "--channel", channel, "--interface", interface,
-                  "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace)]
+                  "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),
+                  "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}"]
+    children_box = {}
+
+    def plant_done() -> bool:
+        """plant-sim exits 0 right after FINISHED: if that frame was lost, this says it."""
+        ch = children_box.get("c")
+        p = ch.procs.get("plant-sim") if ch else None
+        return p is not None and p.poll() == 0
+
     sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
-                           node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks)
+                           node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks,
+                           plant_done=plant_done)
     t_wall = time.monotonic()
     try:
         with procs.TerminateAsInterrupt(), procs.Children() as children:
+            children_box["c"] = children
             children.start("fw-node", fw_argv, out / "fw-node.out")
             children.start("plant-sim", plant_argv, out / "plant-sim.out")
             try:
@@ -147,9 +179,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
             time.sleep(0.2)   # let the last frames reach the recorder
     finally:
         bar.close()
-        notifier.stop()
-        for w in writers:
-            w.stop()
+        notifier.stop()     # also stops (flushes and closes) the log writers
         bus.shutdown()
     wall = time.monotonic() - t_wall
     fw = trace_mod.read_csv(fw_trace) if fw_trace.exists() else {}
@@ -179,7 +209,7 @@ def firmware_config(sc, mode: str):
     import io
 
     from firmware_py import node
-    argv = ["--mode", mode, *firmware_flags(sc)]
+    argv = ["--mode", mode, *firmware_flags(sc, "lockstep")]
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):

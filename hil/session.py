@@ -47,7 +47,8 @@ class Session:
     frame seen on the bus (ours excluded or not: ours are ignored) or None."""
 
     def __init__(self, send, recv, segments, origin, mode: str, *, node_timeout_s: float = 5.0,
-                 stall_timeout_s: float = 10.0, progress=None, n_ticks: int | None = None):
+                 stall_timeout_s: float = 10.0, progress=None, n_ticks: int | None = None,
+                 plant_done=lambda: False):
         if mode not in wire.MODES:
             raise UserError(f"unknown mode {mode!r} (use fuzzy or classical)")
         self.send, self.recv = send, recv
@@ -58,6 +59,7 @@ class Session:
         self.stall_timeout_s = stall_timeout_s
         self.progress = progress
         self.n_ticks = n_ticks
+        self.plant_done = plant_done
         self.enc = wire.Encoder()
         self.next_seg = 0          # index of the next segment to send
         self.free = None           # REF_ACK.FREE last seen
@@ -142,6 +144,9 @@ class Session:
         """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
         last_tick, last_change = self.plant_tick, time.monotonic()
         while self.plant_state != wire.PLANT_FINISHED:
+            if self.plant_done():
+                self.plant_state = wire.PLANT_FINISHED
+                break
             msg = self.recv(0.1)
             if msg is not None:
                 self._handle(msg)
