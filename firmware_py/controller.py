@@ -241,7 +241,7 @@ class Firmware:
             try:
                 cnt, sig = wire.unpack(arb_id, data)
             except wire.WireError as exc:
-                self._drop("length" if "length" in str(exc) else "crc")
+                self._drop(exc.reason)
                 return []
         last = self._rx_cnt.get(arb_id)
         if last is not None and now_us - last[1] <= self.config.counter_timeout_us:

@@ -249,21 +249,18 @@ def main(argv=None) -> int:
     def on_signal(signum, frame):
         stop.append(signum)
 
+    # handlers first: a signal during start-up (imports, opening the bus) still ends cleanly
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = trace = None
     try:
         config = config_from_args(args)
         fw = load_firmware(args, config)
         if fw.table_error:
             print(f"{PROG}: warning: no usable table ({fw.table_error}); staying DISARMED with "
-                  "fault BAD_TABLE", file=sys.stderr)
+                  "fault BAD_TABLE", file=sys.stderr, flush=True)
         trace = TraceWriter(args.trace) if args.trace else None
         bus = open_bus(args)
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            stats = run_node(bus, fw, lambda: bool(stop), trace)
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
+        stats = run_node(bus, fw, lambda: bool(stop), trace)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -272,6 +269,8 @@ def main(argv=None) -> int:
             trace.close()
         if bus is not None:
             bus.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
     print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
           f"tx_errors={stats['tx_errors']}", flush=True)
     return 0

@@ -103,7 +103,11 @@ TELEM_K_BITS = 6                  # KX..KD: 1/64
 
 
 class WireError(ValueError):
-    """Why a received frame was dropped (bad length, bad CRC, unknown id)."""
+    """Why a received frame was dropped; .reason is "id", "length" or "crc"."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
 
 
 def pack(arb_id: int, counter: int, **values: int) -> bytes:
@@ -122,12 +126,12 @@ def unpack(arb_id: int, data) -> tuple[int, dict[str, int]]:
     """(counter, raw signal values) of a received frame; WireError if it must be dropped."""
     layout = FRAMES.get(arb_id)
     if layout is None:
-        raise WireError(f"unknown id 0x{arb_id:X}")
+        raise WireError("id", f"unknown id 0x{arb_id:X}")
     _, dlc, signals = layout
     if len(data) != dlc:
-        raise WireError(f"{layout[0]}: length {len(data)}, expected {dlc}")
+        raise WireError("length", f"{layout[0]}: length {len(data)}, expected {dlc}")
     if data[0] != frame_crc(arb_id, data):
-        raise WireError(f"{layout[0]}: bad CRC")
+        raise WireError("crc", f"{layout[0]}: bad CRC")
     word = int.from_bytes(bytes(data), "little")
     out = {}
     for name, start, length, signed in signals:

@@ -144,3 +144,16 @@ def test_signal_stops_the_node_cleanly(sig):
     summary = out.strip().splitlines()
     assert len(summary) == 1 and summary[0].startswith("fw-node: ticks=0 drops=0")
     assert "state=DISARMED" in summary[0]
+
+
+def test_every_config_field_is_a_flag_of_the_same_name():
+    """hil passes a scenario's [firmware] table as --field-name flags (hil.runner)."""
+    import dataclasses
+    d = ctl.FirmwareConfig()
+    for f in dataclasses.fields(ctl.FirmwareConfig):
+        if f.name == "mode":
+            continue                          # --mode takes the names fuzzy|classical
+        val = getattr(d, f.name)
+        other = val + 1 if isinstance(val, int) else "hold"
+        args = node.build_parser().parse_args([f"--{f.name.replace('_', '-')}", str(other)])
+        assert getattr(node.config_from_args(args), f.name) == other, f.name
