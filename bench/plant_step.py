@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import threading
@@ -123,7 +124,8 @@ def main():
               f"  ({results[name]['us_per_tick']:.1f} us/tick)")
     doc = {"scenario": args.scenario, "control_rate_hz": sc.run.control_rate_hz,
            "substeps": sc.run.substeps, "python": platform.python_version(),
-           "machine": platform.machine(), "results": results}
+           "machine": platform.machine(), "repeat": args.repeat,
+           "load_average_1min": round(os.getloadavg()[0], 2), "results": results}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
     print(f"wrote {args.out}")
