@@ -138,12 +138,44 @@ def classical_gains(kx, ky, kth, kd):
     return lambda ex, ey, eth: g
 
 
+class FuzzyGains:
+    """Gains straight from the Mamdani evaluator (lut_gen.mamdani.FIS), one point a call.
+
+    The crisp output of a Mamdani system depends on the error only through the cut level
+    of each output set (the rule firings aggregated per set), and the defuzzification of a
+    cut vector is the expensive part (~0.5 ms per output here). So the cuts are computed for
+    every tick and the defuzzified values memoized per distinct cut vector: exactly the
+    numbers FIS.evaluate gives (test_hil_oracle checks it), several times faster on a run
+    that spends most ticks where a few sets fire fully."""
+
+    def __init__(self, fis):
+        self.fis = fis
+        self.cache = [{} for _ in fis.outputs]
+        defuzz = getattr(fis, "defuzz", None)
+        if defuzz is None:           # older lut_gen: the module-level defuzzifier
+            from lut_gen import mamdani
+            defuzz = lambda j, cut: mamdani._defuzz(fis._out[j], cut, fis.spec.defuzzifier)  # noqa: E731
+        self._defuzz = defuzz
+        self.hits = self.misses = 0
+
+    def __call__(self, ex, ey, eth):
+        cuts = self.fis.cuts(np.array([abs(ex)]), np.array([abs(ey)]), np.array([eth]))
+        out = []
+        for j, c in enumerate(cuts):
+            key = tuple(np.nan_to_num(c[0], nan=-1.0).tolist())
+            v = self.cache[j].get(key)
+            if v is None:
+                self.misses += 1
+                v = float(self._defuzz(j, c)[0])
+                self.cache[j][key] = v
+            else:
+                self.hits += 1
+            out.append(v)
+        return tuple(out)
+
+
 def fuzzy_gains(fis):
-    """Gains straight from the Mamdani evaluator (lut_gen.mamdani.FIS), one point a call."""
-    def gains(ex, ey, eth):
-        k = fis.evaluate(abs(ex), abs(ey), eth)[0]
-        return float(k[0]), float(k[1]), float(k[2]), float(k[3])
-    return gains
+    return FuzzyGains(fis)
 
 
 def run(scenario, gains_fn, est: EstimatorConfig | None = None,

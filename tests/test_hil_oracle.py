@@ -55,3 +55,19 @@ def test_deviation_of_identical_runs_is_zero(classical_run):
     _, tr = classical_run
     d = oracle.deviation(tr, tr)
     assert d["pose_deviation_max_m"] == 0 and d["torque_deviation_max_nm"] == 0
+
+
+def test_memoized_fuzzy_gains_are_exactly_the_evaluators():
+    from lut_gen.mamdani import FIS
+    from lut_gen.spec import load_spec
+    fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
+    g = oracle.fuzzy_gains(fis)
+    rng = np.random.default_rng(7)
+    pts = np.c_[rng.uniform(-0.25, 0.25, 120), rng.uniform(-0.25, 0.25, 120),
+                rng.uniform(-math.pi, math.pi, 120)]
+    pts[:60, :2] *= 0.02          # many points on the S plateau: the cache must hit
+    pts = np.vstack([pts, pts[:10]])
+    ref = fis.evaluate(np.abs(pts[:, 0]), np.abs(pts[:, 1]), pts[:, 2])
+    got = np.array([g(*p) for p in pts])
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+    assert g.hits > 0 and g.misses > 0
