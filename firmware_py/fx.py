@@ -141,17 +141,22 @@ def sin_q30(bam: int) -> int:
     return s0 + (((SIN_TABLE_Q30[i + 1] - s0) * (bam & _FRAC_MASK) + _FRAC_HALF) >> _FRAC_BITS)
 
 
+# Per interval: (sin, cos, sin step, cos step), so that sincos_q30 is one lookup (the same
+# numbers as SIN_TABLE_Q30; a C port would index SIN_TABLE_Q30 twice instead).
+_Q = _SIN_N >> 2
+_SINCOS = tuple((SIN_TABLE_Q30[i], SIN_TABLE_Q30[(i + _Q) % _SIN_N],
+                 SIN_TABLE_Q30[i + 1] - SIN_TABLE_Q30[i],
+                 SIN_TABLE_Q30[(i + _Q) % _SIN_N + 1] - SIN_TABLE_Q30[(i + _Q) % _SIN_N])
+                for i in range(_SIN_N))
+_IDX_MASK = _SIN_N - 1
+
+
 def sincos_q30(bam: int) -> tuple[int, int]:
     """(sin, cos) of a 32-bit binary angle in one call, Q30, the sin_q30 bound each."""
-    t = SIN_TABLE_Q30
-    bam &= MASK32
-    i = bam >> _FRAC_BITS
+    s0, c0, ds, dc = _SINCOS[(bam >> _FRAC_BITS) & _IDX_MASK]
     f = bam & _FRAC_MASK
-    s0 = t[i]
-    j = (i + (_SIN_N >> 2)) & (_SIN_N - 1)
-    c0 = t[j]
-    return (s0 + (((t[i + 1] - s0) * f + _FRAC_HALF) >> _FRAC_BITS),
-            c0 + (((t[j + 1] - c0) * f + _FRAC_HALF) >> _FRAC_BITS))
+    return (s0 + ((ds * f + _FRAC_HALF) >> _FRAC_BITS),
+            c0 + ((dc * f + _FRAC_HALF) >> _FRAC_BITS))
 
 
 def cos_q30(bam: int) -> int:
