@@ -122,8 +122,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     res = json.loads(RESULT.read_text()) if RESULT.exists() else {}
+    load_before = os.getloadavg()
     if args.vcan:
         res["vcan"] = vcan_cost(args)
+        res["vcan"]["load_average_before_after"] = [load_before, os.getloadavg()]
         res["vcan"]["where"] = platform.uname().release
         print(json.dumps(res["vcan"], indent=2))
     else:
@@ -140,6 +142,9 @@ def main(argv=None) -> int:
             "estimate_1000_runs_s": est,
             "estimate_1000_runs_h": est / 3600,
             "target_speedup": 1.7,
+            "runs_counted_as": "closed-loop lockstep runs of the firmware against the plant "
+                               "(half fuzzy, half classical at s = 1), in-process FIFO link",
+            "load_average_before_after": [load_before, os.getloadavg()],
         })
         print(json.dumps({k: v for k, v in res.items() if k != "vcan"}, indent=2))
     RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")

@@ -355,6 +355,7 @@ class Settings:
     simulate: object                   # callable(scenario, gains) -> trace dict
     scales: tuple[float, ...]
     duration_s: float | None = None
+    roles: tuple[str, ...] = ROLES     # which runs each case gets; fuzzy always runs
     match_tol: float = 0.01
     converge_m: float = 0.05
     converge_rad: float = 0.1
@@ -460,14 +461,18 @@ def plan(settings: Settings, cases: list[Case]) -> list[Task]:
     """Every task, a case's fuzzy run before the classical runs that need its bands and
     effort."""
     tasks = []
+    want = set(settings.roles)
     for c in cases:
         fk = f"fuzzy-{c.index}"
         tasks.append(Task(fk, run_fuzzy, (settings, c)))
-        tasks.append(Task(f"paper-{c.index}", run_classical, (settings, c, "paper", 1.0), fk))
-        for j, s in enumerate(settings.scales):
-            tasks.append(Task(f"front-{c.index}-{j}", run_classical,
-                              (settings, c, "front", s), fk))
-        tasks.append(Task(f"matched-{c.index}", run_matched, (settings, c), fk))
+        if "paper" in want:
+            tasks.append(Task(f"paper-{c.index}", run_classical, (settings, c, "paper", 1.0), fk))
+        if "front" in want:
+            for j, s in enumerate(settings.scales):
+                tasks.append(Task(f"front-{c.index}-{j}", run_classical,
+                                  (settings, c, "front", s), fk))
+        if "matched" in want:
+            tasks.append(Task(f"matched-{c.index}", run_matched, (settings, c), fk))
     return tasks
 
 
@@ -747,6 +752,9 @@ def add_parser(sub) -> None:
                    help="output folder (default out/<scenario name>/sweep)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="override the scenario's run.duration_s (shorter runs for a quick look)")
+    p.add_argument("--controllers", default=",".join(ROLES), metavar="LIST",
+                   help="which runs each case gets, from fuzzy,paper,front,matched (default: "
+                        "all; fuzzy always runs). E.g. fuzzy,paper for a quick convergence map")
     p.add_argument("--match-tol", type=float, default=0.01, metavar="F",
                    help="effort matching tolerance, relative (default 0.01 = 1 %%)")
     p.add_argument("--converge-m", type=float, default=0.05, metavar="M",
@@ -783,6 +791,11 @@ def _cmd(args) -> int:
         raise UserError(f"--duration: need 0 < S <= 3600, got {args.duration}")
     if not 0 < args.match_tol < 0.5:
         raise UserError(f"--match-tol: need 0 < F < 0.5, got {args.match_tol}")
+    roles = tuple(r.strip() for r in args.controllers.split(",") if r.strip())
+    unknown = [r for r in roles if r not in ROLES]
+    if unknown or not roles:
+        raise UserError(f"--controllers: expected names from {', '.join(ROLES)}, got {args.controllers!r}")
+    roles = tuple(r for r in ROLES if r in roles or r == "fuzzy")
     cases = make_cases(args.mc, args.seed, vary)
     for c in cases:
         apply_case(scenario, c, args.duration)      # a bad --vary for this scenario fails here
@@ -791,7 +804,8 @@ def _cmd(args) -> int:
     settings = Settings(scenario_path=str(Path(args.scenario).resolve()),
                         simulate=functools.partial(simulate_inprocess, table_path=str(table),
                                                    link=args.link),
-                        scales=scales, duration_s=args.duration, match_tol=args.match_tol,
+                        scales=scales, duration_s=args.duration, roles=roles,
+                        match_tol=args.match_tol,
                         converge_m=args.converge_m, converge_rad=args.converge_rad,
                         transient_s=args.transient_s)
     meta = {"scenario": scenario.name, "table": str(table), "vary": args.vary,

@@ -72,7 +72,7 @@ def ratio_stats(fuzzy: dict[int, dict], classical: dict[int, dict], column: str)
             "classical_wins": losses / n}
 
 
-def _f(v, fmt="{:.3g}"):
+def _f(v, fmt="{:.4g}"):
     return "n/a" if v is None else fmt.format(v)
 
 
@@ -180,7 +180,7 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
     for role, style, label in (("fuzzy", dict(color="tab:red", s=18, marker="o"), "fuzzy"),
                                ("matched", dict(color="tab:green", s=18, marker="^"),
                                 "classical, matched effort"),
-                               ("paper", dict(color="black", s=30, marker="*"),
+                               ("paper", dict(color="black", s=70, marker="*", zorder=5),
                                 "classical s = 1 (paper)")):
         rs = [r for r in _ok(rows, role) if r.get(metric) is not None]
         if rs:
@@ -191,8 +191,10 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
         ax.scatter([max(r[EFFORT], 1e-9) for r in bad], [r[metric] for r in bad], s=14,
                    marker="x", color="grey", label="classical, firmware faulted (left out)")
     ax.set_xscale("log")
+    from matplotlib.ticker import NullFormatter
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
-    ax.set_ylabel(f"{metric}  [m]" if metric == PARETO_METRIC else metric)
+    ax.set_ylabel("RMS position error over the run  [m]" if metric == PARETO_METRIC else metric)
     ax.set_title(f"Error vs effort: {(meta or {}).get('scenario', '')}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)

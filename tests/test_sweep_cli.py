@@ -22,6 +22,7 @@ LATERAL = str(ROOT / "scenarios" / "lateral_offset.toml")
     (["--scenario", SMOKE, "--duration", "-1"], "--duration"),
     (["--scenario", LATERAL, "--vary", "noise.amplitude=0:0.1"], "no [disturbance.noise]"),
     (["--scenario", SMOKE, "--table", "no/such.flut"], "--table no/such.flut: no such file"),
+    (["--scenario", SMOKE, "--controllers", "fuzzy,pid"], "--controllers: expected names"),
 ])
 def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
     rc = cli.main(["sweep", "--serial", "--quiet", "--out", str(tmp_path / "o"), *argv])

@@ -290,3 +290,11 @@ def test_fault_in_trace_is_named_and_not_converged():
     cut["fault"][-1] = 4                      # the firmware's OVERFLOW fault on its last tick
     bad = sweep.trace_metrics(cut, 0.001, 15.0, n_ticks=500)
     assert bad["fw_fault"] == "OVERFLOW" and bad["converged"] == 0 and bad["ticks"] == 100
+
+
+def test_controllers_subset_runs_only_those(tmp_path):
+    st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0),
+                        duration_s=0.5, roles=("fuzzy", "paper"))
+    sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False, report=False)
+    rows = sweep.read_rows(tmp_path / "runs.csv")
+    assert [r["role"] for r in rows] == ["fuzzy", "paper"] * 2

@@ -40,5 +40,7 @@ def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     if mode == "classical":           # what simulate_inprocess does for scale 1
         art = inprocess.ScaledClassical(art, sweep.classical_gains(1.0))
     r, _, _ = runner.simulate(sc, mode, artifact=art, link="direct")
-    assert len(over_vcan) == sc.n_ticks == res["metrics"]["ticks"]
+    faults = res["metrics"]["firmware_faults_seen"]
+    assert faults == [] and res["metrics"]["ticks"] == sc.n_ticks, (faults, res["metrics"]["ticks"])
+    assert len(over_vcan) == sc.n_ticks
     assert over_vcan == r.torque_frames()
