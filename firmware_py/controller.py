@@ -267,7 +267,9 @@ class Firmware:
                 out.extend(self._status_frames())
                 self._last_status_us = now_us
                 return out
-        if self.state != STATE_ARMED and (
+        # 10 Hz status while not running: DISARMED, FAULT, and ARMED before tick 0 (so that
+        # a peer that missed the ARMED frame still learns it)
+        if (self.state != STATE_ARMED or self.run_tick == 0) and (
                 self._last_status_us is None
                 or now_us - self._last_status_us >= self.config.status_period_us):
             self._last_status_us = now_us
@@ -345,8 +347,7 @@ class Firmware:
             return []
         if (self.state, self.fault, self.mode) != before:
             out.extend(self._status_frames())
-            if self.state != STATE_ARMED:
-                self._last_status_us = now_us
+            self._last_status_us = now_us
         return out
 
     def _try_arm(self, now_us: int) -> None:

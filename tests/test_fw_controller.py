@@ -128,7 +128,8 @@ def test_stale_encoder_fault_needs_rearm():
 def test_waiting_for_tick_0_is_not_stale():
     fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
     arm(fw, s)
-    assert not frames_of(fw.on_timer(10 ** 6), wire.FW_STATUS)       # still ARMED, no fault
+    st = status(fw.on_timer(10 ** 6))
+    assert (st["STATE"], st["FAULT"]) == (ctl.STATE_ARMED, ctl.FAULT_NONE)
     enc(fw, s, 0, 0, 10 ** 6)
     assert fw.state == ctl.STATE_ARMED
     fw.on_timer(10 ** 6 + 6 * DT_US)
@@ -441,3 +442,12 @@ def test_spreading_the_fix_removes_torque_spikes():
         return max(abs(b[i] - a[i]) for a, b in zip(rows[500:], rows[501:])) * LSB
     at_once, spread = largest_tick_to_tick_torque_step(1), largest_tick_to_tick_torque_step(10)
     assert spread < at_once / 3, (at_once, spread)
+
+
+def test_armed_status_repeats_until_tick_0():
+    fw, s = make(), Sender()
+    arm(fw, s, now_us=0)
+    again = fw.on_timer(100000)
+    assert status(again)["STATE"] == ctl.STATE_ARMED           # a peer that missed it
+    enc(fw, s, 0, 0, 150000)
+    assert not frames_of(fw.on_timer(160000), wire.FW_STATUS)   # running: telemetry's job
