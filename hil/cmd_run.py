@@ -65,7 +65,10 @@ def add_parser(sub) -> None:
     c.add_argument("--out", type=Path, default=None,
                    help="output folder (default: out/<scenario name>)")
     c.add_argument("--no-oracle", action="store_true",
-                   help="skip the float oracle (it evaluates the FIS every tick: ~3 ms a tick)")
+                   help="skip the float oracle (it runs the FIS every tick, ~1 ms a tick)")
+    c.add_argument("--no-matched", action="store_true",
+                   help="skip the classical run at matched effort (a bisection of in-process "
+                        "runs on the gain scale, ~6 runs)")
     c.set_defaults(func=_compare)
 
 
@@ -112,8 +115,10 @@ def _compare(args) -> int:
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
     print(f"hil compare: {sc.name} over {where}")
+    artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
-                          progress=not args.no_progress, **kw)
+                          progress=not args.no_progress, artifact=artifact,
+                          with_matched=not args.no_matched, **kw)
     print(res["table"])
     print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
     return 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 from . import analysis, metrics, oracle as oracle_mod, plots
@@ -213,11 +214,13 @@ def print_table(rows, eff, matched=None) -> str:
 
 def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, artifact=None,
-            classical_gains=(20.0, 20.0, 5.0, 30.0), log=print) -> dict:
+            classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
     matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if log is None and progress:
+        log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
     runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
