@@ -244,6 +244,7 @@ class Firmware:
                 self._drop(exc.reason)
                 return []
         last = self._rx_cnt.get(arb_id)
+        step = 1
         if last is not None and now_us - last[1] <= self.config.counter_timeout_us:
             step = (cnt - last[0]) & 0xF
             if step == 0:
@@ -253,7 +254,7 @@ class Firmware:
         self._rx_cnt[arb_id] = (cnt, now_us)
         if sig is None:
             return self._on_enc(cnt, data[2] | (data[3] << 8) | (data[4] << 16),
-                                data[5] | (data[6] << 8) | (data[7] << 16), now_us)
+                                data[5] | (data[6] << 8) | (data[7] << 16), now_us, step)
         return handler(self, cnt, sig, now_us)
 
     def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
@@ -358,7 +359,7 @@ class Firmware:
         self._last_enc_us = now_us
         self._rx_cnt.pop(wire.WHEEL_ENC, None)   # the first WHEEL_ENC after arming is tick 0
 
-    def _on_enc(self, cnt, enc_r, enc_l, now_us):
+    def _on_enc(self, cnt, enc_r, enc_l, now_us, periods=1):
         self._last_echo = cnt
         if self.state != STATE_ARMED:
             return [self._torque_frame(cnt, 0, 0)]
@@ -368,7 +369,7 @@ class Firmware:
         if late:
             self._enter_fault(FAULT_STALE_ENCODER)
             return [self._torque_frame(cnt, 0, 0)] + self._status_frames()
-        return self._tick(cnt, enc_r, enc_l)
+        return self._tick(cnt, enc_r, enc_l, periods)
 
     def _on_pose(self, cnt, sig, now_us):
         fix = (sig["X"], sig["Y"], sig["TH"])
@@ -405,7 +406,8 @@ class Firmware:
 
     def _reset_run(self) -> None:
         """State of one armed run; tick 0 (the first WHEEL_ENC after arming) fills it."""
-        self.run_tick = 0
+        self.run_tick = 0             # WHEEL_ENC frames handled in this run
+        self.run_period = 0           # control periods since tick 0 (more if frames were lost)
         self.x = self.y = 0           # Q32 m
         self.th = 0                   # 48-bit angle
         self.xr = self.yr = 0
@@ -505,7 +507,10 @@ class Firmware:
         self.th = (self.th + pth) & MASK48
         self._pend = None if k == 1 else (cx - px, cy - py, cth - pth, k - 1)
 
-    def _tick(self, echo: int, enc_r: int, enc_l: int):
+    def _tick(self, echo: int, enc_r: int, enc_l: int, periods: int = 1):
+        """One control tick. `periods` > 1 when WHEEL_ENC frames were lost (the counter
+        jumped by that much): the reference advances by that many periods, the encoder
+        delta is spread over that many speed-window slots and dv_c/dt is taken over them."""
         (mask, half, period_us, kv, kw, th48_per_count, m_per_count, rate_q16, m_q16, i_q16,
          md_q16, r_q24, r_over_half_track, lim) = self.cal.tick_consts
         first = self.run_tick == 0
@@ -520,19 +525,23 @@ class Firmware:
             dr = ((enc_r - pr + half) & mask) - half       # wrap-safe counter deltas
             dl = ((enc_l - pl + half) & mask) - half
             self.enc = (enc_r, enc_l)
-            if not self._advance_reference(period_us):
+            self.run_period += periods
+            if not self._advance_reference(period_us * periods):
                 return self._fault_tick(echo, FAULT_REF_UNDERRUN)
             if self.seg_t >= self.seg[0]:
                 self._skip_finished_segments()
 
         # measured speeds: mean over the last speed_window ticks
         s1, d1 = dr + dl, dr - dl
-        i = self._win_i
-        self._sum_s += s1 - self._win_s[i]
-        self._sum_d += d1 - self._win_d[i]
-        self._win_s[i] = s1
-        self._win_d[i] = d1
-        self._win_i = i + 1 if i + 1 < len(self._win_s) else 0
+        if periods == 1:
+            i = self._win_i
+            self._sum_s += s1 - self._win_s[i]
+            self._sum_d += d1 - self._win_d[i]
+            self._win_s[i] = s1
+            self._win_d[i] = d1
+            self._win_i = i + 1 if i + 1 < len(self._win_s) else 0
+        else:
+            self._spread_into_window(s1, d1, periods)
         v = (self._sum_s * kv + (1 << 31)) >> 32
         w = (self._sum_d * kw + (1 << 31)) >> 32
 
@@ -571,14 +580,15 @@ class Firmware:
         vc, wc, o2 = _kinematic(ex, ey, eth_bam, vr, wr, kx, ky, kth)
         if first:                 # no previous v_c: no feed-forward on tick 0
             self.vc_prev, self.wc_prev = vc, wc
-        uv, uw, o3 = _acceleration(vc, wc, self.vc_prev, self.wc_prev, v, w, kd, rate_q16)
+        uv, uw, o3 = _acceleration(vc, wc, self.vc_prev, self.wc_prev, v, w, kd,
+                                   rate_q16 if periods == 1 else rate_q16 // periods)
         self.vc_prev, self.wc_prev = vc, wc
         tau_r, tau_l, o4 = _computed_torque(uv, uw, v, w, m_q16, i_q16, md_q16, r_q24,
                                             r_over_half_track)
         tau_r = -lim if tau_r < -lim else lim if tau_r > lim else tau_r
         tau_l = -lim if tau_l < -lim else lim if tau_l > lim else tau_l
 
-        self.last = (self.run_tick - 1, STATE_ARMED, self.mode, self.fault, self.x, self.y,
+        self.last = (self.run_period, STATE_ARMED, self.mode, self.fault, self.x, self.y,
                      th, self.xr, self.yr, self.thr, ex, ey, eth, kx, ky, kth, kd,
                      vc, wc, v, w, tau_r, tau_l)
         self._row = True
@@ -597,11 +607,25 @@ class Firmware:
             out.append(self._ack_frame())               # a segment started: a slot is free
         return out
 
+    def _spread_into_window(self, s1: int, d1: int, periods: int) -> None:
+        """A delta over several periods, as that many per-period entries of the window."""
+        n = len(self._win_s)
+        for k in range(periods, 0, -1):
+            ps, pd = s1 // k, d1 // k          # the parts add up to the whole delta
+            s1 -= ps
+            d1 -= pd
+            i = self._win_i
+            self._sum_s += ps - self._win_s[i]
+            self._sum_d += pd - self._win_d[i]
+            self._win_s[i] = ps
+            self._win_d[i] = pd
+            self._win_i = i + 1 if i + 1 < n else 0
+
     def _fault_tick(self, echo: int, code: int):
         """End a tick in FAULT: zero torque, the status at once, a trace row with the code."""
         self._enter_fault(code)
         r = self.last
-        self.last = (self.run_tick - 1, self.state, self.mode, self.fault, self.x, self.y,
+        self.last = (self.run_period, self.state, self.mode, self.fault, self.x, self.y,
                      self.th, self.xr, self.yr, self.thr) + r[_EX:_TAU] + (0, 0)
         self._row = True
         return [self._torque_frame(echo, 0, 0)] + self._status_frames()

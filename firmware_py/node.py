@@ -16,10 +16,12 @@ import time
 
 from . import controller as ctl
 from . import fx
+from . import wire
 
 PROG = "fw-node"
 VCAN_HINT = "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
 POLL_MS = 2                     # longest wait for a frame before the timer work runs again
+MAX_BATCH = 64                  # frames read before the node answers
 _DEFAULTS = ctl.FirmwareConfig()
 
 
@@ -213,7 +215,7 @@ def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_
         fd = -1
     if isinstance(fd, int) and fd >= 0:
         poller.register(fd, select.POLLIN)
-    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0}
+    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0}
 
     def send(frames):
         for arb_id, data in frames:
@@ -226,13 +228,26 @@ def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_
     while not should_stop():
         send(fw.on_timer(clock_us()))
         poller.poll(POLL_MS)
-        while True:
+        batch = []
+        while len(batch) < MAX_BATCH:
             msg = bus.recv(timeout=0)
             if msg is None:
                 break
-            stats["rx"] += 1
+            batch.append(msg)
+        stats["rx"] += len(batch)
+        # When the node fell behind (real-time runs on a slow machine), only the newest
+        # WHEEL_ENC of a backlog is worth a tick: the older ones' torques would come too
+        # late. The firmware sees the counter jump and accounts for the elapsed periods.
+        newest_enc = -1
+        for i, msg in enumerate(batch):
+            if msg.arbitration_id == wire.WHEEL_ENC and not msg.is_extended_id:
+                newest_enc = i
+        for i, msg in enumerate(batch):
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 stats["skipped"] += 1
+                continue
+            if msg.arbitration_id == wire.WHEEL_ENC and i != newest_enc:
+                stats["superseded"] += 1
                 continue
             out = fw.on_frame(msg.arbitration_id, bytes(msg.data), clock_us())
             row = fw.trace_row()
@@ -272,5 +287,5 @@ def main(argv=None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
-          f"tx_errors={stats['tx_errors']}", flush=True)
+          f"tx_errors={stats['tx_errors']} superseded={stats['superseded']}", flush=True)
     return 0

@@ -451,3 +451,42 @@ def test_armed_status_repeats_until_tick_0():
     assert status(again)["STATE"] == ctl.STATE_ARMED           # a peer that missed it
     enc(fw, s, 0, 0, 150000)
     assert not frames_of(fw.on_timer(160000), wire.FW_STATUS)   # running: telemetry's job
+
+
+def test_lost_encoder_frames_count_as_elapsed_periods():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    fw.on_frame(wire.WHEEL_ENC, wire.pack(wire.WHEEL_ENC, 0), 0)
+    # CNT 0 -> 3: two frames lost; both wheels moved 30 counts over the 3 periods
+    fw.on_frame(wire.WHEEL_ENC, wire.pack(wire.WHEEL_ENC, 3, ENC_R=30, ENC_L=30), 3 * DT_US)
+    assert fw.lost == 2
+    assert fw.trace_row()[0] == 3                                  # the trace tick is time
+    assert fw.xr / 2 ** 32 == pytest.approx(0.5 * 3e-3, abs=1e-9)  # reference: 3 periods
+    mpc = 2 * math.pi * 0.1 / 65536
+    # window of 4: three slots of 10 counts, one of 0 (tick 0) -> v = 30 mpc / 4 ms
+    assert fw.vw[0] * LSB == pytest.approx(30 * mpc / 4e-3, abs=2 * LSB)
+
+
+def test_closed_loop_survives_losing_every_other_encoder_frame():
+    fw, s = make(), Sender()
+    arm(fw, s, segments=((1000, 0.0, 0.0, 0.5, 0.0), (2000, 0.5, 0.0, 0.0, 0.3)),
+        origin=(0.0, 0.05, 0.0))
+    plant = FloatPlant()
+    col = {c: i for i, c in enumerate(ctl.TRACE_COLUMNS)}
+    tau = (0.0, 0.0)
+    rows = []
+    for k in range(3000):
+        if k % 10 == 0:
+            x, y, th = plant.s[:3]
+            fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(x, 12), Y=q(y, 12),
+                                               TH=round(th * 4096 / (2 * math.pi))), k * DT_US)
+        er, el = plant.counts()
+        data = s.frame(wire.WHEEL_ENC, ENC_R=er, ENC_L=el)
+        if k % 2 == 0 or k < 2:                  # odd frames are lost (the drive keeps tau)
+            out = fw.on_frame(wire.WHEEL_ENC, data, k * DT_US)
+            tau = decode_torque([d for i, d in out if i == wire.TORQUE_CMD][0])[1:]
+            rows.append(fw.trace_row())
+        plant.step(*tau)
+    assert fw.state == ctl.STATE_ARMED and fw.lost > 1000
+    assert rows[-1][col["tick"]] == 2998
+    assert max(abs(r[col["ex"]]) + abs(r[col["ey"]]) for r in rows[-200:]) * LSB < 5e-3

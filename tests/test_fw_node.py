@@ -157,3 +157,38 @@ def test_every_config_field_is_a_flag_of_the_same_name():
         other = val + 1 if isinstance(val, int) else "hold"
         args = node.build_parser().parse_args([f"--{f.name.replace('_', '-')}", str(other)])
         assert getattr(node.config_from_args(args), f.name) == other, f.name
+
+
+class ListBus:
+    """A bus whose receive queue is a list (to hand the node a backlog at once)."""
+
+    def __init__(self, frames, stop_after_sends):
+        self.rx = list(frames)
+        self.sent = []
+        self.stop_after = stop_after_sends
+
+    def fileno(self):
+        return -1
+
+    def recv(self, timeout=None):
+        return self.rx.pop(0) if self.rx else None
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+
+def test_a_backlog_of_encoder_frames_runs_one_tick():
+    fw = ctl.Firmware(None, artifact=FakeArtifact())
+    s = Sender()
+    from test_fw_support import arm
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    frames = [can.Message(arbitration_id=wire.WHEEL_ENC, is_extended_id=False,
+                          data=s.frame(wire.WHEEL_ENC, ENC_R=10 * k, ENC_L=10 * k))
+              for k in range(5)]
+    bus = ListBus(frames, 1)
+    calls = []
+    stats = node.run_node(bus, fw, lambda: len(calls) > 0 or calls.append(1))
+    # one loop iteration read the five frames; only the newest ran a tick (tick 0)
+    assert stats["superseded"] == 4 and stats["rx"] == 5
+    torques = [m for m in bus.sent if m.arbitration_id == wire.TORQUE_CMD]
+    assert len(torques) == 1 and wire.unpack(wire.TORQUE_CMD, bytes(torques[0].data))[1]["ECHO"] == 4
