@@ -72,3 +72,45 @@ def test_scaled_classical_gains_change_the_run(smoke, classical_direct):
     r, fw, _ = runner.simulate(smoke, "classical", artifact=art, link="direct")
     assert fw["kx"][0] == 40 * 65536 and fw["kd"][0] == 60 * 65536
     assert r.torque_frames() != classical_direct[0].torque_frames()
+
+
+@pytest.fixture(scope="module")
+def paper_artifact():
+    """build/paper.flut if it was built, else compiled here by lut_gen to its default
+    tolerance (what `lut-gen build specs/paper_fis.toml` does, ~10 s)."""
+    from pathlib import Path
+
+    from firmware_py.lut import load_artifact
+    built = Path("build/paper.flut")
+    if built.exists():
+        return load_artifact(built.read_bytes())
+    from lut_gen import artifact, tables
+    from lut_gen.mamdani import FIS
+    from lut_gen.spec import load_spec
+    from plant_sim.vehicle import load_vehicle
+    spec = load_spec("specs/paper_fis.toml")
+    built_tables = tables.Compiler(FIS.from_spec(spec)).build()
+    data = artifact.pack(spec, built_tables, artifact.calibration(load_vehicle(), spec.classical, 1000.0))
+    return load_artifact(data)
+
+
+def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact):
+    from lut_gen.mamdani import FIS
+    from lut_gen.spec import load_spec
+
+    from hil import trace as trace_mod
+    r, fw, pl = runner.simulate(smoke, "fuzzy", artifact=paper_artifact)
+    assert r.fw.fault_history == []
+    fixed = trace_mod.merge(fw, pl, smoke.reference(), smoke.control_period_s)
+    fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
+    flt = oracle.run(smoke, oracle.fuzzy_gains(fis))
+    d = oracle.deviation(fixed, flt)
+    assert d["ticks"] == smoke.n_ticks
+    assert d["pose_deviation_max_m"] <= 1e-3          # the issue's target
+    # tables hold the gains to < 1 % of their range (lut-gen's tolerance); allow the
+    # deviation a closed loop adds on top
+    ranges = {o.name: o.hi - o.lo for o in fis.outputs}
+    for k, dev in d["gain_deviation_max"].items():
+        assert dev < 0.1 * ranges[k], k
+    # and the fuzzy gains really moved (this is not the classical run again)
+    assert np.ptp(fixed["kx"]) > 0.5
