@@ -92,7 +92,8 @@ class InProcessRun:
             self._put(src, msg)
 
     def _put(self, src: str, msg: can.Message) -> None:
-        msg.timestamp = self._now_s()
+        msg.timestamp = self._now_s()   # simulated time: the log shows the control rate
+        msg.channel = "virtual"
         self.messages.append(msg)
         for li in self.listeners:
             li.on_message_received(msg)
