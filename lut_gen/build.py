@@ -85,7 +85,7 @@ def theorem_checks(art, fis: FIS, tables) -> dict:
 
 def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
           control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None,
-          grid_sub: int = 5, grid_even: int = 15):
+          grid_sub: int = 8, grid_even: int = 21):
     """(artifact bytes, report dict, compiler) for spec."""
     t0 = time.perf_counter()
     fis = FIS.from_spec(spec)

@@ -83,9 +83,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--control-rate-hz", type=_positive_float, default=1000.0,
                    help="control rate baked into the calibration as control_period_us (default: %(default)s)")
     b.add_argument("--report", metavar="DIR", default=None, help="write DIR/report.json and DIR/surfaces.png")
-    b.add_argument("--grid-sub", type=_positive_int, default=5,
+    b.add_argument("--grid-sub", type=_positive_int, default=8,
                    help="candidate/validation grid: points inside each interval between MF vertices (default: %(default)s)")
-    b.add_argument("--grid-even", type=_positive_int, default=15,
+    b.add_argument("--grid-even", type=_positive_int, default=21,
                    help="candidate/validation grid: evenly spaced points per input (twice for a wrapped one) (default: %(default)s)")
     b.add_argument("--verify-points", type=_positive_int, default=2000,
                    help="random points checked through the firmware reader (default: %(default)s)")

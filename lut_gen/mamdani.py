@@ -127,9 +127,72 @@ class FIS:
         for s in range(0, n, CHUNK):
             cuts = self.cuts(*[a[s:s + CHUNK] for a in arrs])
             for col, j in enumerate(sel):
-                res[s:s + CHUNK, col] = _defuzz(self._out[j], cuts[j], method)
+                res[s:s + CHUNK, col] = self.defuzz(j, cuts[j], method)
         return res
 
+    def defuzz(self, j: int, cut: np.ndarray, method: str | None = None, levels=None) -> np.ndarray:
+        """Crisp value of output j for each row of set cut levels (N, T). The defuzzifier
+        runs once per distinct row: inside a region where the same sets fire at the same
+        levels (plateaus, clamped ends) many points share one."""
+        method = method or self.spec.defuzzifier
+        key = np.nan_to_num(cut, nan=-1.0)
+        # rows -> one integer each (the levels are few distinct floats), then unique ints;
+        # `levels`, when the caller knows every value a cut can take, saves a big sort
+        if levels is None:
+            vals, codes = np.unique(key, return_inverse=True)
+        else:
+            vals = np.unique(np.concatenate([[-1.0], levels]))
+            codes = np.searchsorted(vals, key)
+        codes = codes.reshape(key.shape).astype(np.int64)
+        row = np.zeros(key.shape[0], dtype=np.int64)
+        for t in range(key.shape[1]):
+            row = row * len(vals) + codes[:, t]
+        _, first, inv = np.unique(row, return_index=True, return_inverse=True)
+        uniq = cut[first]
+        out = np.empty(uniq.shape[0])
+        for s in range(0, uniq.shape[0], CHUNK):
+            out[s:s + CHUNK] = _defuzz(self._out[j], uniq[s:s + CHUNK], method)
+        return out[inv.ravel()]
+
+    def evaluate_grid(self, *axes, outputs=None, method: str | None = None) -> np.ndarray:
+        """Outputs on the product grid of the 1-D coordinate arrays `axes` (one per input):
+        ndarray (n0, n1, n2, n_outputs). Memberships are taken per axis and the rule
+        firings formed by broadcasting, so large grids are cheap."""
+        axes = [np.atleast_1d(np.asarray(a, dtype=float)) for a in axes]
+        shape = tuple(a.size for a in axes)
+        k = len(axes)
+        mu = []
+        for i, a in enumerate(axes):
+            x = self.fold(i, a)
+            m = np.stack([np.interp(x, self.in_u[i], mm) for mm in self.in_m[i]], axis=1)
+            mu.append(m.reshape((1,) * i + (a.size,) + (1,) * (k - 1 - i) + (m.shape[1],)))
+        sel = range(len(self.outputs)) if outputs is None else [self.names.index(o) for o in outputs]
+        # rule firing over the grid: min over the inputs, the first k-1 combined once per
+        # distinct antecedent prefix; every cut is one of the membership values on the axes
+        levels = np.unique(np.concatenate([m.ravel() for m in mu]))
+        pre = {}
+        for r in range(self._ante.shape[0]):
+            key = tuple(self._ante[r, :-1])
+            if key not in pre:
+                f = mu[0][..., key[0]]
+                for i in range(1, k - 1):
+                    f = np.minimum(f, mu[i][..., key[i]])
+                pre[key] = f
+        res = np.empty(shape + (len(sel),))
+        for col, j in enumerate(sel):
+            concl = self._concl[j]
+            cut = np.full((int(np.prod(shape)), len(concl)), np.nan)
+            for t, rs in enumerate(concl):
+                acc = None
+                for r in rs:
+                    f = pre[tuple(self._ante[r, :-1])]
+                    if k > 1:
+                        f = np.minimum(f, mu[k - 1][..., self._ante[r, -1]])
+                    acc = f if acc is None else np.maximum(acc, f)
+                if acc is not None:
+                    cut[:, t] = np.broadcast_to(acc, shape).ravel()
+            res[..., col] = self.defuzz(j, cut, method, levels=levels).reshape(shape)
+        return res
 
 def _defuzz(out: _Output, cut: np.ndarray, method: str) -> np.ndarray:
     n = cut.shape[0]

@@ -74,37 +74,38 @@ def candidate_axis(var, sub: int, even: int) -> np.ndarray:
     return np.unique(q16(pts))
 
 
-def interp_matrix(x: np.ndarray, bp: np.ndarray) -> np.ndarray:
-    """(len(x), len(bp)) weights of linear interpolation (clamped) at x from nodes bp."""
+def interp_matrix(x: np.ndarray, bp: np.ndarray):
+    """Linear interpolation (clamped) at x from nodes bp, as (lower node index, weight of
+    the upper node) per x: each x blends two nodes."""
     xf = np.clip(x.astype(float), bp[0], bp[-1])
     i = np.clip(np.searchsorted(bp, xf, "right") - 1, 0, len(bp) - 2)
     w = (xf - bp[i]) / (bp[i + 1] - bp[i])
-    m = np.zeros((len(x), len(bp)))
-    r = np.arange(len(x))
-    m[r, i] = 1 - w
-    m[r, i + 1] += w
-    return m
+    return i, w
 
 
 def apply_separable(values: np.ndarray, mats: list) -> np.ndarray:
+    """values interpolated along each axis in turn (the table on the validation grid)."""
     out = values
-    for k, m in enumerate(mats):
-        out = np.moveaxis(np.tensordot(m, out, axes=([1], [k])), 0, k)
+    for k, (i, w) in enumerate(mats):
+        shape = [1] * out.ndim
+        shape[k] = len(w)
+        w = w.reshape(shape)
+        lo = np.take(out, i, axis=k)
+        hi = np.take(out, i + 1, axis=k)
+        out = lo + (hi - lo) * w
     return out
 
 
 class Compiler:
     """Holds the candidate grid, the truth on it, and builds tables for each output."""
 
-    def __init__(self, fis: FIS, sub: int = 5, even: int = 15, progress=None):
+    def __init__(self, fis: FIS, sub: int = 8, even: int = 21, progress=None):
         self.fis = fis
         self.grid = [candidate_axis(v, sub, even if not v.wrap else 2 * even - 1) for v in fis.inputs]
         self.verts = [np.unique(q16(var_vertices(v))) for v in fis.inputs]
-        mesh = np.meshgrid(*[g / ONE for g in self.grid], indexing="ij")
         if progress:
             progress(f"evaluating the FIS on the {'x'.join(str(len(g)) for g in self.grid)} validation grid")
-        self.truth = fis.evaluate(*[m.ravel() for m in mesh]).reshape(
-            tuple(len(g) for g in self.grid) + (len(fis.outputs),))
+        self.truth = fis.evaluate_grid(*[g / ONE for g in self.grid])
         if np.isnan(self.truth).any():
             raise ValueError("the FIS gives no output somewhere on its input ranges (no rule fires): fix the sets")
         self.progress = progress
@@ -139,12 +140,9 @@ class Compiler:
         if len(axes) <= 2:
             grids = [candidate_axis(self.fis.inputs[a], 30 if len(axes) == 1 else 12,
                                     401 if len(axes) == 1 else 61) for a in axes]
-            mesh = np.meshgrid(*[g / ONE for g in grids], indexing="ij")
-            cols = []
-            for a in range(len(self.fis.inputs)):
-                cols.append(mesh[axes.index(a)].ravel() if a in axes
-                            else np.full(max(1, mesh[0].size if mesh else 1), self.grid[a][0] / ONE))
-            truth = self.fis.evaluate(*cols, outputs=[self.fis.names[j]])[:, 0].reshape(
+            coords = [grids[axes.index(a)] / ONE if a in axes else self.grid[a][:1] / ONE
+                      for a in range(len(self.fis.inputs))]
+            truth = self.fis.evaluate_grid(*coords, outputs=[self.fis.names[j]])[..., 0].reshape(
                 tuple(len(g) for g in grids))
         else:
             grids = [self.grid[a] for a in axes]
@@ -217,6 +215,8 @@ class Compiler:
         if not x["axes"]:
             return None
         w = np.unravel_index(np.argmax(e), e.shape)
+        emax = e[tuple(w)]
+        nd = e.ndim
         best = None
         for k, a in enumerate(x["axes"]):
             s = x["sel"][k]
@@ -224,8 +224,7 @@ class Compiler:
             pos = min(max(pos, 0), len(s) - 2)
             lo, hi = s[pos], s[pos + 1]
             if hi - lo < 2:
-                # the worst point sits on a breakpoint of this axis: try the wider neighbour
-                continue
+                continue        # no candidate point between these two breakpoints
             mid = (lo + hi) // 2
             counts = [len(t) for t in x["sel"]]
             add = table_bytes(counts[:k] + [counts[k] + 1] + counts[k + 1:]) - table_bytes(counts)
@@ -234,16 +233,18 @@ class Compiler:
             sel = [list(t) for t in x["sel"]]
             sel[k] = sorted(s + [mid])
             part = self.errors(x["j"], x["axes"], sel, x["truth"], slab=(k, lo, hi))
-            ne = e.copy()
-            ne[(slice(None),) * k + (slice(lo, hi + 1),)] = part
-            gain = (e.max() - ne.max()) / add
-            local = (e[tuple(w)] - ne[tuple(w)]) / add
-            score = (gain, local)
+            # the max outside the slab is unchanged by the split
+            prof = e.max(axis=tuple(d for d in range(nd) if d != k))
+            outside = max(prof[:lo].max(initial=0.0), prof[hi + 1:].max(initial=0.0))
+            new_max = max(outside, part.max())
+            wl = tuple(w[d] if d != k else w[k] - lo for d in range(nd))
+            score = ((emax - new_max) / add, (emax - part[wl]) / add)
             if best is None or score > best[0]:
-                best = (score, sel, ne, add)
+                best = (score, sel, part, add, (k, lo, hi))
         if best is None:
             return None
-        _, x["sel"], x["err"], add = best
+        _, x["sel"], part, add, (k, lo, hi) = best
+        e[(slice(None),) * k + (slice(lo, hi + 1),)] = part
         return add
 
     def uniform(self, tables: list) -> list:
