@@ -41,16 +41,24 @@ def _jobs(n):
     return [(sweep.Case(i, 1000 + i, ()), None if i % 2 == 0 else 1.0) for i in range(n)]
 
 
+def cpu_run(st, case, scale) -> float:
+    """One run; returns the CPU seconds it took in its process (less sensitive to other
+    load on the machine than wall time)."""
+    c0 = time.process_time()
+    sweep.run_one(st, case, scale)
+    return time.process_time() - c0
+
+
 def serial_cost(args) -> dict:
     st = _settings(args)
-    best = None
+    best = cpu_best = None
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        for case, scale in _jobs(2):
-            sweep.run_one(st, case, scale)
+        cpu = sum(cpu_run(st, case, scale) for case, scale in _jobs(2)) / 2
         dt = (time.perf_counter() - t0) / 2
         best = dt if best is None else min(best, dt)
-    return {"per_run_s": best}
+        cpu_best = cpu if cpu_best is None else min(cpu_best, cpu)
+    return {"per_run_s": best, "per_run_cpu_s": cpu_best}
 
 
 def dask_rate(args, workers: int) -> dict:
@@ -61,7 +69,7 @@ def dask_rate(args, workers: int) -> dict:
                       dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         # warm-up: imports and the table load on every worker, not timed
-        warm = [client.submit(sweep.run_one, st, sweep.Case(0, 1, ()), None, pure=False,
+        warm = [client.submit(cpu_run, st, sweep.Case(0, 1, ()), None, pure=False,
                               workers=[w]) for w in client.scheduler_info()["workers"]]
         wait(warm)
         startup = time.perf_counter() - t0
@@ -69,12 +77,16 @@ def dask_rate(args, workers: int) -> dict:
         for _ in range(args.repeat):
             jobs = _jobs(args.runs)
             t1 = time.perf_counter()
-            futs = [client.submit(sweep.run_one, st, c, s, pure=False) for c, s in jobs]
+            futs = [client.submit(cpu_run, st, c, s, pure=False) for c, s in jobs]
             res = client.gather(futs)
             wall = time.perf_counter() - t1
             assert len(res) == len(jobs)
-            best = wall if best is None else min(best, wall)
+            if best is None or wall < best:
+                best, cpu = wall, sum(res)
     return {"workers": workers, "runs": args.runs, "wall_s": best, "runs_per_s": args.runs / best,
+            "cpu_s_per_run": cpu / args.runs,
+            # share of the workers' wall time spent computing: < 1 when the machine is busy
+            "cpu_share_of_wall": cpu / (best * workers),
             "cluster_startup_s": startup}
 
 
@@ -134,6 +146,8 @@ def main(argv=None) -> int:
         ser = serial_cost(args)
         eff = two["runs_per_s"] / (2 * one["runs_per_s"])
         est = 1000 / two["runs_per_s"]
+        # the same from CPU seconds: what 2 free cores would take
+        est_cpu = 1000 * two["cpu_s_per_run"] / 2
         res.update({
             "scenario": args.scenario, "duration_s": args.duration, "cpus": os.cpu_count(),
             "serial_inprocess": ser, "dask_1_worker": one, "dask_2_workers": two,
@@ -141,6 +155,7 @@ def main(argv=None) -> int:
             "scaling_efficiency": eff,
             "estimate_1000_runs_s": est,
             "estimate_1000_runs_h": est / 3600,
+            "estimate_1000_runs_2_free_cores_s": est_cpu,
             "target_speedup": 1.7,
             "runs_counted_as": "closed-loop lockstep runs of the firmware against the plant "
                                "(half fuzzy, half classical at s = 1), in-process FIFO link",

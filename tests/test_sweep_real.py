@@ -74,3 +74,31 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert "5 runs (0 failed)" in capsys.readouterr().out
     for name in ("runs.csv", "summary.md", "pareto.png", "roa.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
+    import signal
+    import time
+    out = tmp_path / "sw"
+    p = subprocess.Popen([sys.executable, "-m", "hil", "sweep", "--scenario", SMOKE,
+                          "--table", str(table), "--mc", "200", "--duration", "0.3", "--serial",
+                          "--quiet", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:      # wait for a few rows on disk
+            runs = out / "runs.csv"
+            if runs.exists() and len(runs.read_text().splitlines()) >= 4:
+                break
+            time.sleep(0.2)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    rows = sweep.read_rows(out / "runs.csv")
+    assert 3 <= len(rows) < 200 * 5
+    assert "Interrupted" in (out / "summary.md").read_text()
