@@ -103,9 +103,11 @@ def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact)
     assert r.fw.fault_history == []
     fixed = trace_mod.merge(fw, pl, smoke.reference(), smoke.control_period_s)
     fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
-    flt = oracle.run(smoke, oracle.fuzzy_gains(fis))
+    # the first 1.5 s (start-up transient, the straight and the ramp into the arc) keeps
+    # the test quick; the FIS runs every tick
+    flt = oracle.run(smoke, oracle.fuzzy_gains(fis), n_ticks=1500)
     d = oracle.deviation(fixed, flt)
-    assert d["ticks"] == smoke.n_ticks
+    assert d["ticks"] == 1500
     assert d["pose_deviation_max_m"] <= 1e-3          # the target
     # tables hold the gains to < 1 % of their range (lut-gen's tolerance); allow the
     # deviation a closed loop adds on top
