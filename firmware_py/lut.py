@@ -59,36 +59,41 @@ class Table:
         for b in reversed(bps):
             self.stride.insert(0, s)
             s *= len(b)
+        self._axes = tuple(zip(axes, bps, self.stride))
 
     def lookup(self, x: tuple) -> int:
         """Q16 value at inputs x (one int per artifact input), clamped to the table's ends."""
         base = 0
         ts = []
-        for a, b, st in zip(self.axes, self.bps, self.stride):
+        for a, b, st in self._axes:
             v = x[a]
-            n = len(b)
             if v <= b[0]:
-                i, t = 0, 0
-            elif v >= b[n - 1]:
-                i, t = n - 2, 1 << 16
-            else:
-                # last i with b[i] <= v: never a zero-width interval (repeated breakpoints
-                # hold a jump; v at the repeated value takes the right-hand limit)
-                i = bisect_right(b, v, 1, n - 1) - 1
-                w = b[i + 1] - b[i]
-                t = (((v - b[i]) << 16) + (w >> 1)) // w
+                ts.append(0)
+                continue
+            n1 = len(b) - 1
+            if v >= b[n1]:
+                base += (n1 - 1) * st
+                ts.append(1 << 16)
+                continue
+            # last i with b[i] <= v: never a zero-width interval (repeated breakpoints
+            # hold a jump; v at the repeated value takes the right-hand limit)
+            i = bisect_right(b, v, 1, n1) - 1
+            lo = b[i]
+            w = b[i + 1] - lo
             base += i * st
-            ts.append(t)
-        val = self.values
+            ts.append((((v - lo) << 16) + (w >> 1)) // w)
         if len(ts) == 3:
+            val = self.values
             s0, s1, s2 = self.stride
             t0, t1, t2 = ts
-            c = [val[base], val[base + s2], val[base + s1], val[base + s1 + s2],
-                 val[base + s0], val[base + s0 + s2], val[base + s0 + s1], val[base + s0 + s1 + s2]]
-            a00 = c[0] + (((c[1] - c[0]) * t2 + HALF) >> 16)
-            a01 = c[2] + (((c[3] - c[2]) * t2 + HALF) >> 16)
-            a10 = c[4] + (((c[5] - c[4]) * t2 + HALF) >> 16)
-            a11 = c[6] + (((c[7] - c[6]) * t2 + HALF) >> 16)
+            c0 = val[base]
+            c1 = val[base + s1]
+            c4 = val[base + s0]
+            c6 = val[base + s0 + s1]
+            a00 = c0 + (((val[base + s2] - c0) * t2 + HALF) >> 16)
+            a01 = c1 + (((val[base + s1 + s2] - c1) * t2 + HALF) >> 16)
+            a10 = c4 + (((val[base + s0 + s2] - c4) * t2 + HALF) >> 16)
+            a11 = c6 + (((val[base + s0 + s1 + s2] - c6) * t2 + HALF) >> 16)
             b0 = a00 + (((a01 - a00) * t1 + HALF) >> 16)
             b1 = a10 + (((a11 - a10) * t1 + HALF) >> 16)
             return b0 + (((b1 - b0) * t0 + HALF) >> 16)
@@ -123,7 +128,9 @@ class Artifact:
     def gains(self, ex_q16: int, ey_q16: int, eth_q16: int) -> tuple:
         """(kx, ky, kth, kd) in Q16 at the error (e_x, e_y in Q16 m, signed ok; e_theta in
         Q16 rad, (-pi, pi]). Inputs beyond a table's range clamp to its ends."""
-        x = self.inputs_q16(ex_q16, ey_q16, eth_q16)
+        m = self._mag
+        x = (-ex_q16 if m[0] and ex_q16 < 0 else ex_q16, -ey_q16 if m[1] and ey_q16 < 0 else ey_q16,
+             -eth_q16 if m[2] and eth_q16 < 0 else eth_q16)
         t = self._gain_tables
         return (t[0].lookup(x), t[1].lookup(x), t[2].lookup(x), t[3].lookup(x))
 

@@ -103,6 +103,9 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
     report = {
         "spec": spec.path, "spec_sha256": spec.sha256.hex(), "defuzzifier": spec.defuzzifier,
         "tol": tol, "max_bytes": max_bytes, "file_bytes": len(data),
+        "tol_note": ("the compiler meets tol (with a 0.8 margin) on the validation grid below; "
+                     "between its points the error can be larger: firmware_check gives the "
+                     "error at fresh random points through the firmware reader"),
         "table_bytes": sum(t.nbytes for t in tables),
         "build_seconds": round(t_build, 3),
         "validation_grid": {n: len(g) for n, g in zip(names, comp.grid)},
