@@ -8,7 +8,9 @@ wall clock does. The state, the frames and the rules are documented in docs/prot
 
 Internal units (docs/contracts.md): Q16 of SI units for everything the laws use (int32);
 the pose and the reference accumulate in Q32 metres (an int64 in C) and 48-bit binary
-angles, so that rounding per tick does not add up over a long run.
+angles, so that rounding per tick does not add up over a long run. Every product the tick
+forms fits an int64 for inputs inside the wire's ranges (the constants are chosen for it);
+only the derived constants of Calibration, computed once, use wider integers.
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ _FOREVER_US = 1 << 62            # the duration of a held (or stopped) reference
 _US = 1000000
 _2US = 2 * _US
 _HALF_US = _US // 2
-_R29, _R47 = 1 << 29, 1 << 47
+_R19, _R29 = 1 << 19, 1 << 29
 
 # Calibration fields of the artifact and the Q format the firmware works in (lut.py docs).
 CALIBRATION_Q = {
@@ -152,10 +154,10 @@ _sincos = fx.sincos_q30
 _body_error, _kinematic = laws.body_error, laws.kinematic
 _acceleration, _computed_torque = laws.acceleration, laws.computed_torque
 _pack_torque = wire.pack_torque
-_TWO_PI_Q62 = fx.TWO_PI_Q62
+_TWO_PI_Q29 = fx.TWO_PI_Q29
 _HALF_BAM = fx.HALF_BAM
 _ENC_CRC0 = wire.ID_CRC_STATE[wire.WHEEL_ENC]
-_INV_2PI = fx.INV_TWO_PI_Q64
+_INV_2PI = fx.INV_TWO_PI_Q36
 _B = fx.OVF_BIAS
 
 
@@ -471,7 +473,9 @@ class Firmware:
                 w_mid = w0 + (alpha * tm + _US) // _2US
             else:
                 v_mid, w_mid = v0, w0
-            dth = ((w_mid * s + _HALF_US) // _US * _INV_2PI + _R47) >> 48     # 48-bit angle
+            # heading step: Q32 rad (|w| < 8 rad/s, s <= 15 periods: < 2**29) times
+            # 2**36 / 2pi stays inside an int64; 48-bit angle = turns * 2**48
+            dth = ((w_mid * s + _HALF_US) // _US * _INV_2PI + _R19) >> 20
             sn, cs = _sincos(((self.thr + (dth >> 1)) & MASK48) >> 16)
             dist = (v_mid * s + _HALF_US) // _US             # Q32 m
             self.xr += (dist * cs + _R29) >> 30
@@ -568,8 +572,8 @@ class Firmware:
         ex, ey, o1 = _body_error((self.xr - self.x + (1 << 15)) >> 16,
                                      (self.yr - self.y + (1 << 15)) >> 16, th >> 16)
         eth_bam = ((self.thr - th) & MASK48) >> 16
-        eth = ((eth_bam - (1 << 32) if eth_bam > _HALF_BAM else eth_bam) * _TWO_PI_Q62
-               + (1 << 77)) >> 78                                  # fx.bam_to_rad_q16
+        eth = ((eth_bam - (1 << 32) if eth_bam > _HALF_BAM else eth_bam) * _TWO_PI_Q29
+               + (1 << 44)) >> 45                                  # fx.bam_to_rad_q16
 
         if self.mode == MODE_FUZZY:
             kx, ky, kth, kd = self.artifact.gains(ex if ex >= 0 else -ex,

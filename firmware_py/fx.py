@@ -179,12 +179,17 @@ def bam_signed(bam: int) -> int:
     return bam - (1 << 32) if bam > HALF_BAM else bam
 
 
+TWO_PI_Q29 = rshift_round(TWO_PI_Q62, 33)   # < 2**32: times an int32 it fits an int64
+
+
 def bam_to_rad_q16(bam: int) -> int:
-    """A binary angle as Q16 radians wrapped to (-pi, pi]; error <= half a Q16 step."""
-    return (bam_signed(bam) * TWO_PI_Q62 + (1 << 77)) >> 78
+    """A binary angle as Q16 radians wrapped to (-pi, pi]: (-2**31, 2**31] times 2*pi in Q29,
+    an int64 product; error <= half a Q16 step + 3e-5 of one (the constant's rounding)."""
+    return (bam_signed(bam) * TWO_PI_Q29 + (1 << 44)) >> 45
 
 
 INV_TWO_PI_Q64 = div_round(1 << 126, TWO_PI_Q62)   # 2**64 / (2*pi)
+INV_TWO_PI_Q36 = rshift_round(INV_TWO_PI_Q64, 28)  # 2**36 / (2*pi), for int64 products
 
 
 def rad_to_angle(rad: int, frac_bits: int, angle_bits: int) -> int:

@@ -91,7 +91,7 @@ def test_bam_to_rad_q16():
     for b in BAMS:
         s = b - 2 ** 32 if b > 2 ** 31 else b
         want = 2 * math.pi * s / 2 ** 32
-        assert abs(fx.bam_to_rad_q16(b) / 65536 - want) <= 0.5 / 65536 + 1e-12
+        assert abs(fx.bam_to_rad_q16(b) / 65536 - want) <= (0.5 + 3e-5) / 65536
         assert -math.pi < fx.bam_to_rad_q16(b) / 65536 <= math.pi + 1e-4
 
 
@@ -122,6 +122,12 @@ def test_parse_fixed(text, bits, want):
 def test_parse_fixed_rejects(text):
     with pytest.raises(ValueError, match="not a decimal"):
         fx.parse_fixed(text, 16)
+
+
+def test_tick_inline_angle_conversion_matches_fx():
+    from firmware_py import controller as ctl
+    assert ctl._TWO_PI_Q29 == fx.TWO_PI_Q29
+    assert abs(fx.TWO_PI_Q29 - 2 * math.pi * 2 ** 29) <= 0.5
 
 
 def test_sincos_equals_sin_and_cos():
