@@ -192,3 +192,11 @@ def test_a_backlog_of_encoder_frames_runs_one_tick():
     assert stats["superseded"] == 4 and stats["rx"] == 5
     torques = [m for m in bus.sent if m.arbitration_id == wire.TORQUE_CMD]
     assert len(torques) == 1 and wire.unpack(wire.TORQUE_CMD, bytes(torques[0].data))[1]["ECHO"] == 4
+
+
+def test_unwritable_trace_and_directory_table_are_clear_errors(capsys, tmp_path):
+    rc, out, err = run_main(["--interface", "virtual", "--allow-no-table", "--trace",
+                             str(tmp_path / "no" / "such" / "dir" / "t.csv")], capsys)
+    assert rc == 2 and "trace" in err and "cannot write" in err and "Traceback" not in err
+    rc, out, err = run_main(["--interface", "virtual", "--table", str(tmp_path)], capsys)
+    assert rc == 2 and "cannot read" in err and "Traceback" not in err
