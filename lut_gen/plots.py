@@ -37,8 +37,9 @@ def _surface(ax, fis, out, xa, ya, fixed, n=41):
 
 def _views(fis):
     # (output, x input, y input, value of the third input); the first two are Fig. 5
-    return [("ky", 0, 1, 0.3), ("ky", 2, 1, 0.015), ("kx", 0, 1, 0.3),
-            ("kd", 0, 1, 0.3), ("ky", 0, 1, -0.3), ("kth", 2, 1, 0.015)]
+    # (e_theta = +-0.05 rad: S+ resp. S- alone, where Table 1's rules 1-9 / 37-45 act)
+    return [("ky", 0, 1, 0.05), ("ky", 2, 1, 0.015), ("kx", 0, 1, 0.05),
+            ("kd", 0, 1, 0.05), ("ky", 0, 1, -0.05), ("kth", 2, 1, 0.015)]
 
 
 def surfaces_png(fis, path, tables=None) -> Path:
@@ -65,7 +66,7 @@ def plot_all(fis, outdir: Path) -> list:
     for k, (out, xa, ya, fixed) in enumerate(_views(fis)):
         fig = plt.figure(figsize=(6, 5))
         ax = fig.add_subplot(1, 1, 1, projection="3d")
-        _surface(ax, fis, out, xa, ya, fixed, n=61)
+        _surface(ax, fis, out, xa, ya, fixed, n=41)
         name = f"{out}_{fis.inputs[xa].name}_{fis.inputs[ya].name}.png"
         if k == 4:
             name = f"{out}_{fis.inputs[xa].name}_{fis.inputs[ya].name}_neg_eth.png"

@@ -198,3 +198,23 @@ def test_fis_export_means_the_same_system_to_matlab(tmp_path):
     a = fis.evaluate(*pts.T)
     b = FIS.from_spec(plain).evaluate(*pts.T)
     assert np.abs(a - b).max() < 1e-9
+
+
+def test_max_bytes_budget_is_respected_and_beats_uniform(tmp_path):
+    out = tmp_path / "small.flut"
+    r = run("build", SPEC, "-o", out, "--report", tmp_path, "--max-bytes", "6000",
+            "--grid-sub", "2", "--grid-even", "9", "--verify-points", "50")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["table_bytes"] <= 6000
+    art = fw.load_artifact(out.read_bytes())
+    data = sum(4 * sum(len(b) for b in t.bps) + 2 * len(t.values) for t in art.tables.values())
+    assert data <= 6000
+    assert max(rep["uniform_same_bytes"]["max"].values()) > max(o["max_err"] for o in rep["outputs"].values())
+
+
+def test_plot_writes_the_fig5_views(tmp_path):
+    r = run("plot", SPEC, "-o", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "fig5_ky_ex_ey.png").stat().st_size > 5000
+    assert (tmp_path / "fig5_ky_eth_ey.png").stat().st_size > 5000

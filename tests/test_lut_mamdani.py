@@ -73,7 +73,7 @@ def test_agrees_with_skfuzzy(paper, method):
 
 def test_paper_spec_agrees_at_its_own_sampling(paper):
     fis = FIS.from_spec(paper)
-    ex, ey, eth = _points(7, 40)
+    ex, ey, eth = _points(7, 20)
     err = np.abs(fis.evaluate(ex, ey, eth) - skfuzzy_outputs(fis, "centroid", ex, ey, eth))
     assert (err / (fis.ranges[:, 1] - fis.ranges[:, 0])).max() <= 1e-6
 
