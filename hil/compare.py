@@ -19,13 +19,17 @@ _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
 
 
 def matched_effort(sc, target: float, base_gains, *, iters: int = 6, tol: float = 0.02,
-                   lo: float = 1.0, hi: float = 4.0, artifact=None, log=None):
+                   hi: float = 8.0, artifact=None, log=None, known=None):
     """Classical backstepping with every gain times s, s chosen so that its effort matches
-    `target` (the fuzzy run's) within tol: bisection on log s, in-process lockstep runs of
-    the integer firmware (a calibration-only artifact: classical mode reads no table).
-    Returns (s, trace, effort, history); s is the closest found if iters run out, and
-    None if even `hi` gives less effort (or `lo` more) than the target."""
+    `target` (the fuzzy run's) within tol, by in-process lockstep runs of the integer
+    firmware. The search is regula falsi (Illinois) on s in [1, hi]: effort grows about
+    linearly with the gain scale here, so it needs about three runs. `known` = (trace,
+    effort) of the scale-1 run if one exists (the classical run itself), saving a run.
+    Returns (s, trace, effort, history): s of the closest run if iters run out, None if
+    the target is outside [effort(1), effort(hi)] (the closest end's run is returned)."""
     from .inprocess import ScaledClassical
+
+    history = []
 
     def run(scale):
         gains = tuple(g * scale for g in base_gains)
@@ -33,30 +37,60 @@ def matched_effort(sc, target: float, base_gains, *, iters: int = 6, tol: float 
                               control_period_us=int(round(sc.control_period_s * 1e6)))
         tr = _classical_trace(sc, art)
         e = metrics.effort(tr["tau_r"], tr["tau_l"], sc.control_period_s)["effort_int_tau2"]
+        history.append((scale, e))
         if log:
             log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
         return tr, e
 
-    history = []
-    tr_lo, e_lo = run(lo)
-    history.append((lo, e_lo))
-    if e_lo >= target * (1 - tol):
-        return (lo if abs(e_lo / target - 1) <= tol else None), tr_lo, e_lo, history
-    tr_hi, e_hi = run(hi)
-    history.append((hi, e_hi))
-    if e_hi < target * (1 - tol):
-        return None, tr_hi, e_hi, history
-    best = min(((lo, tr_lo, e_lo), (hi, tr_hi, e_hi)), key=lambda x: abs(x[2] / target - 1))
-    a, b = lo, hi
-    for _ in range(iters):
-        mid = math.sqrt(a * b)
-        tr_m, e_m = run(mid)
-        history.append((mid, e_m))
-        if abs(e_m / target - 1) < abs(best[2] / target - 1):
-            best = (mid, tr_m, e_m)
-        if abs(e_m / target - 1) <= tol:
+    def close(e):
+        return abs(e / target - 1) <= tol
+
+    a = 1.0
+    tr_a, e_a = known if known is not None else run(a)
+    if known is not None:
+        history.append((a, e_a))
+    if close(e_a) or e_a > target:
+        return (a if close(e_a) else None), tr_a, e_a, history
+    # first guess: effort proportional to the scale
+    b = min(hi, max(1.05, target / e_a))
+    tr_b, e_b = run(b)
+    best = min(((a, tr_a, e_a), (b, tr_b, e_b)), key=lambda x: abs(x[2] / target - 1))
+    if close(e_b):
+        return b, tr_b, e_b, history
+    for step in ("extrapolate", "top"):   # not bracketed yet: overshoot on purpose
+        if e_b >= target:
             break
-        a, b = (mid, b) if e_m < target else (a, mid)
+        slope = (e_b - e_a) / (b - a)
+        nxt = hi if step == "top" or slope <= 0 else min(hi, b + 1.25 * (target - e_b) / slope)
+        a, tr_a, e_a = b, tr_b, e_b
+        b = nxt
+        tr_b, e_b = run(b)
+        if abs(e_b / target - 1) < abs(best[2] / target - 1):
+            best = (b, tr_b, e_b)
+        if close(e_b):
+            return b, tr_b, e_b, history
+    if e_b < target:
+        return None, tr_b, e_b, history
+    fa, fb = e_a - target, e_b - target
+    side = 0
+    for _ in range(iters):
+        c = (a * fb - b * fa) / (fb - fa)
+        tr_c, e_c = run(c)
+        if abs(e_c / target - 1) < abs(best[2] / target - 1):
+            best = (c, tr_c, e_c)
+        if close(e_c):
+            break
+        fc = e_c - target
+        if fc * fb > 0:                   # c replaces b; Illinois: halve the kept end
+            b, fb = c, fc
+            if side == -1:
+                fa /= 2
+            side = -1
+        else:
+            a, fa = c, fc
+            if side == 1:
+                fb /= 2
+            side = 1
     return best[0], best[1], best[2], history
 
 
@@ -242,8 +276,12 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
     matched = None
     if with_matched:
         target = runs["fuzzy"]["metrics"]["effort"]["effort_int_tau2"]
+        known = None
+        if artifact is not None:   # same calibration: the classical run is the scale-1 run
+            tr_c = runs["classical"]["trace"]
+            known = (tr_c, metrics.effort(tr_c["tau_r"], tr_c["tau_l"], dt)["effort_int_tau2"])
         scale, tr_m, e_m, hist = matched_effort(sc, target, classical_gains, artifact=artifact,
-                                                log=log)
+                                                log=log, known=known)
         m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
         m_m["runner"] = "in-process"
         m_m["gain_scale"] = scale

@@ -35,6 +35,7 @@ def test_matched_effort_search_recovers_the_known_scale(report):
     assert m["scale"] == pytest.approx(1.5, rel=0.06)
     target = res["summary"]["runs"]["fuzzy"]["effort"]["effort_int_tau2"]
     assert m["effort"] == pytest.approx(target, rel=0.02)
+    assert len(m["search"]) <= 5          # regula falsi, not a long bisection
 
 
 def test_report_files_and_honest_labels(report):
