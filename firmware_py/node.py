@@ -215,7 +215,8 @@ def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_
         fd = -1
     if isinstance(fd, int) and fd >= 0:
         poller.register(fd, select.POLLIN)
-    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0}
+    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0,
+             "bus_error": None}
 
     def send(frames):
         for arb_id, data in frames:
@@ -229,11 +230,15 @@ def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_
         send(fw.on_timer(clock_us()))
         poller.poll(POLL_MS)
         batch = []
-        while len(batch) < MAX_BATCH:
-            msg = bus.recv(timeout=0)
-            if msg is None:
-                break
-            batch.append(msg)
+        try:
+            while len(batch) < MAX_BATCH:
+                msg = bus.recv(timeout=0)
+                if msg is None:
+                    break
+                batch.append(msg)
+        except can.CanError as exc:     # the interface went away (link down, adapter gone)
+            stats["bus_error"] = str(exc)
+            break
         stats["rx"] += len(batch)
         # When the node fell behind (real-time runs on a slow machine), only the newest
         # WHEEL_ENC of a backlog is worth a tick: the older ones' torques would come too
@@ -286,6 +291,9 @@ def main(argv=None) -> int:
             bus.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
+    if stats["bus_error"]:
+        print(f"{PROG}: error: CAN bus {args.channel!r} failed: {stats['bus_error']}",
+              file=sys.stderr)
     print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
           f"tx_errors={stats['tx_errors']} superseded={stats['superseded']}", flush=True)
-    return 0
+    return 1 if stats["bus_error"] else 0

@@ -200,3 +200,12 @@ def test_unwritable_trace_and_directory_table_are_clear_errors(capsys, tmp_path)
     assert rc == 2 and "trace" in err and "cannot write" in err and "Traceback" not in err
     rc, out, err = run_main(["--interface", "virtual", "--table", str(tmp_path)], capsys)
     assert rc == 2 and "cannot read" in err and "Traceback" not in err
+
+
+def test_a_failing_bus_ends_the_loop_with_the_reason():
+    class Broken(ListBus):
+        def recv(self, timeout=None):
+            raise can.CanOperationError("Network is down")
+    fw = ctl.Firmware(None, artifact=FakeArtifact())
+    stats = node.run_node(Broken([], 0), fw, lambda: False)
+    assert "Network is down" in stats["bus_error"]
