@@ -9,7 +9,9 @@ difference of two angles is exact. The sine table has 4096 intervals over the ci
 Q30 entries and linear interpolation; the error bounds are stated at `sin_q30` and tested
 against math.sin in tests/test_fw_fx.py.
 
-The tables and the constant pi are built here from integer arithmetic alone.
+The tables and the constant pi are built here from integer arithmetic alone. There is no
+atan2 and no square root: headings arrive as binary angles (POSE_FIX.TH, REF_ORIGIN.TH)
+and no law takes a norm.
 """
 from __future__ import annotations
 
