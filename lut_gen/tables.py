@@ -110,6 +110,7 @@ class Compiler:
             raise ValueError("the FIS gives no output somewhere on its input ranges (no rule fires): fix the sets")
         self.progress = progress
         self._ctx = {}
+        self.rounds = 2     # prune-and-regrow rounds in --max-bytes mode
         self._frac = [frac_bits_for(v.lo, v.hi) for v in fis.outputs]
 
     def output_index(self, name: str) -> int:
@@ -165,25 +166,54 @@ class Compiler:
         return np.abs(apply_separable(qv, mats) - t) / self.fis.outputs[j].span
 
     def build(self, tol: float = 0.005, max_bytes: int | None = None, margin: float = 0.8) -> list:
+        """Tables for every output: meeting tol * margin on the validation grid at the least
+        bytes found, or (max_bytes) the least worst-output error found within the budget."""
         outs = self.fis.outputs
         self._frac = [frac_bits_for(o.lo, o.hi) for o in outs]
-        st = []
-        for j, o in enumerate(outs):
-            axes, grids, ts = self.context(j)
-            sel = [sorted(set(np.searchsorted(g, self.verts[a]).tolist())) for a, g in zip(axes, grids)]
-            e = self.errors(j, axes, sel, ts)
-            st.append({"j": j, "axes": axes, "sel": sel, "truth": ts, "err": e, "done": False})
         target = tol * margin
-        used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
-        if max_bytes is not None and used > max_bytes:
-            # the vertex grid alone does not fit: start from the range ends instead
+        if max_bytes is None:
+            st = self._grow(self._start("vertices"), target, None)
             for x in st:
-                grids = self.context(x["j"])[1]
-                x["sel"] = [[0, len(g) - 1] for g in grids]
-                x["err"] = self.errors(x["j"], x["axes"], x["sel"], x["truth"])
-            used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
-            if used > max_bytes:
-                raise ValueError(f"--max-bytes {max_bytes} is below the {used} bytes of the smallest tables")
+                self._prune(x, target)
+        else:
+            # both starts: the vertex grid is the better one unless it eats the budget
+            best = None
+            for start in ("vertices", "ends"):
+                st0 = self._start(start)
+                if sum(table_bytes([len(s) for s in x["sel"]]) for x in st0) > max_bytes:
+                    continue
+                st = self._grow(st0, target, max_bytes)
+                for _ in range(self.rounds):
+                    # free the bytes of breakpoints the final tables do not need, spend again
+                    worst = max(x["err"].max() for x in st)
+                    for x in st:
+                        self._prune(x, worst)
+                        x["done"] = False
+                    st = self._grow(st, target, max_bytes)
+                worst = max(x["err"].max() for x in st)
+                if best is None or worst < best[0]:
+                    best = (worst, st)
+            if best is None:
+                small = sum(table_bytes([2] * len(x["axes"])) for x in self._start("ends"))
+                raise ValueError(f"--max-bytes {max_bytes} is below the {small} bytes of the smallest tables")
+            st = best[1]
+        return self._tables(st)
+
+    def _start(self, how: str) -> list:
+        st = []
+        for j in range(len(self.fis.outputs)):
+            axes, grids, ts = self.context(j)
+            if how == "vertices":
+                sel = [sorted(set(np.searchsorted(g, self.verts[a]).tolist())) for a, g in zip(axes, grids)]
+            else:
+                sel = [[0, len(g) - 1] for g in grids]
+            st.append({"j": j, "axes": axes, "sel": sel, "truth": ts,
+                       "err": self.errors(j, axes, sel, ts), "done": False})
+        return st
+
+    def _grow(self, st, target, max_bytes):
+        outs = self.fis.outputs
+        used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
         it = 0
         while True:
             live = [x for x in st if not x["done"] and (max_bytes is not None or x["err"].max() > target)]
@@ -197,9 +227,34 @@ class Compiler:
                 continue
             used += step
             it += 1
-            if self.progress and it % 10 == 0:
+            if self.progress and it % 25 == 0:
                 self.progress(f"refining: {it} breakpoints added, {used} bytes, worst "
                               + ", ".join(f"{outs[s['j']].name} {s['err'].max():.4f}" for s in st))
+        return st
+
+    def _prune(self, x, target):
+        """Drop breakpoints (the greedy's early ones can become redundant) while the max
+        error stays within target."""
+        removed = True
+        while removed:
+            removed = False
+            for k in range(len(x["axes"])):
+                p = 1
+                while p < len(x["sel"][k]) - 1:
+                    s = x["sel"][k]
+                    lo, hi = s[p - 1], s[p + 1]
+                    sel = [list(t) for t in x["sel"]]
+                    del sel[k][p]
+                    part = self.errors(x["j"], x["axes"], sel, x["truth"], slab=(k, lo, hi))
+                    if part.max() <= target:
+                        x["sel"] = sel
+                        x["err"][(slice(None),) * k + (slice(lo, hi + 1),)] = part
+                        removed = True
+                    else:
+                        p += 1
+
+    def _tables(self, st) -> list:
+        outs = self.fis.outputs
         tables = []
         for x in st:
             j = x["j"]
