@@ -13,6 +13,10 @@ Per output:
     them (at its middle candidate-grid point) and lowers the max error the most per added
     byte is taken, until the max error is below the target (--tol mode), or no split fits
     the byte budget any more (--max-bytes mode, the output with the worst error goes first);
+  * then breakpoints are pruned again while the error allows (early splits can become
+    redundant): in --tol mode down to the target, in --max-bytes mode down to the error
+    reached, and the freed bytes are spent again (two rounds); in --max-bytes mode the
+    search also starts from the range ends alone and the better result is kept;
   * values are int16 in the largest Q format that holds the output's range.
 Errors are measured on the quantized table, interpolated linearly per axis (the firmware's
 arithmetic in float; lut_gen then re-verifies through firmware_py.lut itself).
