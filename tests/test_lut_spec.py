@@ -1,0 +1,74 @@
+"""Spec loader errors name the file and the field; C header export."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lut_gen.spec import load_spec
+from plant_sim.specfile import SpecError
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = ROOT / "specs" / "paper_fis.toml"
+TEXT = SPEC.read_text()
+
+CASES = [
+    ("empty range", 'range = [0.0, 0.2]', 'range = [0.2, 0.2]', "inputs.ex.range", "empty range"),
+    ("duplicate label", 'sets.H = { type = "trapmf", params = [0.025, 0.035, 0.2, 0.2] }',
+     'sets.H = { type = "trapmf", params = [0.025, 0.035, 0.2, 0.2] }\nsets.h = { type = "trimf", params = [0.1, 0.15, 0.2] }',
+     "inputs.ex.sets.h", "duplicate label"),
+    ("two labels one set", 'sets.M = { type = "trimf", params = [20.0, 30.0, 40.0] }',
+     'sets.M = { type = "trimf", params = [10.0, 20.0, 30.0] }', "outputs.kx.sets.M", "same shape"),
+    ("unknown type", 'sets.OPP = { type = "trapmf"', 'sets.OPP = { type = "gauss"', "inputs.eth.sets.OPP.type", "gauss"),
+    ("unsorted params", '[0.0, 0.01, 0.035, 0.07]', '[0.0, 0.035, 0.01, 0.07]', "inputs.ex.sets.M.params", "non-decreasing"),
+    ("unsupported method", 'and_method = "min"', 'and_method = "prod"', "system.and_method", "not supported"),
+    ("bad defuzzifier", 'defuzzifier = "centroid"', 'defuzzifier = "median"', "system.defuzzifier", "median"),
+    ("typo field", 'input_samples = 201', 'input_sample = 201', "system.input_sample", "unknown field"),
+    ("missing output", '[outputs.kd]', '[outputs.kdd]', "outputs.kd", "missing"),
+]
+
+
+@pytest.mark.parametrize("name,old,new,field,problem", CASES, ids=[c[0] for c in CASES])
+def test_bad_spec_names_file_and_field(tmp_path, name, old, new, field, problem):
+    assert old in TEXT, name
+    p = tmp_path / "bad.toml"
+    p.write_text(TEXT.replace(old, new, 1))
+    with pytest.raises(SpecError) as ei:
+        load_spec(p)
+    msg = str(ei.value)
+    assert str(p) in msg and field in msg and problem in msg, msg
+
+
+def test_uncovered_input_is_a_warning(tmp_path):
+    p = tmp_path / "gap.toml"
+    p.write_text(TEXT.replace('sets.H = { type = "trapmf", params = [0.025, 0.035, 0.2, 0.2] }',
+                              'sets.H = { type = "trapmf", params = [0.1, 0.12, 0.2, 0.2] }', 1))
+    spec = load_spec(p)
+    assert any("inputs.ex.sets: no set covers ex" in w for w in spec.warnings)
+
+
+def test_export_c_header(tmp_path):
+    flut = tmp_path / "t.flut"
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(SPEC), "-o", str(flut), "--max-bytes", "3000",
+                        "--grid-sub", "1", "--grid-even", "5", "--verify-points", "20"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    h = tmp_path / "paper_lut.h"
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "export-c", str(flut), "-o", str(h)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    text = h.read_text()
+    size = flut.stat().st_size
+    assert f"paper_lut_image[{size}]" in text and "paper_lut_ky_values" in text
+    assert "#define PAPER_LUT_CAL_CONTROL_PERIOD_US (1000LL)" in text
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc:
+        c = tmp_path / "use.c"
+        c.write_text('#include "paper_lut.h"\nint main(void){return paper_lut_image[0] == 70 ? 0 : 1;}\n')
+        r = subprocess.run([cc, "-std=c99", "-Wall", "-Werror", "-Wno-unused-const-variable", "-o",
+                            str(tmp_path / "use"), str(c)], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert subprocess.run([str(tmp_path / "use")]).returncode == 0
