@@ -38,6 +38,9 @@ def _common(p, default_interface=None):
     p.add_argument("--table", type=Path, default=Path("build/paper.flut"),
                    help="gain tables for fw-node (default: build/paper.flut, from "
                         "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)")
+    p.add_argument("--spec", type=Path, default=Path("specs/paper_fis.toml"),
+                   help="the FIS spec the table was built from: k_max for the Lyapunov "
+                        "monitor, and the float oracle's FIS (default: specs/paper_fis.toml)")
     p.add_argument("--transient-s", type=float, default=None,
                    help="length of the start-up window for delay and settling time "
                         "(default: 5 s, see docs/metrics.md)")
@@ -84,6 +87,7 @@ def _run(args) -> int:
     out = args.out or Path("out") / sc.name / args.mode
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
+    kw["spec"] = args.spec
     if interface == "virtual":
         res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
                                    link="virtual", **kw)
@@ -104,21 +108,24 @@ def _compare(args) -> int:
     out = args.out or Path("out") / sc.name
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
+    if not args.spec.is_file():
+        raise UserError(f"FIS spec {args.spec} not found")
 
     def run_fn(mode):
         sub = out / mode
         if interface == "virtual":
             return runner.run_inprocess(args.scenario, mode, table=args.table, out=sub,
-                                        link="virtual", **kw)
+                                        link="virtual", spec=args.spec, **kw)
         return runner.run_processes(args.scenario, mode, channel=channel, interface=interface,
-                                    table=args.table, out=sub, progress=not args.no_progress, **kw)
+                                    table=args.table, out=sub, progress=not args.no_progress,
+                                    spec=args.spec, **kw)
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
     print(f"hil compare: {sc.name} over {where}")
     artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,
-                          with_matched=not args.no_matched, **kw)
+                          with_matched=not args.no_matched, fis_spec=str(args.spec), **kw)
     print(res["table"])
     print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
     return 0

@@ -197,7 +197,8 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
             "|---|---|---|---|---|---|---|" + msep]
     for label, unit, vf, vc, r, e, v, vm, rm, vvm in rows:
         extra = f" {_num(vm)} | {_num(rm)} | {vvm} |" if matched else ""
-        out.append(f"| {label} | {unit} | {_num(vf)} | {_num(vc)} | {_num(r)} | {_num(e)} | {v} |" + extra)
+        cell = label.replace("|", "\\|")    # |e_x| must not split the markdown cell
+        out.append(f"| {cell} | {unit} | {_num(vf)} | {_num(vc)} | {_num(r)} | {_num(e)} | {v} |" + extra)
     out += ["", "Settling bands (common to both runs): " + ", ".join(
         f"{sig} {_num(mf['tracking'][sig]['band'])}" for sig, _ in metrics.ERRORS) + ".", ""]
     out += ["## Lyapunov monitor (Theorem III.1)", "",
@@ -246,7 +247,16 @@ def print_table(rows, eff, matched=None) -> str:
     return "\n".join(lines)
 
 
-def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
+def _oracle_trace(scenario_path, fis_spec):
+    """Worker process: the float oracle of the fuzzy controller on the scenario."""
+    from lut_gen.mamdani import FIS
+    from lut_gen.spec import load_spec
+    from plant_sim.scenario import load_scenario
+    sc = load_scenario(scenario_path)
+    return oracle_mod.run(sc, oracle_mod.fuzzy_gains(FIS.from_spec(load_spec(fis_spec))))
+
+
+def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml", progress=True,
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, artifact=None,
             classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
@@ -256,19 +266,28 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis=None, progress=True,
     if log is None and progress:
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
-    runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
+    # The oracle needs no bus and evaluates the FIS every tick (the slowest part): it runs
+    # in a worker process while the two firmware runs go.
+    pool = oracle_job = None
+    if with_oracle:
+        import concurrent.futures
+        pool = concurrent.futures.ProcessPoolExecutor(max_workers=1)
+        oracle_job = pool.submit(_oracle_trace, sc.path, fis_spec)
+        if log:
+            log("float oracle started in a worker process")
+    try:
+        runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
+        tr_o = oracle_job.result() if oracle_job is not None else None
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
     for k in runs:
         runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands,
                                      transient_s=transient_s)
     deviation = None
     notes = []
-    if with_oracle:
-        if fis is None:
-            from lut_gen.mamdani import FIS
-            from lut_gen.spec import load_spec
-            fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
-        tr_o = oracle_mod.run(sc, oracle_mod.fuzzy_gains(fis), progress=progress)
+    if tr_o is not None:
         m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands, transient_s=transient_s)
         m_o["runner"] = "float oracle"
         runs["oracle"] = {"trace": tr_o, "metrics": m_o}

@@ -66,19 +66,22 @@ def firmware_flags(sc, clock: str = "lockstep",
     return flags
 
 
-def gain_bounds(table_path) -> lyapunov.GainBounds:
+DEFAULT_SPEC = Path("specs/paper_fis.toml")
+
+
+def gain_bounds(spec_path=DEFAULT_SPEC) -> lyapunov.GainBounds:
     """k_max of Theorem III.1: the top of each output's range in the FIS spec the table was
-    built from (specs/paper_fis.toml unless told otherwise); unknown -> no upper bound."""
+    built from; unknown -> no upper bound (only k >= 0 is then checked)."""
     try:
         from lut_gen.spec import load_spec
-        spec = load_spec(Path("specs/paper_fis.toml"))
+        spec = load_spec(Path(spec_path))
         hi = {o.name: o.hi for o in spec.outputs}
         return lyapunov.GainBounds(hi.get("kx"), hi.get("ky"), hi.get("kth"))
     except Exception:  # noqa: BLE001 - the bounds are a nicety, never a reason to fail a run
         return lyapunov.GainBounds()
 
 
-def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=None,
+def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEFAULT_SPEC,
            transient_s: float = analysis.TRANSIENT_S) -> dict:
     """Merge the traces, compute the metrics, write trace.csv and metrics.json."""
     dt = sc.control_period_s
@@ -87,7 +90,7 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, table=No
     tr = trace_mod.merge(fw, plant, sc.reference(), dt)
     trace_mod.write_csv(tr, out / "trace.csv")
     m = analysis.run_metrics(tr, dt, sc.vehicle.torque_limit_nm, messages,
-                             bounds=gain_bounds(table), transient_s=transient_s)
+                             bounds=gain_bounds(spec), transient_s=transient_s)
     # The merged trace holds the ticks both nodes traced; a firmware that faulted (e.g. a
     # real-time run it could not keep up with) stops tracing, the plant runs on. Count the
     # plant's misses over all its ticks, and say how many ticks each node ran.
@@ -121,7 +124,7 @@ class _Progress:
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
                   node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
-                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS) -> dict:
+                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS, spec=DEFAULT_SPEC) -> dict:
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -187,7 +190,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     messages = buslog.read_log(out / "bus.log")
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen}
-    return finish(out, sc, fw, plant, messages, extra, table, transient_s)
+    return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
 
 
 def summary_line(m: dict, out) -> str:
@@ -253,7 +256,7 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
 
 def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=None,
                   out="out/run", link: str = "virtual",
-                  transient_s: float = analysis.TRANSIENT_S) -> dict:
+                  transient_s: float = analysis.TRANSIENT_S, spec=DEFAULT_SPEC) -> dict:
     """`hil run --interface virtual`: the same outputs as run_processes, from one process."""
     sc = load_scenario(scenario_path) if not hasattr(scenario_path, "segments") else scenario_path
     out = Path(out)
@@ -271,7 +274,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     extra = {"mode": mode, "clock": "lockstep", "can_bus": f"in-process {link}",
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
              "firmware_faults_seen": list(r.fw.fault_history)}
-    return finish(out, sc, fw, plant, r.messages, extra, table, transient_s)
+    return finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
 
 
 def simulate_trace(sc, gains=None, *, artifact=None, table=DEFAULT_TABLE, link="direct"):

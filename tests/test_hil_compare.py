@@ -41,7 +41,13 @@ def test_matched_effort_search_recovers_the_known_scale(report):
 def test_report_files_and_honest_labels(report):
     _, out, res = report
     md = (out / "compare.md").read_text()
-    assert "| peak |e_x| |" in md and "effort fuzzy/classical" in md
+    assert "| peak \\|e_x\\| |" in md and "effort fuzzy/classical" in md
+    # every table row has the header's number of cells (no label splits a cell)
+    section = md.split("## Every metric")[1].split("\n## ")[0]
+    table = [ln for ln in section.splitlines() if ln.startswith("| ")]
+    assert len(table) == 1 + len(res["rows"])
+    cells = {len(ln.replace("\\|", "").split("|")) for ln in table}
+    assert len(cells) == 1
     eff = res["effort_ratio"]
     assert eff > 1.02                      # higher gains cost torque
     verdicts = [r[6] for r in res["rows"] if r[6]]
