@@ -66,7 +66,7 @@ def dask_rate(args, workers: int) -> dict:
     st = _settings(args)
     t0 = time.perf_counter()
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+                      dashboard_address=":0", silence_logs=40) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         # warm-up: imports and the table load on every worker, not timed
         warm = [client.submit(cpu_run, st, sweep.Case(0, 1, ()), None, pure=False,

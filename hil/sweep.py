@@ -276,9 +276,28 @@ class MatchError(RuntimeError):
     pass
 
 
+def _next_scale(lo, e_lo, hi, e_hi, target, interpolate=True) -> float:
+    """The next trial scale inside the bracket: where the straight line through the two
+    ends in (log scale, log effort) meets the target (effort is close to a power of the
+    scale, so this usually lands within a percent), else the bisection point (geometric
+    mean) when an end is unusable (inf) or interpolation is off."""
+    mid = math.sqrt(lo * hi)
+    if not interpolate or not (0 < e_lo < target < e_hi < math.inf):
+        return mid
+    a, b = math.log(lo), math.log(hi)
+    fa, fb = math.log(e_lo), math.log(e_hi)
+    x = a + (math.log(target) - fa) * (b - a) / (fb - fa)
+    if not a < x < b:
+        return mid
+    return math.exp(x)
+
+
 def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.01,
                  max_iter: int = 40, max_expand: int = 2):
-    """Bisection (on log scale) for the scale s with |effort_at(s) / target - 1| <= tol.
+    """A bracketing search for the scale s with |effort_at(s) / target - 1| <= tol:
+    bisection on log s, each step tried first at the log-log interpolation point (see
+    _next_scale; with a bisection step whenever one end of the bracket stalls), which
+    keeps bisection's guarantee and needs about half the runs.
 
     effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and
     too high (the firmware faulted there), so bisection moves below it. The bracket [lo, hi] is widened by 4x at either end
@@ -332,16 +351,20 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.
     if e_hi < target:
         raise MatchError(f"classical effort at scale {hi:.4g} is {e_hi:.6g}, still below the "
                          f"fuzzy run's {target:.6g} (torque limit?)")
+    last_side = None
     for _ in range(max_iter):
-        mid = math.sqrt(lo * hi)
+        mid = _next_scale(lo, e_lo, hi, e_hi, target, interpolate=last_side != "repeat")
         e_mid, p_mid = f(mid)
         if close(e_mid):
             return mid, e_mid, p_mid, evals
-        if e_mid < target:
-            lo = mid
+        side = "lo" if e_mid < target else "hi"
+        if side == "lo":
+            lo, e_lo = mid, e_mid
         else:
-            hi = mid
-    raise MatchError(f"no match within {tol:.1%} after {max_iter} bisection steps "
+            hi, e_hi = mid, e_mid
+        # the same end moving twice in a row is how interpolation stalls: bisect once then
+        last_side = "repeat" if side == last_side else side
+    raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
                      f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
 
 
@@ -678,7 +701,7 @@ def _start_client(args):
         except (OSError, TimeoutError) as exc:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
     cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address=":0", silence_logs=40)
     return Client(cluster), cluster
 
 

@@ -245,7 +245,7 @@ def test_dask_and_serial_give_identical_rows(tmp_path):
     cases = sweep.make_cases(3, 9, sweep.parse_vary(VARY))
     serial = run(tmp_path, "serial", cases)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, \
+                                  dashboard_address=":0") as cluster, \
             distributed.Client(cluster) as client:
         dask = run(tmp_path, "dask", cases, client=client)
     assert (serial / "runs.csv").read_bytes() == (dask / "runs.csv").read_bytes()
@@ -298,3 +298,19 @@ def test_controllers_subset_runs_only_those(tmp_path):
     sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False, report=False)
     rows = sweep.read_rows(tmp_path / "runs.csv")
     assert [r["role"] for r in rows] == ["fuzzy", "paper"] * 2
+
+
+def test_match_effort_interpolation_needs_few_runs():
+    calls = []
+
+    def effort_at(s):                    # close to what the real loop shows: ~ s^1.2
+        calls.append(s)
+        return 150.0 * s ** 1.2 + 5.0 * math.sin(3 * s), s
+
+    for target_scale in (0.3, 0.8, 1.17, 2.9):
+        calls.clear()
+        target = effort_at(target_scale)[0]
+        calls.clear()
+        s, e, _, n = sweep.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
+        assert abs(e / target - 1) <= 0.01
+        assert n <= 5, (target_scale, calls)

@@ -60,7 +60,7 @@ def test_real_sweep_dask_processes_equal_serial(serial_run, table, tmp_path):
     distributed = pytest.importorskip("distributed")
     out, cases = serial_run
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, silence_logs=40) as cluster, \
+                                  dashboard_address=":0", silence_logs=40) as cluster, \
             distributed.Client(cluster) as client:
         sweep.sweep(_settings(table), cases, tmp_path, client=client, progress=False)
     assert (tmp_path / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
