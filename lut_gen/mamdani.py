@@ -20,6 +20,8 @@ NaN (skfuzzy raises there).
 """
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
+
 import numpy as np
 
 from .spec import Spec, membership, universe
@@ -76,6 +78,11 @@ class FIS:
         # per output, per set: which rules conclude it
         self._concl = [[np.flatnonzero(rules[:, n + j] == t) for t in range(len(o.sets))]
                        for j, o in enumerate(spec.outputs)]
+        self._ante_list = [tuple(int(v) for v in r) for r in self._ante]
+        self._in_lists = [(uu.tolist(), [m.tolist() for m in ms]) for uu, ms in zip(self.in_u, self.in_m)]
+        self._concl_lists = [[rs.tolist() for rs in c] for c in self._concl]
+        for o in self._out:
+            _weights(o)
 
     @classmethod
     def from_spec(cls, spec: Spec) -> "FIS":
@@ -95,6 +102,30 @@ class FIS:
         if v.wrap:
             x = np.where((x >= v.lo) & (x <= v.hi), x, (x - v.lo) % v.span + v.lo)
         return np.clip(x, v.lo, v.hi)
+
+    def evaluate_one(self, ex: float, ey: float, eth: float) -> tuple:
+        """(kx, ky, kth, kd) at one point, the same values as evaluate() (to rounding) at a
+        fraction of its per-call cost: for a closed-loop oracle that asks once per tick.
+        Centroid only; other defuzzifiers take the vectorized path."""
+        if self.spec.defuzzifier != "centroid":
+            return tuple(float(v) for v in self.evaluate(ex, ey, eth)[0])
+        mu = []
+        for i, x in enumerate((ex, ey, eth)):
+            v = self.inputs[i]
+            x = float(x)
+            if v.magnitude:
+                x = abs(x)
+            if v.wrap and not (v.lo <= x <= v.hi):
+                x = (x - v.lo) % v.span + v.lo
+            x = min(max(x, v.lo), v.hi)
+            mu.append([_interp1(x, self._in_lists[i][0], mm) for mm in self._in_lists[i][1]])
+        a = self._ante_list
+        fire = [min(mu[0][r[0]], mu[1][r[1]], mu[2][r[2]]) for r in a]
+        out = []
+        for j, o in enumerate(self._out):
+            cuts = [max(fire[r] for r in rs) if rs else None for rs in self._concl_lists[j]]
+            out.append(_centroid_one(o, cuts))
+        return tuple(out)
 
     def cuts(self, *xs) -> list[np.ndarray]:
         """Per output, the (N, T) cut level of each of its sets (None-rules sets give NaN)."""
@@ -221,16 +252,7 @@ def _centroid(out: _Output, fb, ex, fe):
     # weighted sum: the trapezoid rule), then each crossing point inserted in turn, which
     # replaces the segment (L, R) it falls in by (L, e) and (e, R).
     u = out.u
-    if not hasattr(out, "_w"):
-        dx = np.diff(u)
-        w0 = np.zeros(u.size)
-        w1 = np.zeros(u.size)
-        w0[:-1] += dx / 2
-        w0[1:] += dx / 2
-        w1[:-1] += dx * (2 * u[:-1] + u[1:]) / 6
-        w1[1:] += dx * (u[:-1] + 2 * u[1:]) / 6
-        out._w = (w0, w1)
-    w0, w1 = out._w
+    w0, w1 = _weights(out)
     area = fb @ w0
     mom = fb @ w1
     order = np.argsort(np.where(np.isnan(ex), np.inf, ex), axis=1)
@@ -253,6 +275,85 @@ def _centroid(out: _Output, fb, ex, fe):
         prev_x = np.where(ok, e, prev_x)
         prev_f = np.where(ok, fv, prev_f)
     return np.where(area > 0, mom / area, np.nan)
+
+
+def _weights(out: _Output):
+    """Trapezoid-rule weights: area = f @ w0, first moment = f @ w1 of the piecewise-linear f
+    through the samples of out's universe."""
+    if not hasattr(out, "_w"):
+        u = out.u
+        dx = np.diff(u)
+        w0 = np.zeros(u.size)
+        w1 = np.zeros(u.size)
+        w0[:-1] += dx / 2
+        w0[1:] += dx / 2
+        w1[:-1] += dx * (2 * u[:-1] + u[1:]) / 6
+        w1[1:] += dx * (u[:-1] + 2 * u[1:]) / 6
+        out._w = (w0, w1)
+    return out._w
+
+
+def _interp1(x: float, xp: list, fp: list) -> float:
+    """np.interp for one x (same arithmetic), on Python lists."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    k = bisect_right(xp, x) - 1
+    if xp[k] == x:
+        return fp[k]
+    return (fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]) * (x - xp[k]) + fp[k]
+
+
+def _crossings_one(out: _Output, t: int, y: float) -> list:
+    """_Output.crossings for one level, on Python lists (same arithmetic)."""
+    if not hasattr(out, "_lists"):
+        out._lists = (out.u.tolist(), [m.tolist() for m in out.m],
+                      [m[:p + 1].tolist() for m, p in zip(out.m, out.peak)],
+                      [(-m[p:]).tolist() for m, p in zip(out.m, out.peak)])
+    u, ms, rises, falls = out._lists
+    mt, p = ms[t], out.peak[t]
+    if y == 0.0:
+        k_lo = bisect_right(rises[t], 0.0)
+        cnt = bisect_left(falls[t], 0.0)
+    else:
+        k_lo = bisect_left(rises[t], y)
+        cnt = bisect_right(falls[t], -y)
+    res = []
+    for i, ok in ((k_lo - 1, k_lo > 0), (p + cnt - 1, p + cnt - 1 < len(u) - 1)):
+        if ok:
+            res.append(u[i] + (y - mt[i]) * (u[i + 1] - u[i]) / (mt[i + 1] - mt[i]))
+    return res
+
+
+def _centroid_one(out: _Output, cuts: list) -> float:
+    """_centroid for a single point."""
+    w0, w1 = out._w
+    act = [(t, c) for t, c in enumerate(cuts) if c is not None]
+    fb = None
+    for t, c in act:
+        v = np.minimum(c, out.m[t])
+        fb = v if fb is None else np.maximum(fb, v)
+    area = float(fb @ w0)
+    mom = float(fb @ w1)
+    ex = []
+    for t, c in act:
+        ex += _crossings_one(out, t, c)
+    ex.sort()
+    u, ms = out._lists[0], out._lists[1]
+    prev_x, prev_f = -np.inf, 0.0
+    n = len(u)
+    for e in ex:
+        fv = max(min(c, _interp1(e, u, ms[t])) for t, c in act)
+        j = min(max(bisect_right(u, e) - 1, 0), n - 2)
+        lx, lf = u[j], float(fb[j])
+        if prev_x >= lx:
+            lx, lf = prev_x, prev_f
+        da, dm = _insert(lx, lf, e, fv, u[j + 1], float(fb[j + 1]))
+        area += da
+        mom += dm
+        prev_x, prev_f = e, fv
+    return mom / area if area > 0 else float("nan")
 
 
 def _seg(x1, y1, x2, y2):

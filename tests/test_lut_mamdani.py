@@ -99,3 +99,11 @@ def test_kth_ignores_the_position_errors(paper):
     a = fis.evaluate(rng.uniform(0, 0.2, 50), rng.uniform(0, 0.2, 50), eth, outputs=["kth"])
     b = fis.evaluate(np.zeros(50), np.zeros(50), eth, outputs=["kth"])
     assert np.abs(a - b).max() < 1e-12
+
+
+def test_evaluate_one_matches_the_vectorized_path(paper):
+    fis = FIS.from_spec(paper)
+    ex, ey, eth = _points(11, 150)
+    batch = fis.evaluate(ex, ey, eth)
+    one = np.array([fis.evaluate_one(a, b, c) for a, b, c in zip(ex, ey, eth)])
+    assert np.abs(batch - one).max() < 1e-9
