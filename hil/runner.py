@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
+from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod
 from .errors import UserError
 
 DEFAULT_TABLE = Path("build/paper.flut")
