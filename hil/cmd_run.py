@@ -89,10 +89,10 @@ def _run(args) -> int:
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     kw["spec"] = args.spec
     if interface == "virtual":
-        res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
-                                   link="virtual", **kw)
         if args.clock != "lockstep":
             raise UserError("--clock realtime needs socketcan (the in-process loop is lockstep)")
+        res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
+                                   link="virtual", **kw)
     else:
         res = runner.run_processes(args.scenario, args.mode, clock=args.clock, channel=channel,
                                    interface=interface, table=args.table, out=out,
