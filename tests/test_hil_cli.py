@@ -1,6 +1,5 @@
 """hil run / hil compare: user mistakes give one clear line and exit status 2, never a
 traceback; and a small run through the CLI writes every promised file."""
-import json
 import subprocess
 import sys
 
