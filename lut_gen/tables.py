@@ -24,7 +24,6 @@ arithmetic in float; lut_gen then re-verifies through firmware_py.lut itself).
 from __future__ import annotations
 
 import dataclasses
-import itertools
 
 import numpy as np
 
@@ -317,44 +316,35 @@ class Compiler:
         return res
 
     def uniform_for_bytes(self, budget: int) -> list:
-        """Uniform grids sharing `budget` data bytes: each dependent table gets a share in
-        proportion to its share of the vertex grid, the same count on every axis of it
-        scaled by the axis's vertex count."""
-        res = []
+        """Uniform grids within `budget` data bytes in all: every axis of every table gets
+        its vertex count times one common factor, the largest that fits."""
         deps = [self.depends(j) for j in range(len(self.fis.outputs))]
-        weights = [max(1, int(np.prod([len(self.verts[a]) for a in d]))) for d in deps]
-        for j, d in enumerate(deps):
-            share = budget * weights[j] / sum(weights)
-            base = [len(self.verts[a]) for a in d]
-            s = 1.0
-            while table_bytes([max(2, int(round(b * s * 1.02))) for b in base]) <= share:
-                s *= 1.02
-            counts = [max(2, int(round(b * s))) for b in base]
+        base = [[len(self.verts[a]) for a in d] for d in deps]
+
+        def counts(f):
+            return [[max(2, int(round(b * f))) for b in bs] for bs in base]
+
+        f = 0.01
+        while sum(table_bytes(c) for c in counts(f * 1.01)) <= budget and f < 1e3:
+            f *= 1.01
+        res = []
+        for j, (d, cs) in enumerate(zip(deps, counts(f))):
             bps = [np.unique(q16(np.linspace(self.fis.inputs[a].lo, self.fis.inputs[a].hi, c)))
-                   for a, c in zip(d, counts)]
+                   for a, c in zip(d, cs)]
             res.append(self.grid_table(j, d, bps))
         return res
 
     def grid_table(self, j: int, axes: tuple, bps: list) -> Table:
-        """A table with the given breakpoints, values from the FIS at the nodes."""
+        """A table with the given breakpoints, values from the FIS at the nodes, its error
+        measured on the validation grid like the compiler's own tables."""
         o = self.fis.outputs[j]
-        f = frac_bits_for(o.lo, o.hi)
-        self._frac = getattr(self, "_frac", [frac_bits_for(v.lo, v.hi) for v in self.fis.outputs])
-        coords = [None] * len(self.fis.inputs)
-        for a, b in zip(axes, bps):
-            coords[a] = b / ONE
-        pts = []
-        shape = tuple(len(b) for b in bps)
-        mesh = np.meshgrid(*[c for c in coords if c is not None], indexing="ij") if bps else []
-        full = []
-        mi = iter(mesh)
-        for a, v in enumerate(self.fis.inputs):
-            full.append(next(mi).ravel() if coords[a] is not None else np.full(max(1, int(np.prod(shape))), self.grid[a][0] / ONE))
-        vals = self.fis.evaluate(*full, outputs=[o.name])[:, 0].reshape(shape)
+        f = self._frac[j]
+        coords = [bps[axes.index(a)] / ONE if a in axes else self.grid[a][:1] / ONE
+                  for a in range(len(self.fis.inputs))]
+        vals = self.fis.evaluate_grid(*coords, outputs=[o.name])[..., 0].reshape(tuple(len(b) for b in bps))
         q = np.clip(np.floor(vals * (1 << f) + 0.5), -32768, 32767)
         _, grids, t = self.context(j)
         mats = [interp_matrix(g, b) for g, b in zip(grids, bps)]
         e = np.abs(apply_separable(q / (1 << f), mats) - t) / o.span
-        del pts
         return Table(name=o.name, axes=axes, bps=bps, values=q.astype(np.int16), frac_bits=f,
                      max_err=float(e.max()), rms_err=float(np.sqrt(np.mean(e ** 2))))
