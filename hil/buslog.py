@@ -80,15 +80,29 @@ def frame_counts(messages) -> dict[str, int]:
 
 def bus_load_per_tick(messages, n_ticks: int, dt: float, bitrate: float = 1e6) -> dict:
     """Bus load at the control rate: the worst-case stuffed bits of every frame sent while
-    the loop ran (first to last WHEEL_ENC, inclusive of what follows the last one up to the
-    end of the log) over n_ticks * dt of simulated time. In lockstep the wall clock runs
+    the loop ran (first WHEEL_ENC to the answer of the last one and the telemetry sent with
+    it) over n_ticks * dt of simulated time. In lockstep the wall clock runs
     slower or faster than the control period, so the simulated duration is the one a real
     bus at that control rate would see."""
-    win = running_window(messages)
-    if win is None or n_ticks <= 0:
+    eid, tid = wire.frame_id(wire.WHEEL_ENC), wire.frame_id(wire.TORQUE_CMD)
+    first = next((i for i, m in enumerate(messages) if m.arbitration_id == eid), None)
+    if first is None or n_ticks <= 0:
         return {"bus_load": None, "bits_per_tick": None, "frames_per_tick": None}
-    t0 = win[0]
-    sel = [m for m in messages if m.timestamp >= t0]
+    # to the TORQUE_CMD answering the last WHEEL_ENC (and whatever that tick sent with it),
+    # not what the nodes say after the run, which depends on how fast they were stopped
+    n_enc = sum(1 for m in messages if m.arbitration_id == eid)
+    last, seen = len(messages) - 1, 0
+    for i in range(first, len(messages)):
+        if messages[i].arbitration_id == tid:
+            seen += 1
+            if seen == n_enc:
+                last = i
+                break
+    while last + 1 < len(messages) and messages[last + 1].arbitration_id not in (eid, tid) \
+            and wire.frame_name(messages[last + 1].arbitration_id) in (
+                wire.FW_STATUS, wire.REF_ACK, wire.FW_TELEM_E, wire.FW_TELEM_K):
+        last += 1
+    sel = messages[first:last + 1]
     bits = sum(metrics.can_frame_bits_worst(m.dlc, m.is_extended_id) for m in sel)
     duration = n_ticks * dt
     return {

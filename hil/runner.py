@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod
+from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
 from .errors import UserError
 
 DEFAULT_TABLE = Path("build/paper.flut")
@@ -97,6 +97,12 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
     m["timing"]["deadline_misses"] = int(np.nansum(plant["missed"]))
     m["plant_ticks"] = int(len(plant["tick"]))
     m["firmware_ticks"] = int(len(fw["tick"]))
+    if messages is not None:
+        m["bus_log"] = log_completeness(messages, m["plant_ticks"])
+        if not m["bus_log"]["complete"]:
+            print(f"hil: warning: the bus log misses frames ({m['bus_log']['wheel_enc_recorded']} "
+                  f"of {m['plant_ticks']} WHEEL_ENC recorded): bus load and latencies are from "
+                  "an incomplete log; the traces are complete", file=sys.stderr)
     m = {"scenario": sc.name, **extra, **m}
     from .compare import clean_json
     (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
@@ -137,6 +143,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         p.unlink(missing_ok=True)
 
     bus = open_bus(channel, interface, receive_own_messages=True)
+    _grow_receive_buffer(bus)
     reader = can.BufferedReader()
     writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
     notifier = can.Notifier(bus, [reader, *writers])
@@ -191,6 +198,33 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
+
+
+RECV_BUFFER_BYTES = 32 << 20
+
+
+def _grow_receive_buffer(bus) -> None:
+    """The recorder must see every frame: a harness descheduled for a moment (a loaded
+    host, a UML guest) would otherwise lose frames to a full socket buffer. SO_RCVBUFFORCE
+    (root, as in the sandbox) passes the rmem_max cap; SO_RCVBUF is the fallback."""
+    import socket
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RECV_BUFFER_BYTES)
+            return
+        except OSError:
+            continue
+
+
+def log_completeness(messages, plant_ticks: int) -> dict:
+    """Did the recorder see every tick? (WHEEL_ENC frames in the log vs the plant's ticks.)"""
+    eid = wire.frame_id(wire.WHEEL_ENC)
+    seen = sum(1 for m in messages if m.arbitration_id == eid)
+    return {"wheel_enc_recorded": seen, "plant_ticks": plant_ticks,
+            "complete": seen == plant_ticks}
 
 
 def summary_line(m: dict, out) -> str:

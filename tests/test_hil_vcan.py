@@ -39,6 +39,7 @@ def test_lockstep_over_vcan_tracks_and_the_bus_log_matches_the_trace(lockstep_ru
     assert m["ticks"] == sc.n_ticks
     assert m["timing"]["deadline_misses"] == 0
     assert m["firmware_faults_seen"] == []
+    assert m["bus_log"]["complete"]          # the recorder saw every tick
     tr = res["trace"]
     # tracking converges: the start-up error is pulled back and e_y stays small
     peak = m["tracking"]["e_x"]["peak"]
