@@ -1,9 +1,13 @@
 """Lockstep HIL rate over vcan against the raw two-process round-trip rate, same boot.
 
 1. the yardstick: bench/vcan_rtt.py's ping-pong (one frame in flight, two processes);
-2. `hil run` of a scenario in lockstep with fw-node and plant-sim as processes; its rate is
-   ticks / (last TORQUE_CMD - first WHEEL_ENC) on the harness's receive timestamps, so
-   process start-up and arming are not counted.
+2. `hil run` of a scenario in lockstep with fw-node and plant-sim as processes, recording
+   every frame; its rate is ticks / (last TORQUE_CMD - first WHEEL_ENC) on the recorder's
+   timestamps, so process start-up and arming are not counted;
+3. the same run unrecorded (the harness's socket filtered to the frames it acts on):
+   ticks / (ARMED .. FINISHED) on the harness's clock;
+4. for scale, the in-process lockstep loop (no bus, no processes) in the same boot: what
+   the two nodes' computation alone allows.
 
 Writes bench/results/hil.json (the target is ratio >= 0.70). Needs vcan0:
     hil sandbox -- .venv/bin/python bench/hil_rate.py
@@ -40,6 +44,27 @@ def lockstep_rate(scenario: str, mode: str, table: str, channel: str) -> dict:
             "round_trip_p99_s": res["metrics"]["timing"]["latency_p99_s"]}
 
 
+def unrecorded_rate(scenario: str, mode: str, table: str, channel: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        res = runner.run_processes(scenario, mode, channel=channel, interface="socketcan",
+                                   table=table, out=tmp, progress=False, record=False)
+    m = res["metrics"]
+    return {"ticks": m["ticks"], "loop_s": m["loop_wall_s"],
+            "ticks_per_s": m["ticks"] / m["loop_wall_s"], "misses": m["timing"]["deadline_misses"]}
+
+
+def inprocess_rate(scenario: str, mode: str, table: str) -> dict:
+    import time
+
+    from plant_sim.scenario import load_scenario
+    sc = load_scenario(scenario)
+    art = runner.load_artifact(table)
+    t0 = time.perf_counter()
+    runner.simulate(sc, mode, artifact=art, link="direct")
+    dt = time.perf_counter() - t0
+    return {"ticks": sc.n_ticks, "loop_s": dt, "ticks_per_s": sc.n_ticks / dt}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="scenarios/short_smoke.toml")
@@ -52,9 +77,14 @@ def main(argv=None) -> int:
     import vcan_rtt
     rtt = vcan_rtt.measure(args.rtt_count, args.channel)
     hil = lockstep_rate(args.scenario, args.mode, args.table, args.channel)
+    bare = unrecorded_rate(args.scenario, args.mode, args.table, args.channel)
+    inproc = inprocess_rate(args.scenario, args.mode, args.table)
     res = {"where": "UML sandbox" if os.environ.get("HIL_SANDBOX") else "host",
-           "raw_round_trip": rtt, "lockstep": hil,
-           "ratio": hil["ticks_per_s"] / rtt["rate_per_s"], "target_ratio": 0.70}
+           "raw_round_trip": rtt, "lockstep": hil, "lockstep_unrecorded": bare,
+           "inprocess": inproc,
+           "ratio": hil["ticks_per_s"] / rtt["rate_per_s"],
+           "ratio_unrecorded": bare["ticks_per_s"] / rtt["rate_per_s"],
+           "target_ratio": 0.70}
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))

@@ -130,7 +130,11 @@ class _Progress:
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
                   node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
-                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS, spec=DEFAULT_SPEC) -> dict:
+                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS, spec=DEFAULT_SPEC,
+                  record: bool = True) -> dict:
+    """record=False: no bus log, and the harness's socket takes only the frames it acts on
+    (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
+    metrics then lack bus load and latencies."""
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -142,10 +146,15 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     for p in (fw_trace, plant_trace):
         p.unlink(missing_ok=True)
 
-    bus = open_bus(channel, interface, receive_own_messages=True)
+    bus = open_bus(channel, interface, receive_own_messages=record)
     _grow_receive_buffer(bus)
     reader = can.BufferedReader()
-    writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
+    writers = []
+    if record:
+        writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
+    else:
+        bus.set_filters([{"can_id": wire.frame_id(n), "can_mask": 0x7FF, "extended": False}
+                         for n in (wire.REF_ACK, wire.FW_STATUS, wire.PLANT_STATUS)])
     notifier = can.Notifier(bus, [reader, *writers])
     bar = _Progress(sc.n_ticks, progress, f"{sc.name} {mode}")
     py = sys.executable
@@ -194,9 +203,10 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     wall = time.monotonic() - t_wall
     fw = trace_mod.read_csv(fw_trace) if fw_trace.exists() else {}
     plant = trace_mod.read_csv(plant_trace) if plant_trace.exists() else {}
-    messages = buslog.read_log(out / "bus.log")
+    messages = buslog.read_log(out / "bus.log") if record else None
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
-             "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen}
+             "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
+             "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
 
 

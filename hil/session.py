@@ -69,6 +69,7 @@ class Session:
         self.plant_state = None
         self.plant_tick = 0
         self.faults_seen: list[int] = []
+        self.t_armed = self.t_finished = None
 
     # -- frames in --------------------------------------------------------------------------
     def _handle(self, msg) -> None:
@@ -96,6 +97,11 @@ class Session:
                 self.faults_seen.append(self.fw_fault)
         else:
             self.plant_state = int(sig["STATE"])
+            tick = int(sig["TICK"])
+            if tick > self.plant_tick:      # without WHEEL_ENC (filtered), count these
+                if self.progress is not None:
+                    self.progress.update(tick - self.plant_tick)
+                self.plant_tick = tick
 
     def _pump(self, until, timeout_s: float, what: str) -> None:
         """Handle frames until until() is true; UserError naming `what` on timeout."""
@@ -140,8 +146,15 @@ class Session:
         if self.fw_state == wire.FW_FAULT:
             raise UserError(f"the firmware refused to arm (fault code {self.fw_fault})")
 
+    def loop_wall_s(self):
+        """Wall seconds from ARMED to FINISHED as the harness saw them (None if unknown)."""
+        if self.t_armed is None or self.t_finished is None:
+            return None
+        return self.t_finished - self.t_armed
+
     def wait_finished(self) -> None:
         """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
+        self.t_armed = time.monotonic()
         last_tick, last_change = self.plant_tick, time.monotonic()
         while self.plant_state != wire.PLANT_FINISHED:
             if self.plant_done():
@@ -156,6 +169,7 @@ class Session:
             elif time.monotonic() - last_change > self.stall_timeout_s:
                 raise UserError(f"the run stalled at plant tick {self.plant_tick} "
                                 f"(no progress for {self.stall_timeout_s:g} s)")
+        self.t_finished = time.monotonic()
 
     def stop(self) -> None:
         self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
