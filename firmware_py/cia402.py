@@ -29,9 +29,11 @@ answer TPDO1 (and TPDO2 when due); when both axes' TPDO1 of that SYNC are in, on
 tick runs and RPDO1 goes to each axis; FW_CMD frames received during the cycle are handed
 to the core after the RPDOs, so that an ARM takes effect from the next SYNC on (the plant
 emulation starts its scenario clock on the first SYNC after FW_STATUS(ARMED): both sides
-count the same tick 0). With `lockstep=True` the next SYNC goes out as soon as a cycle is
-complete while ARMED (a deterministic HIL run as fast as the bus allows); otherwise, and
-always while not ARMED, SYNC is produced every control period on the clock given in.
+count the same tick 0). With `lockstep=True` the drives' answers pace the SYNC: the next
+one goes out when a cycle is complete (or after `tpdo_timeout_us`), at once while ARMED (a
+deterministic HIL run as fast as the bus allows), not sooner than one control period later
+otherwise. Without it (real drives), SYNC is produced every control period on the clock
+given in, and a cycle whose TPDOs are not in by the next SYNC is missed.
 
 Drive state machine (CiA 402 device control, statusword 0x6041): the drives are switched
 to OPERATION ENABLED only for an ARM (shutdown 0x06, switch on 0x07, enable operation
@@ -678,10 +680,10 @@ class Cia402Firmware:
         return self.next_sync_us
 
     def _cycle_deadline_us(self) -> int:
-        """When an incomplete cycle is given up: after tpdo_timeout_us in lockstep while
-        ARMED; on the clock, at the latest when the next SYNC is due."""
+        """When an incomplete cycle is given up: after tpdo_timeout_us in lockstep; on the
+        clock, at the latest when the next SYNC is due."""
         t = self.cycle_started_us + self.cfg.tpdo_timeout_us
-        if not (self.lockstep and self.core.state == ctl.STATE_ARMED):
+        if not self.lockstep:
             t = min(t, self.cycle_started_us + self.cfg.period_us)
         return t
 
@@ -732,8 +734,11 @@ class Cia402Firmware:
         rpdos = m.rpdo_frames(target, torques)
         self.torque_permille = tuple(_signed(d[2] | (d[3] << 8), 16) for _, d in rpdos)
         out = rpdos + frames + self._deliver_held(now_us)
-        if self.lockstep and core.state == ctl.STATE_ARMED:
-            self.next_sync_us = now_us
+        if self.lockstep:
+            # answers pace the SYNCs (an emulation slower than real time is never flooded);
+            # not ARMED, no faster than the control period either
+            self.next_sync_us = now_us if core.state == ctl.STATE_ARMED else max(
+                now_us, self.cycle_started_us + self.cfg.period_us)
         else:
             self.next_sync_us = self.cycle_started_us + self.cfg.period_us
             if self.next_sync_us < now_us - self.cfg.period_us:
@@ -754,13 +759,16 @@ class Cia402Firmware:
 
     def _deliver_held(self, now_us: int) -> list[tuple[int, bytes]]:
         """Hand FW_CMD frames to the core at the end of a cycle; an ARM or REARM waits
-        until both drives are enabled."""
+        until the drives are configured, then (at most enable_timeout_us) until both are
+        enabled."""
         out = []
         core = self.core
         while self.held:
             arb_id, data = self.held[0]
             cmd = (data[1] >> 4) & 0xF if len(data) == 3 else None
             if cmd in (ctl.CMD_ARM, ctl.CMD_REARM):
+                if self.master.phase != "operational":
+                    return out          # drives not configured yet (booting): keep it
                 if cmd == ctl.CMD_REARM or core.state != ctl.STATE_FAULT:
                     if not self.want:
                         self.want = True
@@ -844,9 +852,10 @@ def add_arguments(parser) -> None:
                         "(default: %(default)s)")
     g.add_argument("--sync", choices=SYNC_MODES, default="clock",
                    help="clock: one SYNC per control period on the wall clock (real drives, "
-                        "default); lockstep: while ARMED the next SYNC follows as soon as both "
-                        "drives answered and the torques are out (HIL with plant-sim "
-                        "--profile cia402: deterministic, as fast as the bus allows)")
+                        "default); lockstep: the drives' answers pace the SYNC, while ARMED "
+                        "the next one follows as soon as both answered and the torques are out "
+                        "(HIL with plant-sim --profile cia402: deterministic, as fast as the "
+                        "bus allows)")
     g.add_argument("--tpdo-timeout-us", type=int, default=d.tpdo_timeout_us, metavar="US",
                    help="lockstep: a cycle whose TPDOs are not in after this long is missed "
                         "(default: %(default)s; on the clock a cycle ends at the next SYNC)")
@@ -902,7 +911,7 @@ def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
                 stats["tx_errors"] += 1
 
     send(node.start(clock_us()))
-    while not should_stop():
+    while not should_stop() and node.error is None:
         now = clock_us()
         send(node.poll(now))
         wait_us = node.next_deadline_us(now) - clock_us()

@@ -263,6 +263,7 @@ class Cia402PlantNode:
         self.next_status = 0.0
         self.sync_count = 0
         self.sync_losses = 0
+        self.last_rx = 0.0
 
     def rx_ids(self) -> list[int]:
         """The ids this node listens to (for bus filters)."""
@@ -328,6 +329,7 @@ class Cia402PlantNode:
         if not drives:
             return []
         self.sync_count += 1
+        self.last_rx = now                      # plant-sim --give-up-s: the firmware is alive
         for d in drives:
             d.last_sync = now
             d.apply_rpdo()

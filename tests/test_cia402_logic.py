@@ -350,3 +350,16 @@ def test_no_byte_sequence_crashes_the_profile():
         run.fw.poll(run.now)
         run.now += 37
     assert run.core.state in (ctl.STATE_ARMED, ctl.STATE_DISARMED, ctl.STATE_FAULT)
+
+
+def test_an_arm_before_the_drives_boot_waits_for_them():
+    run = Pump("cia402", sdo_timeout_us=20_000)
+    run.plant_alive = False                       # the drives are still booting
+    run.start()
+    run.run(2_000_000)                            # 2 s: four times enable_timeout_us
+    assert run.fw.master.phase == "config" and run.core.state == ctl.STATE_DISARMED
+    assert run.fw.master.axes[0].sdo_retries > 50
+    run.plant_alive = True                        # now they boot
+    run.put("pl", run.plant.start(run.now / 1e6))
+    assert run.run_until(lambda: len(run.rows) >= 10, 1_000_000)
+    assert run.core.fault_history == []

@@ -45,6 +45,7 @@ class Pump:
         self.i = 0
         self.now = 0
         self.fw_alive = True
+        self.plant_alive = True
 
     # the firmware's three entry points, whichever profile
     def _fw_start(self):
@@ -68,7 +69,8 @@ class Pump:
 
     def start(self, arm=True):
         self.put("fw", self._fw_start())
-        self.put("pl", self.plant.start(self.now / 1e6))
+        if self.plant_alive:
+            self.put("pl", self.plant.start(self.now / 1e6))
         s = self.s
         self.put("hil", [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))])
         self.next_seg = 0
@@ -100,13 +102,14 @@ class Pump:
             self.i += 1
             if src != "fw" and self.fw_alive:
                 self.put("fw", self._fw_rx(cid, data))
-            if src != "pl":
+            if src != "pl" and self.plant_alive:
                 self.put("pl", self.plant.handle(cid, data, self.now / 1e6))
             if src == "fw":
                 self._harness_rx(cid, data)
         if self.fw_alive:
             self.put("fw", self._fw_poll())
-        self.put("pl", self.plant.poll(self.now / 1e6))
+        if self.plant_alive:
+            self.put("pl", self.plant.poll(self.now / 1e6))
         if self.i == len(self.bus):
             self.now += STEP_US
 
