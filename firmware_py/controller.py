@@ -26,8 +26,9 @@ STATE_NAMES = ("DISARMED", "ARMED", "FAULT")
 MODE_FUZZY, MODE_CLASSICAL = 0, 1
 MODE_NAMES = ("fuzzy", "classical")
 FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVERFLOW, \
-    FAULT_STOPPED = range(6)
-FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED")
+    FAULT_STOPPED, FAULT_POSE_LOST = range(7)
+FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED",
+               "POSE_LOST")
 CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
 REF_END_POLICIES = ("fault", "hold", "stop")
 
@@ -61,6 +62,8 @@ class FirmwareConfig:
     pose_gain_q16: int = 16384        # x/y complementary gain per POSE_FIX (0.25)
     pose_gain_theta_q16: int = 4096   # heading gain per POSE_FIX (0.0625)
     pose_spread_ticks: int = 1        # apply each fix's correction over this many ticks
+    pose_gate_mm: int = 200           # a fix farther than this from the estimate is an outlier
+    pose_gate_limit: int = 10         # this many outliers in a row: the estimate is lost, FAULT
     speed_window: int = 4             # ticks averaged for the measured v, omega
     queue_depth: int = 8              # reference segments held
     ref_end: str = "fault"            # queue empty at a segment's end: fault | hold | stop
@@ -80,6 +83,10 @@ class FirmwareConfig:
                 p.append(f"{name} must be 0..65536 (a gain 0..1)")
         if not 1 <= self.pose_spread_ticks <= 10000:
             p.append("pose_spread_ticks must be 1..10000")
+        if not 0 <= self.pose_gate_mm <= 1000000:
+            p.append("pose_gate_mm must be 0..1000000 (0 = no gate)")
+        if not 1 <= self.pose_gate_limit <= 1000000:
+            p.append("pose_gate_limit must be 1..1000000")
         if not 1 <= self.speed_window <= 256:
             p.append("speed_window must be 1..256")
         if not 1 <= self.queue_depth <= 255:
@@ -202,6 +209,8 @@ class Firmware:
         self.drops = 0                # frames dropped: length, CRC, repeated counter, content
         self.drop_reasons = {"length": 0, "crc": 0, "counter": 0, "content": 0}
         self.lost = 0                 # frames missing according to counter jumps
+        self.pose_rejected = 0        # pose fixes outside the gate
+        self._pose_outliers = 0       # ... of them in a row
         self.ignored = 0              # frames of ids the firmware does not receive
         self.faults = 0               # entries into FAULT
         self.fault_history: list[int] = []
@@ -313,7 +322,8 @@ class Firmware:
 
     def summary(self) -> str:
         hist = ",".join(FAULT_NAMES[f] for f in self.fault_history[-5:]) or "none"
-        return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} faults={self.faults} "
+        return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} "
+                f"pose_rejected={self.pose_rejected} faults={self.faults} "
                 f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}")
 
     # --- frames in --------------------------------------------------------------------------
@@ -377,8 +387,25 @@ class Firmware:
         fix = (sig["X"], sig["Y"], sig["TH"])
         self.last_fix = fix                 # the start pose of the next run's tick 0
         if self.state == STATE_ARMED and self.run_tick > 0:
+            if self._outlier(fix):
+                self.pose_rejected += 1
+                self._pose_outliers += 1
+                if self._pose_outliers >= self.config.pose_gate_limit:
+                    self._enter_fault(FAULT_POSE_LOST)
+                return []
+            self._pose_outliers = 0
             self._fuse(fix)
         return []
+
+    def _outlier(self, fix) -> bool:
+        """A fix farther than pose_gate_mm from the estimate in x or y (the Chebyshev
+        distance: no square root) is a sensor glitch, not a disturbance: the paper's noise
+        moves the robot centimetres, a glitch moves the fix metres."""
+        gate = self.config.pose_gate_mm
+        if gate == 0:
+            return False
+        lim = (gate << 32) // 1000                 # Q32 m, the estimate's format
+        return abs((fix[0] << 20) - self.x) > lim or abs((fix[1] << 20) - self.y) > lim
 
     def _on_origin(self, cnt, sig, now_us):
         if self.state == STATE_ARMED:
@@ -417,6 +444,7 @@ class Firmware:
         self.seg = None               # (dur_us, v0, w0, a, alpha), Q32
         self.seg_t = 0                # microseconds into seg
         self._pend = None             # pose-fix correction still to apply (x, y, th, ticks)
+        self._pose_outliers = 0
         self.enc = (0, 0)
         w = self.config.speed_window
         self._win_s = [0] * w

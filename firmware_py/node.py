@@ -112,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="apply each POSE_FIX correction in equal parts over N ticks (1 = at "
                            "once); spreading keeps the pose step out of the one-tick dv_c/dt of "
                            "law (19), which turns it into a torque spike (default: %(default)s)")
+    ctrl.add_argument("--pose-gate-mm", type=_int_in(0, 1000000), default=d.pose_gate_mm,
+                      help="reject a POSE_FIX farther than this from the estimate in x or y as "
+                           "an outlier (0 = accept all; default: %(default)s)")
+    ctrl.add_argument("--pose-gate-limit", type=_int_in(1, 1000000), default=d.pose_gate_limit,
+                      help="this many rejected fixes in a row mean the estimate is lost: FAULT "
+                           "POSE_LOST, zero torque (default: %(default)s)")
     ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
@@ -144,7 +150,9 @@ def config_from_args(args) -> ctl.FirmwareConfig:
         pose_gain_q16=d.pose_gain_q16 if args.pose_gain_q16 is None else args.pose_gain_q16,
         pose_gain_theta_q16=(d.pose_gain_theta_q16 if args.pose_gain_theta_q16 is None
                              else args.pose_gain_theta_q16),
-        pose_spread_ticks=args.pose_spread_ticks, speed_window=args.speed_window, queue_depth=args.queue_depth, ref_end=args.ref_end,
+        pose_spread_ticks=args.pose_spread_ticks, pose_gate_mm=args.pose_gate_mm,
+        pose_gate_limit=args.pose_gate_limit, speed_window=args.speed_window,
+        queue_depth=args.queue_depth, ref_end=args.ref_end,
         status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us)
 
 

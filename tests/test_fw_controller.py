@@ -189,7 +189,7 @@ def test_reference_end_policies(policy, v_after):
 
 
 def test_overflow_fault():
-    fw, s = make(), Sender()
+    fw, s = make(ctl.FirmwareConfig(pose_gate_mm=0)), Sender()     # no outlier gate
     arm(fw, s, segments=((60000, 0.5, 0.0),))
     enc(fw, s, 0, 0, 0)
     enc(fw, s, 0, 0, DT_US)
@@ -197,6 +197,23 @@ def test_overflow_fault():
     fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(-120.0, 12)), 2 * DT_US)
     out = enc(fw, s, 0, 0, 2 * DT_US)
     assert status(out)["FAULT"] == ctl.FAULT_OVERFLOW and status(out)["OVERFLOWS"] >= 1
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+
+
+def test_pose_outlier_is_rejected_and_a_run_of_them_is_a_fault():
+    fw, s = make(ctl.FirmwareConfig(pose_gate_mm=200, pose_gate_limit=3)), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    enc(fw, s, 0, 0, 0)
+    enc(fw, s, 0, 0, DT_US)
+    x_before = fw.x
+    fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(0.25, 12)), 2 * DT_US)   # 25 cm: out
+    assert fw.pose_rejected == 1 and fw.x == x_before and fw.state == ctl.STATE_ARMED
+    fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(0.15, 12)), 3 * DT_US)   # 15 cm: in
+    assert fw.pose_rejected == 1 and fw.x != x_before
+    for k in range(3):                                  # three outliers in a row: lost
+        fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, Y=q(-5.0, 12)), (4 + k) * DT_US)
+    assert fw.state == ctl.STATE_FAULT and fw.fault == ctl.FAULT_POSE_LOST
+    out = enc(fw, s, 0, 0, 8 * DT_US)
     assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
 
 
