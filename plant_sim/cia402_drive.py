@@ -70,6 +70,7 @@ class EmulatedDrive:
 
     def __init__(self, network: canopen.Network, node_id: int, eds_path, counts_per_rev: int):
         od = canopen.import_od(str(eds_path), node_id)
+        self._cache: dict = {}
         self.node = canopen.LocalNode(node_id, od)
         network.add_node(self.node)
         self.node_id = node_id
@@ -93,6 +94,7 @@ class EmulatedDrive:
     # --- the dictionary ------------------------------------------------------------------
 
     def _on_write(self, index, subindex, od, data):
+        self._cache.clear()                  # stored after this returns; read again then
         if index == p402.MODES_OF_OPERATION:
             mode = int.from_bytes(data, "little", signed=True)
             if mode not in (0, p402.MODE_CST):
@@ -103,7 +105,14 @@ class EmulatedDrive:
                 raise SdoAbortedError(0x06090030)     # only synchronous cyclic types
 
     def _u(self, index: int, sub: int = 0, signed: bool = False) -> int:
-        return int.from_bytes(self.node.get_data(index, sub), "little", signed=signed)
+        """A dictionary value, cached until the next write (canopen's lookup costs ~20 us,
+        and the SYNC path reads a handful of values every period)."""
+        key = (index, sub, signed)
+        v = self._cache.get(key)
+        if v is None:
+            v = int.from_bytes(self.node.get_data(index, sub), "little", signed=signed)
+            self._cache[key] = v
+        return v
 
     @property
     def operational(self) -> bool:
@@ -179,6 +188,7 @@ class EmulatedDrive:
             self.state = p402.SWITCH_ON_DISABLED
             self.fault_code = 0
             self.node.data_store.clear()
+            self._cache.clear()
             self.node.set_data(p402.ENCODER_RESOLUTION, 1, self.counts_per_rev.to_bytes(4, "little"))
             self.node.set_data(SYNC_LOSS_TIMEOUT, 0, self.sync_timeout_ms.to_bytes(2, "little"))
             self.node.nmt.state = "PRE-OPERATIONAL"
@@ -193,7 +203,7 @@ class EmulatedDrive:
 
     def emcy(self, code: int) -> None:
         register = 0x11 if code else 0           # generic + communication/current bits
-        self.node.set_data(0x1001, 0, bytes((register,)))
+        self.node.set_data(0x1001, 0, bytes((register,)), check_writable=False)
         self.node.emcy.send(code, register)
         self.emcy_sent.append(code)
 
