@@ -59,6 +59,9 @@ def add_parser(sub) -> None:
                         "realtime: the plant ticks on the wall clock, misses are counted")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: out/<scenario name>/<mode>)")
+    p.add_argument("--no-record", action="store_true",
+                   help="socketcan: no bus log, the harness takes only the frames it acts on "
+                        "(for rate measurements; metrics then lack bus load and latencies)")
     p.set_defaults(func=_run)
 
     c = sub.add_parser("compare", help="fuzzy vs classical on one scenario, report and figures",
@@ -96,7 +99,8 @@ def _run(args) -> int:
     else:
         res = runner.run_processes(args.scenario, args.mode, clock=args.clock, channel=channel,
                                    interface=interface, table=args.table, out=out,
-                                   progress=not args.no_progress, **kw)
+                                   progress=not args.no_progress, record=not args.no_record,
+                                   **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
 
