@@ -119,8 +119,9 @@ STATUSWORD_OF = {NOT_READY: 0x0200, SWITCH_ON_DISABLED: 0x0240, READY_TO_SWITCH_
                  SWITCHED_ON: 0x0233, OPERATION_ENABLED: 0x0237, QUICK_STOP_ACTIVE: 0x0217,
                  FAULT_REACTION_ACTIVE: 0x021F, FAULT: 0x0218}
 
-# The core's fault code for "a drive reported a fault or dropped out of OPERATION ENABLED".
-FAULT_DRIVE = 6
+# The core's fault code for "a drive reported a fault or dropped out of OPERATION ENABLED"
+# (FW_STATUS.FAULT, after the core's own codes 0..6).
+FAULT_DRIVE = 7
 
 EMCY_NO_ERROR = 0x0000
 EMCY_SYNC_LOSS = 0x8100      # communication, generic: our code for "no SYNC within 0x2000 ms"
@@ -900,7 +901,9 @@ def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
         fd = -1
     if isinstance(fd, int) and fd >= 0:
         poller.register(fd, select.POLLIN)
-    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0}
+    # the keys of firmware_py.node.run_node's counters (no WHEEL_ENC is ever superseded here)
+    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0,
+             "bus_error": None}
 
     def send(frames):
         for arb_id, data in frames:
@@ -908,17 +911,21 @@ def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
                 bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
                 stats["tx"] += 1
             except can.CanError:
-                stats["tx_errors"] += 1
+                stats["tx_errors"] += 1   # a full TX queue must not stop the controller
 
     send(node.start(clock_us()))
-    while not should_stop() and node.error is None:
+    while not should_stop() and node.error is None and stats["bus_error"] is None:
         now = clock_us()
         send(node.poll(now))
         wait_us = node.next_deadline_us(now) - clock_us()
         if wait_us > 0:
             poller.poll(min(POLL_MS, (wait_us + 999) // 1000))
         while True:
-            msg = bus.recv(timeout=0)
+            try:
+                msg = bus.recv(timeout=0)
+            except can.CanError as exc:     # the interface went away (link down, adapter gone)
+                stats["bus_error"] = str(exc)
+                break
             if msg is None:
                 break
             stats["rx"] += 1
@@ -926,5 +933,6 @@ def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
                 stats["skipped"] += 1
                 continue
             send(node.on_frame(msg.arbitration_id, bytes(msg.data), clock_us()))
-    send(node.shutdown_frames())
+    if stats["bus_error"] is None:
+        send(node.shutdown_frames())
     return stats
