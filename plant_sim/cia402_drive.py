@@ -392,10 +392,11 @@ class Cia402PlantNode:
     def _sample(self):
         """(position actual, velocity actual) of each wheel: counts as the encoder counts
         them (floor, the plant's encoder rule), wrapped to int32; counts per second."""
-        k = self.cpr / (2 * math.pi)
         out = []
         for phi, w in zip(self.plant.wheel_angles(), self._wheel_speeds()):
-            out.append((_wrap_i32(math.floor(phi * k)), int(round(w * k))))
+            # the same float expression as sensors.encoder_count: the same count at a boundary
+            out.append((_wrap_i32(math.floor(phi / (2 * math.pi) * self.cpr)),
+                        int(round(w / (2 * math.pi) * self.cpr))))
         return out
 
     def _take(self):

@@ -363,3 +363,16 @@ def test_an_arm_before_the_drives_boot_waits_for_them():
     run.put("pl", run.plant.start(run.now / 1e6))
     assert run.run_until(lambda: len(run.rows) >= 10, 1_000_000)
     assert run.core.fault_history == []
+
+
+def test_position_actual_is_the_native_encoder_count():
+    from plant_sim.sensors import encoder_count
+    run = Pump("cia402")
+    run.start()
+    run.run_until(lambda: len(run.rows) >= 300)
+    plant = run.plant
+    (pos_r, _), (pos_l, _) = plant._sample()
+    assert (pos_r & 0xFFFFFF, pos_l & 0xFFFFFF) == plant.plant.encoder_counts()
+    for phi in (-1e-9, -2 * math.pi, 1234.5678, 2 * math.pi * 300):   # past the 24-bit wrap
+        raw = math.floor(phi / (2 * math.pi) * 65536)
+        assert raw & 0xFFFFFF == encoder_count(phi, 65536, 24)
