@@ -81,6 +81,9 @@ def _ratio_table(fuzzy, classical) -> list[str]:
              "|---|---:|---:|---:|---:|---:|---:|"]
     for col, label in RATIO_METRICS:
         s = ratio_stats(fuzzy, classical, col)
+        if s["median"] is None and s["n"] and not s["fuzzy_wins"] and not s["classical_wins"]:
+            lines.append(f"| {label} | {s['n']} | tie: both 0 in every case | | | 0% | 0% |")
+            continue
         lines.append(f"| {label} | {s['n']} | {_f(s['median'])} | {_f(s['p5'])} | "
                      f"{_f(s['p95'])} | {_f(s['fuzzy_wins'], '{:.0%}')} | "
                      f"{_f(s['classical_wins'], '{:.0%}')} |")
@@ -161,11 +164,15 @@ def _figure():
 
 
 def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = None) -> None:
-    """Tracking error vs effort: every classical front run (faint), the front's median per
-    scale (line), the fuzzy cloud, the paper point and the matched runs."""
+    """Tracking error vs effort. Left, absolute: every classical front run (faint), the
+    front's median per scale (line), the fuzzy cloud, the paper and the matched runs.
+    Right, per case relative to that case's paper-gain run (s = 1), which takes out what
+    the cases' noise and mismatch do to both controllers alike: a fuzzy point above the
+    classical line is worse than classical at the same effort."""
     plt = _figure()
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, (ax, axr) = plt.subplots(1, 2, figsize=(13, 5))
     front = [r for r in _ok(rows, "front") if r.get(metric) is not None]
+    paper = {r["case"]: r for r in _ok(rows, "paper") if r.get(metric)}
     if front:
         ax.scatter([r[EFFORT] for r in front], [r[metric] for r in front],
                    s=8, color="tab:blue", alpha=0.25, label="classical runs on the front")
@@ -177,6 +184,20 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
         for x, y, s in med:
             ax.annotate(f"s={s:.3g}", (x, y), textcoords="offset points", xytext=(4, 4),
                         fontsize=7, color="tab:blue")
+        rel = [(s, [(r[EFFORT] / paper[r["case"]][EFFORT], r[metric] / paper[r["case"]][metric])
+                    for r in front if r["scale"] == s and r["case"] in paper
+                    and paper[r["case"]][EFFORT] > 0]) for s in scales]
+        rel = [(s, pts) for s, pts in rel if pts]
+        if rel:
+            for s, pts in rel:
+                axr.scatter([p[0] for p in pts], [p[1] for p in pts], s=8, color="tab:blue",
+                            alpha=0.25)
+            mx = [np.median([p[0] for p in pts]) for _, pts in rel]
+            my = [np.median([p[1] for p in pts]) for _, pts in rel]
+            axr.plot(mx, my, "-o", color="tab:blue", label="classical front (median)")
+            for x, y, (s, _) in zip(mx, my, rel):
+                axr.annotate(f"s={s:.3g}", (x, y), textcoords="offset points", xytext=(4, 4),
+                             fontsize=7, color="tab:blue")
     for role, style, label in (("fuzzy", dict(color="tab:red", s=18, marker="o"), "fuzzy"),
                                ("matched", dict(color="tab:green", s=18, marker="^"),
                                 "classical, matched effort"),
@@ -184,20 +205,28 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
                                 "classical s = 1 (paper)")):
         rs = [r for r in _ok(rows, role) if r.get(metric) is not None]
         if rs:
-            ax.scatter([r[EFFORT] for r in rs], [r[metric] for r in rs], label=label,
-                       **style)
+            ax.scatter([r[EFFORT] for r in rs], [r[metric] for r in rs], label=label, **style)
+            rr = [r for r in rs if r["case"] in paper and paper[r["case"]][EFFORT] > 0]
+            if rr:
+                axr.scatter([r[EFFORT] / paper[r["case"]][EFFORT] for r in rr],
+                            [r[metric] / paper[r["case"]][metric] for r in rr], label=label,
+                            **style)
     bad = [r for r in rows if r["role"] == "front" and faulted_run(r) and r.get(metric) is not None]
     if bad:
         ax.scatter([max(r[EFFORT], 1e-9) for r in bad], [r[metric] for r in bad], s=14,
                    marker="x", color="grey", label="classical, firmware faulted (left out)")
-    ax.set_xscale("log")
     from matplotlib.ticker import NullFormatter
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    for a in (ax, axr):
+        a.set_xscale("log")
+        a.xaxis.set_minor_formatter(NullFormatter())
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
     ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
     ax.set_ylabel("RMS position error over the run  [m]" if metric == PARETO_METRIC else metric)
     ax.set_title(f"Error vs effort: {(meta or {}).get('scenario', '')}")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    axr.set_xlabel("effort / the case's classical s = 1 effort")
+    axr.set_ylabel("error / the case's classical s = 1 error")
+    axr.set_title("Per case, relative to the paper's classical gains")
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
     plt.close(fig)
