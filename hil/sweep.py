@@ -831,6 +831,11 @@ def _cmd(args) -> int:
                         match_tol=args.match_tol,
                         converge_m=args.converge_m, converge_rad=args.converge_rad,
                         transient_s=args.transient_s)
+    # every case as a scenario file of its own: `hil run --scenario DIR/cases/case-N.toml`
+    # reproduces that case's fuzzy run (or classical at s = 1) over a real bus
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    for c in cases:
+        write_case_scenario(args.scenario, c, out / "cases" / f"case-{c.index}.toml", args.duration)
     meta = {"scenario": scenario.name, "table": str(table), "vary": args.vary,
             "seed": args.seed, "torque_limit_nm": scenario.vehicle.torque_limit_nm,
             "scales": ", ".join(f"{s:.3g}" for s in scales), "match_tol": args.match_tol}

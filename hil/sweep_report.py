@@ -233,25 +233,32 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
 
 
 def roa_plot(rows, path, meta: dict | None = None) -> None:
-    """Which starting errors (e_y(0), e_theta(0)) converge, per controller."""
+    """Which starting errors (e_y(0), e_theta(0)) converge, per controller that ran."""
     plt = _figure()
     meta = meta or {}
-    panels = (("fuzzy", "fuzzy"), ("paper", "classical s = 1"),
-              ("matched", "classical, matched effort"))
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.5), sharex=True, sharey=True)
+    panels = [(role, title) for role, title in
+              (("fuzzy", "fuzzy"), ("paper", "classical s = 1"),
+               ("matched", "classical, matched effort")) if any(r["role"] == role for r in rows)]
+    panels = panels or [("fuzzy", "fuzzy")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels) + 1, 4.5),
+                             sharex=True, sharey=True, squeeze=False)
+    axes = axes[0]
     have = [r for r in rows if r.get("start.e_y") is not None or r.get("start.e_theta") is not None]
+    groups = (("converged", lambda r: not r.get("error") and r.get("converged") == 1,
+               dict(color="tab:green", marker="o")),
+              ("ran, did not converge", lambda r: not r.get("error") and not faulted_run(r)
+               and r.get("converged") != 1, dict(color="tab:red", marker="x")),
+              ("firmware fault (safe state)", lambda r: not r.get("error") and faulted_run(r),
+               dict(color="tab:orange", marker="^")),
+              ("run failed", lambda r: bool(r.get("error")), dict(color="black", marker="s")))
     for ax, (role, title) in zip(axes, panels):
         rs = [r for r in have if r["role"] == role]
-        groups = (("converged", lambda r: not r.get("error") and r.get("converged") == 1,
-                   dict(color="tab:green", marker="o")),
-                  ("not converged", lambda r: not r.get("error") and r.get("converged") != 1,
-                   dict(color="tab:red", marker="x")),
-                  ("run failed", lambda r: bool(r.get("error")), dict(color="black", marker="s")))
         for label, pick, style in groups:
             sel = [r for r in rs if pick(r)]
             if sel:
                 ax.scatter([r.get("start.e_y") or 0.0 for r in sel],
-                           [r.get("start.e_theta") or 0.0 for r in sel], s=16, label=label, **style)
+                           [r.get("start.e_theta") or 0.0 for r in sel], s=16,
+                           label=f"{label} ({len(sel)})", **style)
         ax.set_title(title)
         ax.set_xlabel("e_y(0) [m]")
         ax.grid(True, alpha=0.3)

@@ -74,6 +74,8 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert "5 runs (0 failed)" in capsys.readouterr().out
     for name in ("runs.csv", "summary.md", "pareto.png", "roa.png"):
         assert (tmp_path / name).stat().st_size > 0
+    from plant_sim.scenario import load_scenario
+    assert load_scenario(tmp_path / "cases" / "case-0.toml").run.duration_s == 0.3
 
 
 @pytest.mark.timeout(120)
