@@ -11,6 +11,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from . import analysis, metrics, oracle as oracle_mod, plots
 
 # Which way is better for each headline row (None: informative only, no verdict).
@@ -247,15 +249,6 @@ def print_table(rows, eff, matched=None) -> str:
     return "\n".join(lines)
 
 
-def _oracle_trace(scenario_path, fis_spec):
-    """Worker process: the float oracle of the fuzzy controller on the scenario."""
-    from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
-    from plant_sim.scenario import load_scenario
-    sc = load_scenario(scenario_path)
-    return oracle_mod.run(sc, oracle_mod.fuzzy_gains(FIS.from_spec(load_spec(fis_spec))))
-
-
 def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml", progress=True,
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, artifact=None,
             classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
@@ -267,20 +260,26 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
     # The oracle needs no bus and evaluates the FIS every tick (the slowest part): it runs
-    # in a worker process while the two firmware runs go.
-    pool = oracle_job = None
-    if with_oracle:
-        import concurrent.futures
-        pool = concurrent.futures.ProcessPoolExecutor(max_workers=1)
-        oracle_job = pool.submit(_oracle_trace, sc.path, fis_spec)
-        if log:
-            log("float oracle started in a worker process")
-    try:
+    # as a worker process (python -m hil.oracle) while the two firmware runs go.
+    from . import procs
+    tr_o = None
+    with procs.Children(stop_timeout_s=2) as children:
+        if with_oracle:
+            npz = out / "oracle_trace.npz"
+            npz.unlink(missing_ok=True)
+            worker = children.start("float oracle", [sys.executable, "-m", "hil.oracle",
+                                                     str(sc.path), str(fis_spec), str(npz)],
+                                    out / "oracle.out")
+            if log:
+                log("float oracle started in a worker process")
         runs = {"fuzzy": run_fn("fuzzy"), "classical": run_fn("classical")}
-        tr_o = oracle_job.result() if oracle_job is not None else None
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+        if with_oracle:
+            if log:
+                log("waiting for the float oracle")
+            if worker.wait() != 0:
+                raise RuntimeError(f"the float oracle failed: {children.tail('float oracle')}")
+            with np.load(npz) as z:
+                tr_o = {k: z[k] for k in z.files}
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
     for k in runs:
         runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands,

@@ -230,3 +230,24 @@ def deviation(fixed: dict, oracle: dict) -> dict:
         "torque_deviation_rms_nm": float(np.sqrt(np.mean(dtau * dtau))),
         "gain_deviation_max": dk,
     }
+
+
+def main(argv=None) -> int:
+    """`python -m hil.oracle SCENARIO SPEC OUT.npz`: the fuzzy float oracle's merged trace
+    to an npz file (hil compare runs it as a worker process next to the CAN runs)."""
+    import sys
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 3:
+        print("usage: python -m hil.oracle SCENARIO SPEC OUT.npz", file=sys.stderr)
+        return 2
+    from lut_gen.mamdani import FIS
+    from lut_gen.spec import load_spec
+    from plant_sim.scenario import load_scenario
+    sc = load_scenario(argv[0])
+    tr = run(sc, fuzzy_gains(FIS.from_spec(load_spec(argv[1]))))
+    np.savez(argv[2], **tr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -76,3 +76,18 @@ def test_verdicts():
     assert compare.verdict("RMS e_y whole run", 1.01, 1.0) == "tie"
     assert compare.verdict("control effort int tau^2 dt", 0.5, 0.5) == ""
     assert compare.verdict("settling time e_x", None, 1.0) == ""
+
+
+def test_oracle_runs_as_a_worker_process(tmp_path):
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('name = "tiny"\n[run]\nduration_s = 0.2\n[reference]\n'
+                    '[[reference.segment]]\nduration_s = 0.2\nv_r = 0.5\n')
+    sc = load_scenario(str(tiny))
+    runs = {"fuzzy": _classical(sc, 1.5), "classical": _classical(sc, 1.0)}
+    res = compare.compare(sc, lambda mode: runs[mode], tmp_path / "out", with_matched=False,
+                          progress=False)
+    s = res["summary"]
+    assert set(s["runs"]) == {"fuzzy", "classical", "oracle"}
+    assert s["oracle_deviation"]["ticks"] == sc.n_ticks
+    assert (tmp_path / "out" / "oracle_trace.npz").exists()
+    assert "Fixed point vs float oracle" in (tmp_path / "out" / "compare.md").read_text()
