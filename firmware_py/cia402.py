@@ -649,6 +649,11 @@ class Cia402Firmware:
             if self.cycle_open and m.cycle_ready:
                 out += self._finish_cycle(now_us)
             return out
+        if self.held:
+            # behind a held command everything for the core waits too: the core sees the
+            # harness's frames in bus order (RESET_REF, then the segments, then ARM)
+            self.held.append((arb_id, bytes(data)))
+            return []
         if arb_id == wire.FW_CMD:
             try:
                 wire.unpack(arb_id, data)
@@ -759,14 +764,19 @@ class Cia402Firmware:
         return [f for f in out if f[0] != wire.TORQUE_CMD]
 
     def _deliver_held(self, now_us: int) -> list[tuple[int, bytes]]:
-        """Hand FW_CMD frames to the core at the end of a cycle; an ARM or REARM waits
-        until the drives are configured, then (at most enable_timeout_us) until both are
-        enabled."""
+        """Hand FW_CMD frames (and what came after them) to the core at the end of a
+        cycle; an ARM or REARM waits until the drives are configured, then (at most
+        enable_timeout_us) until both are enabled."""
         out = []
         core = self.core
         while self.held:
             arb_id, data = self.held[0]
-            cmd = (data[1] >> 4) & 0xF if len(data) == 3 else None
+            cmd = None
+            if arb_id == wire.FW_CMD:
+                try:
+                    cmd = wire.unpack(arb_id, data)[1]["CMD"]
+                except wire.WireError:
+                    pass                    # the core drops and counts it
             if cmd in (ctl.CMD_ARM, ctl.CMD_REARM):
                 if self.master.phase != "operational":
                     return out          # drives not configured yet (booting): keep it

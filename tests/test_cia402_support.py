@@ -72,6 +72,7 @@ class Pump:
         if self.plant_alive:
             self.put("pl", self.plant.start(self.now / 1e6))
         s = self.s
+        self.command(ctl.CMD_RESET_REF)          # hil's session starts every run with it
         self.put("hil", [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))])
         self.next_seg = 0
         while self.next_seg < min(4, len(self.sc.segments)):
