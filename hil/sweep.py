@@ -105,7 +105,7 @@ def parse_scales(text: str) -> tuple[float, ...]:
         raise UserError(f"--classical-scale: need 0 < LO < HI, got {text!r}")
     if not 2 <= n <= 1000:
         raise UserError(f"--classical-scale: N must be 2..1000, got {n}")
-    return tuple(float(v) for v in np.geomspace(lo, hi, n))
+    return tuple(float(f"{v:.12g}") for v in np.geomspace(lo, hi, n))   # 2.0, not 1.9999999999999998
 
 
 def parse_vary(text: str | None) -> dict[str, tuple[float, float]]:

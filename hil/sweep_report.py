@@ -220,7 +220,8 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
         a.set_xscale("log")
         a.xaxis.set_minor_formatter(NullFormatter())
         a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
     ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
     ax.set_ylabel("RMS position error over the run  [m]" if metric == PARETO_METRIC else metric)
     ax.set_title(f"Error vs effort: {(meta or {}).get('scenario', '')}")
