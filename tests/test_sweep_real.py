@@ -104,3 +104,23 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
     rows = sweep.read_rows(out / "runs.csv")
     assert 3 <= len(rows) < 200 * 5
     assert "Interrupted" in (out / "summary.md").read_text()
+
+
+def test_compare_front_plot(table, tmp_path):
+    import dataclasses
+
+    from hil import analysis, runner, sweep_report, trace as trace_mod
+    from plant_sim.scenario import load_scenario
+    sc = load_scenario(SMOKE)
+    sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.5))
+    art = runner.load_artifact(table)
+    runs = {}
+    for mode in ("fuzzy", "classical"):
+        _, fw, pl = runner.simulate(sc, mode, artifact=art)
+        tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
+        runs[mode] = {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
+    front = sweep_report.compare_front(sc, runs, tmp_path, artifact=art, scales=(0.5, 2.0))
+    assert [p["scale"] for p in front] == [0.5, 1.0, 2.0]
+    efforts = [p["effort_int_tau2"] for p in front]
+    assert efforts == sorted(efforts) and efforts[0] < efforts[2]
+    assert (tmp_path / "pareto.png").stat().st_size > 1000
