@@ -99,7 +99,11 @@ PATH=/usr/sbin:/usr/bin:/sbin:/bin
 fail() {{ echo "sandbox: $1" >> {err}; echo 125 > {rc}.tmp; mv {rc}.tmp {rc}; poweroff -f; }}
 mount -t proc proc /proc
 mount -t sysfs sysfs /sys
+# The guest's /dev is its own devtmpfs (not the host's): make /dev/shm there, for
+# multiprocessing semaphores and queues.
+mkdir -p /dev/shm /dev/pts
 mount -t tmpfs -o size=512m tmpfs /dev/shm
+mount -t devpts devpts /dev/pts 2>/dev/null
 ip link set lo up
 {insmods}
 {links}

@@ -91,3 +91,12 @@ def test_bus_factory_names_the_fix_for_a_missing_channel(monkeypatch):
         bus.open_bus("vcan9", "socketcan")
     with pytest.raises(UserError, match="unknown CAN interface"):
         bus.open_bus("x", "pcan-nonexistent")
+
+
+@needs_uml
+def test_guest_has_shared_memory_for_multiprocessing(tmp_path):
+    r = subprocess.run(HIL + ["sandbox", "--", sys.executable, "-c",
+                              "import multiprocessing as m; m.Queue(); print('shm-ok')"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "shm-ok" in r.stdout
