@@ -1,6 +1,7 @@
 """Monte-Carlo sweeps: fuzzy against classical backstepping over many seeded cases, with the
 classical controller at the paper's gains, along a line of scaled gains (the Pareto front)
-and at the scale whose control effort matches the fuzzy run's (found by bisection).
+and at the scale whose control effort matches the fuzzy run's (a bracketing search on the
+scale: bisection, stepping at the log-log interpolation point where that is safe).
 
 One *case* is the scenario with a few fields overridden by values drawn from `--vary` by a
 seeded RNG. For every case the sweep runs:
@@ -299,11 +300,12 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.
     _next_scale; with a bisection step whenever one end of the bracket stalls), which
     keeps bisection's guarantee and needs about half the runs.
 
-    effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and
-    too high (the firmware faulted there), so bisection moves below it. The bracket [lo, hi] is widened by 4x at either end
-    up to max_expand times (default 2: from 0.25..4 to 1/64..64) if it does not contain the target. Returns (scale, effort,
-    payload, evaluations). Raises MatchError when no scale in reach gives that effort
-    (e.g. a torque limit caps classical effort below the fuzzy run's) or bisection runs out.
+    effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and too
+    high (the firmware faulted there), so the search moves below it. The bracket [lo, hi]
+    is widened by 4x at either end, up to max_expand times (default 2: from 0.25..4 to
+    1/64..64), when it does not contain the target. Returns (scale, effort, payload,
+    evaluations). Raises MatchError when no scale in reach gives that effort (e.g. the
+    torque limit caps classical effort below the fuzzy run's) or the steps run out.
     Assumes effort rises with the scale, which holds for backstepping with computed torque
     until saturation flattens it."""
     if not (target > 0 and math.isfinite(target)):
@@ -403,6 +405,8 @@ def _base_row(case: Case, role: str, scale) -> dict:
 
 
 def run_one(settings: Settings, case: Case, scale, band_override=None) -> dict:
+    """The metrics of one closed-loop run: the case's scenario, fuzzy (scale None) or
+    classical at scale x the paper's gains."""
     sc = apply_case(_load(settings.scenario_path), case, settings.duration_s)
     gains = None if scale is None else classical_gains(scale)
     trace = settings.simulate(sc, gains)
@@ -764,7 +768,9 @@ def add_parser(sub) -> None:
                    help="fields drawn uniformly per case (default: none, cases then differ "
                         "only in the pose-sensor noise seed)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="use an existing Dask scheduler, e.g. tcp://HOST:8786")
+                   help="use an existing Dask scheduler, e.g. tcp://HOST:8786 (its workers "
+                        "need this package installed and the scenario and table files at "
+                        "the same absolute paths)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for --scheduler (default 10)")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, metavar="N",
