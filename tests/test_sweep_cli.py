@@ -31,3 +31,13 @@ def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
     assert message in err
     assert "Traceback" not in err
     assert not (tmp_path / "o" / "runs.csv").exists()
+
+
+def test_unreachable_scheduler_is_a_user_error(capsys, tmp_path):
+    table = tmp_path / "t.flut"
+    table.write_bytes(b"not read before the cluster is there")
+    rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--quiet",
+                   "--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1",
+                   "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--scheduler tcp://127.0.0.1:1: cannot connect" in err

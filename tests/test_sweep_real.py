@@ -124,3 +124,17 @@ def test_compare_front_plot(table, tmp_path):
     efforts = [p["effort_int_tau2"] for p in front]
     assert efforts == sorted(efforts) and efforts[0] < efforts[2]
     assert (tmp_path / "pareto.png").stat().st_size > 1000
+
+
+@pytest.mark.timeout(120)
+def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as cluster:
+        rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--mc", "1",
+                       "--classical-scale", "0.5:2:2", "--duration", "0.3", "--quiet",
+                       "--scheduler", cluster.scheduler_address, "--out", str(tmp_path)])
+        assert rc == 0
+        # the command closed its client, not the cluster it was given
+        assert cluster.scheduler.status.name == "running"
+    assert "5 runs (0 failed)" in capsys.readouterr().out
