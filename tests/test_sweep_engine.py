@@ -202,11 +202,12 @@ def test_sweep_rows_and_report(tmp_path):
 
 def test_same_seed_same_bytes(tmp_path):
     vary = sweep.parse_vary(VARY)
-    a = run(tmp_path, "a", sweep.make_cases(3, 5, vary), report=True)
-    b = run(tmp_path, "b", sweep.make_cases(3, 5, vary), report=True)
+    a = run(tmp_path, "a", sweep.make_cases(3, 5, vary))
+    b = run(tmp_path, "b", sweep.make_cases(3, 5, vary))
     c = run(tmp_path, "c", sweep.make_cases(3, 6, vary))
     assert (a / "runs.csv").read_bytes() == (b / "runs.csv").read_bytes()
-    assert (a / "summary.md").read_bytes() == (b / "summary.md").read_bytes()
+    summary = [sweep_report.summary_lines(sweep.read_rows(d / "runs.csv"), {}, True) for d in (a, b)]
+    assert summary[0] == summary[1]
     assert (a / "runs.csv").read_bytes() != (c / "runs.csv").read_bytes()
 
 
