@@ -288,7 +288,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     notes = []
     if tr_o is not None:
         m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands, transient_s=transient_s)
-        m_o["runner"] = "float oracle"
+        m_o["runner"], m_o["can_bus"] = "float oracle", "no bus"
         runs["oracle"] = {"trace": tr_o, "metrics": m_o}
         deviation = oracle_mod.deviation(runs["fuzzy"]["trace"], tr_o)
     matched = None
@@ -301,7 +301,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         scale, tr_m, e_m, hist = matched_effort(sc, target, classical_gains, artifact=artifact,
                                                 log=log, known=known)
         m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
-        m_m["runner"] = "in-process"
+        m_m["runner"], m_m["can_bus"] = "in-process", "direct FIFO"
         m_m["gain_scale"] = scale
         runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
         matched = {"scale": scale, "effort": e_m, "search": hist}
