@@ -42,18 +42,44 @@ def explain_missing(channel: str) -> str | None:
     return None
 
 
+RECORDER_BUFFER_BYTES = 32 << 20
+
+
+def grow_receive_buffer(bus: can.BusABC, nbytes: int = RECORDER_BUFFER_BYTES) -> bool:
+    """A receiver that must see every frame (a recorder, a test) loses frames to a full
+    socket buffer whenever it is descheduled for a moment (a loaded host, a one-CPU UML
+    guest): SocketCAN drops at the receiving socket, silently. SO_RCVBUFFORCE (root, as in
+    the sandbox) passes the rmem_max cap; SO_RCVBUF is the fallback. False: not a socket."""
+    import socket
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return False
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
+            return True
+        except OSError:
+            continue
+    return False
+
+
 def open_bus(channel: str | None = None, interface: str | None = None,
-             receive_own_messages: bool = False, **kwargs) -> can.BusABC:
+             receive_own_messages: bool = False, *, record_all: bool = False,
+             **kwargs) -> can.BusABC:
+    """record_all: this receiver must not lose frames (big socket buffer)."""
     channel, interface = resolve(channel, interface)
     if interface == "socketcan":
         why = explain_missing(channel)
         if why:
             raise UserError(why)
     try:
-        return can.Bus(interface=interface, channel=channel,
-                       receive_own_messages=receive_own_messages, **kwargs)
+        bus = can.Bus(interface=interface, channel=channel,
+                      receive_own_messages=receive_own_messages, **kwargs)
     except (OSError, can.CanError) as exc:
         raise UserError(f"cannot open {interface} channel {channel}: {exc}") from None
+    if record_all:
+        grow_receive_buffer(bus)
+    return bus
 
 
 def can_available(channel: str = DEFAULT_CHANNEL) -> tuple[bool, str]:

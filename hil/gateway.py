@@ -73,9 +73,9 @@ def _cmd(args) -> int:
     rl = parse_bus_faults(items, seed=args.seed + 1) if args.direction != "to-right" else clean
     if lr.babble and rl.babble:
         rl = parse_bus_faults({k: v for k, v in items.items() if k != "babble"}, seed=args.seed + 1)
-    left = open_bus(args.left, args.interface)
+    left = open_bus(args.left, args.interface, record_all=True)
     try:
-        right = open_bus(args.right, args.interface)
+        right = open_bus(args.right, args.interface, record_all=True)
     except UserError:
         left.shutdown()
         raise

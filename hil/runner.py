@@ -146,8 +146,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     for p in (fw_trace, plant_trace):
         p.unlink(missing_ok=True)
 
-    bus = open_bus(channel, interface, receive_own_messages=record)
-    _grow_receive_buffer(bus)
+    bus = open_bus(channel, interface, receive_own_messages=record, record_all=True)
     reader = can.BufferedReader()
     writers = []
     if record:
@@ -208,25 +207,6 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
              "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
-
-
-RECV_BUFFER_BYTES = 32 << 20
-
-
-def _grow_receive_buffer(bus) -> None:
-    """The recorder must see every frame: a harness descheduled for a moment (a loaded
-    host, a UML guest) would otherwise lose frames to a full socket buffer. SO_RCVBUFFORCE
-    (root, as in the sandbox) passes the rmem_max cap; SO_RCVBUF is the fallback."""
-    import socket
-    sock = getattr(bus, "socket", None)
-    if sock is None:
-        return
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, RECV_BUFFER_BYTES)
-            return
-        except OSError:
-            continue
 
 
 def log_completeness(messages, plant_ticks: int) -> dict:

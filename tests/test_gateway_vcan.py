@@ -15,7 +15,7 @@ def _through_gateway(faults, n=500):
     gw = subprocess.Popen([sys.executable, "-m", "hil", "gateway", "--left", "vcan0",
                            "--right", "vcan1", "--seed", "3", *[f"--fault={f}" for f in faults]],
                           stdout=subprocess.PIPE, text=True)
-    rx = open_bus("vcan1", "socketcan")
+    rx = open_bus("vcan1", "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}])
     sender = None
     try:

@@ -14,7 +14,7 @@ N = 1000
 
 
 def test_two_processes_exchange_1000_frames_in_order():
-    rx = open_bus("vcan0", "socketcan")
+    rx = open_bus("vcan0", "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}])
     sender = subprocess.Popen([sys.executable, "-m", "hil.vcan_peer", "send", "--count", str(N),
                                "--channel", "vcan0", "--interface", "socketcan"],
