@@ -61,7 +61,8 @@ class FirmwareConfig:
     telemetry_every: int = 10         # FW_STATUS + FW_TELEM_E + FW_TELEM_K + REF_ACK period
     pose_gain_q16: int = 16384        # x/y complementary gain per POSE_FIX (0.25)
     pose_gain_theta_q16: int = 4096   # heading gain per POSE_FIX (0.0625)
-    pose_spread_ticks: int = 1        # apply each fix's correction over this many ticks
+    pose_spread_ticks: int = 10       # apply each fix's correction over this many ticks (the
+                                      # ticks between two 100 Hz fixes at 1 kHz)
     pose_gate_mm: int = 200           # a fix farther than this from the estimate is an outlier
     pose_gate_limit: int = 10         # this many outliers in a row: the estimate is lost, FAULT
     speed_window: int = 4             # ticks averaged for the measured v, omega

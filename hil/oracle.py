@@ -37,12 +37,13 @@ class EstimatorConfig:
     pose_gain: float = 0.25
     theta_gain: float = 0.0625
     speed_window: int = 4
+    pose_spread_ticks: int = 1      # each fix's correction in equal parts over this many ticks
 
     @classmethod
     def from_firmware_config(cls, cfg) -> "EstimatorConfig":
         """From a firmware_py FirmwareConfig (hil.runner.firmware_config(scenario, mode))."""
         return cls(pose_gain=cfg.pose_gain_q16 / 65536, theta_gain=cfg.pose_gain_theta_q16 / 65536,
-                   speed_window=cfg.speed_window)
+                   speed_window=cfg.speed_window, pose_spread_ticks=cfg.pose_spread_ticks)
 
 
 class FloatController:
@@ -65,6 +66,7 @@ class FloatController:
         self.enc = None
         self.pose = None
         self.last_fix = None
+        self.pend = None            # (dx, dy, dth, ticks left) of a spread correction
         self.win = collections.deque([(0, 0)] * est.speed_window, maxlen=est.speed_window)
         self.prev_vc = None
         self.row: dict = {}
@@ -79,9 +81,19 @@ class FloatController:
         if self.k == 0:
             self.last_fix = (x, y, th)
             return
+        while self.pend is not None:          # the previous fix's correction first
+            self._apply_share()
         gp, gt = self.est.pose_gain, self.est.theta_gain
         px, py, pth = self.pose
-        self.pose = (px + gp * (x - px), py + gp * (y - py), wrap(pth + gt * wrap(th - pth)))
+        self.pend = (gp * (x - px), gp * (y - py), gt * wrap(th - pth), self.est.pose_spread_ticks)
+        if self.est.pose_spread_ticks == 1:
+            self._apply_share()
+
+    def _apply_share(self) -> None:
+        cx, cy, cth, k = self.pend
+        x, y, th = self.pose
+        self.pose = (x + cx / k, y + cy / k, wrap(th + cth / k))
+        self.pend = None if k == 1 else (cx - cx / k, cy - cy / k, cth - cth / k, k - 1)
 
     def tick(self, enc_r: int, enc_l: int):
         if self.k == 0:   # tick 0: encoder baseline, pose from the last fix (or the origin)
@@ -103,6 +115,8 @@ class FloatController:
         x, y, th = self.pose
         mid = th + 0.5 * dth
         self.pose = (x + ds * math.cos(mid), y + ds * math.sin(mid), wrap(th + dth))
+        if self.pend is not None:
+            self._apply_share()
 
         rs = self.ref.at(self.k * self.dt)
         x, y, th = self.pose

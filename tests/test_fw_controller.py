@@ -201,7 +201,7 @@ def test_overflow_fault():
 
 
 def test_pose_outlier_is_rejected_and_a_run_of_them_is_a_fault():
-    fw, s = make(ctl.FirmwareConfig(pose_gate_mm=200, pose_gate_limit=3)), Sender()
+    fw, s = make(ctl.FirmwareConfig(pose_gate_mm=200, pose_gate_limit=3, pose_spread_ticks=1)), Sender()
     arm(fw, s, segments=((60000, 0.5, 0.0),))
     enc(fw, s, 0, 0, 0)
     enc(fw, s, 0, 0, DT_US)
