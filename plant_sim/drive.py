@@ -14,6 +14,12 @@ Without a valid command the last one holds; after watchdog_ms without one the dr
 zeroes its command (the lag still applies) and counts a trip. The next valid command
 clears the trip. The watchdog counts periods, not wall time, so it is deterministic in
 lockstep and wall-clock based in real time (where each period is one wall-clock tick).
+
+`derate(limit_nm)` (the [faults] torque_limit_drop) lowers the limit from the next
+update on; the lagged output is clamped to it too (a derated drive limits its current,
+not only its set-point), so the wheels never get more than the new limit.
+`limited_ticks` counts the updates after a derating in which the command or the lagged
+output exceeded it.
 """
 from __future__ import annotations
 
@@ -36,6 +42,12 @@ class Drive:
         self.trips = 0
         self.trip_flag = False      # tripped since the last WHEEL_ENC (FLAGS bit 0)
         self.limited = False        # the last command was clamped (FLAGS bit 1)
+        self.derated = False
+        self.limited_ticks = 0      # updates after derate() in which the new limit bit
+
+    def derate(self, limit_nm: float) -> None:
+        self.limit = min(self.limit, limit_nm)
+        self.derated = True
 
     def update(self, command) -> tuple[float, float]:
         if command is not None:
@@ -52,6 +64,10 @@ class Drive:
                 self.trip_flag = True
             if self.tripped:
                 self.cmd = (0.0, 0.0)
+            elif self.derated:        # a held command from before the derating
+                held = self.cmd
+                self.cmd = (self._clamp(held[0]), self._clamp(held[1]))
+                self.limited = self.limited or self.cmd != held
         g = self.lag_gain
         if g == 1.0:                 # no lag: exactly the command, not cmd +- 1 ulp
             sr, sl = self.cmd
@@ -59,6 +75,12 @@ class Drive:
             sr, sl = self.state
             sr += g * (self.cmd[0] - sr)
             sl += g * (self.cmd[1] - sl)
+        if self.derated:
+            out = (self._clamp(sr), self._clamp(sl))
+            hit = out != (sr, sl) or self.limited
+            self.limited = hit
+            self.limited_ticks += hit
+            sr, sl = out
         self.state = (sr, sl)
         db = self.deadband
         return (0.0 if abs(sr) < db else sr, 0.0 if abs(sl) < db else sl)

@@ -27,6 +27,11 @@ In-process API (the harness's float oracle and sweeps use it directly):
     rec = plant.step(tau_r, tau_l)     # one control period; step(None) = no command
     rec: TickRecord                    # the trace row of the tick just done
     plant.finished                     # tick >= scenario.n_ticks
+    plant.fault_counts()               # {encoder_jumps, pose_outliers, torque_limited_ticks}
+
+The plant-side faults of scenario.faults act here and in the sensors/drive: an encoder
+jump offsets the counter from its tick on (phi is untouched), a torque-limit drop derates
+the drive from its tick on, pose outliers are drawn in the pose sensor.
 
 A control loop is: read encoder_counts() and pose_fix() at tick k, compute torques,
 step(). The sensor values at tick k are those of time k*dt, before the step.
@@ -175,9 +180,17 @@ class Plant:
         self.state = (st.x, st.y, st.theta, st.v, st.omega, 0.0, 0.0)
         self.tick = 0
         self.missed = 0
-        self.pose_sensor = PoseSensorModel(scenario.pose_sensor, scenario.run.control_rate_hz,
-                                           self.pose())
+        faults = scenario.faults
+        rate = scenario.run.control_rate_hz
+        self.pose_sensor = PoseSensorModel(scenario.pose_sensor, rate, self.pose(),
+                                           outlier=faults.pose_outlier)
         self.pose_sensor.record(self.pose())
+        # (tick, right offset, left offset) per encoder jump, applied from that tick on
+        self.encoder_jumps = tuple(
+            (int(round(j.at_s * rate)), j.counts if j.wheel in ("right", "both") else 0,
+             j.counts if j.wheel in ("left", "both") else 0) for j in faults.encoder_jumps)
+        drop = faults.torque_limit_drop
+        self.drop = None if drop is None else (int(round(drop.at_s * rate)), drop.limit_nm)
 
     @property
     def t(self) -> float:
@@ -202,8 +215,19 @@ class Plant:
 
     def encoder_counts(self) -> tuple[int, int]:
         v = self.vehicle
-        return (encoder_count(self.state[5], v.counts_per_rev, v.counter_bits),
-                encoder_count(self.state[6], v.counts_per_rev, v.counter_bits))
+        enc_r = encoder_count(self.state[5], v.counts_per_rev, v.counter_bits)
+        enc_l = encoder_count(self.state[6], v.counts_per_rev, v.counter_bits)
+        if self.encoder_jumps:
+            mod = 1 << v.counter_bits
+            enc_r = (enc_r + sum(r for k, r, _ in self.encoder_jumps if self.tick >= k)) % mod
+            enc_l = (enc_l + sum(l for k, _, l in self.encoder_jumps if self.tick >= k)) % mod
+        return enc_r, enc_l
+
+    def fault_counts(self) -> dict:
+        """How often each plant-side fault has acted so far (a jump counts from its tick)."""
+        return {"encoder_jumps": sum(1 for k, _, _ in self.encoder_jumps if self.tick >= k),
+                "pose_outliers": self.pose_sensor.outliers,
+                "torque_limited_ticks": self.drive.limited_ticks}
 
     def pose_fix(self, tick: int | None = None):
         """The PoseFix due at this tick (None if none is due). Only the current tick."""
@@ -220,6 +244,8 @@ class Plant:
         got = tau_r_cmd is not None
         if got and tau_l_cmd is None:
             raise TypeError("step: give both wheel torques, or None for no command")
+        if self.drop is not None and self.tick >= self.drop[0] and not self.drive.derated:
+            self.drive.derate(self.drop[1])
         tau_r, tau_l = self.drive.update((tau_r_cmd, tau_l_cmd) if got else None)
         missed = (not got) if missed is None else bool(missed)
         self.missed += missed

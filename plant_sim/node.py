@@ -180,6 +180,7 @@ class PlantNode:
             "stale": self.stale,
             "overruns": self.overruns,
             "latency_ms": percentiles(self.latencies),
+            **self.plant.fault_counts(),   # encoder_jumps, pose_outliers, torque_limited_ticks
         }
 
     def summary_line(self) -> str:

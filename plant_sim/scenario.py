@@ -7,6 +7,9 @@
     sc.vehicle                # the controller's calibration (vehicle file + [drive] overrides)
     sc.plant_vehicle()        # the simulated robot: calibration x [mismatch] factors
     sc.n_ticks, sc.control_period_s
+    sc.faults                 # PlantFaults: encoder jumps, pose outliers, torque-limit drop
+    sc.bus_faults             # dict: the [faults] fields the bus layer acts on (not the plant)
+    sc.kill_fw_at_s           # float | None: for the runner
 
 Everything is a frozen dataclass; the file is read once and nothing refers back to it.
 """
@@ -124,6 +127,43 @@ class PoseSensor:
 
 
 @dataclasses.dataclass(frozen=True)
+class EncoderJump:
+    """A counter glitch: from tick round(at_s * rate) on, the counts read `counts` more
+    (mod 2^counter_bits); the wheel did not move."""
+    at_s: float
+    counts: int
+    wheel: str = "right"          # "right", "left" or "both"
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseOutlier:
+    """Each pose fix is, with this probability, displaced by +-magnitude_m in x and in y
+    (independent signs), drawn from its own seeded stream (the Gaussian noise is unchanged)."""
+    probability: float
+    magnitude_m: float
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class TorqueLimitDrop:
+    """A drive derating: from tick round(at_s * rate) on, the drive saturates at limit_nm."""
+    at_s: float
+    limit_nm: float
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantFaults:
+    encoder_jumps: tuple = ()                     # tuple[EncoderJump, ...]
+    pose_outlier: PoseOutlier | None = None
+    torque_limit_drop: TorqueLimitDrop | None = None
+
+
+_BUS_FAULTS = ("drop", "delay_ms", "dup", "reorder", "corrupt", "silence", "babble", "ids", "seed")
+_PLANT_FAULTS = ("encoder_jump", "pose_outlier", "torque_limit_drop")
+_WHEELS = ("right", "left", "both")
+
+
+@dataclasses.dataclass(frozen=True)
 class Scenario:
     path: str
     name: str
@@ -140,6 +180,9 @@ class Scenario:
     mismatch: Mismatch
     pose_sensor: PoseSensor
     firmware: types.MappingProxyType  # name -> number, passed to fw-node by the harness
+    faults: PlantFaults = PlantFaults()
+    bus_faults: dict = dataclasses.field(default_factory=dict)  # [faults] fields for the bus layer
+    kill_fw_at_s: float | None = None
 
     @property
     def control_period_s(self) -> float:
@@ -168,7 +211,7 @@ class Scenario:
 
 
 _TOP = ("name", "description", "vehicle", "run", "start", "reference", "disturbance",
-        "mismatch", "sensors", "drive", "firmware")
+        "mismatch", "sensors", "drive", "firmware", "faults")
 _SHAPES = {
     "circle": ("shape", "v_r", "radius_m", "ramp_s"),
     "figure8": ("shape", "v_r", "radius_m", "ramp_s"),
@@ -268,11 +311,98 @@ def load_scenario(path) -> Scenario:
         number(fw, key, path, prefix="firmware.")    # validates: finite number
     firmware = types.MappingProxyType(dict(fw))
 
+    faults, bus_faults, kill_at = _faults(table(doc, "faults", path, required=False), path,
+                                          run, vehicle, pose)
+
     return Scenario(path=str(path), name=name, description=description,
                     vehicle_path=str(vpath), vehicle=vehicle, run=run, start=start,
                     segments=tuple(segments), reference_shape=shape, noise=noise,
                     torque=torque, friction=friction, mismatch=mismatch, pose_sensor=pose,
-                    firmware=firmware)
+                    firmware=firmware, faults=faults, bus_faults=bus_faults,
+                    kill_fw_at_s=kill_at)
+
+
+def _faults(doc: dict, path, run: Run, vehicle: Vehicle, pose: PoseSensor):
+    """[faults]: the plant-side faults parsed here; the bus-level fields and kill_fw_at_s
+    are only checked for type and handed on (the bus layer and the runner act on them)."""
+    p = "faults."
+    reject_unknown(doc, _PLANT_FAULTS + _BUS_FAULTS + ("kill_fw_at_s",), path, prefix=p)
+    n_ticks = int(round(run.duration_s * run.control_rate_hz))
+
+    def fault_time(d, prefix):
+        t = number(d, "at_s", path, lo=0, hi=run.duration_s, prefix=prefix)
+        if round(t * run.control_rate_hz) >= n_ticks:
+            raise SpecError(path, prefix + "at_s",
+                            f"must be before the end of the run ({run.duration_s:g} s), got {t!r}")
+        return t
+
+    jumps = []
+    if "encoder_jump" in doc:
+        raw = doc["encoder_jump"]
+        many = isinstance(raw, list) and raw and all(isinstance(e, (list, dict)) for e in raw)
+        items = raw if many else [raw]
+        for i, e in enumerate(items):
+            jp = f"{p}encoder_jump[{i}]." if many else f"{p}encoder_jump."
+            if isinstance(e, list):
+                if len(e) != 2:
+                    raise SpecError(path, jp.rstrip("."),
+                                    f"must be [at_s, counts] or {{at_s, counts, wheel}}, got {e!r}")
+                e = {"at_s": e[0], "counts": e[1]}
+            elif not isinstance(e, dict):
+                raise SpecError(path, jp.rstrip("."),
+                                f"must be [at_s, counts] or {{at_s, counts, wheel}}, got {e!r}")
+            reject_unknown(e, _fields(EncoderJump), path, prefix=jp)
+            at = fault_time(e, jp)
+            span = (1 << vehicle.counter_bits) - 1
+            counts = number(e, "counts", path, lo=-span, hi=span, integer=True, prefix=jp)
+            if counts == 0:
+                raise SpecError(path, jp + "counts", "must not be 0")
+            wheel = _string(e, "wheel", path, default="right", prefix=jp)
+            if wheel not in _WHEELS:
+                raise SpecError(path, jp + "wheel",
+                                f"must be \"right\", \"left\" or \"both\", got {wheel!r}")
+            jumps.append(EncoderJump(at, counts, wheel))
+
+    outlier = None
+    if "pose_outlier" in doc:
+        op = p + "pose_outlier."
+        d = table(doc, "pose_outlier", path, prefix=p)
+        reject_unknown(d, _fields(PoseOutlier), path, prefix=op)
+        outlier = PoseOutlier(
+            probability=number(d, "probability", path, lo=0, hi=1, prefix=op),
+            magnitude_m=number(d, "magnitude_m", path, lo=0, lo_open=True, hi=100, prefix=op),
+            seed=number(d, "seed", path, default=0, lo=0, hi=2**63 - 1, integer=True, prefix=op))
+        if pose.rate_hz <= 0:
+            raise SpecError(path, p + "pose_outlier", "no pose fixes to displace (sensors.pose.rate_hz = 0)")
+
+    drop = None
+    if "torque_limit_drop" in doc:
+        dp = p + "torque_limit_drop."
+        d = table(doc, "torque_limit_drop", path, prefix=p)
+        reject_unknown(d, _fields(TorqueLimitDrop), path, prefix=dp)
+        drop = TorqueLimitDrop(
+            at_s=fault_time(d, dp),
+            limit_nm=number(d, "limit_nm", path, lo=0, hi=vehicle.torque_limit_nm, prefix=dp))
+
+    bus = {}
+    for key in _BUS_FAULTS:
+        if key not in doc:
+            continue
+        val = doc[key]
+        vals = val if isinstance(val, list) else [val]
+        for v in vals:
+            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+                raise SpecError(path, p + key,
+                                f"must be a number, a string or an array of them, got {val!r}")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise SpecError(path, p + key, f"must be finite, got {val!r}")
+        bus[key] = list(val) if isinstance(val, list) else val
+
+    kill_at = None
+    if "kill_fw_at_s" in doc:
+        kill_at = number(doc, "kill_fw_at_s", path, lo=0, hi=run.duration_s, prefix=p)
+
+    return PlantFaults(tuple(jumps), outlier, drop), bus, kill_at
 
 
 def _drive_overrides(vehicle: Vehicle, drive: dict, path) -> Vehicle:

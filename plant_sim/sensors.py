@@ -6,6 +6,10 @@ does). The pose fix of tick k, when k is a multiple of control_rate/rate_hz, mea
 pose at tick k - latency (the start pose before that), adds seeded Gaussian noise and
 rounds to the POSE_FIX scaling: 1/4096 m (20-bit signed, saturated at +-128 m) and
 2pi/4096 rad (12-bit signed, theta wrapped to [-pi, pi)).
+
+A pose-outlier fault ([faults] pose_outlier) then displaces the fix, with its probability,
+by +-magnitude_m in x and in y, from its own seeded stream: three uniform draws per fix,
+outlier or not, so the noise stream and the outlier pattern do not disturb each other.
 """
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ import math
 
 import numpy as np
 
-from .scenario import PoseSensor
+from .scenario import PoseOutlier, PoseSensor
 
 XY_LSB = 1.0 / 4096           # POSE_FIX.X/Y scale (m)
 TH_LSB = 2 * math.pi / 4096   # POSE_FIX.TH scale (rad)
@@ -56,8 +60,13 @@ def quantize_pose(x: float, y: float, theta: float) -> tuple[int, int, int]:
 
 
 class PoseSensorModel:
-    def __init__(self, cfg: PoseSensor, control_rate_hz: float, start_pose):
+    def __init__(self, cfg: PoseSensor, control_rate_hz: float, start_pose,
+                 outlier: PoseOutlier | None = None):
         self.cfg = cfg
+        self.outlier = outlier
+        self.outlier_rng = (np.random.Generator(np.random.PCG64(outlier.seed))
+                            if outlier is not None else None)
+        self.outliers = 0          # fixes displaced by the outlier fault
         self.every = 0 if cfg.rate_hz <= 0 else int(round(control_rate_hz / cfg.rate_hz))
         self.latency = int(round(cfg.latency_ms / 1000.0 * control_rate_hz))
         self.history = collections.deque([tuple(start_pose)], maxlen=self.latency + 1)
@@ -82,5 +91,12 @@ class PoseSensorModel:
             y += self.cfg.noise_xy_m * float(self.rng.standard_normal())
         if self.cfg.noise_theta_rad > 0:
             th += self.cfg.noise_theta_rad * float(self.rng.standard_normal())
+        if self.outlier is not None:
+            u, sx, sy = (float(a) for a in self.outlier_rng.random(3))
+            if u < self.outlier.probability:
+                m = self.outlier.magnitude_m
+                x += m if sx < 0.5 else -m
+                y += m if sy < 0.5 else -m
+                self.outliers += 1
         self._last = PoseFix(tick, *quantize_pose(x, y, th))
         return self._last
