@@ -70,6 +70,7 @@ class FirmwareConfig:
     ref_end: str = "fault"            # queue empty at a segment's end: fault | hold | stop
     status_period_us: int = 100000    # FW_STATUS + REF_ACK while not armed (10 Hz)
     counter_timeout_us: int = 1000000  # after this much silence of an id any counter is new
+    max_counter_jump: int = 7         # a counter step above this is out of order: dropped
 
     def problems(self) -> list[str]:
         p = []
@@ -98,6 +99,8 @@ class FirmwareConfig:
             p.append("status_period_us must be >= 1000")
         if self.counter_timeout_us < 0:
             p.append("counter_timeout_us must be >= 0")
+        if not 1 <= self.max_counter_jump <= 15:
+            p.append("max_counter_jump must be 1..15")
         return p
 
 
@@ -216,6 +219,7 @@ class Firmware:
         self.faults = 0               # entries into FAULT
         self.fault_history: list[int] = []
         self._rx_cnt: dict[int, tuple[int, int]] = {}   # id -> (last counter, when)
+        self._rx_cand: dict[int, int] = {}   # a rejected counter that may start a new run
         self._tx_cnt = [0] * 2048
         # inputs kept while disarmed
         self.origin = (0, 0, 0)       # REF_ORIGIN raw X, Y, TH
@@ -262,7 +266,18 @@ class Firmware:
             if step == 0:
                 self._drop("counter")
                 return []
-            self.lost += step - 1
+            if step > self.config.max_counter_jump:
+                # behind us (a reordered or replayed frame) or too far ahead to trust:
+                # dropped; two in a row that follow each other mean the sender restarted
+                cand = self._rx_cand.get(arb_id)
+                self._rx_cand[arb_id] = cnt
+                if cand is None or (cnt - cand) & 0xF != 1:
+                    self._drop("counter")
+                    return []
+                step = 1
+            else:
+                self.lost += step - 1
+        self._rx_cand.pop(arb_id, None)
         self._rx_cnt[arb_id] = (cnt, now_us)
         if sig is None:
             return self._on_enc(cnt, data[2] | (data[3] << 8) | (data[4] << 16),
@@ -371,6 +386,7 @@ class Firmware:
         self._reset_run()
         self._last_enc_us = now_us
         self._rx_cnt.pop(wire.WHEEL_ENC, None)   # the first WHEEL_ENC after arming is tick 0
+        self._rx_cand.pop(wire.WHEEL_ENC, None)
 
     def _on_enc(self, cnt, enc_r, enc_l, now_us, periods=1):
         self._last_echo = cnt

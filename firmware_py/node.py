@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     ctrl.add_argument("--pose-gate-limit", type=_int_in(1, 1000000), default=d.pose_gate_limit,
                       help="this many rejected fixes in a row mean the estimate is lost: FAULT "
                            "POSE_LOST, zero torque (default: %(default)s)")
+    ctrl.add_argument("--max-counter-jump", type=_int_in(1, 15), default=d.max_counter_jump,
+                      help="a frame whose 4-bit counter steps by more than this is out of order "
+                           "(reordered, replayed) and dropped; up to this, the frames between "
+                           "count as lost (default: %(default)s)")
     ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
@@ -153,7 +157,8 @@ def config_from_args(args) -> ctl.FirmwareConfig:
         pose_spread_ticks=args.pose_spread_ticks, pose_gate_mm=args.pose_gate_mm,
         pose_gate_limit=args.pose_gate_limit, speed_window=args.speed_window,
         queue_depth=args.queue_depth, ref_end=args.ref_end,
-        status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us)
+        status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us,
+        max_counter_jump=args.max_counter_jump)
 
 
 def load_firmware(args, config) -> ctl.Firmware:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import faults
 from .errors import UserError
 
 RUN_EPILOG = """\
@@ -59,6 +60,14 @@ def add_parser(sub) -> None:
                         "realtime: the plant ticks on the wall clock, misses are counted")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: out/<scenario name>/<mode>)")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE",
+                   help="inject a fault, repeatable (adds to the scenario's [faults]): bus "
+                        "faults drop=P delay_ms=D dup=P reorder=P corrupt=P silence=T0:DT "
+                        "babble=ID:HZ ids=ID,.. seed=N between firmware and plant (over "
+                        "socketcan the plant moves to --plant-channel behind a `hil gateway`); "
+                        "kill_fw_at_s=T kills fw-node at T (socketcan only). See docs/safety.md")
+    p.add_argument("--plant-channel", default="vcan1",
+                   help="with bus faults over socketcan: the plant's bus (default vcan1)")
     p.add_argument("--no-record", action="store_true",
                    help="socketcan: no bus log, the harness takes only the frames it acts on "
                         "(for rate measurements; metrics then lack bus load and latencies)")
@@ -91,18 +100,45 @@ def _run(args) -> int:
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     kw["spec"] = args.spec
+    items, kill_at = _fault_items(sc, args.fault)
     if interface == "virtual":
         if args.clock != "lockstep":
             raise UserError("--clock realtime needs socketcan (the in-process loop is lockstep)")
+        if kill_at is not None:
+            raise UserError("kill_fw_at_s needs --interface socketcan (a process to kill)")
+        spec = faults.parse_bus_faults(items, seed=int(items.get("seed", 0) or 0))
         res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
-                                   link="virtual", **kw)
+                                   link="virtual", faults=spec if spec.active else None, **kw)
     else:
+        faults.parse_bus_faults(items)          # a bad value is a user error before any start
         res = runner.run_processes(args.scenario, args.mode, clock=args.clock, channel=channel,
                                    interface=interface, table=args.table, out=out,
                                    progress=not args.no_progress, record=not args.no_record,
-                                   **kw)
+                                   faults=items or None, plant_channel=args.plant_channel,
+                                   kill_fw_at_s=kill_at, **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
+
+
+def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:
+    """The scenario's bus faults, then the command line's on top; kill_fw_at_s apart."""
+    items = dict(getattr(sc, "bus_faults", None) or {})
+    items.update(faults.parse_fault_args(cli_faults))
+    kill = items.pop("kill_fw_at_s", None)
+    if kill is None:
+        kill = getattr(sc, "kill_fw_at_s", None)
+    if kill is not None:
+        try:
+            kill = float(kill)
+        except (TypeError, ValueError):
+            raise UserError(f"kill_fw_at_s: {kill!r} is not a number") from None
+    unknown = set(items) - set(faults.BUS_FAULTS) - {"seed"}
+    if unknown:
+        raise UserError(f"unknown fault {sorted(unknown)[0]!r} (bus faults: "
+                        f"{', '.join(faults.BUS_FAULTS)}, seed; kill_fw_at_s; plant faults go "
+                        "in the scenario's [faults], see docs/safety.md)")
+    return {k: v for k, v in items.items() if k != "seed"} | (
+        {"seed": items["seed"]} if "seed" in items else {}), kill
 
 
 def _compare(args) -> int:

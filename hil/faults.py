@@ -85,6 +85,12 @@ def parse_bus_faults(items: dict, seed: int = 0) -> BusFaultSpec:
     """From a scenario [faults] table or parsed --fault NAME=VALUE pairs."""
     kw: dict = {"seed": seed}
     for name, val in items.items():
+        if name == "seed":
+            try:
+                kw["seed"] = int(val)
+            except (TypeError, ValueError):
+                raise UserError(f"fault seed: {val!r} is not an integer") from None
+            continue
         if name not in BUS_FAULTS:
             continue
         if name in ("drop", "dup", "reorder", "corrupt"):

@@ -57,11 +57,49 @@ class VirtualLink:
             b.shutdown()
 
 
+class FaultyLink(DirectLink):
+    """DirectLink with the firmware <-> plant path through hil.faults.BusFaults, one per
+    direction, released on simulated time. The harness's own frames and the recorder's view
+    stay clean: the bus log holds what each node sent. A babbling node floods the firmware."""
+
+    def __init__(self, names, spec, clock):
+        import dataclasses
+
+        from .faults import BusFaults
+        super().__init__(names)
+        self.clock = clock
+        self.faults = {("fw", "plant"): BusFaults(dataclasses.replace(spec, babble=None)),
+                       ("plant", "fw"): BusFaults(dataclasses.replace(spec, seed=spec.seed + 1))}
+
+    def send(self, src, msg):
+        for n, q in self.inbox.items():
+            if n == src:
+                continue
+            f = self.faults.get((src, n))
+            if f is None:
+                q.append(msg)
+            else:
+                f.offer(self.clock(), msg.arbitration_id, bytes(msg.data))
+
+    def recv(self, name):
+        t = self.clock()
+        for (_, dst), f in self.faults.items():
+            if dst == name:
+                for arb, data in f.due(t):
+                    self.inbox[name].append(can.Message(arbitration_id=arb, data=data,
+                                                        is_extended_id=False, timestamp=t))
+        return super().recv(name)
+
+    def counters(self) -> dict:
+        return {f"{a}_to_{b}": vars(f.count) for (a, b), f in self.faults.items()}
+
+
 class InProcessRun:
     """One lockstep run. `run()` returns when the plant reports FINISHED."""
 
     def __init__(self, scenario, firmware, mode: str, *, link: str = "direct",
-                 listeners=(), max_steps: int | None = None):
+                 listeners=(), max_steps: int | None = None, faults=None):
+        """faults: a hil.faults.BusFaultSpec for the firmware <-> plant path (direct link)."""
         from plant_sim.node import PlantNode
         self.sc = scenario
         self.fw = firmware
@@ -69,7 +107,11 @@ class InProcessRun:
         self.plant_rows = []
         self.fw_rows = []
         self.plant = PlantNode(scenario, mode="lockstep", trace=self.plant_rows.append)
-        self.link = (VirtualLink if link == "virtual" else DirectLink)(("hil", "fw", "plant", "rec"))
+        names = ("hil", "fw", "plant", "rec")
+        if faults is not None and faults.active:
+            self.link = FaultyLink(names, faults, self._now_s)
+        else:
+            self.link = (VirtualLink if link == "virtual" else DirectLink)(names)
         self.listeners = list(listeners)
         self.messages: list[can.Message] = []
         self.enc = wire.Encoder()
@@ -79,6 +121,7 @@ class InProcessRun:
         self.in_flight = False
         self.streaming = False        # segments go only after our RESET_REF cleared the queue
         self.dt = scenario.control_period_s
+        self._poll_t = 0.0
         self.max_steps = max_steps if max_steps is not None else 50 * (scenario.n_ticks + 1000)
 
     def _now_s(self) -> float:
@@ -105,12 +148,12 @@ class InProcessRun:
     def _deliver_all(self) -> bool:
         """Hand every pending frame to its node; True if anything moved."""
         moved = False
-        now_us = int(round(self._now_s() * 1e6))
         while True:
             progressed = False
             m = self.link.recv("fw")
             if m is not None:
                 progressed = True
+                now_us = int(round(self._now_s() * 1e6))    # the plant's clock moves on
                 self._emit("fw", self.fw.on_frame(m.arbitration_id, bytes(m.data), now_us))
                 row = self.fw.trace_row()
                 if row is not None:
@@ -156,8 +199,13 @@ class InProcessRun:
         steps = 0
         while not self.plant.done:
             if not self._deliver_all():
-                # nothing in flight: the firmware did not answer; let the plant time out
-                self._emit("plant", self.plant.poll(self._now_s() + self.plant.timeout))
+                # nothing in flight: the firmware did not answer; let the plant time out,
+                # and let the firmware's own timer see that time pass (stale encoders)
+                # (a clock of its own: the plant stamps the next tick with the poll time, so
+                # the next timeout must be measured from there, not from the tick clock)
+                self._poll_t = max(self._poll_t, self._now_s()) + self.plant.timeout
+                self._emit("plant", self.plant.poll(self._poll_t))
+                self._emit("fw", self.fw.on_timer(int(round(self._now_s() * 1e6))))
                 if not self._deliver_all() and self.plant.state == wire.PLANT_IDLE:
                     raise RuntimeError(f"the firmware did not arm: {self.fw.summary()}")
             steps += 1

@@ -111,14 +111,21 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
 
 
 class _Progress:
+    """A tqdm bar on stderr (when enabled) that also counts ticks for an on_tick hook."""
+
     def __init__(self, total, enabled, desc):
         self.bar = None
+        self.ticks = 0
+        self.on_tick = None
         if enabled:
             from tqdm import tqdm
             self.bar = tqdm(total=total, desc=desc, unit="tick", file=sys.stderr,
                             mininterval=0.5, leave=False)
 
     def update(self, n):
+        self.ticks += n
+        if self.on_tick is not None:
+            self.on_tick(self.ticks)
         if self.bar is not None:
             self.bar.update(n)
 
@@ -131,10 +138,15 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
                   node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
                   lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS, spec=DEFAULT_SPEC,
-                  record: bool = True) -> dict:
+                  record: bool = True, faults: dict | None = None,
+                  plant_channel: str = "vcan1", kill_fw_at_s: float | None = None) -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
     (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
-    metrics then lack bus load and latencies."""
+    metrics then lack bus load and latencies.
+
+    faults ({name: value}, hil/faults.py): the plant goes on `plant_channel` and a
+    `hil gateway` forwards between the two buses through the faults; the recorder stays on
+    the firmware's side. kill_fw_at_s: SIGKILL fw-node when the plant's clock passes it."""
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -160,7 +172,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     fw_argv = [py, "-m", "firmware_py", "--channel", channel, "--interface", interface,
                "--table", str(table), "--trace", str(fw_trace),
                *firmware_flags(sc, clock, lockstep_timeout_ms)]
-    plant_argv = [py, "-m", "plant_sim", "--channel", channel, "--interface", interface,
+    plant_ch = plant_channel if faults else channel
+    plant_argv = [py, "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
                   "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),
                   "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}"]
     children_box = {}
@@ -178,6 +191,14 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     try:
         with procs.TerminateAsInterrupt(), procs.Children() as children:
             children_box["c"] = children
+            if faults:
+                children.start("gateway", [py, "-m", "hil", "gateway", "--left", channel,
+                                           "--right", plant_ch, "--interface", interface,
+                                           *[f"--fault={k}={v}" for k, v in faults.items()]],
+                               out / "gateway.out")
+                _wait_ready(children, "gateway", out / "gateway.out")
+            if kill_fw_at_s is not None:
+                bar.on_tick = _killer(children, "fw-node", int(kill_fw_at_s / sc.control_period_s))
             children.start("fw-node", fw_argv, out / "fw-node.out")
             children.start("plant-sim", plant_argv, out / "plant-sim.out")
             try:
@@ -207,6 +228,25 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
              "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
+
+
+def _wait_ready(children, name, log_path, timeout_s: float = 20.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        children.check_alive()
+        if b"READY" in Path(log_path).read_bytes():
+            return
+        time.sleep(0.05)
+    raise UserError(f"{name} did not start within {timeout_s:g} s")
+
+
+def _killer(children, name, at_tick: int):
+    """A progress hook that kills a child (SIGKILL: no clean exit) once the tick passes."""
+    def hook(tick: int) -> None:
+        p = children.procs.get(name)
+        if tick >= at_tick and p is not None and p.poll() is None:
+            p.kill()
+    return hook
 
 
 def log_completeness(messages, plant_ticks: int) -> dict:
@@ -258,7 +298,7 @@ def load_artifact(table):
 
 
 def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "direct",
-             listeners=()):
+             listeners=(), faults=None):
     """One in-process lockstep run; returns (InProcessRun, fw trace dict, plant trace dict)."""
     from firmware_py.controller import TRACE_COLUMNS, Firmware
 
@@ -268,7 +308,7 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
     fw = Firmware(None, firmware_config(sc, mode), artifact=artifact)
     if fw.table_error:
         raise UserError(f"the firmware rejected the table: {fw.table_error}")
-    r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners)
+    r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners, faults=faults)
     r.run()
     import numpy as np
     fw_tr = {c: np.array([row[i] for row in r.fw_rows], dtype=float)
@@ -280,7 +320,8 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
 
 def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=None,
                   out="out/run", link: str = "virtual",
-                  transient_s: float = analysis.TRANSIENT_S, spec=DEFAULT_SPEC) -> dict:
+                  transient_s: float = analysis.TRANSIENT_S, spec=DEFAULT_SPEC,
+                  faults=None) -> dict:
     """`hil run --interface virtual`: the same outputs as run_processes, from one process."""
     sc = load_scenario(scenario_path) if not hasattr(scenario_path, "segments") else scenario_path
     out = Path(out)
@@ -289,7 +330,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     t_wall = time.monotonic()
     try:
         r, fw, plant = simulate(sc, mode, artifact=artifact, table=table, link=link,
-                                listeners=writers)
+                                listeners=writers, faults=faults)
     finally:
         for w in writers:
             w.stop()
@@ -297,7 +338,12 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     trace_mod.write_csv(plant, out / "plant_trace.csv", columns=tuple(plant))
     extra = {"mode": mode, "clock": "lockstep", "can_bus": f"in-process {link}",
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
-             "firmware_faults_seen": list(r.fw.fault_history)}
+             "firmware_faults_seen": list(r.fw.fault_history),
+             "firmware_counters": {"drops": r.fw.drops, "drop_reasons": dict(r.fw.drop_reasons),
+                                   "lost": r.fw.lost, "pose_rejected": r.fw.pose_rejected},
+             "plant_summary": r.plant.summary()}
+    if hasattr(r.link, "counters"):
+        extra["bus_faults"] = r.link.counters()
     return finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
 
 
