@@ -212,4 +212,4 @@ def test_faults_demo_scenario_loads():
     sc = load_scenario("scenarios/faults_demo.toml")
     assert sc.n_ticks == 3000
     assert sc.faults.pose_outlier.probability == 0.1
-    assert sc.faults.torque_limit_drop.limit_nm == 4.0 < sc.vehicle.torque_limit_nm
+    assert sc.faults.torque_limit_drop.limit_nm == 0.8 < sc.vehicle.torque_limit_nm
