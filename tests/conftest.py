@@ -8,6 +8,7 @@ skipped.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -31,3 +32,21 @@ def pytest_runtest_setup(item):
     if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
         pytest.fail(f"CI=true and no CAN socket: {why}", pytrace=False)
     pytest.skip(f"no CAN socket: {why}")
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def paper_flut(tmp_path_factory) -> Path:
+    """specs/paper_fis.toml compiled once per test session (a build takes ~10 s)."""
+    from lut_gen.cli import main as lut_main
+    out = tmp_path_factory.mktemp("paper_table") / "paper.flut"
+    assert lut_main(["build", str(ROOT / "specs" / "paper_fis.toml"), "-o", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def paper_artifact(paper_flut):
+    from firmware_py.lut import load_artifact
+    return load_artifact(paper_flut.read_bytes())

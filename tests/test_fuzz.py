@@ -13,11 +13,8 @@ N_FRAMES = 20_000
 
 
 @pytest.fixture(scope="module")
-def table(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fuzz") / "paper.flut"
-    from lut_gen.cli import main as lut_main
-    assert lut_main(["build", str(ROOT / "specs/paper_fis.toml"), "-o", str(out)]) == 0
-    return out.read_bytes()
+def table(paper_flut):
+    return paper_flut.read_bytes()
 
 
 def test_generator_is_reproducible_and_mixed():
