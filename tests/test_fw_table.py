@@ -41,11 +41,8 @@ def coarse_artifact() -> bytes:
 
 
 @pytest.fixture(scope="module")
-def table_bytes():
-    built = ROOT / "build" / "paper.flut"
-    if built.exists():
-        return built.read_bytes()
-    return coarse_artifact()
+def table_bytes(paper_flut):
+    return paper_flut.read_bytes()
 
 
 def test_real_artifact_arms_with_the_vehicle_calibration(table_bytes):

@@ -12,18 +12,14 @@ import pytest
 from firmware_py import controller as ctl
 from firmware_py import wire
 from test_fw_support import Sender, q
-from test_fw_table import coarse_artifact
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.vcan
-def test_fw_node_over_vcan0(tmp_path):
+def test_fw_node_over_vcan0(tmp_path, paper_flut):
     import can
-    table = ROOT / "build" / "paper.flut"
-    if not table.exists():
-        table = tmp_path / "coarse.flut"
-        table.write_bytes(coarse_artifact())
+    table = paper_flut
     trace = tmp_path / "fw.csv"
     peer = can.Bus(interface="socketcan", channel="vcan0")
     p = subprocess.Popen([sys.executable, "-m", "firmware_py", "--channel", "vcan0",

@@ -74,24 +74,6 @@ def test_scaled_classical_gains_change_the_run(smoke, classical_direct):
     assert r.torque_frames() != classical_direct[0].torque_frames()
 
 
-@pytest.fixture(scope="module")
-def paper_artifact():
-    """build/paper.flut if it was built, else compiled here by lut_gen to its default
-    tolerance (what `lut-gen build specs/paper_fis.toml` does, ~10 s)."""
-    from pathlib import Path
-
-    from firmware_py.lut import load_artifact
-    built = Path("build/paper.flut")
-    if built.exists():
-        return load_artifact(built.read_bytes())
-    from lut_gen import artifact, tables
-    from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
-    from plant_sim.vehicle import load_vehicle
-    spec = load_spec("specs/paper_fis.toml")
-    built_tables = tables.Compiler(FIS.from_spec(spec)).build()
-    data = artifact.pack(spec, built_tables, artifact.calibration(load_vehicle(), spec.classical, 1000.0))
-    return load_artifact(data)
 
 
 def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact):

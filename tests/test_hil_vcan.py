@@ -1,8 +1,6 @@
 """hil run end to end over a real vcan0 with fw-node and plant-sim as separate processes.
 Needs SocketCAN: `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_hil_vcan.py`."""
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -16,12 +14,9 @@ SMOKE = "scenarios/short_smoke.toml"
 
 
 @pytest.fixture(scope="module")
-def table(tmp_path_factory):
-    """Built fresh from the spec (the same bytes every time: lut-gen is deterministic)."""
-    out = tmp_path_factory.mktemp("flut") / "paper.flut"
-    subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml", "-o", str(out)],
-                   check=True, capture_output=True)
-    return out
+def table(paper_flut):
+    """Built fresh from the spec once per session (conftest)."""
+    return paper_flut
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,6 @@ Needs SocketCAN: `.venv/bin/hil sandbox -- .venv/bin/python -m pytest -m vcan
 tests/test_sweep_vcan.py`. tests/test_hil_vcan.py proves it for the plain smoke scenario;
 this covers what a sweep changes: drawn start offsets, noise, plant mismatch, pose seed, and
 the classical gains put into the artifact."""
-import subprocess
-import sys
 
 import pytest
 
@@ -19,11 +17,8 @@ VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04,mismatc
 
 
 @pytest.fixture(scope="module")
-def table(tmp_path_factory):
-    out = tmp_path_factory.mktemp("flut") / "paper.flut"
-    subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml", "-o", str(out)],
-                   check=True, capture_output=True)
-    return out
+def table(paper_flut):
+    return paper_flut
 
 
 @pytest.mark.timeout(300)

@@ -2,7 +2,6 @@
 import subprocess
 import sys
 
-import can
 import pytest
 
 from hil.bus import open_bus
