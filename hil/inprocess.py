@@ -93,6 +93,11 @@ class FaultyLink(DirectLink):
     def counters(self) -> dict:
         return {f"{a}_to_{b}": vars(f.count) for (a, b), f in self.faults.items()}
 
+    def next_release(self):
+        """When the next held-back (delayed) frame comes out, or None."""
+        ts = [t for t in (f.next_release() for f in self.faults.values()) if t is not None]
+        return min(ts) if ts else None
+
 
 class InProcessRun:
     """One lockstep run. `run()` returns when the plant reports FINISHED."""
@@ -122,10 +127,12 @@ class InProcessRun:
         self.streaming = False        # segments go only after our RESET_REF cleared the queue
         self.dt = scenario.control_period_s
         self._poll_t = 0.0
+        self._wait_t = 0.0
         self.max_steps = max_steps if max_steps is not None else 50 * (scenario.n_ticks + 1000)
 
     def _now_s(self) -> float:
-        return self.plant.plant.tick * self.dt
+        # the plant's tick clock, plus time spent waiting for delayed frames (faults only)
+        return self.plant.plant.tick * self.dt + self._wait_t
 
     def _emit(self, src: str, frames) -> None:
         t = self._now_s()
@@ -199,6 +206,8 @@ class InProcessRun:
         steps = 0
         while not self.plant.done:
             if not self._deliver_all():
+                if self._wait_for_held_frame():
+                    continue
                 # nothing in flight: the firmware did not answer; let the plant time out,
                 # and let the firmware's own timer see that time pass (stale encoders)
                 # (a clock of its own: the plant stamps the next tick with the poll time, so
@@ -214,6 +223,18 @@ class InProcessRun:
         self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
         self._deliver_all()
         self.link.close()
+
+    def _wait_for_held_frame(self) -> bool:
+        """A delayed frame is on its way: let time pass until it arrives, unless the plant's
+        lockstep timeout comes first (then the plant gives up on this tick, as it would)."""
+        nxt = getattr(self.link, "next_release", lambda: None)()
+        if nxt is None:
+            return False
+        if self.plant.state == wire.PLANT_RUNNING and \
+                nxt >= self.plant.tick_sent_at + self.plant.timeout:
+            return False
+        self._wait_t += max(nxt - self._now_s(), 0.0)
+        return True
 
     def torque_frames(self) -> list[bytes]:
         tid = wire.frame_id(wire.TORQUE_CMD)
