@@ -284,7 +284,10 @@ class Cia402Config:
     period_us            SYNC period = control period (the calibration's)
     velocity_every       TPDO2 (velocity actual) every n-th SYNC, 0x1801:02 (1..240)
     sdo_timeout_us       an unanswered SDO request is sent again after this long
-    tpdo_timeout_us      a cycle whose TPDO1s are not all in after this long is missed
+    tpdo_timeout_us      lockstep: a cycle whose TPDO1s are not all in after this long is
+                         missed (on the clock a cycle ends at the next SYNC anyway). Long:
+                         TPDOs carry no SYNC number, so after a miss the late answers are
+                         taken for the next cycle's, one period old.
     enable_timeout_us    ARM waits this long for OPERATION ENABLED, then FAULT
     """
 
@@ -295,7 +298,7 @@ class Cia402Config:
     def __init__(self, *, node_ids=(2, 3), polarity=(1, 1), rated_torque_mnm=10000,
                  max_torque_permille=1500, counts_per_rev=65536, counter_bits=24,
                  period_us=1000, velocity_every=10, sdo_timeout_us=100000,
-                 tpdo_timeout_us=50000, enable_timeout_us=500000):
+                 tpdo_timeout_us=1000000, enable_timeout_us=500000):
         self.node_ids = tuple(node_ids)
         self.polarity = tuple(polarity)
         self.rated_torque_mnm = rated_torque_mnm
@@ -625,7 +628,6 @@ class Cia402Firmware:
         self.missed = 0               # cycles whose TPDO1s did not all arrive in time
         self.drive_faults = 0
         self.emcy_seen = 0
-        self._enc_cnt = 0
         self.torque_permille = (0, 0)
 
     # --- public -----------------------------------------------------------------------------
@@ -754,9 +756,10 @@ class Cia402Firmware:
     def _core_tick(self, enc_r: int, enc_l: int, now_us: int) -> list[tuple[int, bytes]]:
         """One control tick of the core on these counts: the frames it sends, minus its own
         TORQUE_CMD (the torques go out as RPDOs)."""
-        data = wire.pack(wire.WHEEL_ENC, self._enc_cnt, ENC_R=enc_r & 0xFFFFFF,
+        # the counter counts SYNCs, not ticks: after a missed cycle it jumps, and the core
+        # advances its reference by the periods that passed, as for lost WHEEL_ENC frames
+        data = wire.pack(wire.WHEEL_ENC, self.master.syncs & 0xF, ENC_R=enc_r & 0xFFFFFF,
                          ENC_L=enc_l & 0xFFFFFF)
-        self._enc_cnt = (self._enc_cnt + 1) & 0xF
         out = self.core.on_frame(wire.WHEEL_ENC, data, now_us)
         row = self.core.trace_row()
         if row is not None and self.trace is not None:
@@ -868,8 +871,9 @@ def add_arguments(parser) -> None:
                         "(HIL with plant-sim --profile cia402: deterministic, as fast as the "
                         "bus allows)")
     g.add_argument("--tpdo-timeout-us", type=int, default=d.tpdo_timeout_us, metavar="US",
-                   help="lockstep: a cycle whose TPDOs are not in after this long is missed "
-                        "(default: %(default)s; on the clock a cycle ends at the next SYNC)")
+                   help="lockstep: a cycle whose TPDOs are not in after this long is missed; "
+                        "keep it long, a miss costs the lockstep one period (default: "
+                        "%(default)s; on the clock a cycle ends at the next SYNC)")
     g.add_argument("--sdo-timeout-us", type=int, default=d.sdo_timeout_us, metavar="US",
                    help="an unanswered configuration SDO is sent again after this long "
                         "(default: %(default)s)")

@@ -376,3 +376,19 @@ def test_position_actual_is_the_native_encoder_count():
     for phi in (-1e-9, -2 * math.pi, 1234.5678, 2 * math.pi * 300):   # past the 24-bit wrap
         raw = math.floor(phi / (2 * math.pi) * 65536)
         assert raw & 0xFFFFFF == encoder_count(phi, 65536, 24)
+
+
+def test_a_missed_cycle_on_the_clock_advances_the_reference_by_the_periods_that_passed():
+    run = Pump("cia402", lockstep=False)
+    run.start()
+    run.run_until(lambda: len(run.fw_rows) >= 100)
+    assert run.core.run_period == run.core.run_tick - 1          # tick 0 is period 0
+    run.plant_alive = False                       # the drives miss SYNCs
+    syncs = run.fw.master.syncs
+    run.run_until(lambda: run.fw.master.syncs >= syncs + 2)
+    run.plant_alive = True
+    n = len(run.fw_rows)
+    run.run_until(lambda: len(run.fw_rows) >= n + 5)
+    assert run.fw.missed >= 1
+    # one tick fewer than periods for each missed cycle: the reference kept the time
+    assert run.core.run_period == run.core.run_tick - 1 + run.fw.missed
