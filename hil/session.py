@@ -156,12 +156,16 @@ class Session:
         """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
         self.t_armed = time.monotonic()
         last_tick, last_change = self.plant_tick, time.monotonic()
+        last_msg = time.monotonic()
         while self.plant_state != wire.PLANT_FINISHED:
-            if self.plant_done():
+            # plant-sim exits right after FINISHED; the frames before it may still be queued
+            # for us (a loaded machine): read on until FINISHED or a quiet bus, not stop
+            if self.plant_done() and time.monotonic() - last_msg > 1.0:
                 self.plant_state = wire.PLANT_FINISHED
                 break
             msg = self.recv(0.1)
             if msg is not None:
+                last_msg = time.monotonic()
                 self._handle(msg)
                 self.top_up()
             if self.plant_tick != last_tick:
