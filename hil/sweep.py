@@ -1,7 +1,7 @@
 """Monte-Carlo sweeps: fuzzy against classical backstepping over many seeded cases, with the
 classical controller at the paper's gains, along a line of scaled gains (the Pareto front)
 and at the scale whose control effort matches the fuzzy run's (a bracketing search on the
-scale: bisection, stepping at the log-log interpolation point where that is safe).
+scale: Illinois regula falsi in log-log, as safe as bisection and faster).
 
 One *case* is the scenario with a few fields overridden by values drawn from `--vary` by a
 seeded RNG. For every case the sweep runs:
@@ -277,28 +277,11 @@ class MatchError(RuntimeError):
     pass
 
 
-def _next_scale(lo, e_lo, hi, e_hi, target, interpolate=True) -> float:
-    """The next trial scale inside the bracket: where the straight line through the two
-    ends in (log scale, log effort) meets the target (effort is close to a power of the
-    scale, so this usually lands within a percent), else the bisection point (geometric
-    mean) when an end is unusable (inf) or interpolation is off."""
-    mid = math.sqrt(lo * hi)
-    if not interpolate or not (0 < e_lo < target < e_hi < math.inf):
-        return mid
-    a, b = math.log(lo), math.log(hi)
-    fa, fb = math.log(e_lo), math.log(e_hi)
-    x = a + (math.log(target) - fa) * (b - a) / (fb - fa)
-    if not a < x < b:
-        return mid
-    return math.exp(x)
-
-
 def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.01,
                  max_iter: int = 40, max_expand: int = 2):
-    """A bracketing search for the scale s with |effort_at(s) / target - 1| <= tol:
-    bisection on log s, each step tried first at the log-log interpolation point (see
-    _next_scale; with a bisection step whenever one end of the bracket stalls), which
-    keeps bisection's guarantee and needs about half the runs.
+    """A bracketing search for the scale s with |effort_at(s) / target - 1| <= tol: the
+    Illinois variant of regula falsi in (log s, log effort), which keeps bisection's
+    guarantee (the answer stays inside the bracket) and needs fewer runs.
 
     effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and too
     high (the firmware faulted there), so the search moves below it. The bracket [lo, hi]
@@ -353,19 +336,33 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.
     if e_hi < target:
         raise MatchError(f"classical effort at scale {hi:.4g} is {e_hi:.6g}, still below the "
                          f"fuzzy run's {target:.6g} (torque limit?)")
-    last_side = None
+    # Illinois regula falsi on g(log s) = log(effort / target), bisection of log s while an
+    # end is unusable (inf): the bracket always holds the answer, as with bisection, and
+    # the steps converge superlinearly on an effort that is close to a power of the scale.
+    a, b = math.log(lo), math.log(hi)
+    ga = math.log(e_lo / target) if e_lo > 0 else -math.inf
+    gb = math.log(e_hi / target) if e_hi < math.inf else math.inf
+    side = 0
     for _ in range(max_iter):
-        mid = _next_scale(lo, e_lo, hi, e_hi, target, interpolate=last_side != "repeat")
-        e_mid, p_mid = f(mid)
-        if close(e_mid):
-            return mid, e_mid, p_mid, evals
-        side = "lo" if e_mid < target else "hi"
-        if side == "lo":
-            lo, e_lo = mid, e_mid
+        if math.isfinite(ga) and math.isfinite(gb):
+            x = (ga * b - gb * a) / (ga - gb)
         else:
-            hi, e_hi = mid, e_mid
-        # the same end moving twice in a row is how interpolation stalls: bisect once then
-        last_side = "repeat" if side == last_side else side
+            x = 0.5 * (a + b)
+        e_x, p_x = f(math.exp(x))
+        if close(e_x):
+            return math.exp(x), e_x, p_x, evals
+        gx = math.log(e_x / target) if e_x < math.inf else math.inf
+        if gx > 0:                      # too much effort: x is the new top
+            b, gb = x, gx
+            if side == -1:
+                ga *= 0.5
+            side = -1
+        else:
+            a, ga = x, gx
+            if side == 1:
+                gb *= 0.5
+            side = 1
+    lo, hi = math.exp(a), math.exp(b)
     raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
                      f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
 

@@ -315,3 +315,9 @@ def test_match_effort_interpolation_needs_few_runs():
         s, e, _, n = sweep.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
         assert abs(e / target - 1) <= 0.01
         assert n <= 5, (target_scale, calls)
+    # a curve that flattens (the torque limit) still takes only a few runs
+    for target_scale in (0.8, 1.28, 2.9):
+        def flat(s):
+            return 500.0 * (1 - math.exp(-s / 1.5)) + 5.0 * s, s
+        s, e, _, n = sweep.match_effort(flat, flat(target_scale)[0], 0.25, 4.0, tol=0.01)
+        assert abs(e / flat(target_scale)[0] - 1) <= 0.01 and n <= 6
