@@ -118,6 +118,8 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
     lines += _ratio_table(fz, paper)
     lines += ["", "## Fuzzy vs classical at matched effort", ""]
     lines += _ratio_table(fz, matched)
+    lines += ["", f"(Effort is matched to within {meta.get('match_tol', 0.01):.1%}: its row shows "
+              "only the matching residual, not a difference between the controllers.)"]
     ms = [r["scale"] for r in matched.values()]
     lines += [""]
     if ms:
