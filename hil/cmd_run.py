@@ -66,6 +66,9 @@ def add_parser(sub) -> None:
                         "babble=ID:HZ ids=ID,.. seed=N between firmware and plant (over "
                         "socketcan the plant moves to --plant-channel behind a `hil gateway`); "
                         "kill_fw_at_s=T kills fw-node at T (socketcan only). See docs/safety.md")
+    p.add_argument("--lockstep-timeout-ms", type=float, default=None, metavar="MS",
+                   help="socketcan lockstep: how long the plant waits for a tick's torque "
+                        "before it counts a miss (default 2000, or 50 with bus faults)")
     p.add_argument("--plant-channel", default="vcan1",
                    help="with bus faults over socketcan: the plant's bus (default vcan1)")
     p.add_argument("--no-record", action="store_true",
@@ -115,7 +118,8 @@ def _run(args) -> int:
                                    interface=interface, table=args.table, out=out,
                                    progress=not args.no_progress, record=not args.no_record,
                                    faults=items or None, plant_channel=args.plant_channel,
-                                   kill_fw_at_s=kill_at, **kw)
+                                   kill_fw_at_s=kill_at,
+                                   lockstep_timeout_ms=args.lockstep_timeout_ms, **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
 

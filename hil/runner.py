@@ -50,6 +50,8 @@ def check_table(table) -> Path:
 # time means nothing in lockstep, so the guard is generous (a slow sandbox, a loaded
 # machine must not change the run); the firmware's stale-encoder guard is set to twice it.
 LOCKSTEP_TIMEOUT_MS = 2000.0
+# With bus faults a lost frame is expected, not a hiccup: the plant gives up on a tick soon
+FAULTY_LOCKSTEP_TIMEOUT_MS = 50.0
 
 
 def firmware_flags(sc, clock: str = "lockstep",
@@ -137,7 +139,7 @@ class _Progress:
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
                   node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
-                  lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS, spec=DEFAULT_SPEC,
+                  lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
                   plant_channel: str = "vcan1", kill_fw_at_s: float | None = None) -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
@@ -146,7 +148,11 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
 
     faults ({name: value}, hil/faults.py): the plant goes on `plant_channel` and a
     `hil gateway` forwards between the two buses through the faults; the recorder stays on
-    the firmware's side. kill_fw_at_s: SIGKILL fw-node when the plant's clock passes it."""
+    the firmware's side. kill_fw_at_s: SIGKILL fw-node when the plant's clock passes it.
+    lockstep_timeout_ms: how long the plant waits for a tick's torque (default 2000 ms, a
+    loaded machine is no fault; 50 ms with bus faults, where frames are lost on purpose)."""
+    if lockstep_timeout_ms is None:
+        lockstep_timeout_ms = FAULTY_LOCKSTEP_TIMEOUT_MS if faults else LOCKSTEP_TIMEOUT_MS
     from .bus import open_bus
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
@@ -171,7 +177,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     py = sys.executable
     fw_argv = [py, "-m", "firmware_py", "--channel", channel, "--interface", interface,
                "--table", str(table), "--trace", str(fw_trace),
-               *firmware_flags(sc, clock, lockstep_timeout_ms)]
+               *firmware_flags(sc, clock)]   # stale: the generous default
     plant_ch = plant_channel if faults else channel
     plant_argv = [py, "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
                   "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),

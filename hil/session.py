@@ -156,16 +156,17 @@ class Session:
         """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
         self.t_armed = time.monotonic()
         last_tick, last_change = self.plant_tick, time.monotonic()
-        last_msg = time.monotonic()
+        done_since = None
         while self.plant_state != wire.PLANT_FINISHED:
             # plant-sim exits right after FINISHED; the frames before it may still be queued
-            # for us (a loaded machine): read on until FINISHED or a quiet bus, not stop
-            if self.plant_done() and time.monotonic() - last_msg > 1.0:
+            # for us (a loaded machine): read on until FINISHED arrives, for up to 2 s
+            if done_since is None and self.plant_done():
+                done_since = time.monotonic()
+            if done_since is not None and time.monotonic() - done_since > 2.0:
                 self.plant_state = wire.PLANT_FINISHED
                 break
             msg = self.recv(0.1)
             if msg is not None:
-                last_msg = time.monotonic()
                 self._handle(msg)
                 self.top_up()
             if self.plant_tick != last_tick:

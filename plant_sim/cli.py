@@ -210,6 +210,10 @@ def _main(args, stop) -> int:
 
     try:
         run(node, bus, time.monotonic, should_stop)
+        if stop["sig"] == "gone":
+            n = node.safe_stop()
+            print(f"plant-sim: controller gone: the drive watchdog zeroed the torque after "
+                  f"{n} ticks without commands", file=sys.stderr)
     finally:
         bus.shutdown()
         if trace:

@@ -168,6 +168,19 @@ class PlantNode:
             return [self._status()]
         return self._tick_frames(now)
 
+    def safe_stop(self) -> int:
+        """The controller is gone (no command for --give-up-s): let the drives' watchdog do
+        its job on the simulated clock, ticking without commands until it has zeroed the
+        torque, so the trace ends with the vehicle unpowered. Returns the ticks run."""
+        n = 0
+        drive = self.plant.drive
+        limit = drive.watchdog_periods + 2
+        while self.state == wire.PLANT_RUNNING and not drive.tripped and n < limit:
+            self.misses += 1
+            self._advance(None, missed=True, now=self.last_rx)
+            n += 1
+        return n
+
     def summary(self) -> dict:
         return {
             "mode": self.mode,
