@@ -28,19 +28,9 @@ def database() -> cantools.database.can.Database:
     return cantools.database.load_file(str(DBC_PATH))
 
 
-def crc8_j1850(data: bytes) -> int:
-    """CRC8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF), as AUTOSAR E2E profile 1."""
-    crc = 0xFF
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
-
-
-def frame_crc(can_id: int, payload: bytes) -> int:
-    """The CRC of a frame: over the 11-bit id as two little-endian bytes, then bytes 1..DLC-1."""
-    return crc8_j1850(bytes((can_id & 0xFF, (can_id >> 8) & 0xFF)) + bytes(payload[1:]))
+# The harness and the plant are one side of the bus (the one that tests the firmware), so
+# they share one E2E implementation; the firmware's own is independent and checked against it.
+from plant_sim.wire import crc8_j1850, frame_crc  # noqa: E402,F401
 
 
 class Encoder:
