@@ -250,7 +250,8 @@ def print_table(rows, eff, matched=None) -> str:
 
 
 def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml", progress=True,
-            transient_s: float = analysis.TRANSIENT_S, with_matched=True, artifact=None,
+            transient_s: float = analysis.TRANSIENT_S, with_matched=True, with_front=True,
+            artifact=None,
             classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
     matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle)."""
@@ -305,6 +306,14 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         m_m["gain_scale"] = scale
         runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
         matched = {"scale": scale, "effort": e_m, "search": hist}
+    front = None
+    if with_front:   # issue 9: the classical Pareto front, in process (hil.sweep_report)
+        from . import sweep_report
+        front = sweep_report.compare_front(sc, runs, out, artifact=artifact,
+                                           classical_gains=classical_gains, log=log)
+        notes.append("pareto.png: RMS position error vs effort of classical backstepping with "
+                     "every gain x s (s = 0.25 ... 4, in-process), with the fuzzy and the "
+                     "matched-effort runs")
     rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"],
                            runs["classical_matched"]["metrics"] if matched else None)
     md = markdown(sc, runs, rows, eff, deviation, notes, matched)
@@ -318,6 +327,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         "oracle_deviation": deviation,
         "matched_effort": matched,
         "ratios_vs_matched": {r[0]: r[8] for r in rows} if matched else None,
+        "classical_front": front,
     }
     (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")

@@ -138,3 +138,25 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
         # the command closed its client, not the cluster it was given
         assert cluster.scheduler.status.name == "running"
     assert "5 runs (0 failed)" in capsys.readouterr().out
+
+
+def test_hil_compare_writes_the_classical_front(tmp_path):
+    import dataclasses
+
+    from hil import analysis, compare, inprocess, runner, trace as trace_mod
+    from plant_sim.scenario import load_scenario
+    sc = load_scenario(SMOKE)
+    sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))
+
+    def classical(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
+        art = inprocess.ScaledClassical(None, sweep.classical_gains(scale), vehicle=sc.vehicle)
+        _, fw, pl = runner.simulate(sc, "classical", artifact=art)
+        tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
+        return {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
+
+    runs = {"fuzzy": classical(1.5), "classical": classical(1.0)}
+    res = compare.compare(sc, lambda mode: runs[mode], tmp_path, with_oracle=False, log=None)
+    front = res["summary"]["classical_front"]
+    assert [p["scale"] for p in front] == [0.25, 0.5, 1.0, 2.0, 4.0]
+    assert (tmp_path / "pareto.png").stat().st_size > 1000
+    assert "pareto.png" in (tmp_path / "compare.md").read_text()
