@@ -26,9 +26,9 @@ STATE_NAMES = ("DISARMED", "ARMED", "FAULT")
 MODE_FUZZY, MODE_CLASSICAL = 0, 1
 MODE_NAMES = ("fuzzy", "classical")
 FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVERFLOW, \
-    FAULT_STOPPED, FAULT_POSE_LOST = range(7)
+    FAULT_STOPPED, FAULT_POSE_LOST, FAULT_DRIVE, FAULT_ENCODER_JUMP = range(9)
 FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED",
-               "POSE_LOST")
+               "POSE_LOST", "DRIVE", "ENCODER_JUMP")
 CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
 REF_END_POLICIES = ("fault", "hold", "stop")
 
@@ -71,6 +71,8 @@ class FirmwareConfig:
     status_period_us: int = 100000    # FW_STATUS + REF_ACK while not armed (10 Hz)
     counter_timeout_us: int = 1000000  # after this much silence of an id any counter is new
     max_counter_jump: int = 7         # a counter step above this is out of order: dropped
+    max_counts_per_tick: int = 1024   # a wheel faster than this (10 m/s at the default
+                                      # encoder and 1 kHz) is an encoder glitch: FAULT
 
     def problems(self) -> list[str]:
         p = []
@@ -101,6 +103,8 @@ class FirmwareConfig:
             p.append("counter_timeout_us must be >= 0")
         if not 1 <= self.max_counter_jump <= 15:
             p.append("max_counter_jump must be 1..15")
+        if not 1 <= self.max_counts_per_tick <= 1 << 23:
+            p.append("max_counts_per_tick must be 1..8388608")
         return p
 
 
@@ -574,6 +578,9 @@ class Firmware:
             dr = ((enc_r - pr + half) & mask) - half       # wrap-safe counter deltas
             dl = ((enc_l - pl + half) & mask) - half
             self.enc = (enc_r, enc_l)
+            lim_counts = self.config.max_counts_per_tick * periods
+            if dr > lim_counts or -dr > lim_counts or dl > lim_counts or -dl > lim_counts:
+                return self._fault_tick(echo, FAULT_ENCODER_JUMP)
             self.run_period += periods
             if not self._advance_reference(period_us * periods):
                 return self._fault_tick(echo, FAULT_REF_UNDERRUN)
@@ -641,9 +648,16 @@ class Firmware:
                      th, self.xr, self.yr, self.thr, ex, ey, eth, kx, ky, kth, kd,
                      vc, wc, v, w, tau_r, tau_l)
         self._row = True
-        if o1 | o2 | o3 | o4 | (((v + _B) | (w + _B) | (vr + _B) | (wr + _B)) >> 32):
+        if o1 | o2 | (((v + _B) | (w + _B) | (vr + _B) | (wr + _B)) >> 32):
+            # the state or the error left its range: nothing downstream can be trusted
             self.sat.count += 1
             return self._fault_tick(echo, FAULT_OVERFLOW)
+        if o3 | o4:
+            # u or tau before the drive limit beyond int32 (a C port holds these Q16
+            # products in 64-bit accumulators): the torque is clipped to the limit above,
+            # exactly, so this is saturation, counted, not a fault; far from the path the
+            # robot must still be driven back at full torque
+            self.sat.count += 1
         c = self._tx_cnt[wire.TORQUE_CMD]
         self._tx_cnt[wire.TORQUE_CMD] = (c + 1) & 0xF
         out = [(wire.TORQUE_CMD, _pack_torque(c, echo, (tau_r * 1000 + (1 << 15)) >> 16,

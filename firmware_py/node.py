@@ -122,6 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a frame whose 4-bit counter steps by more than this is out of order "
                            "(reordered, replayed) and dropped; up to this, the frames between "
                            "count as lost (default: %(default)s)")
+    ctrl.add_argument("--max-counts-per-tick", type=_int_in(1, 1 << 23),
+                      default=d.max_counts_per_tick,
+                      help="an encoder step larger than this per control period is a glitch: "
+                           "FAULT ENCODER_JUMP, zero torque (default: %(default)s, 10 m/s with "
+                           "the default encoder at 1 kHz)")
     ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
@@ -158,7 +163,7 @@ def config_from_args(args) -> ctl.FirmwareConfig:
         pose_gate_limit=args.pose_gate_limit, speed_window=args.speed_window,
         queue_depth=args.queue_depth, ref_end=args.ref_end,
         status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us,
-        max_counter_jump=args.max_counter_jump)
+        max_counter_jump=args.max_counter_jump, max_counts_per_tick=args.max_counts_per_tick)
 
 
 def load_firmware(args, config) -> ctl.Firmware:

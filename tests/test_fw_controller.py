@@ -193,10 +193,16 @@ def test_overflow_fault():
     arm(fw, s, segments=((60000, 0.5, 0.0),))
     enc(fw, s, 0, 0, 0)
     enc(fw, s, 0, 0, DT_US)
-    # a pose fix 120 m away: e_x jumps, v_c jumps by ~2400 m/s in one tick, dv_c/dt overflows
+    # a pose fix 120 m away: e_x jumps, v_c jumps by ~2400 m/s in one tick, dv_c/dt is
+    # beyond int32: saturation before the drive limit, counted, full torque, no fault
     fw.on_frame(wire.POSE_FIX, s.frame(wire.POSE_FIX, X=q(-120.0, 12)), 2 * DT_US)
     out = enc(fw, s, 0, 0, 2 * DT_US)
-    assert status(out)["FAULT"] == ctl.FAULT_OVERFLOW and status(out)["OVERFLOWS"] >= 1
+    assert fw.state == ctl.STATE_ARMED and fw.sat.count >= 1
+    torques = [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD]
+    assert len(torques) == 1 and all(abs(t) == 15.0 for t in torques[0])
+    # an encoder glitch is not a speed: the plausibility check faults before any law
+    out = enc(fw, s, 5000, 0, 3 * DT_US)
+    assert fw.state == ctl.STATE_FAULT and fw.fault == ctl.FAULT_ENCODER_JUMP, fw.summary()
     assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
 
 
