@@ -119,9 +119,8 @@ STATUSWORD_OF = {NOT_READY: 0x0200, SWITCH_ON_DISABLED: 0x0240, READY_TO_SWITCH_
                  SWITCHED_ON: 0x0233, OPERATION_ENABLED: 0x0237, QUICK_STOP_ACTIVE: 0x0217,
                  FAULT_REACTION_ACTIVE: 0x021F, FAULT: 0x0218}
 
-# The core's fault code for "a drive reported a fault or dropped out of OPERATION ENABLED"
-# (FW_STATUS.FAULT, after the core's own codes 0..6).
-FAULT_DRIVE = 7
+# The core's fault code for "a drive reported a fault or dropped out of OPERATION ENABLED".
+FAULT_DRIVE = ctl.FAULT_DRIVE
 
 EMCY_NO_ERROR = 0x0000
 EMCY_SYNC_LOSS = 0x8100      # communication, generic: our code for "no SYNC within 0x2000 ms"
@@ -814,9 +813,7 @@ class Cia402Firmware:
         if core.state == ctl.STATE_FAULT:
             return []                       # already stopped; the first cause is kept
         self.drive_faults += 1
-        core._enter_fault(FAULT_DRIVE)
-        core._last_status_us = now_us
-        return core._status_frames()
+        return core.enter_fault(FAULT_DRIVE, now_us)
 
     def _watch_core(self) -> None:
         """The drives follow the core: enabled only while an ARM is pending or ARMED."""

@@ -308,6 +308,16 @@ class Firmware:
             out.extend(self._status_frames())
         return out
 
+    def enter_fault(self, code: int, now_us: int) -> list[tuple[int, bytes]]:
+        """Enter FAULT with `code` from outside the core (the CiA 402 profile: a drive's
+        EMCY); returns the status frames to send. Already in FAULT: nothing (the first
+        cause is kept)."""
+        if self.state == STATE_FAULT:
+            return []
+        self._enter_fault(code)
+        self._last_status_us = now_us
+        return self._status_frames()
+
     def trace_row(self):
         """The trace row (TRACE_COLUMNS, all ints, Q16 of SI units, angles wrapped to
         (-pi, pi]) of the control tick the last on_frame call ran, or None if that call ran
