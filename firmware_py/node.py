@@ -14,6 +14,7 @@ import signal
 import sys
 import time
 
+from . import cia402
 from . import controller as ctl
 from . import fx
 from . import wire
@@ -69,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
                "(on a kernel without CAN, run the node inside `hil sandbox -- fw-node ...`).",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     bus = p.add_argument_group("bus")
+    bus.add_argument("--profile", choices=("native", "cia402"), default="native",
+                     help="drive profile: native = WHEEL_ENC in, TORQUE_CMD out "
+                          "(protocol/robot.dbc); cia402 = CANopen master of two CiA 402 drives "
+                          "in cyclic synchronous torque (docs/deploy.md; default: %(default)s)")
     bus.add_argument("--channel", default="vcan0",
                      help="CAN channel, e.g. vcan0 or can0 (default: %(default)s)")
     bus.add_argument("--interface", default="socketcan",
@@ -145,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
                       default=d.counter_timeout_us,
                       help="after this much silence of a frame id its next counter is accepted "
                            "whatever it is (a restarted sender; default: %(default)s)")
+    cia402.add_arguments(p)
     out = p.add_argument_group("output")
     out.add_argument("--trace", default=None, metavar="F.csv",
                      help="write one CSV row per control tick (integers, docs/contracts.md)")
@@ -296,9 +302,14 @@ def main(argv=None) -> int:
         if fw.table_error:
             print(f"{PROG}: warning: no usable table ({fw.table_error}); staying DISARMED with "
                   "fault BAD_TABLE", file=sys.stderr, flush=True)
+        node = _cia402_node(args, fw) if args.profile == "cia402" else None
         trace = TraceWriter(args.trace) if args.trace else None
         bus = open_bus(args)
-        stats = run_node(bus, fw, lambda: bool(stop), trace)
+        if node is None:
+            stats = run_node(bus, fw, lambda: bool(stop), trace)
+        else:
+            node.trace = trace.write if trace is not None else None
+            stats = cia402.run(bus, node, lambda: bool(stop), monotonic_us)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -312,6 +323,23 @@ def main(argv=None) -> int:
     if stats["bus_error"]:
         print(f"{PROG}: error: CAN bus {args.channel!r} failed: {stats['bus_error']}",
               file=sys.stderr)
+    if node is not None:
+        print(f"{PROG}: {node.summary()}", flush=True)
+        if node.error:
+            print(f"{PROG}: error: the drives' configuration: {node.error}", file=sys.stderr)
+            return 2
     print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
           f"tx_errors={stats['tx_errors']} superseded={stats['superseded']}", flush=True)
     return 1 if stats["bus_error"] else 0
+
+
+def _cia402_node(args, fw):
+    """The CiA 402 adapter around the core, or UsageError."""
+    if fw.cal is None:
+        raise UsageError("--profile cia402 needs a usable table: the drives' scaling comes "
+                         "from its calibration")
+    try:
+        cfg = cia402.config_from_args(args, fw.cal)
+    except ValueError as exc:
+        raise UsageError(f"--profile cia402: {exc}") from None
+    return cia402.Cia402Firmware(fw, cfg, lockstep=args.sync == "lockstep")
