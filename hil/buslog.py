@@ -45,18 +45,80 @@ def torques(messages, loop_only: bool = False) -> np.ndarray:
 
 
 def running_window(messages) -> tuple[float, float] | None:
-    """Timestamps of the first and last WHEEL_ENC: the part of the log where the loop ran."""
+    """Timestamps of the first and last WHEEL_ENC: the part of the log where the loop ran
+    (cia402 profile: the first and last SYNC the plant integrated on)."""
     eid = wire.frame_id(wire.WHEEL_ENC)
     ts = [m.timestamp for m in messages if m.arbitration_id == eid]
+    if not ts:
+        ts = [m.timestamp for m in cia402_loop_syncs(messages)]
     return (ts[0], ts[-1]) if ts else None
+
+
+CIA402_SYNC = 0x080
+_PLANT_RUNNING, _PLANT_FINISHED = 1, 2
+
+
+def cia402_loop_syncs(messages) -> list:
+    """The SYNCs of a cia402-profile run that each integrated one plant tick: those after
+    PLANT_STATUS(RUNNING) (sent on the SYNC of tick 0) up to PLANT_STATUS(FINISHED)."""
+    sid = wire.frame_id(wire.PLANT_STATUS)
+    out, running = [], False
+    for m in messages:
+        if m.arbitration_id == sid and len(m.data) > 1:
+            state = m.data[1] >> 4
+            if state == _PLANT_RUNNING:
+                running = True
+            elif state == _PLANT_FINISHED and running:
+                break
+        elif running and m.arbitration_id == CIA402_SYNC:
+            out.append(m)
+    return out
+
+
+def _cia402_bus_load(messages, n_ticks: int, dt: float, bitrate: float) -> dict:
+    """bus_load_per_tick of a cia402-profile log: every frame from the SYNC of tick 0 (the
+    last one before PLANT_STATUS(RUNNING)) up to the SYNC after the last tick, excluded."""
+    none = {"bus_load": None, "bits_per_tick": None, "frames_per_tick": None}
+    loop = cia402_loop_syncs(messages)
+    sid = wire.frame_id(wire.PLANT_STATUS)
+    run = next((i for i, m in enumerate(messages) if m.arbitration_id == sid
+                and len(m.data) > 1 and m.data[1] >> 4 == _PLANT_RUNNING), None)
+    if not loop or run is None:
+        return none
+    starts = [i for i in range(run) if messages[i].arbitration_id == CIA402_SYNC]
+    if not starts:
+        return none
+    end = next(i for i in range(run, len(messages)) if messages[i] is loop[-1])
+    sel = messages[starts[-1]:end]
+    bits = sum(metrics.can_frame_bits_worst(m.dlc, m.is_extended_id) for m in sel)
+    return {"bus_load": bits / (n_ticks * dt * bitrate), "bits_per_tick": bits / n_ticks,
+            "frames_per_tick": len(sel) / n_ticks, "bitrate": bitrate}
+
+
+def cia402_round_trips(messages) -> np.ndarray:
+    """cia402 profile: seconds from each SYNC to the second RPDO1 (0x201..0x27F) after it,
+    i.e. until both drives have their torque for that cycle."""
+    lat, t0, n = [], None, 0
+    for m in messages:
+        if m.arbitration_id == CIA402_SYNC:
+            t0, n = m.timestamp, 0
+        elif t0 is not None and 0x201 <= m.arbitration_id <= 0x27F and len(m.data) == 4:
+            n += 1
+            if n == 2:
+                lat.append(m.timestamp - t0)
+                t0 = None
+    return np.array(lat, dtype=float)
 
 
 def round_trip_latencies(messages) -> np.ndarray:
     """Seconds from each WHEEL_ENC to the first later TORQUE_CMD whose ECHO is its CNT
     (bytes 1 low nibble and high nibble in the DBC layout), measured on the recorder's clock.
-    A WHEEL_ENC answered by none (a miss) contributes nothing here."""
+    A WHEEL_ENC answered by none (a miss) contributes nothing here. A cia402-profile log
+    (no WHEEL_ENC) gives cia402_round_trips."""
     eid = wire.frame_id(wire.WHEEL_ENC)
     tid = wire.frame_id(wire.TORQUE_CMD)
+    if not any(m.arbitration_id == eid for m in messages):
+        return cia402_round_trips(messages)
     pending: dict[int, float] = {}
     lat = []
     for m in messages:
@@ -86,6 +148,8 @@ def bus_load_per_tick(messages, n_ticks: int, dt: float, bitrate: float = 1e6) -
     bus at that control rate would see."""
     eid, tid = wire.frame_id(wire.WHEEL_ENC), wire.frame_id(wire.TORQUE_CMD)
     first = next((i for i, m in enumerate(messages) if m.arbitration_id == eid), None)
+    if first is None and n_ticks > 0:
+        return _cia402_bus_load(messages, n_ticks, dt, bitrate)
     if first is None or n_ticks <= 0:
         return {"bus_load": None, "bits_per_tick": None, "frames_per_tick": None}
     # to the TORQUE_CMD answering the last WHEEL_ENC (and whatever that tick sent with it),

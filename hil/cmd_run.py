@@ -46,6 +46,10 @@ def _common(p, default_interface=None):
                    help="length of the start-up window for delay and settling time "
                         "(default: 5 s, see docs/metrics.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--profile", default="native", choices=("native", "cia402"),
+                   help="drive profile of fw-node and plant-sim: native (WHEEL_ENC/TORQUE_CMD) "
+                        "or cia402 (two emulated CiA 402 drives in cyclic synchronous torque, "
+                        "docs/deploy.md); cia402 needs socketcan processes (default: native)")
 
 
 def add_parser(sub) -> None:
@@ -104,6 +108,9 @@ def _run(args) -> int:
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     kw["spec"] = args.spec
     items, kill_at = _fault_items(sc, args.fault)
+    if interface == "virtual" and args.profile != "native":
+        raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
+                        "socketcan (e.g. inside `hil sandbox -- hil run ...`)")
     if interface == "virtual":
         if args.clock != "lockstep":
             raise UserError("--clock realtime needs socketcan (the in-process loop is lockstep)")
@@ -119,7 +126,8 @@ def _run(args) -> int:
                                    progress=not args.no_progress, record=not args.no_record,
                                    faults=items or None, plant_channel=args.plant_channel,
                                    kill_fw_at_s=kill_at,
-                                   lockstep_timeout_ms=args.lockstep_timeout_ms, **kw)
+                                   lockstep_timeout_ms=args.lockstep_timeout_ms,
+                                   profile=args.profile, **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
 
@@ -154,6 +162,9 @@ def _compare(args) -> int:
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     if not args.spec.is_file():
         raise UserError(f"FIS spec {args.spec} not found")
+    if interface == "virtual" and args.profile != "native":
+        raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
+                        "socketcan (e.g. inside `hil sandbox -- hil compare ...`)")
 
     def run_fn(mode):
         sub = out / mode
@@ -162,10 +173,12 @@ def _compare(args) -> int:
                                         link="virtual", spec=args.spec, **kw)
         return runner.run_processes(args.scenario, mode, channel=channel, interface=interface,
                                     table=args.table, out=sub, progress=not args.no_progress,
-                                    spec=args.spec, **kw)
+                                    spec=args.spec, profile=args.profile, **kw)
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
-    print(f"hil compare: {sc.name} over {where}")
+    print(f"hil compare: {sc.name} over {where}"
+          + (", drive profile cia402 (the float oracle and the matched-effort classical run "
+             "in-process, native)" if args.profile == "cia402" else ""))
     artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,

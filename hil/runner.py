@@ -141,7 +141,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                   node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
                   lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
-                  plant_channel: str = "vcan1", kill_fw_at_s: float | None = None) -> dict:
+                  plant_channel: str = "vcan1", kill_fw_at_s: float | None = None,
+                  profile: str = "native") -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
     (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
     metrics then lack bus load and latencies.
@@ -182,6 +183,23 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     plant_argv = [py, "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
                   "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),
                   "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}"]
+    if profile == "cia402":
+        # the firmware is the SYNC producer; in lockstep the drives' answers pace it, and a
+        # wall-clock gap is no plant time, so the drives' SYNC watchdog gets the lockstep
+        # timeout's slack (docs/deploy.md)
+        fw_argv += ["--profile", "cia402", "--sync", "lockstep" if clock == "lockstep" else "clock"]
+        plant_argv += ["--profile", "cia402"]
+        if clock == "lockstep":
+            # a firmware-side miss costs the lockstep one period (TPDOs carry no SYNC
+            # number): wait long for the drives, and let the stale check wait longer
+            slack_ms = max(1000.0, 10 * lockstep_timeout_ms)
+            plant_argv += ["--sync-timeout-ms", f"{slack_ms:g}"]
+            fw_argv += ["--tpdo-timeout-us", str(int(slack_ms * 1000))]
+            if "stale_ticks" not in sc.firmware:
+                fw_argv += ["--stale-ticks",
+                            str(int(math.ceil(2 * slack_ms / (sc.control_period_s * 1e3))))]
+    elif profile != "native":
+        raise UserError(f"unknown drive profile {profile!r} (use native or cia402)")
     children_box = {}
 
     def plant_done() -> bool:
@@ -231,6 +249,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     plant = trace_mod.read_csv(plant_trace) if plant_trace.exists() else {}
     messages = buslog.read_log(out / "bus.log") if record else None
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
+             "profile": profile,
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
              "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
@@ -256,9 +275,12 @@ def _killer(children, name, at_tick: int):
 
 
 def log_completeness(messages, plant_ticks: int) -> dict:
-    """Did the recorder see every tick? (WHEEL_ENC frames in the log vs the plant's ticks.)"""
+    """Did the recorder see every tick? (WHEEL_ENC frames in the log vs the plant's ticks;
+    with the cia402 profile, the SYNCs the plant integrated on.)"""
     eid = wire.frame_id(wire.WHEEL_ENC)
     seen = sum(1 for m in messages if m.arbitration_id == eid)
+    if seen == 0:
+        seen = len(buslog.cia402_loop_syncs(messages))
     return {"wheel_enc_recorded": seen, "plant_ticks": plant_ticks,
             "complete": seen == plant_ticks}
 
