@@ -173,3 +173,21 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
     ref.run()
     assert [(float(r["x"]), float(r["y"]), float(r["tau_r"])) for r in rows] == \
         [(r.x, r.y, r.tau_r) for r in ref.rows]
+
+
+def test_hil_run_with_the_cia402_profile(tmp_path):
+    """fw-node --profile cia402 and plant-sim --profile cia402 as processes under hil run:
+    the whole run, no fault, no miss, a complete log and the bus load of the profile."""
+    from hil import runner
+    from test_cia402_support import ROOT, SMOKE
+    res = runner.run_processes(SMOKE, "classical", profile="cia402", out=tmp_path,
+                               table=ROOT / "build" / "paper.flut", progress=False)
+    m = res["metrics"]
+    assert m["profile"] == "cia402" and m["ticks"] == 2000
+    assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
+    assert m["bus_log"]["complete"]
+    # SYNC + 2 TPDO1 + 2 RPDO1 = 475 bits a tick at least, plus TPDO2 and the harness frames
+    assert 0.50 < m["bus"]["bus_load"] < 0.60
+    assert m["tracking"]["e_y"]["peak"] < 0.01
+    out = (tmp_path / "fw-node.out").read_text()
+    assert "cia402: operational" in out and "missed=0" in out

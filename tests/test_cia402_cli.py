@@ -1,0 +1,68 @@
+"""The cia402 profile behind the command lines: fw-node --profile cia402 refuses what cannot
+work with a clear message, hil refuses the in-process loop for it, and hil's bus-log
+figures of a cia402 run (loop window, bus load, round trips) come from SYNC."""
+from __future__ import annotations
+
+import can
+import pytest
+
+from firmware_py import node as fw_node
+from hil import buslog
+from hil import cli as hil_cli
+from hil import wire as hil_wire
+
+from test_cia402_support import SMOKE
+
+
+def test_fw_node_refuses_node_ids_that_collide_with_the_harness(capsys):
+    rc = fw_node.main(["--profile", "cia402", "--node-ids", "1,2", "--table",
+                       "build/paper.flut", "--interface", "virtual", "--channel", "t-cia"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "REF_SEG_B" in err and "0x201" in err and "Traceback" not in err
+
+
+def test_fw_node_refuses_a_bad_polarity_as_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        fw_node.main(["--profile", "cia402", "--polarity", "1,2", "--table", "build/paper.flut"])
+    assert exc.value.code == 2
+    assert "--polarity must be two integers" in capsys.readouterr().err
+
+
+def test_fw_node_cia402_needs_a_table(capsys):
+    rc = fw_node.main(["--profile", "cia402", "--allow-no-table", "--interface", "virtual",
+                       "--channel", "t-cia"])
+    assert rc == 2 and "needs a usable table" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cmd", ["run", "compare"])
+def test_hil_cia402_needs_processes(cmd, capsys):
+    rc = hil_cli.main([cmd, "--profile", "cia402", "--scenario", str(SMOKE),
+                       "--interface", "virtual"])
+    assert rc == 2 and "needs socketcan" in capsys.readouterr().err
+
+
+def _msg(t, cid, data=b""):
+    return can.Message(timestamp=t, arbitration_id=cid, data=data, is_extended_id=False)
+
+
+def _status(t, state):
+    return _msg(t, hil_wire.frame_id(hil_wire.PLANT_STATUS), bytes((0, state << 4, 0, 0, 0, 0, 0, 0)))
+
+
+def test_bus_log_figures_of_a_cia402_run():
+    """Two ticks: SYNC of tick 0 (then RUNNING), SYNC 1, SYNC 2 (then FINISHED)."""
+    rpdo = bytes(4)
+    log = [_msg(0.0, 0x080), _msg(0.1, 0x182, bytes(6)), _msg(0.2, 0x183, bytes(6)),
+           _msg(0.3, 0x202, rpdo), _msg(0.4, 0x203, rpdo), _status(0.45, 1),
+           _msg(1.0, 0x080), _msg(1.1, 0x182, bytes(6)), _msg(1.2, 0x183, bytes(6)),
+           _msg(1.3, 0x202, rpdo), _msg(1.5, 0x203, rpdo),
+           _msg(2.0, 0x080), _status(2.05, 2), _msg(2.1, 0x182, bytes(6))]
+    assert [m.timestamp for m in buslog.cia402_loop_syncs(log)] == [1.0, 2.0]
+    assert buslog.running_window(log) == (1.0, 2.0)
+    lat = buslog.round_trip_latencies(log)
+    assert list(lat.round(6)) == [0.4, 0.5]
+    load = buslog.bus_load_per_tick(log, 2, 0.001)
+    # frames of ticks 0 and 1: from the first SYNC up to (not with) the third
+    assert load["frames_per_tick"] == 11 / 2
+    assert load["bus_load"] == pytest.approx(load["bits_per_tick"] / 1000)
