@@ -326,7 +326,7 @@ def load_artifact(table):
 
 
 def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "direct",
-             listeners=(), faults=None):
+             listeners=(), faults=None, keep_partial: bool = False):
     """One in-process lockstep run; returns (InProcessRun, fw trace dict, plant trace dict)."""
     from firmware_py.controller import TRACE_COLUMNS, Firmware
 
@@ -337,7 +337,14 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
     if fw.table_error:
         raise UserError(f"the firmware rejected the table: {fw.table_error}")
     r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners, faults=faults)
-    r.run()
+    r.interrupted = False
+    try:
+        r.run()
+    except KeyboardInterrupt:
+        r.link.close()
+        if not keep_partial:
+            raise
+        r.interrupted = True          # the caller writes what ran, then re-raises
     import numpy as np
     fw_tr = {c: np.array([row[i] for row in r.fw_rows], dtype=float)
              for i, c in enumerate(TRACE_COLUMNS)}
@@ -358,7 +365,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     t_wall = time.monotonic()
     try:
         r, fw, plant = simulate(sc, mode, artifact=artifact, table=table, link=link,
-                                listeners=writers, faults=faults)
+                                listeners=writers, faults=faults, keep_partial=True)
     finally:
         for w in writers:
             w.stop()
@@ -372,6 +379,15 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
              "plant_summary": r.plant.summary()}
     if hasattr(r.link, "counters"):
         extra["bus_faults"] = r.link.counters()
+    if r.interrupted:
+        # Ctrl-C: the log and both node traces up to here are written; the merged trace and
+        # metrics too where the partial run allows, marked as interrupted
+        extra["interrupted_at_tick"] = r.plant.plant.tick
+        try:
+            finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
+        except Exception:   # noqa: BLE001 - a too-short partial run: the raw traces stay
+            pass
+        raise KeyboardInterrupt
     return finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
 
 
