@@ -185,7 +185,7 @@ class Firmware:
     """One controller node. Feed it every received frame; send what it returns."""
 
     def __init__(self, artifact_bytes: bytes | None, config: FirmwareConfig | None = None, *,
-                 artifact=None):
+                 artifact=None, expect_spec_sha256: bytes | None = None):
         """artifact_bytes: the .flut file (None: no table). artifact: an already loaded
         artifact object instead (tests, or a harness that loaded it once)."""
         self.config = config or FirmwareConfig()
@@ -201,6 +201,9 @@ class Firmware:
                 artifact = load_artifact(artifact_bytes)
             if artifact is None:
                 raise CalibrationError("no table loaded")
+            if expect_spec_sha256 is not None and artifact.spec_sha256 != expect_spec_sha256:
+                raise CalibrationError(f"table built from spec sha256 {artifact.spec_sha256.hex()}"
+                                       f", expected {expect_spec_sha256.hex()}")
             self.cal = Calibration(artifact.calibration, artifact.calibration_frac_bits,
                                    self.config.speed_window)
             self.artifact = artifact

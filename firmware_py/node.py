@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the gain table artifact (.flut) built by "
                           "`lut-gen build specs/paper_fis.toml -o build/paper.flut`; it also "
                           "holds the vehicle calibration, so the node cannot arm without it")
+    tab.add_argument("--expect-spec-sha256", default=None, metavar="HEX",
+                     help="refuse a table not built from the spec with this SHA-256 (as "
+                          "`lut-gen inspect` prints it, or `sha256sum specs/paper_fis.toml`)")
     tab.add_argument("--allow-no-table", action="store_true",
                      help="start even without a usable table: the node then stays DISARMED and "
                           "reports fault BAD_TABLE (for bring-up of the bus)")
@@ -190,7 +193,15 @@ def load_firmware(args, config) -> ctl.Firmware:
         except OSError as exc:
             if not args.allow_no_table:
                 raise UsageError(f"table {args.table}: cannot read: {exc.strerror}") from None
-    fw = ctl.Firmware(data, config)
+    expect = None
+    if args.expect_spec_sha256 is not None:
+        try:
+            expect = bytes.fromhex(args.expect_spec_sha256)
+        except ValueError:
+            expect = b""
+        if len(expect) != 32:
+            raise UsageError("--expect-spec-sha256 needs 64 hex digits")
+    fw = ctl.Firmware(data, config, expect_spec_sha256=expect)
     if fw.table_error and not args.allow_no_table:
         raise UsageError(f"table {args.table} is unusable: {fw.table_error} "
                          "(--allow-no-table starts the node DISARMED with fault BAD_TABLE)")

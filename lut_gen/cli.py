@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut")
     i.add_argument("file", metavar="FILE")
     i.add_argument("--json", action="store_true", help="machine-readable output")
+    i.add_argument("--spec", default=None, metavar="SPEC",
+                   help="also check that the table was built from this spec file (its SHA-256); "
+                        "exit 1 if not")
 
     e = sub.add_parser("eval", help="the four gains from the table at one error (firmware integer path)")
     e.add_argument("file", metavar="FILE")
@@ -215,9 +218,21 @@ def cmd_inspect(a) -> int:
         "calibration": {n: {"raw": v, "frac_bits": art.calibration_frac_bits[n],
                             "value": v / (1 << art.calibration_frac_bits[n])} for n, v in art.calibration.items()},
     }
+    rc = 0
+    if a.spec is not None:
+        import hashlib
+        try:
+            want = hashlib.sha256(Path(a.spec).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise UserError(f"{a.spec}: cannot read: {exc.strerror or exc}") from None
+        info["spec_matches"] = want == info["spec_sha256"]
+        rc = 0 if info["spec_matches"] else 1
     if a.json:
         print(json.dumps(info, indent=2))
-        return 0
+        return rc
+    if a.spec is not None and rc:
+        print(f"{a.file}: built from another spec (sha256 {info['spec_sha256'][:16]}..., "
+              f"{a.spec} is {want[:16]}...): rebuild it with `lut-gen build {a.spec}`")
     print(f"{a.file}: valid .flut v{art.version}, {len(data)} bytes, CRC32 {info['crc32']} ok")
     print(f"  spec sha256 {info['spec_sha256']}")
     print("  inputs: " + ", ".join(f"{i['name']} (Q16{', |x|' if i['magnitude'] else ''}{', wrap' if i['wrap'] else ''})"
@@ -228,7 +243,7 @@ def cmd_inspect(a) -> int:
     print("  calibration:")
     for n, d in info["calibration"].items():
         print(f"    {n:18s} Q{d['frac_bits']:<2d} {d['raw']:>12d}  = {d['value']:g}")
-    return 0
+    return rc
 
 
 def cmd_eval(a) -> int:
