@@ -14,17 +14,17 @@ from hil import wire as hil_wire
 from test_cia402_support import SMOKE
 
 
-def test_fw_node_refuses_node_ids_that_collide_with_the_harness(capsys):
+def test_fw_node_refuses_node_ids_that_collide_with_the_harness(capsys, paper_flut):
     rc = fw_node.main(["--profile", "cia402", "--node-ids", "1,2", "--table",
-                       "build/paper.flut", "--interface", "virtual", "--channel", "t-cia"])
+                       str(paper_flut), "--interface", "virtual", "--channel", "t-cia"])
     err = capsys.readouterr().err
     assert rc == 2
     assert "REF_SEG_B" in err and "0x201" in err and "Traceback" not in err
 
 
-def test_fw_node_refuses_a_bad_polarity_as_a_usage_error(capsys):
+def test_fw_node_refuses_a_bad_polarity_as_a_usage_error(capsys, paper_flut):
     with pytest.raises(SystemExit) as exc:
-        fw_node.main(["--profile", "cia402", "--polarity", "1,2", "--table", "build/paper.flut"])
+        fw_node.main(["--profile", "cia402", "--polarity", "1,2", "--table", str(paper_flut)])
     assert exc.value.code == 2
     assert "--polarity must be two integers" in capsys.readouterr().err
 

@@ -175,13 +175,13 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
         [(r.x, r.y, r.tau_r) for r in ref.rows]
 
 
-def test_hil_run_with_the_cia402_profile(tmp_path):
+def test_hil_run_with_the_cia402_profile(tmp_path, paper_flut):
     """fw-node --profile cia402 and plant-sim --profile cia402 as processes under hil run:
     the whole run, no fault, no miss, a complete log and the bus load of the profile."""
     from hil import runner
-    from test_cia402_support import ROOT, SMOKE
+    from test_cia402_support import SMOKE
     res = runner.run_processes(SMOKE, "classical", profile="cia402", out=tmp_path,
-                               table=ROOT / "build" / "paper.flut", progress=False)
+                               table=paper_flut, progress=False)
     m = res["metrics"]
     assert m["profile"] == "cia402" and m["ticks"] == 2000
     assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
