@@ -904,25 +904,10 @@ def run(bus, node: Cia402Firmware, should_stop, clock_us, trace=None) -> dict:
     Waits with select.poll() on the bus's descriptor in whole milliseconds (integer-only,
     like firmware_py.node.run_node), never past the node's next deadline."""
     import can
-    import select
-    poller = select.poll()
-    try:
-        fd = bus.fileno()
-    except Exception:            # the virtual bus has no descriptor: poll() then just waits
-        fd = -1
-    if isinstance(fd, int) and fd >= 0:
-        poller.register(fd, select.POLLIN)
-    # the keys of firmware_py.node.run_node's counters (no WHEEL_ENC is ever superseded here)
-    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0,
-             "bus_error": None}
 
-    def send(frames):
-        for arb_id, data in frames:
-            try:
-                bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
-                stats["tx"] += 1
-            except can.CanError:
-                stats["tx_errors"] += 1   # a full TX queue must not stop the controller
+    from .busio import BusIO
+    io = BusIO(bus)          # run_node's counters (no WHEEL_ENC is ever superseded here)
+    poller, stats, send = io.poller, io.stats, io.send
 
     send(node.start(clock_us()))
     while not should_stop() and node.error is None and stats["bus_error"] is None:

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import select
 import signal
 import sys
 import time
 
 from . import cia402
+from .busio import BusIO
 from . import controller as ctl
 from . import fx
 from . import wire
@@ -243,23 +243,8 @@ def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_
     """The node loop: frames from `bus` into `fw`, its answers back onto `bus`, the timer
     work every POLL_MS at most, until should_stop() is true. Returns counters."""
     import can
-    poller = select.poll()
-    try:
-        fd = bus.fileno()
-    except Exception:            # the virtual bus has no descriptor: poll() then just waits
-        fd = -1
-    if isinstance(fd, int) and fd >= 0:
-        poller.register(fd, select.POLLIN)
-    stats = {"rx": 0, "tx": 0, "tx_errors": 0, "skipped": 0, "superseded": 0,
-             "bus_error": None}
-
-    def send(frames):
-        for arb_id, data in frames:
-            try:
-                bus.send(can.Message(arbitration_id=arb_id, data=data, is_extended_id=False))
-                stats["tx"] += 1
-            except can.CanError:
-                stats["tx_errors"] += 1   # a full TX queue must not stop the controller
+    io = BusIO(bus)
+    poller, stats, send = io.poller, io.stats, io.send
 
     while not should_stop():
         send(fw.on_timer(clock_us()))
