@@ -2,7 +2,9 @@
 
 `socketcan` on a named channel for anything that crosses a process boundary (vcan0 in tests,
 can0 on a vehicle); python-can's `virtual` interface for in-process unit tests only (it
-does not cross processes). Selected by argument, else by HIL_CAN_INTERFACE / HIL_CAN_CHANNEL.
+does not cross processes); `udp_multicast` (the channel is a multicast group) where no
+kernel CAN can be had, inside a private network namespace (hil.sandbox.netns). Selected by
+argument, else by HIL_CAN_INTERFACE / HIL_CAN_CHANNEL.
 """
 from __future__ import annotations
 
@@ -12,16 +14,18 @@ from pathlib import Path
 import can
 
 from .errors import UserError
-from .sandbox import host_can_socket
+from .sandbox.backends import host_can_socket
 
 DEFAULT_INTERFACE = "socketcan"
 DEFAULT_CHANNEL = "vcan0"
-INTERFACES = ("socketcan", "virtual")
+UDP_GROUP = "239.74.163.2"      # python-can's default IPv4 group (hil.sandbox.netns.GROUP)
+INTERFACES = ("socketcan", "virtual", "udp_multicast")
 
 
 def resolve(channel: str | None = None, interface: str | None = None) -> tuple[str, str]:
     interface = interface or os.environ.get("HIL_CAN_INTERFACE") or DEFAULT_INTERFACE
-    channel = channel or os.environ.get("HIL_CAN_CHANNEL") or DEFAULT_CHANNEL
+    channel = channel or os.environ.get("HIL_CAN_CHANNEL") or (
+        UDP_GROUP if interface == "udp_multicast" else DEFAULT_CHANNEL)
     if interface not in INTERFACES:
         raise UserError(f"unknown CAN interface {interface!r} (use one of: {', '.join(INTERFACES)})")
     return channel, interface
@@ -32,7 +36,7 @@ def explain_missing(channel: str) -> str | None:
     ok, why = host_can_socket()
     if not ok:
         return (f"this kernel has no CAN support ({why}); run inside the sandbox: "
-                f"`hil sandbox -- CMD` (User-Mode Linux with vcan0)")
+                f"`hil sandbox -- CMD` (a User-Mode Linux or QEMU guest with vcan0)")
     if not Path(f"/sys/class/net/{channel}").exists():
         if channel.startswith("vcan"):
             return (f"CAN interface {channel} does not exist; create it with "

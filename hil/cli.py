@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import cmd_run, gateway, sandbox, sweep
+from . import cmd_run, gateway, sweep
+from .sandbox import cli as sandbox
 from .errors import UserError
 
 # Each entry: module with add_parser(subparsers) that sets `func` on its parser.

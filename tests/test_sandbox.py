@@ -1,4 +1,6 @@
-"""The UML sandbox: exit status, output, environment, and no guest left behind."""
+"""The CAN sandbox: backend choice by real probes (faked backends that panic, hang or work,
+through the same boot code), the verdict cache, and for each backend that boots here: the
+exit status, output, working directory and environment coming back, and no guest left."""
 import os
 import signal
 import subprocess
@@ -7,66 +9,128 @@ import time
 
 import pytest
 
-from hil.sandbox import check_report, uml_binary, uml_module_dir
+from hil import sandbox
+from hil.errors import UserError
+from hil.sandbox import backends, choose, guest
+from hil.sandbox.cli import check
 
 HIL = [sys.executable, "-m", "hil"]
 CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
-needs_uml = pytest.mark.skipif(
-    not CI and not (uml_binary() and uml_module_dir()),
-    reason="user-mode-linux not installed (apt-get install user-mode-linux kmod)")
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    """Every test gets its own verdict cache (never the user's)."""
+    monkeypatch.setenv("HIL_SANDBOX_CACHE", str(tmp_path / "probes.json"))
 
 
-def _uml_pids():
-    out = subprocess.run(["pgrep", "-f", "linux.uml"], capture_output=True, text=True).stdout
-    return set(out.split())
+class Fake(backends.Backend):
+    """A backend whose 'guest' is a host process: `panic` prints UML's panic and dies
+    without a status, `hang` never answers, `work` runs the wrapper script as a guest would."""
+
+    def __init__(self, name, behaviour, calls):
+        self.name, self.behaviour, self.calls = name, behaviour, calls
+
+    def missing(self):
+        return "not installed: apt-get install fake" if self.behaviour == "missing" else None
+
+    def identity(self):
+        return "fake-build-1"
+
+    def setup(self, channels):
+        return ""
+
+    def argv(self, workdir, script, **_):
+        self.calls.append(self.name)
+        if self.behaviour == "panic":
+            return ["sh", "-c", "echo 'userspace - ptrace set fp regs failed, errno = 14'; "
+                                "echo 'Kernel panic - not syncing: Attempted to kill init!'; "
+                                "kill -ABRT $$"]
+        if self.behaviour == "hang":
+            return ["sleep", "60"]
+        return ["sh", str(script)]
+
+    console_reason = backends.Uml.console_reason
 
 
-@needs_uml
-def test_exit_status_output_and_cwd_come_back(tmp_path):
-    before = _uml_pids()
-    marker = tmp_path / "seen"
-    r = subprocess.run(HIL + ["sandbox", "--", "sh", "-c",
-                              f"echo out-$HIL_SANDBOX; echo err >&2; pwd > {marker}; "
-                              "ip link show vcan1 >/dev/null && exit 7"],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert r.returncode == 7, r.stderr
-    assert "out-1" in r.stdout
-    assert "err" in r.stderr
-    assert marker.read_text().strip() == str(tmp_path)
-    assert _uml_pids() <= before
+@pytest.fixture
+def fakes(monkeypatch):
+    """Install fake backends: fakes({"uml": "panic", ...}) -> list of argv calls."""
+    calls = []
+
+    def install(behaviours):
+        monkeypatch.setattr(backends, "make", lambda name: Fake(name, behaviours[name], calls))
+        return calls
+    monkeypatch.setitem(choose.PROBE_TIMEOUT_S, "qemu-kvm", 1.5)
+    return install
 
 
-@needs_uml
-def test_interrupt_leaves_no_guest(tmp_path):
-    before = _uml_pids()
-    started = tmp_path / "started"
-    p = subprocess.Popen(HIL + ["sandbox", "--", "sh", "-c", f"touch {started}; sleep 60"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while not started.exists():
-            assert time.monotonic() < deadline, "guest never started the command"
-            time.sleep(0.1)
-        assert _uml_pids() - before, "no UML process while the command runs"
-        p.send_signal(signal.SIGINT)
-        p.wait(timeout=30)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert p.returncode != 0
-    time.sleep(0.5)
-    assert _uml_pids() <= before, "a UML process outlived the sandbox"
+def test_a_uml_panic_and_a_kvm_hang_lead_to_tcg(fakes):
+    calls = fakes({"host": "missing", "uml": "panic", "qemu-kvm": "hang", "qemu-tcg": "work"})
+    t0 = time.monotonic()
+    b, tried = choose.select(backends.ALL, ["vcan0"])
+    assert time.monotonic() - t0 < 20          # the hang was cut by its timeout
+    assert b.name == "qemu-tcg"
+    why = {v.backend: v for v in tried}
+    assert why["host"].why.startswith("not installed") and not why["host"].booted
+    assert why["uml"].why == "userspace - ptrace set fp regs failed, errno = 14"
+    assert "no answer within 1.5 s" in why["qemu-kvm"].why
+    assert why["qemu-tcg"].ok and calls == ["uml", "qemu-kvm", "qemu-tcg"]
+    line = sandbox.announce(b, tried)
+    assert line.startswith("hil sandbox: backend qemu-tcg (") and "uml: userspace - ptrace" in line
 
 
-def test_check_reports_each_requirement():
-    ok, lines = check_report()
-    text = "\n".join(lines)
-    for what in ("host AF_CAN", "host vcan0", "UML kernel", "UML CAN modules", "sandbox"):
-        assert what in text
-    r = subprocess.run(HIL + ["sandbox", "--check"], capture_output=True, text=True)
-    assert r.returncode == (0 if ok else 1)
+def test_the_verdicts_are_cached_per_machine_and_build(fakes, monkeypatch):
+    calls = fakes({"host": "missing", "uml": "panic", "qemu-kvm": "hang", "qemu-tcg": "work"})
+    choose.select(backends.ALL, ["vcan0"])
+    calls.clear()
+    b, tried = choose.select(backends.ALL, ["vcan0"])
+    assert b.name == "qemu-tcg" and calls == []          # nothing booted the second time
+    assert all(v.cached for v in tried if v.booted)
+    assert "(cached)" in choose.explain(tried)
+    # another kernel or CPU: probed again
+    monkeypatch.setattr(backends, "machine_key", lambda: "7.0|Other CPU|")
+    choose.select(backends.ALL, ["vcan0"])
+    assert calls == ["uml", "qemu-kvm", "qemu-tcg"]
+    # --reprobe ignores the cache
+    calls.clear()
+    choose.select(backends.ALL, ["vcan0"], use_cache=False)
+    assert calls == ["uml", "qemu-kvm", "qemu-tcg"]
+
+
+def test_nothing_works_is_one_error_naming_each_backend(fakes):
+    fakes({"host": "missing", "uml": "panic", "qemu-kvm": "hang", "qemu-tcg": "panic"})
+    with pytest.raises(UserError) as e:
+        sandbox.pick("auto", ["vcan0"])
+    msg = str(e.value)
+    for name in backends.ALL:
+        assert f"{name}: " in msg
+    assert "hil sandbox --check" in msg
+
+
+def test_check_tabulates_every_backend(fakes):
+    fakes({"host": "missing", "uml": "panic", "qemu-kvm": "hang", "qemu-tcg": "work"})
+    ok, lines = check(backends.ALL, ["vcan0"])
+    assert ok
+    rows = {ln.split()[0]: ln for ln in lines[1:]}
+    assert set(rows) == set(backends.ALL)
+    assert "no: userspace - ptrace set fp regs failed" in rows["uml"]
+    assert rows["qemu-tcg"].endswith("works")
+    assert rows["host"].split()[1] == "-"                 # nothing was booted
+
+
+def test_wrapper_brings_back_status_output_cwd_and_environment(tmp_path, monkeypatch):
+    """The script every backend runs, run on the host: what a guest gives back."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SANDBOX_TEST_VALUE", "it's $HOME")
+    out = guest.run(lambda w, s: ["sh", str(s)],
+                    ["sh", "-c", "echo out-$SANDBOX_TEST_VALUE; echo err >&2; pwd > seen; exit 7"],
+                    "", stream=False, keep=False)
+    assert out.rc == 7 and out.why == ""
+    assert (tmp_path / "seen").read_text().strip() == str(tmp_path)
+    failed = guest.run(lambda w, s: ["sh", str(s)], ["true"],
+                       "fail 'cannot create vcan0'", stream=False)
+    assert failed.rc == guest.NO_STATUS and failed.why == "sandbox: cannot create vcan0"
 
 
 def test_missing_command_is_a_clean_error():
@@ -75,17 +139,21 @@ def test_missing_command_is_a_clean_error():
     assert "Traceback" not in r.stderr and "no command given" in r.stderr
 
 
-def test_missing_uml_names_the_package(monkeypatch):
-    from hil import sandbox
-    from hil.errors import UserError
-    monkeypatch.setattr(sandbox, "uml_binary", lambda: None)
-    with pytest.raises(UserError, match="user-mode-linux"):
-        sandbox.run_in_sandbox(["true"])
+def test_unknown_backend_is_a_clean_error():
+    r = subprocess.run(HIL + ["sandbox", "--backend", "docker", "--", "true"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "unknown sandbox backend 'docker'" in r.stderr
+
+
+def test_missing_qemu_names_the_packages(monkeypatch):
+    monkeypatch.setattr(backends.shutil, "which", lambda name, **kw: None)
+    assert "qemu-system-x86 linux-image-amd64 busybox-static" in backends.Qemu(False).missing()
+    monkeypatch.setattr(backends, "uml_binary", lambda: None)
+    assert "user-mode-linux" in backends.Uml().missing()
 
 
 def test_bus_factory_names_the_fix_for_a_missing_channel(monkeypatch):
     from hil import bus
-    from hil.errors import UserError
     monkeypatch.setattr(bus, "host_can_socket", lambda: (True, "ok"))
     with pytest.raises(UserError, match=r"ip link add dev vcan9 type vcan"):
         bus.open_bus("vcan9", "socketcan")
@@ -93,10 +161,78 @@ def test_bus_factory_names_the_fix_for_a_missing_channel(monkeypatch):
         bus.open_bus("x", "pcan-nonexistent")
 
 
-@needs_uml
-def test_guest_has_shared_memory_for_multiprocessing(tmp_path):
-    r = subprocess.run(HIL + ["sandbox", "--", sys.executable, "-c",
-                              "import multiprocessing as m; m.Queue(); print('shm-ok')"],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert "shm-ok" in r.stdout
+# -- real boots: every guest backend that boots on this machine ------------------------------
+
+def _working_guests():
+    """Guest backends that boot here (cached probes: at most one boot each per machine)."""
+    cache = os.environ.get("HIL_SANDBOX_CACHE")
+    os.environ.pop("HIL_SANDBOX_CACHE", None)       # the machine's own verdicts
+    try:
+        names = []
+        for name in ("uml", "qemu-kvm", "qemu-tcg"):
+            b, _ = choose.select((name,), sandbox.DEFAULT_CHANNELS)
+            if b is not None:
+                names.append(name)
+        return names
+    finally:
+        if cache is not None:
+            os.environ["HIL_SANDBOX_CACHE"] = cache
+
+
+@pytest.fixture(scope="module")
+def guests():
+    names = _working_guests()
+    if not names:
+        if CI:
+            pytest.fail("CI=true and no sandbox backend boots here", pytrace=False)
+        pytest.skip("no sandbox backend boots here (`hil sandbox --check`)")
+    return names
+
+
+def _guest_pids():
+    out = subprocess.run(["pgrep", "-f", "linux.uml|qemu-system"], capture_output=True,
+                         text=True).stdout
+    return set(out.split())
+
+
+def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path, monkeypatch):
+    monkeypatch.delenv("HIL_SANDBOX_CACHE")
+    for name in guests:
+        before = _guest_pids()
+        marker = tmp_path / f"seen-{name}"
+        r = subprocess.run(
+            HIL + ["sandbox", "--backend", name, "--", "sh", "-c",
+                   f"echo out-$HIL_SANDBOX_BACKEND; echo err >&2; pwd > {marker}; "
+                   f"{sys.executable} -c 'import multiprocessing as m; m.Queue(); print(\"shm-ok\")'; "
+                   "ip link show vcan1 >/dev/null && ip link show vcan3 >/dev/null && exit 7"],
+            capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert r.returncode == 7, (name, r.stderr)
+        assert f"out-{name}" in r.stdout and "shm-ok" in r.stdout
+        assert "err" in r.stderr and f"backend {name}" in r.stderr
+        assert marker.read_text().strip() == str(tmp_path)
+        assert _guest_pids() <= before, f"a {name} process outlived the command"
+
+
+def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
+    monkeypatch.delenv("HIL_SANDBOX_CACHE")
+    name = guests[0]
+    before = _guest_pids()
+    started = tmp_path / "started"
+    p = subprocess.Popen(HIL + ["sandbox", "--backend", name, "--", "sh", "-c",
+                                f"touch {started}; sleep 300"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 300
+        while not started.exists():
+            assert time.monotonic() < deadline, "guest never started the command"
+            time.sleep(0.2)
+        assert _guest_pids() - before, "no guest process while the command runs"
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode != 0
+    time.sleep(1)
+    assert _guest_pids() <= before, "a guest process outlived the sandbox"
