@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -138,7 +139,8 @@ class _Progress:
 
 def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0",
                   interface="socketcan", table=DEFAULT_TABLE, out="out/run", progress=True,
-                  node_timeout_s=10.0, transient_s: float = analysis.TRANSIENT_S,
+                  node_timeout_s=10.0, startup_timeout_s: float | None = None,
+                  transient_s: float = analysis.TRANSIENT_S,
                   lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
                   plant_channel: str = "vcan1", kill_fw_at_s: float | None = None,
@@ -208,9 +210,16 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         p = ch.procs.get("plant-sim") if ch else None
         return p is not None and p.poll() == 0
 
+    def alive() -> None:
+        ch = children_box.get("c")
+        if ch is not None:
+            ch.check_alive()
+
     sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
                            node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks,
-                           plant_done=plant_done)
+                           plant_done=plant_done, alive=alive,
+                           startup_timeout_s=startup_timeout() if startup_timeout_s is None
+                           else startup_timeout_s)
     t_wall = time.monotonic()
     try:
         with procs.TerminateAsInterrupt(), procs.Children() as children:
@@ -255,7 +264,21 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
 
 
-def _wait_ready(children, name, log_path, timeout_s: float = 20.0) -> None:
+def startup_timeout() -> float:
+    """How long a node may take to come up: $HIL_STARTUP_TIMEOUT_S, else 120 s (an emulated
+    guest imports python-can and numpy for tens of seconds; a node that dies is seen at
+    once, so the bound only matters for a node that hangs)."""
+    try:
+        return float(os.environ.get("HIL_STARTUP_TIMEOUT_S", "") or STARTUP_TIMEOUT_S)
+    except ValueError:
+        raise UserError("HIL_STARTUP_TIMEOUT_S must be a number of seconds") from None
+
+
+STARTUP_TIMEOUT_S = 120.0
+
+
+def _wait_ready(children, name, log_path, timeout_s: float | None = None) -> None:
+    timeout_s = startup_timeout() if timeout_s is None else timeout_s
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         children.check_alive()

@@ -48,7 +48,12 @@ class Session:
 
     def __init__(self, send, recv, segments, origin, mode: str, *, node_timeout_s: float = 5.0,
                  stall_timeout_s: float = 10.0, progress=None, n_ticks: int | None = None,
-                 plant_done=lambda: False):
+                 plant_done=lambda: False, startup_timeout_s: float | None = None,
+                 alive=lambda: None):
+        """startup_timeout_s: how long to wait for each node's first status (default
+        node_timeout_s). A node's start-up (imports, table check, bus) takes ~0.5 s on a
+        host and many seconds in an emulated guest, so this wait is long; alive() raises
+        when a node has died, so a dead one is reported at once, not after the wait."""
         if mode not in wire.MODES:
             raise UserError(f"unknown mode {mode!r} (use fuzzy or classical)")
         self.send, self.recv = send, recv
@@ -56,6 +61,8 @@ class Session:
         self.origin = origin
         self.mode = wire.MODES[mode]
         self.node_timeout_s = node_timeout_s
+        self.startup_timeout_s = node_timeout_s if startup_timeout_s is None else startup_timeout_s
+        self.alive = alive
         self.stall_timeout_s = stall_timeout_s
         self.progress = progress
         self.n_ticks = n_ticks
@@ -103,10 +110,13 @@ class Session:
                     self.progress.update(tick - self.plant_tick)
                 self.plant_tick = tick
 
-    def _pump(self, until, timeout_s: float, what: str) -> None:
-        """Handle frames until until() is true; UserError naming `what` on timeout."""
+    def _pump(self, until, timeout_s: float, what: str, check=None) -> None:
+        """Handle frames until until() is true; UserError naming `what` on timeout. check():
+        called between frames, raises to end the wait early."""
         deadline = time.monotonic() + timeout_s
         while not until():
+            if check is not None:
+                check()
             left = deadline - time.monotonic()
             if left <= 0:
                 raise UserError(f"timed out after {timeout_s:g} s waiting for {what}")
@@ -132,9 +142,10 @@ class Session:
     # -- the run ------------------------------------------------------------------------------
     def start(self) -> None:
         self._pump(lambda: self.fw_state is not None and self.free is not None,
-                   self.node_timeout_s, "the firmware (FW_STATUS and REF_ACK from fw-node)")
-        self._pump(lambda: self.plant_state is not None, self.node_timeout_s,
-                   "the plant (PLANT_STATUS from plant-sim)")
+                   self.startup_timeout_s, "the firmware (FW_STATUS and REF_ACK from fw-node)",
+                   self.alive)
+        self._pump(lambda: self.plant_state is not None, self.startup_timeout_s,
+                   "the plant (PLANT_STATUS from plant-sim)", self.alive)
         if self.fw_state != wire.FW_DISARMED:
             self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
         self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))

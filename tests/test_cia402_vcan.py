@@ -107,10 +107,15 @@ def test_run_over_vcan_enables_the_drives_commands_every_sync_and_matches_in_pro
     armed = next(i for i, (c, d) in enumerate(rig.log)
                  if c == wire.FW_STATUS and (d[1] >> 4) & 3 == ctl.STATE_ARMED)
     syncs = [i for i, (c, _) in enumerate(rig.log) if c == p.SYNC_ID and i > armed]
-    # between consecutive SYNCs of the run: TPDO1 of both axes, then RPDO1 of both axes
+    # between consecutive SYNCs of the run: one TPDO1 of each axis and one RPDO1 of each
+    # axis, the RPDOs in the firmware's order. Two drives answer independently, and with
+    # several CPUs a recorder on vcan may see the firmware's RPDOs before the second TPDO
+    # that caused them (vcan delivers to each socket from the sender's CPU); that the
+    # firmware waited for both is what the torque comparison below shows.
     for a, b in zip(syncs[:-2], syncs[1:-1]):
         ids = [c for c, _ in rig.log[a + 1:b] if c in (0x182, 0x183, 0x202, 0x203)]
-        assert ids == [0x182, 0x183, 0x202, 0x203]
+        assert sorted(ids) == [0x182, 0x183, 0x202, 0x203], ids
+        assert ids.index(0x202) < ids.index(0x203), ids
     ref = Pump("cia402")
     ref.start()
     ref.run_until(lambda: len(ref.rows) >= N)

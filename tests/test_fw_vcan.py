@@ -42,7 +42,8 @@ def test_fw_node_over_vcan0(tmp_path, paper_flut):
         raise AssertionError(f"no frame 0x{arb_id:X} from fw-node")
 
     try:
-        wait_for(wire.FW_STATUS, lambda st: st["STATE"] == ctl.STATE_DISARMED)
+        # start-up: imports and the table check take many seconds in an emulated guest
+        wait_for(wire.FW_STATUS, lambda st: st["STATE"] == ctl.STATE_DISARMED, timeout=120.0)
         send(wire.REF_SEG_A, SEQ=0, DUR=10000, V_R=q(0.5, 12))
         send(wire.REF_SEG_B, SEQ=0)
         wait_for(wire.REF_ACK, lambda a: a["QUEUED"] == 1)
