@@ -3,8 +3,11 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
-# Runs a command where vcan0 exists: directly on a host that has it, else in a UML guest.
-ON_VCAN := $(VENV)/bin/hil sandbox --auto --
+# Runs a command where vcan0 exists: on a host that has it, else in a User-Mode Linux or
+# QEMU guest, whichever boots here (`hil sandbox --check`). Outside CI, where none boots,
+# the vcan tests run on the host and skip; with CI=true that is a failure.
+SANDBOX_FALLBACK := $(if $(filter true 1 yes,$(CI)),none,host)
+ON_VCAN := PYTHONUNBUFFERED=1 $(VENV)/bin/hil sandbox --fallback $(SANDBOX_FALLBACK) --
 SCENARIO ?= scenarios/paper_mixed.toml
 PYTEST_ARGS ?=
 
@@ -21,7 +24,7 @@ sysdeps:
 # The paper comparison over a CAN socket: tables, then fuzzy vs classical, into out/.
 demo: $(STAMP) sysdeps
 	$(VENV)/bin/lut-gen build specs/paper_fis.toml -o build/paper.flut --report out/lut
-	$(ON_VCAN) $(VENV)/bin/hil compare --scenario $(SCENARIO) --table build/paper.flut \
+	$(VENV)/bin/hil compare --sandbox --scenario $(SCENARIO) --table build/paper.flut \
 		--out out/$(basename $(notdir $(SCENARIO)))
 
 # Host tests, then the vcan tests inside one sandbox boot.
@@ -34,6 +37,7 @@ test-vcan: $(STAMP) sysdeps
 	$(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=600 $(PYTEST_ARGS)
 
 bench: $(STAMP) sysdeps
+	$(PY) bench/sandbox.py
 	$(PY) bench/lut_bench.py
 	$(PY) bench/fw_tick.py
 	$(PY) bench/plant_step.py

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from . import faults
@@ -33,9 +34,13 @@ def _common(p, default_interface=None):
                    help="scenario file, e.g. scenarios/paper_mixed.toml (docs/scenarios.md)")
     p.add_argument("--channel", default=None,
                    help="CAN channel (default: $HIL_CAN_CHANNEL or vcan0)")
-    p.add_argument("--interface", default=default_interface, choices=("socketcan", "virtual"),
+    p.add_argument("--interface", default=default_interface,
+                   choices=("socketcan", "virtual", "udp_multicast"),
                    help="socketcan: nodes as processes on a real socket (default, or "
-                        "$HIL_CAN_INTERFACE); virtual: the in-process lockstep loop")
+                        "$HIL_CAN_INTERFACE); virtual: the in-process lockstep loop; "
+                        "udp_multicast: nodes as processes on python-can's UDP multicast bus "
+                        "(no kernel CAN needed; run it in a private network namespace, as "
+                        "`hil sandbox --fallback udp` does, so nothing leaves the machine)")
     p.add_argument("--table", type=Path, default=Path("build/paper.flut"),
                    help="gain tables for fw-node (default: build/paper.flut, from "
                         "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)")
@@ -88,6 +93,15 @@ def add_parser(sub) -> None:
                    help="output folder (default: out/<scenario name>)")
     c.add_argument("--no-oracle", action="store_true",
                    help="skip the float oracle (it runs the FIS every tick, ~1 ms a tick)")
+    c.add_argument("--sandbox", action="store_true",
+                   help="run the two bus runs where a CAN socket can be had: on the host when "
+                        "it has vcan0, else both at once in one `hil sandbox` guest (vcan0 and "
+                        "vcan2) while the host does the in-process work; where no guest boots, "
+                        "over python-can udp_multicast in private network namespaces (or in "
+                        "process), saying so first, last and in compare.md")
+    c.add_argument("--backend", default="auto",
+                   help="with --sandbox: the sandbox backend (auto, host, uml, qemu, qemu-kvm, "
+                        "qemu-tcg; default auto, see `hil sandbox --help`)")
     c.add_argument("--no-matched", action="store_true",
                    help="skip the classical run at matched effort (a bisection of in-process "
                         "runs on the gain scale, ~6 runs)")
@@ -166,8 +180,26 @@ def _compare(args) -> int:
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil compare ...`)")
 
+    plan = None
+    if args.sandbox:
+        if args.interface == "virtual":
+            raise UserError("--sandbox chooses the bus itself: leave out --interface virtual")
+        from . import bus_runs
+        log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+        plan = bus_runs.plan(args.backend, log=log)
+        if plan.where == "virtual":
+            interface = "virtual"
+            if args.profile != "native":
+                raise UserError(f"--profile cia402 needs processes on a bus: {plan.line}")
+        elif plan.where == "host":
+            interface = "socketcan"
+        else:
+            bus_runs.start(plan, args, out, log)
+
     def run_fn(mode):
         sub = out / mode
+        if plan is not None and plan.thread is not None:
+            return bus_runs.result(plan, mode, out)
         if interface == "virtual":
             return runner.run_inprocess(args.scenario, mode, table=args.table, out=sub,
                                         link="virtual", spec=args.spec, **kw)
@@ -176,13 +208,18 @@ def _compare(args) -> int:
                                     spec=args.spec, profile=args.profile, **kw)
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
+    if plan is not None:
+        where = plan.line
     print(f"hil compare: {sc.name} over {where}"
           + (", drive profile cia402 (the float oracle and the matched-effort classical run "
              "in-process, native)" if args.profile == "cia402" else ""))
     artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,
-                          with_matched=not args.no_matched, fis_spec=str(args.spec), **kw)
+                          with_matched=not args.no_matched, fis_spec=str(args.spec),
+                          bus_note=plan.line if plan is not None else None, **kw)
     print(res["table"])
     print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
+    if plan is not None:
+        print(f"hil compare: {plan.line}")
     return 0

@@ -164,7 +164,7 @@ def _describe(name, m) -> str:
 
 
 def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str],
-             matched: dict | None = None) -> str:
+             matched: dict | None = None, bus_note: str | None = None) -> str:
     mf, mc = runs["fuzzy"]["metrics"], runs["classical"]["metrics"]
     wins = [r[0] for r in rows if r[6].startswith("fuzzy better")]
     losses = [r[0] for r in rows if r[6].startswith("**classical")]
@@ -172,6 +172,7 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
            sc.description or "", "",
            "Runs: " + "; ".join(_describe(k, v["metrics"]) for k, v in runs.items()) + ". "
            f"{mf['ticks']} ticks of {sc.control_period_s * 1e3:g} ms. Metric definitions: docs/metrics.md.",
+           *(["", f"The fuzzy and classical runs' {bus_note}."] if bus_note else []),
            "", "## Summary", "",
            f"- Control effort (integral of tau^2) fuzzy/classical: **{_num(eff)}**.",
            f"- Fuzzy better on {len(wins)} of {sum(1 for r in rows if r[6])} judged figures"
@@ -252,7 +253,7 @@ def print_table(rows, eff, matched=None) -> str:
 def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml", progress=True,
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, with_front=True,
             artifact=None,
-            classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
+            classical_gains=(20.0, 20.0, 5.0, 30.0), log=None, bus_note=None) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
     matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle)."""
     out = Path(out)
@@ -316,7 +317,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
                      "matched-effort runs")
     rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"],
                            runs["classical_matched"]["metrics"] if matched else None)
-    md = markdown(sc, runs, rows, eff, deviation, notes, matched)
+    md = markdown(sc, runs, rows, eff, deviation, notes, matched, bus_note=bus_note)
     (out / "compare.md").write_text(md + "\n")
     summary = {
         "scenario": sc.name,
@@ -328,6 +329,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         "matched_effort": matched,
         "ratios_vs_matched": {r[0]: r[8] for r in rows} if matched else None,
         "classical_front": front,
+        "bus": bus_note,
     }
     (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")

@@ -38,8 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, type=Path,
                    help="scenario file, e.g. scenarios/paper_mixed.toml (docs/scenarios.md)")
     p.add_argument("--channel", default="vcan0", help="CAN channel (default: vcan0)")
-    p.add_argument("--interface", default="socketcan", choices=("socketcan", "virtual"),
-                   help="python-can interface (default: socketcan; virtual = in-process only)")
+    p.add_argument("--interface", default="socketcan",
+                   choices=("socketcan", "virtual", "udp_multicast"),
+                   help="python-can interface (default: socketcan; virtual = in-process only; "
+                        "udp_multicast = processes on one machine without kernel CAN, the "
+                        "channel a multicast group such as 239.74.163.2)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
                    help="clock role (default: lockstep)")
     p.add_argument("--trace", type=Path, help="write a per-tick CSV trace here (docs/contracts.md)")

@@ -1,0 +1,137 @@
+"""The two bus runs of `hil compare --sandbox`, wherever a bus can be had.
+
+A comparison is two runs over a bus (fuzzy, classical: fw-node and plant-sim as processes)
+and in-process work (the float oracle, the matched-effort and front runs). Only the bus runs
+need CAN. So they go where CAN is: on the host when its kernel has vcan; else both at once
+in one sandbox boot (fuzzy on vcan0, classical on vcan2), so that a guest with two CPUs runs
+them side by side while the host does the in-process work; else, where no guest boots, as
+processes on python-can's udp_multicast bus, each run in a private network namespace of
+its own (two runs on one multicast port would hear each other). Each run writes its usual
+folder (trace.csv, metrics.json, bus log); the comparison reads them back.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import trace as trace_mod
+from .errors import UserError
+from .sandbox import choose, netns
+from . import sandbox
+
+MODES = ("fuzzy", "classical")
+GUEST_CHANNELS = {"fuzzy": "vcan0", "classical": "vcan2"}
+
+
+@dataclass
+class Plan:
+    where: str                       # "host", a sandbox backend name, "udp_multicast", "virtual"
+    line: str                        # what to print first and last, and to put in compare.md
+    backend: object = None
+    results: dict = field(default_factory=dict)
+    error: BaseException | None = None
+    thread: threading.Thread | None = None
+
+
+def plan(backend: str = "auto", *, use_cache: bool = True, log=None) -> Plan:
+    """Where the bus runs will go, and the one line that says so (and why)."""
+    try:
+        b, tried = sandbox.pick(backend, sandbox.DEFAULT_CHANNELS, use_cache=use_cache, log=log)
+    except UserError as exc:
+        why = str(exc).removeprefix("no CAN sandbox works here: ")
+        ok, ns_why = netns.usable()
+        if ok:
+            return Plan("udp_multicast", f"bus: python-can udp_multicast between processes in "
+                                         f"private network namespaces, not SocketCAN: no CAN "
+                                         f"socket here ({why})")
+        return Plan("virtual", f"bus: python-can virtual, in process, not SocketCAN: no CAN socket "
+                               f"here ({why}) and no network namespace for udp_multicast "
+                               f"({ns_why})")
+    skipped = choose.explain(tried)
+    if b.name == "host":
+        return Plan("host", "bus: SocketCAN on the host's vcan0", b)
+    return Plan(b.name, f"bus: SocketCAN vcan0/vcan2 in a {b.name} guest (both runs at once)"
+                        + (f"; skipped {skipped}" if skipped else ""), b)
+
+
+def _run_argv(mode: str, args, out: Path, channel: str, interface: str) -> list[str]:
+    argv = [sys.executable, "-m", "hil", "run", "--scenario", str(args.scenario),
+            "--mode", mode, "--interface", interface, "--channel", channel,
+            "--table", str(args.table), "--spec", str(args.spec), "--profile", args.profile,
+            "--out", str(out / mode), "--no-progress"]
+    if args.transient_s is not None:
+        argv += ["--transient-s", repr(args.transient_s)]
+    return argv
+
+
+def start(p: Plan, args, out: Path, log) -> None:
+    """Start both runs in the background (a thread that waits on the guest or the two
+    network namespaces); results() waits for them."""
+    out = Path(out)
+
+    def guest():
+        a, b = (shlex.join(_run_argv(m, args, out, GUEST_CHANNELS[m], "socketcan"))
+                for m in MODES)
+        # both at once; the guest's status is the first failing run's
+        script = (f"{a} & pa=$!; {b} & pb=$!; wait $pa; ra=$?; wait $pb; rb=$?; "
+                  "[ $ra -ne 0 ] && exit $ra; exit $rb")
+        out.mkdir(parents=True, exist_ok=True)
+        rc = sandbox.run_in_sandbox(["sh", "-c", script], chosen=p.backend, log=log,
+                                    rwdirs=[str(out.resolve())])
+        if rc != 0:
+            raise UserError(f"the bus runs in the {p.where} guest failed (exit {rc}); see "
+                            f"{out}/fuzzy and {out}/classical")
+
+    def udp():
+        env = dict(os.environ, **netns.env(p.line))
+        procs = {m: subprocess.Popen(netns.argv(_run_argv(m, args, out, netns.GROUP,
+                                                          netns.INTERFACE)), env=env)
+                 for m in MODES}
+        try:
+            rcs = {m: pr.wait() for m, pr in procs.items()}
+        finally:
+            for pr in procs.values():
+                if pr.poll() is None:
+                    pr.terminate()
+                    pr.wait()
+        bad = [m for m, rc in rcs.items() if rc != 0]
+        if bad:
+            raise UserError(f"the {' and '.join(bad)} run over udp_multicast failed "
+                            f"(exit {rcs[bad[0]]}); see {out}/{bad[0]}")
+
+    work = guest if p.backend is not None and p.where != "host" else udp
+
+    def body():
+        try:
+            work()
+        except BaseException as exc:      # handed to the waiting thread
+            p.error = exc
+
+    p.thread = threading.Thread(target=body, daemon=True, name="bus runs")
+    p.thread.start()
+
+
+def result(p: Plan, mode: str, out: Path) -> dict:
+    """The finished run of `mode`, read back from its folder."""
+    p.thread.join()
+    if p.error is not None:
+        raise p.error
+    if mode not in p.results:
+        p.results[mode] = load_run(Path(out) / mode)
+    return p.results[mode]
+
+
+def load_run(folder: Path) -> dict:
+    """A run folder as run_processes returns it: the merged trace and the metrics."""
+    try:
+        tr = trace_mod.read_csv(folder / "trace.csv", trace_mod.COLUMNS)
+        m = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise UserError(f"cannot read the run in {folder}: {exc}") from None
+    return {"trace": tr, "metrics": m}
