@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     hil = lockstep_rate(args.scenario, args.mode, args.table, args.channel)
     bare = unrecorded_rate(args.scenario, args.mode, args.table, args.channel)
     inproc = inprocess_rate(args.scenario, args.mode, args.table)
-    res = {"where": "UML sandbox" if os.environ.get("HIL_SANDBOX") else "host",
+    res = {"where": os.environ.get("HIL_SANDBOX_BACKEND", "host"),
            "raw_round_trip": rtt, "lockstep": hil, "lockstep_unrecorded": bare,
            "inprocess": inproc,
            "ratio": hil["ticks_per_s"] / rtt["rate_per_s"],

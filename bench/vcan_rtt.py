@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--output", default=str(Path(__file__).parent / "results" / "vcan_rtt.json"))
     args = p.parse_args(argv)
     res = measure(args.count, args.channel)
-    res["where"] = "UML sandbox" if __import__("os").environ.get("HIL_SANDBOX") else "host"
+    res["where"] = __import__("os").environ.get("HIL_SANDBOX_BACKEND", "host")
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(res, indent=2) + "\n")
     print(json.dumps(res, indent=2))

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from . import trace as trace_mod
 from .errors import UserError
-from .sandbox import choose, netns
+from .sandbox import choose, guest, netns
 from . import sandbox
 
 MODES = ("fuzzy", "classical")
@@ -41,10 +41,10 @@ class Plan:
 
 def plan(backend: str = "auto", *, use_cache: bool = True, log=None) -> Plan:
     """Where the bus runs will go, and the one line that says so (and why)."""
-    try:
-        b, tried = sandbox.pick(backend, sandbox.DEFAULT_CHANNELS, use_cache=use_cache, log=log)
-    except UserError as exc:
-        why = str(exc).removeprefix("no CAN sandbox works here: ")
+    b, tried = choose.select(sandbox.candidates(backend), sandbox.DEFAULT_CHANNELS,
+                             use_cache=use_cache, log=log)
+    if b is None:
+        why = choose.explain(tried)
         ok, ns_why = netns.usable()
         if ok:
             return Plan("udp_multicast", f"bus: python-can udp_multicast between processes in "
@@ -91,15 +91,16 @@ def start(p: Plan, args, out: Path, log) -> None:
     def udp():
         env = dict(os.environ, **netns.env(p.line))
         procs = {m: subprocess.Popen(netns.argv(_run_argv(m, args, out, netns.GROUP,
-                                                          netns.INTERFACE)), env=env)
+                                                          netns.INTERFACE)), env=env,
+                                     start_new_session=True)
                  for m in MODES}
+        guest._LIVE.update(procs.values())       # ended at exit if the harness is stopped
         try:
             rcs = {m: pr.wait() for m, pr in procs.items()}
         finally:
             for pr in procs.values():
-                if pr.poll() is None:
-                    pr.terminate()
-                    pr.wait()
+                guest.kill_group(pr)
+                guest._LIVE.discard(pr)
         bad = [m for m, rc in rcs.items() if rc != 0]
         if bad:
             raise UserError(f"the {' and '.join(bad)} run over udp_multicast failed "

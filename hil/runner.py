@@ -167,11 +167,15 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     for p in (fw_trace, plant_trace):
         p.unlink(missing_ok=True)
 
-    bus = open_bus(channel, interface, receive_own_messages=record, record_all=True)
+    # udp_multicast cannot hand a sender its own frames: the harness logs what it sends
+    # itself (through the same lock as the notifier's thread)
+    own_echo = record and interface != "udp_multicast"
+    bus = open_bus(channel, interface, receive_own_messages=own_echo, record_all=True)
     reader = can.BufferedReader()
     writers = []
     if record:
-        writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
+        writers = [_Serialized(can.Logger(str(out / "bus.log"))),
+                   _Serialized(can.Logger(str(out / "bus.blf")))]
     else:
         bus.set_filters([{"can_id": wire.frame_id(n), "can_mask": 0x7FF, "extended": False}
                          for n in (wire.REF_ACK, wire.FW_STATUS, wire.PLANT_STATUS)])
@@ -215,7 +219,15 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         if ch is not None:
             ch.check_alive()
 
-    sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
+    send = bus.send
+    if record and not own_echo:
+        def send(msg):
+            bus.send(msg)
+            msg.timestamp = time.time()
+            for w in writers:
+                w.on_message_received(msg)
+
+    sess = session.Session(send, reader.get_message, sc.segments, sc.reference_origin(), mode,
                            node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks,
                            plant_done=plant_done, alive=alive,
                            startup_timeout_s=startup_timeout() if startup_timeout_s is None
@@ -262,6 +274,22 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
              "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
+
+
+class _Serialized(can.Listener):
+    """A log writer fed from two threads (the notifier's and the harness's own sends)."""
+
+    def __init__(self, inner):
+        import threading
+        self.inner, self.lock = inner, threading.Lock()
+
+    def on_message_received(self, msg):
+        with self.lock:
+            self.inner.on_message_received(msg)
+
+    def stop(self):
+        with self.lock:
+            self.inner.stop()
 
 
 def startup_timeout() -> float:

@@ -236,3 +236,32 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
     assert p.returncode != 0
     time.sleep(1)
     assert _guest_pids() <= before, "a guest process outlived the sandbox"
+
+
+def test_qemu_fallback_gets_a_vcan_smoke_run_where_uml_boots():
+    """Where the host or UML runs the vcan suite, QEMU still gets one boot with vcan work in
+    it (1000 frames between two processes, one short lockstep `hil run` over vcan0 equal to
+    the in-process run), so the fallback cannot rot unseen on machines that never need it."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    if backends.Qemu(False).missing():
+        if CI:
+            pytest.fail(f"CI=true and QEMU is not installed: {backends.Qemu(False).missing()}",
+                        pytrace=False)
+        pytest.skip(backends.Qemu(False).missing())
+    cache = os.environ.pop("HIL_SANDBOX_CACHE")
+    try:
+        first, _ = choose.select(("host", "uml"), sandbox.DEFAULT_CHANNELS)
+    finally:
+        os.environ["HIL_SANDBOX_CACHE"] = cache
+    if first is None:
+        pytest.skip("the vcan tests themselves run in QEMU on this machine")
+    r = subprocess.run(HIL + ["sandbox", "--backend", "qemu", "--", sys.executable, "-m", "pytest",
+                              "-q", "-p", "no:cacheprovider", "-m", "vcan",
+                              "tests/test_vcan_basic.py",
+                              "tests/test_hil_vcan.py::test_vcan_processes_give_the_in_process_"
+                              "virtual_bus_torque_bytes"],
+                       cwd=root, capture_output=True, text=True, timeout=1200,
+                       env=dict(os.environ, CI="true"))
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "2 passed" in r.stdout

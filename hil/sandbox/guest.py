@@ -9,6 +9,7 @@ the status come back the same way from every backend.
 """
 from __future__ import annotations
 
+import atexit
 import os
 import shlex
 import shutil
@@ -26,6 +27,17 @@ _ENV_SKIP = {"PWD", "OLDPWD", "SHLVL", "_", "TERM_SESSION_ID", "SSH_AUTH_SOCK", 
              "SSH_CLIENT", "SSH_TTY", "DISPLAY", "XAUTHORITY", "TMUX", "TMUX_PANE"}
 NO_STATUS = 125       # the guest stopped before the command could report its status
 TIMED_OUT = 124
+
+# Guests started from a worker thread (hil compare's bus runs) must not outlive the harness
+# when its main thread is interrupted: they run in their own session, out of reach of the
+# terminal's Ctrl-C, so whatever is still running at exit is ended here.
+_LIVE: set = set()
+
+
+@atexit.register
+def _end_live() -> None:
+    for proc in list(_LIVE):
+        kill_group(proc)
 
 
 @dataclass
@@ -109,6 +121,7 @@ def run(argv_for, cmd: list[str], setup: str, *, finish: str = "", timeout: floa
     t0 = time.monotonic()
     proc = subprocess.Popen(argv_for(workdir, script), stdin=subprocess.DEVNULL, stdout=console,
                             stderr=subprocess.STDOUT, start_new_session=True)
+    _LIVE.add(proc)
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt) \
         if threading.current_thread() is threading.main_thread() else None
     timed_out = False
@@ -121,6 +134,7 @@ def run(argv_for, cmd: list[str], setup: str, *, finish: str = "", timeout: floa
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
         kill_group(proc)
+        _LIVE.discard(proc)
         for t in tails:
             t.done.set()
         for t in tails:
