@@ -90,7 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--verify-points", type=_positive_int, default=2000,
                    help="random points checked through the firmware reader (default: %(default)s)")
 
-    i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut")
+    i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut",
+                       description="Print the header, axes, Q formats, bytes and CRC status of a .flut. "
+                                   "Exit 2 if FILE is not a valid table (as every command).")
     i.add_argument("file", metavar="FILE")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.add_argument("--spec", default=None, metavar="SPEC",
@@ -202,9 +204,10 @@ def cmd_inspect(a) -> int:
         info = {"file": a.file, "valid": False, "error": str(exc), "bytes": len(data), "crc_ok": crc_ok}
         if a.json:
             print(json.dumps(info, indent=2))
-        else:
-            print(f"{a.file}: INVALID: {exc} ({len(data)} bytes, CRC {'ok' if crc_ok else 'bad'})")
-        return 1
+            return 2
+        # bad input: one line and exit 2, as eval, verify and export-c on the same file
+        raise UserError(f"{a.file}: invalid table: {exc} ({len(data)} bytes, "
+                        f"CRC {'ok' if crc_ok else 'bad'})") from None
     info = {
         "file": a.file, "valid": True, "format_version": art.version, "bytes": len(data), "crc_ok": True,
         "crc32": f"{int.from_bytes(data[-4:], 'little'):08x}", "spec_sha256": art.spec_sha256.hex(),

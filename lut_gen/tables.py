@@ -99,6 +99,29 @@ def apply_separable(values: np.ndarray, mats: list) -> np.ndarray:
     return out
 
 
+def _no_output_reason(fis: FIS, grid, truth) -> str:
+    """Why the FIS gives no output at the first such grid point: a combination of the sets
+    active there that no rule covers (fix the rules), or else sets that leave it uncovered."""
+    import itertools
+    from .spec import membership
+    at = tuple(int(k[0]) for k in np.nonzero(np.isnan(truth).any(axis=-1)))
+    xs = [float(g[k]) / ONE for g, k in zip(grid, at)]
+    where = ", ".join(f"{v.name}={x:g}" for v, x in zip(fis.inputs, xs))
+    active = [[j for j, mf in enumerate(v.sets) if float(membership(v, mf, np.array([x]))[0]) > 0]
+              for v, x in zip(fis.inputs, xs)]
+    bare = [v.name for v, a in zip(fis.inputs, active) if not a]
+    if bare:
+        return (f"the FIS gives no output at {where}: no set of {', '.join(bare)} covers it "
+                f"(no rule fires): fix the sets")
+    ruled = {r[:len(fis.inputs)] for r in fis.spec.rules}
+    for c in itertools.product(*active):
+        if c not in ruled:
+            names = ", ".join(f"{v.name}={v.sets[k].label}" for v, k in zip(fis.inputs, c))
+            return (f"the FIS gives no output at {where}: rules.table has no rule for {names} "
+                    f"(no rule fires): add that rule")
+    return f"the FIS gives no output at {where} (no rule fires): fix the sets or the rules"
+
+
 class Compiler:
     """Holds the candidate grid, the truth on it, and builds tables for each output."""
 
@@ -110,7 +133,7 @@ class Compiler:
             progress(f"evaluating the FIS on the {'x'.join(str(len(g)) for g in self.grid)} validation grid")
         self.truth = fis.evaluate_grid(*[g / ONE for g in self.grid])
         if np.isnan(self.truth).any():
-            raise ValueError("the FIS gives no output somewhere on its input ranges (no rule fires): fix the sets")
+            raise ValueError(_no_output_reason(fis, self.grid, self.truth))
         self.progress = progress
         self._ctx = {}
         self.rounds = 2     # prune-and-regrow rounds in --max-bytes mode

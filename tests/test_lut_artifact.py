@@ -152,6 +152,16 @@ def test_cli_missing_rule_is_a_warning(tmp_path):
     assert any("no rule for ex=H, ey=H, eth=S-" in w for w in spec.warnings)
 
 
+def test_cli_missing_rule_where_no_other_fires_names_the_rule(tmp_path):
+    sp = tmp_path / "gap.toml"
+    sp.write_text(SPEC.read_text().replace('  ["M", "M", "M+",  "M", "M", "M", "M"],  # 14\n', ""))
+    r = run("build", sp, "-o", tmp_path / "x.flut")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    err = r.stderr.strip().splitlines()[-1]
+    assert str(sp) in err and "rules.table has no rule for ex=M, ey=M, eth=M+" in err
+    assert "fix the sets" not in err
+
+
 def test_cli_inspect_and_eval(built, tmp_path):
     d, a, _ = built
     f = tmp_path / "a.flut"
@@ -165,7 +175,10 @@ def test_cli_inspect_and_eval(built, tmp_path):
         assert abs(out["table"][k] - out["fis"][k]) < 2.5 * TOL * 70
     f.write_bytes(a[:-1])
     r = run("inspect", f)
-    assert r.returncode != 0 and "INVALID" in r.stdout
+    assert r.returncode == 2 and "invalid table" in r.stderr and "truncated" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stdout == ""
+    r = run("inspect", f, "--json")
+    assert r.returncode == 2 and json.loads(r.stdout)["valid"] is False
     r = run("eval", f, "--ex", "0", "--ey", "0", "--eth", "0")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "truncated" in r.stderr
 
