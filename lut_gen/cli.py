@@ -261,7 +261,10 @@ def cmd_eval(a) -> int:
     out = {"inputs": {"ex": a.ex, "ey": a.ey, "eth": eth}, "table": dict(zip(names, g))}
     if a.spec:
         from .mamdani import FIS
-        fis = FIS.from_spec(_load_spec(a.spec))
+        spec = _load_spec(a.spec)
+        if spec.sha256 != art.spec_sha256:
+            print(f"lut-gen: warning: {a.file} was not built from {a.spec} (SHA-256 differs)", file=sys.stderr)
+        fis = FIS.from_spec(spec)
         f = fis.evaluate(*[x / 65536 for x in q])[0]
         out["fis"] = {n: float(f[fis.names.index(n)]) for n in names}
     if a.json:

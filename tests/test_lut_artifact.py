@@ -173,6 +173,11 @@ def test_cli_inspect_and_eval(built, tmp_path):
     out = json.loads(r.stdout)
     for k in ("kx", "ky", "kth", "kd"):
         assert abs(out["table"][k] - out["fis"][k]) < 2.5 * TOL * 70
+    assert "not built from" not in r.stderr
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.read_text() + "\n# edited\n")
+    r = run("eval", f, "--ex", "0.02", "--ey", "-0.01", "--eth", "0.3", "--spec", other)
+    assert r.returncode == 0 and f"{f} was not built from {other}" in r.stderr
     f.write_bytes(a[:-1])
     r = run("inspect", f)
     assert r.returncode == 2 and "invalid table" in r.stderr and "truncated" in r.stderr
