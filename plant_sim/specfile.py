@@ -23,8 +23,13 @@ def read_toml(path) -> dict:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise SpecError(p, None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(p, None, f"cannot read: {exc}") from None
+    except IsADirectoryError:
+        raise SpecError(p, None, "is a directory, not a TOML file") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(p, None, f"not a text file (not UTF-8 at byte {exc.start}): "
+                                 "not valid TOML") from None
+    except OSError as exc:
+        raise SpecError(p, None, f"cannot read: {exc.strerror or exc}") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

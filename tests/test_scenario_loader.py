@@ -154,6 +154,17 @@ def test_missing_file_and_bad_vehicle(tmp_path):
     assert e.field == "vehicle" and "missing.toml" in e.problem
 
 
+def test_directory_and_binary_files_give_one_plain_line(tmp_path):
+    with pytest.raises(SpecError) as e:
+        load_scenario(tmp_path)
+    assert str(e.value) == f"{tmp_path}: is a directory, not a TOML file"
+    binary = tmp_path / "b.toml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(SpecError) as e:
+        load_scenario(binary)
+    assert str(e.value).startswith(f"{binary}: not a text file") and "codec" not in str(e.value)
+
+
 def test_generated_shapes_are_continuous_and_whole_ms(tmp_path):
     for shape in ("shape = 'circle'\nv_r = 0.5\nradius_m = -2.0",
                   "shape = 'figure8'\nv_r = 0.5\nradius_m = 1.5",
