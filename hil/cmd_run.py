@@ -135,6 +135,12 @@ def _run(args) -> int:
 def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:
     """The scenario's bus faults, then the command line's on top; kill_fw_at_s apart."""
     items = dict(getattr(sc, "bus_faults", None) or {})
+    for key, val in items.items():      # a bad scenario value names the file and the field
+        try:
+            faults.parse_bus_faults({key: val})
+        except UserError as exc:
+            problem = str(exc).removeprefix(f"fault {key}: ")
+            raise UserError(f"{getattr(sc, 'path', 'scenario')}: faults.{key}: {problem}") from None
     items.update(faults.parse_fault_args(cli_faults))
     kill = items.pop("kill_fw_at_s", None)
     if kill is None:

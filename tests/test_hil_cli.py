@@ -31,6 +31,16 @@ def test_bad_scenario_field_is_named(tmp_path, capsys):
     assert "run.substepz" in capsys.readouterr().err
 
 
+def test_bad_scenario_fault_value_names_the_file_and_field(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[run]\nduration_s = 1.0\n[reference]\nshape = "circle"\n'
+                   "v_r = 0.5\nradius_m = 1.0\n[faults]\ndrop = 1.5\n")
+    assert main(["run", "--scenario", str(bad), "--interface", "virtual"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: faults.drop: probability must be in [0, 1], got 1.5" in err
+    assert err.count("\n") == 1
+
+
 def test_help_explains_the_outputs():
     out = subprocess.run([sys.executable, "-m", "hil", "run", "--help"], capture_output=True,
                          text=True, check=True).stdout
