@@ -41,7 +41,8 @@ def _common(p, default_interface=None):
                         "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)")
     p.add_argument("--spec", type=Path, default=Path("specs/paper_fis.toml"),
                    help="the FIS spec the table was built from: k_max for the Lyapunov "
-                        "monitor, and the float oracle's FIS (default: specs/paper_fis.toml)")
+                        "monitor, and the float oracle's FIS; checked before the run, an "
+                        "error if it does not load (default: specs/paper_fis.toml)")
     p.add_argument("--transient-s", type=float, default=None,
                    help="length of the start-up window for delay and settling time "
                         "(default: 5 s, see docs/metrics.md)")
@@ -166,8 +167,7 @@ def _compare(args) -> int:
     out = args.out or Path("out") / sc.name
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
-    if not args.spec.is_file():
-        raise UserError(f"FIS spec {args.spec} not found")
+    runner.gain_bounds(args.spec)       # the spec checked before any run (the oracle reads it too)
     if interface == "virtual" and args.profile != "native":
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil compare ...`)")
@@ -181,11 +181,11 @@ def _compare(args) -> int:
                                     table=args.table, out=sub, progress=not args.no_progress,
                                     spec=args.spec, profile=args.profile, **kw)
 
+    artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
     print(f"hil compare: {sc.name} over {where}"
           + (", drive profile cia402 (the float oracle and the matched-effort classical run "
              "in-process, native)" if args.profile == "cia402" else ""))
-    artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,
                           with_matched=not args.no_matched, fis_spec=str(args.spec), **kw)

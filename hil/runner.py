@@ -73,14 +73,20 @@ DEFAULT_SPEC = Path("specs/paper_fis.toml")
 
 def gain_bounds(spec_path=DEFAULT_SPEC) -> lyapunov.GainBounds:
     """k_max of Theorem III.1: the top of each output's range in the FIS spec the table was
-    built from; unknown -> no upper bound (only k >= 0 is then checked)."""
+    built from. A spec that is missing or does not load is the user's to fix (a UserError
+    naming the file and field), not a bound check silently reported as held."""
+    from lut_gen.spec import load_spec
+    from plant_sim.specfile import SpecError
+    p = Path(spec_path)
+    if not p.is_file():
+        raise UserError(f"FIS spec {p} not found (it gives k_max for the Lyapunov monitor; "
+                        "give --spec, e.g. specs/paper_fis.toml from the repository root)")
     try:
-        from lut_gen.spec import load_spec
-        spec = load_spec(Path(spec_path))
-        hi = {o.name: o.hi for o in spec.outputs}
-        return lyapunov.GainBounds(hi.get("kx"), hi.get("ky"), hi.get("kth"))
-    except Exception:  # noqa: BLE001 - the bounds are a nicety, never a reason to fail a run
-        return lyapunov.GainBounds()
+        spec = load_spec(p)
+    except SpecError as exc:
+        raise UserError(str(exc)) from None
+    hi = {o.name: o.hi for o in spec.outputs}
+    return lyapunov.GainBounds(hi.get("kx"), hi.get("ky"), hi.get("kth"))
 
 
 def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEFAULT_SPEC,
@@ -158,6 +164,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     sc = load_scenario(scenario_path)
     if clock not in CLOCKS:
         raise UserError(f"unknown clock {clock!r} (use lockstep or realtime)")
+    load_artifact(table)            # a bad table or spec: an error before anything is written
+    gain_bounds(spec)
     table = check_table(table)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -359,6 +367,9 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
                   faults=None) -> dict:
     """`hil run --interface virtual`: the same outputs as run_processes, from one process."""
     sc = load_scenario(scenario_path) if not hasattr(scenario_path, "segments") else scenario_path
+    if artifact is None:
+        artifact = load_artifact(table)     # a bad table or spec: an error before anything
+    gain_bounds(spec)                       # is written to `out`
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
