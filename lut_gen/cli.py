@@ -57,6 +57,16 @@ def _finite(s: str) -> float:
     return v
 
 
+def _gains(s: str) -> dict:
+    out = {}
+    for kv in s.split(","):
+        k, eq, v = kv.partition("=")
+        if not eq or not k.strip():
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,..., got {kv!r}")
+        out[k.strip()] = _finite(v)
+    return out
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lut-gen", formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -121,9 +131,18 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("spec", metavar="SPEC")
     x.add_argument("-o", "--output", required=True, help="e.g. paper.fis")
 
-    m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML")
+    m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML",
+                       description="Read a MATLAB .fis into a spec TOML. What MATLAB has no field "
+                                   "for travels in '% lut_gen:' comment lines of our export; MATLAB "
+                                   "drops them when it saves, so --classical and --magnitude give "
+                                   "it instead (and override those lines). A wrapped input is "
+                                   "recognised by its LABEL~wrap sets without them.")
     m.add_argument("fis", metavar="F.fis")
     m.add_argument("-o", "--output", required=True, help="e.g. spec.toml")
+    m.add_argument("--classical", type=_gains, default=None, metavar="kx=..,ky=..,kth=..,kd=..",
+                   help="the classical gains of the spec, e.g. kx=20,ky=20,kth=5,kd=30")
+    m.add_argument("--magnitude", default=None, metavar="NAME,..",
+                   help="the inputs whose magnitude is used (|x|), e.g. ex,ey; '' for none")
 
     pl = sub.add_parser("plot", help="control surfaces of SPEC as PNG (incl. the paper's Fig. 5 views)")
     pl.add_argument("spec", metavar="SPEC")
@@ -310,7 +329,11 @@ def cmd_export_fis(a) -> int:
 def cmd_import_fis(a) -> int:
     from .fis_io import read_fis
     from .spec import spec_to_toml
-    spec = read_fis(a.fis)
+    warnings = []
+    mag = None if a.magnitude is None else [n.strip() for n in a.magnitude.split(",") if n.strip()]
+    spec = read_fis(a.fis, classical=a.classical, magnitude=mag, warnings=warnings)
+    for w in warnings + list(spec.warnings):
+        print(f"lut-gen: warning: {w}", file=sys.stderr)
     _write(a.output, spec_to_toml(spec), "spec")
     print(a.output)
     return 0

@@ -13,6 +13,11 @@ range is written as two MFs, LABEL and LABEL~wrap (the part shifted by one perio
 every rule using it twice, once with each: with min-and, min-implication and
 max-aggregation that is exactly the same system, so MATLAB evaluates it faithfully. The
 importer folds such pairs back, so spec -> .fis -> spec is lossless.
+
+MATLAB drops the `%` lines when it saves a .fis. The LABEL~wrap names survive (MF names are
+kept), and a LABEL~wrap MF that is LABEL shifted by one period marks its input as wrapped
+by itself, so such a file still imports; the classical gains, sample counts and magnitude
+flags are then given to the importer (`lut-gen import-fis --classical ... --magnitude ...`).
 """
 from __future__ import annotations
 
@@ -83,7 +88,17 @@ _MF = re.compile(r"^'([^']*)'\s*:\s*'(\w+)'\s*,\s*\[([^\]]*)\]$")
 _RULE = re.compile(r"^([\d\s\-]+),([\d\s\-]+)\((\s*[\d.eE+\-]+\s*)\)\s*:\s*(\d+)$")
 
 
-def read_fis(path) -> Spec:
+def _is_twin(ps, base, span: float) -> bool:
+    """ps is base shifted by one period (a LABEL~wrap MF written by to_fis)."""
+    if len(ps) != len(base) or not span > 0:
+        return False
+    return any(all(abs(a - (b + sh)) <= 1e-9 * span for a, b in zip(ps, base))
+               for sh in (-span, span))
+
+
+def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list | None = None) -> Spec:
+    """classical ({kx: .., ky: .., kth: .., kd: ..}) and magnitude (input names) stand in for,
+    and take precedence over, the `% lut_gen:` lines; `warnings` collects what was assumed."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -157,9 +172,23 @@ def read_fis(path) -> Spec:
         doc["classical"] = {k: float(v) for k, v in meta["classical"].items()}
     except ValueError:
         raise SpecError(p, "% lut_gen: classical", "not numbers") from None
+    if classical:
+        doc["classical"] = dict(classical)
     if not doc["classical"]:
-        raise SpecError(p, "% lut_gen: classical", "missing: a spec needs the classical gains "
-                        "(add a line like '% lut_gen: classical kx=20 ky=20 kth=5 kd=30')")
+        raise SpecError(p, "% lut_gen: classical", "missing (MATLAB drops the '% lut_gen:' lines "
+                        "when it saves): a spec needs the classical gains, give them with "
+                        "`--classical kx=20,ky=20,kth=5,kd=30` (or add a line like "
+                        "'% lut_gen: classical kx=20 ky=20 kth=5 kd=30')")
+    no_meta = not meta["vars"] and not meta["samples"]
+    if no_meta and magnitude is None and warnings is not None:
+        warnings.append(f"{p}: no '% lut_gen:' lines (MATLAB drops them when it saves): every "
+                        "input is taken as signed; name the magnitude inputs with --magnitude "
+                        "(the paper's: ex,ey)")
+    if magnitude is not None:
+        known = [get(f"Input{k}", "Name", s) for k in range(1, n_in + 1)]
+        for name in magnitude:
+            if name not in known:
+                raise SpecError(p, "--magnitude", f"no input {name!r} (inputs: {', '.join(known)})")
     fold = {}            # (kind, var index) -> list mapping .fis MF index -> spec set index
     names = {}
     for kind, n, dest in (("Input", n_in, "inputs"), ("Output", n_out, "outputs")):
@@ -170,7 +199,8 @@ def read_fis(path) -> Spec:
             nmf = get(sec, "NumMFs", int)
             flags, unit, desc = meta["vars"].get(name, ("-", "-", ""))
             v = {"range": [lo, hi], "sets": {}}
-            if "magnitude" in flags.split(","):
+            if kind == "Input" and ((name in magnitude) if magnitude is not None
+                                    else "magnitude" in flags.split(",")):
                 v["magnitude"] = True
             if "wrap" in flags.split(","):
                 v["wrap"] = True
@@ -191,8 +221,12 @@ def read_fis(path) -> Spec:
                     ps = [float(x) for x in mm.group(3).replace(",", " ").split()]
                 except ValueError:
                     raise SpecError(p, f"[{sec}] MF{m} (line {ln})", f"bad parameters {mm.group(3)!r}") from None
-                if lab.endswith(WRAP) and v.get("wrap") and lab[:-len(WRAP)] in labels:
-                    mapping.append(labels.index(lab[:-len(WRAP)]))
+                base = lab[:-len(WRAP)]
+                if lab.endswith(WRAP) and base in labels and (
+                        v.get("wrap") or (kind == "Input" and
+                                          _is_twin(ps, v["sets"][base]["params"], hi - lo))):
+                    v["wrap"] = True
+                    mapping.append(labels.index(base))
                     continue
                 mapping.append(len(labels))
                 labels.append(lab)

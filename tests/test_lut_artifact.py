@@ -201,6 +201,34 @@ def test_fis_round_trip_is_lossless(tmp_path):
     assert load_spec(tmp_path / "back.toml").semantic() == spec.semantic()
 
 
+def test_fis_saved_by_matlab_without_our_comments_imports(tmp_path):
+    spec = load_spec(SPEC)
+    p = tmp_path / "saved_by_matlab.fis"
+    p.write_text("".join(l for l in to_fis(spec).splitlines(True) if not l.startswith("%")))
+    out = tmp_path / "back.toml"
+    r = run("import-fis", p, "-o", out)
+    assert r.returncode == 2 and "--classical" in r.stderr and "Traceback" not in r.stderr
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30")
+    assert r.returncode == 0, r.stderr
+    assert "--magnitude" in r.stderr            # signed inputs assumed, and said so
+    back = load_spec(out)
+    assert back.inputs[2].wrap and [s.label for s in back.inputs[2].sets] == \
+        [s.label for s in spec.inputs[2].sets]
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30",
+            "--magnitude", "ex,ey")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+    def system(sp):         # the semantics without the words (description, unit) MATLAB drops
+        d = sp.semantic()
+        for k in ("inputs", "outputs"):
+            d[k] = tuple({f: v for f, v in x.items() if f not in ("description", "unit")}
+                         for x in d[k])
+        return d
+    assert system(load_spec(out)) == system(spec)
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20", "--magnitude", "ez")
+    assert r.returncode == 2 and "--magnitude: no input 'ez'" in r.stderr
+
+
 def test_fis_export_means_the_same_system_to_matlab(tmp_path):
     # MATLAB knows no wrap: the wrapped set is exported as two MFs and the rules using it
     # twice. Read it the way MATLAB would (no wrap flag, no folding) and compare outputs.
