@@ -106,6 +106,10 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
         "tol_note": ("the compiler meets tol (with a 0.8 margin) on the validation grid below; "
                      "between its points the error can be larger: firmware_check gives the "
                      "error at fresh random points through the firmware reader"),
+        "tol_met": None if max_bytes is not None else {
+            "validation_grid": bool(all(t.max_err <= tol for t in tables)),
+            "random_points": bool(max(ver["max"].values()) <= tol),
+            "random_points_max": max(ver["max"].values()), "random_points_n": ver["points"]},
         "table_bytes": sum(t.nbytes for t in tables),
         "build_seconds": round(t_build, 3),
         "validation_grid": {n: len(g) for n, g in zip(names, comp.grid)},

@@ -87,7 +87,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--vehicle", default=None, help="vehicle spec (default: specs/vehicle.toml)")
     g = b.add_mutually_exclusive_group()
     g.add_argument("--tol", type=_positive_float, default=None,
-                   help="max abs error per output as a fraction of its range (default 0.005)")
+                   help="max abs error per output as a fraction of its range, met on the "
+                        "validation grid (--grid-sub, --grid-even) only: between its points the "
+                        "error can be larger (about twice for the paper spec at the defaults); "
+                        "the build prints and reports the max at --verify-points fresh random "
+                        "points through the firmware reader (default 0.005)")
     g.add_argument("--max-bytes", type=_positive_int, default=None,
                    help="table memory budget in bytes: least max error that fits")
     b.add_argument("--control-rate-hz", type=_positive_float, default=1000.0,
@@ -196,7 +200,8 @@ def cmd_build(a) -> int:
     worst = max(report["firmware_check"]["max"].values())
     print(f"{a.output}: {len(data)} bytes ({report['table_bytes']} of tables), built in "
           f"{report['build_seconds']:.1f} s; max error {max(o['max_err'] for o in report['outputs'].values()):.4f} "
-          f"of range on the {report['validation_points']}-point grid, {worst:.4f} at "
+          f"of range on the {report['validation_points']}-point validation grid"
+          f"{f' (where --tol {tol:g} is met)' if a.max_bytes is None else ''}, {worst:.4f} at "
           f"{report['firmware_check']['points']} random points through the firmware reader")
     if a.report:
         from .plots import surfaces_png

@@ -68,6 +68,17 @@ def test_table_error_within_tol_on_fresh_points(built):
         # up to about twice that (see report.json firmware_check): assert that bound
         assert rep["outputs"][name]["max_err"] <= TOL
         assert e <= 2.5 * TOL, (name, e)
+    # the report says where tol holds, and what the random points measured
+    met = rep["tol_met"]
+    assert met["validation_grid"] is True
+    worst = max(rep["firmware_check"]["max"].values())
+    assert met["random_points_max"] == worst and met["random_points"] == (worst <= TOL)
+
+
+def test_build_help_says_where_tol_holds():
+    r = run("build", "--help")
+    text = " ".join(r.stdout.split())
+    assert "met on the validation grid" in text and "random points" in text
 
 
 def test_gains_signed_inputs_and_clamping(built):
