@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="scenarios/paper_mixed.toml")
     ap.add_argument("--duration", type=float, default=20.0,
-                    help="run length in s (default 20: the issue's 20 s scenario)")
+                    help="run length in s (default 20: a 20 s scenario)")
     ap.add_argument("--table", default="build/paper.flut")
     ap.add_argument("--runs", type=int, default=8, help="runs per Dask measurement (default 8)")
     ap.add_argument("--repeat", type=int, default=1, help="attempts per figure, best kept")

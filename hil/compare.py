@@ -179,7 +179,7 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
            ]
     if eff is not None and eff > 1 + _TIE and wins:
         out.append("- Every fuzzy win here is bought with more torque; a classical controller "
-                   "with gains raised to the same effort is the fair baseline (issue 9).")
+                   "with gains raised to the same effort is the fair baseline.")
     if matched is not None:
         mw = [r[0] for r in rows if r[9].startswith("fuzzy better")]
         ml = [r[0] for r in rows if r[9].startswith("**classical")]
@@ -307,7 +307,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
         matched = {"scale": scale, "effort": e_m, "search": hist}
     front = None
-    if with_front:   # issue 9: the classical Pareto front, in process (hil.sweep_report)
+    if with_front:   # the classical Pareto front, in process (hil.sweep_report)
         from . import sweep_report
         front = sweep_report.compare_front(sc, runs, out, artifact=artifact,
                                            classical_gains=classical_gains, log=log)

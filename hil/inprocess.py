@@ -243,7 +243,7 @@ class InProcessRun:
 
 class ScaledClassical:
     """An artifact whose classical gains are replaced (the fuzzy tables, if any, untouched):
-    classical runs at other gains than the calibration's, e.g. matched effort (issue 9).
+    classical runs at other gains than the calibration's, e.g. matched effort.
     `base` None gives a calibration-only artifact built from a vehicle (classical mode only;
     fuzzy mode has no table to read)."""
 

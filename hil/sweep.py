@@ -39,7 +39,7 @@ from .errors import UserError
 PAPER_KC = (20.0, 20.0, 5.0)     # k_x, k_y, k_theta of the paper's classical controller
 PAPER_KD = 30.0
 
-# --vary names -> (scenario section, field). noise.period is the name for the
+# --vary names -> (scenario section, field). noise.period is the short name for the
 # scenario's disturbance.noise.period_s; mismatch.m the plant's mass factor.
 VARY_FIELDS = {
     "noise.amplitude": ("noise", "amplitude"),

@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="after FINISHED keep sending PLANT_STATUS at 10 Hz until stopped")
     p.add_argument("--idle-timeout-s", type=float, default=0.0,
                    help="give up (exit 4) if no armed firmware is seen within this time; 0 = wait forever")
-    g = p.add_argument_group("drive profile (issue 8)")
+    g = p.add_argument_group("drive profile")
     g.add_argument("--profile", default="native", choices=("native", "cia402"),
                    help="native: WHEEL_ENC/TORQUE_CMD frames (default); cia402: two emulated "
                         "CiA 402 drives in cyclic synchronous torque, clocked by the firmware's SYNC "

@@ -90,3 +90,17 @@ def test_flut_blend_order_as_documented_matches_the_reader():
         assert tab.lookup(x) == ref(x, (2, 1, 0)), x
         other += tab.lookup(x) != ref(x, (0, 1, 2))
     assert other > 0
+
+
+def test_no_issue_numbers_in_code_docs_or_output():
+    """Reports, docs and CLI output speak of the project, not of its issue tracker."""
+    pat = re.compile(r"\bissues?\s*#?\d+|\(issue\b|\bissue note\b|\bthe issue'?s?\b", re.I)
+    hits = []
+    files = [ROOT / "README.md"]
+    for d in ("hil", "lut_gen", "firmware_py", "plant_sim", "docs", "bench", "scenarios", "specs"):
+        files += [p for p in (ROOT / d).rglob("*") if p.suffix in (".py", ".md", ".toml")]
+    for p in files:
+        for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+            if pat.search(line):
+                hits.append(f"{p.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not hits, "\n".join(hits)
