@@ -90,7 +90,7 @@ def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact)
     flt = oracle.run(smoke, oracle.fuzzy_gains(fis), n_ticks=1500)
     d = oracle.deviation(fixed, flt)
     assert d["ticks"] == 1500
-    assert d["pose_deviation_max_m"] <= 1e-3          # the target
+    assert d["pose_deviation_max_m"] <= 1e-3          # the target: 1 mm
     # tables hold the gains to < 1 % of their range (lut-gen's tolerance); allow the
     # deviation a closed loop adds on top
     ranges = {o.name: o.hi - o.lo for o in fis.outputs}
