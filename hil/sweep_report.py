@@ -76,10 +76,16 @@ def _f(v, fmt="{:.4g}"):
     return "n/a" if v is None else fmt.format(v)
 
 
+def _cell(text: str) -> str:
+    """A markdown table cell: a '|' in it (|e_x|) would end the cell."""
+    return str(text).replace("|", "\\|")
+
+
 def _ratio_table(fuzzy, classical) -> list[str]:
     lines = ["| metric | cases | median fuzzy/classical | 5 % | 95 % | fuzzy better | classical better |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for col, label in RATIO_METRICS:
+        label = _cell(label)
         s = ratio_stats(fuzzy, classical, col)
         if s["median"] is None and s["n"] and not s["fuzzy_wins"] and not s["classical_wins"]:
             lines.append(f"| {label} | {s['n']} | tie: both 0 in every case | | | 0% | 0% |")
@@ -96,14 +102,21 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
     matched = by_case(rows, "matched")
     cases = sorted({r["case"] for r in rows})
     errors = [r for r in rows if r.get("error")]
+    ran = {r["role"] for r in rows}          # the summary speaks of what ran, nothing else
+    classical = ["at s = 1 (paper)" if "paper" in ran else None,
+                 f"on the front s = {meta.get('scales', '?')}" if "front" in ran else None,
+                 f"at the effort-matched s (|effort / fuzzy effort - 1| <= "
+                 f"{meta.get('match_tol', 0.01):.1%})" if "matched" in ran else None]
+    classical = [c for c in classical if c]
     lines = [f"# Sweep: {meta.get('scenario', '?')}", ""]
     if not complete:
         lines += ["**Interrupted: this summary covers only the runs that finished.**", ""]
     lines += [
         f"- cases: {len(cases)}, runs: {len(rows)}, failed runs: {len(errors)}",
-        f"- controllers: fuzzy (tables {meta.get('table', '?')}); classical Kc = [20 20 5] "
-        f"* s, Kd = 30 * s, at s = 1 (paper), on the front s = {meta.get('scales', '?')}, "
-        f"and at the effort-matched s (|effort / fuzzy effort - 1| <= {meta.get('match_tol', 0.01):.1%})",
+        f"- controllers: fuzzy (tables {meta.get('table', '?')})"
+        + (f"; classical Kc = [20 20 5] * s, Kd = 30 * s, {', '.join(classical[:-1])}"
+           f"{' and ' if len(classical) > 1 else ''}{classical[-1]}" if classical
+           else "; no classical runs"),
         f"- varied: {meta.get('vary') or 'nothing (cases differ only in the pose-noise seed)'}; "
         f"seed {meta.get('seed', '?')}",
         f"- torque limit {meta.get('torque_limit_nm', '?')} N*m per wheel (active in every run)",
@@ -111,24 +124,24 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
         "below; for effort, lower means cheaper). Settling times use the fuzzy run's band for "
         "both controllers of a case. A case where either run failed or the firmware faulted "
         "is left out of that comparison (see the faults table below).",
-        "",
-        "## Fuzzy vs the paper's classical gains (s = 1)",
-        "",
     ]
-    lines += _ratio_table(fz, paper)
-    lines += ["", "## Fuzzy vs classical at matched effort", ""]
-    lines += _ratio_table(fz, matched)
-    lines += ["", f"(Effort is matched to within {meta.get('match_tol', 0.01):.1%}: its row shows "
-              "only the matching residual, not a difference between the controllers.)"]
-    ms = [r["scale"] for r in matched.values()]
-    lines += [""]
-    if ms:
-        a = np.asarray(ms)
-        lines.append(f"Effort-matched scale s: median {np.median(a):.3g}, 5 % "
-                     f"{np.percentile(a, 5):.3g}, 95 % {np.percentile(a, 95):.3g} "
-                     f"({len(ms)} of {len(fz)} fuzzy cases matched).")
-    else:
-        lines.append("No case was effort-matched.")
+    if "paper" in ran:
+        lines += ["", "## Fuzzy vs the paper's classical gains (s = 1)", ""]
+        lines += _ratio_table(fz, paper)
+    if "matched" in ran:
+        lines += ["", "## Fuzzy vs classical at matched effort", ""]
+        lines += _ratio_table(fz, matched)
+        lines += ["", f"(Effort is matched to within {meta.get('match_tol', 0.01):.1%}: its row "
+                  "shows only the matching residual, not a difference between the controllers.)"]
+        ms = [r["scale"] for r in matched.values()]
+        lines += [""]
+        if ms:
+            a = np.asarray(ms)
+            lines.append(f"Effort-matched scale s: median {np.median(a):.3g}, 5 % "
+                         f"{np.percentile(a, 5):.3g}, 95 % {np.percentile(a, 95):.3g} "
+                         f"({len(ms)} of {len(fz)} fuzzy cases matched).")
+        else:
+            lines.append("No case was effort-matched.")
     lines += ["", "## Convergence and firmware faults", "",
               "Converged: the run went its full length without a firmware fault and its final "
               "|e_x|, |e_y|, |e_theta| (max over the last 10 %) are within the thresholds. A "
@@ -139,6 +152,8 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
                         ("front", "classical on the front (all scales)"),
                         ("matched", "classical, matched effort")):
         rs = [r for r in rows if r["role"] == role]
+        if not rs:
+            continue
         conv = sum(1 for r in rs if not r.get("error") and r.get("converged") == 1)
         faulted = [r for r in rs if faulted_run(r)]
         lines.append(f"| {label} | {conv} | {len(faulted)} | {len(rs)} |")
@@ -163,6 +178,25 @@ def _figure():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def _readable_log_x(ax) -> None:
+    """A log x axis over the plotted data with ~5 labelled ticks: efforts often span less
+    than a decade, where the default log ticks label one value or none."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+    ax.set_xscale("log")
+    lo, hi = (float(v) for v in ax.dataLim.intervalx)
+    if math.isfinite(lo) and math.isfinite(hi) and hi > 0:
+        lo = lo if lo > 0 else hi / 1000
+        ticks = [hi]
+        for digits in (2, 3, 4):        # as few digits as keep the ticks apart
+            if hi > lo:
+                ticks = sorted({float(f"{t:.{digits}g}") for t in np.geomspace(lo, hi, 5)})
+            if len(ticks) >= 4:
+                break
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
 
 
 def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = None) -> None:
@@ -217,10 +251,8 @@ def pareto_plot(rows, path, metric: str = PARETO_METRIC, meta: dict | None = Non
     if bad:
         ax.scatter([max(r[EFFORT], 1e-9) for r in bad], [r[metric] for r in bad], s=14,
                    marker="x", color="grey", label="classical, firmware faulted (left out)")
-    from matplotlib.ticker import NullFormatter
     for a in (ax, axr):
-        a.set_xscale("log")
-        a.xaxis.set_minor_formatter(NullFormatter())
+        _readable_log_x(a)
         a.grid(True, which="both", alpha=0.3)
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=8)
@@ -268,9 +300,11 @@ def roa_plot(rows, path, meta: dict | None = None) -> None:
         if rs:
             ax.legend(fontsize=7)
     axes[0].set_ylabel("e_theta(0) [rad]")
-    if not have:
-        fig.text(0.5, 0.5, "no starting-error variation in this sweep\n"
-                 "(use --vary start.e_y=A:B,start.e_theta=A:B)", ha="center", va="center")
+    if not have:        # in each panel: a line across the figure runs over the panels' edges
+        for ax in axes:
+            ax.text(0.5, 0.5, "no starting-error variation\nin this sweep (use --vary\n"
+                    "start.e_y=A:B,start.e_theta=A:B)", ha="center", va="center",
+                    fontsize=8, transform=ax.transAxes)
     fig.suptitle(f"Convergence map: {meta.get('scenario', '')}, torque limit "
                  f"{meta.get('torque_limit_nm', '?')} N*m active")
     fig.tight_layout()
@@ -334,9 +368,7 @@ def compare_front(sc, runs: dict, out_dir, *, artifact=None,
         mm = runs["classical_matched"]["metrics"]
         ax.scatter([mm["effort"]["effort_int_tau2"]], [_rms_pos(mm)], color="tab:green",
                    marker="^", s=40, zorder=5, label="classical, matched effort")
-    from matplotlib.ticker import NullFormatter
-    ax.set_xscale("log")
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    _readable_log_x(ax)
     ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
     ax.set_ylabel("RMS position error over the run  [m]")
     ax.set_title(f"{sc.name}: error vs effort (torque limit {lim:g} N*m)")

@@ -5,6 +5,7 @@ firmware against the plant."""
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -321,3 +322,68 @@ def test_match_effort_interpolation_needs_few_runs():
             return 500.0 * (1 - math.exp(-s / 1.5)) + 5.0 * s, s
         s, e, _, n = sweep.match_effort(flat, flat(target_scale)[0], 0.25, 4.0, tol=0.01)
         assert abs(e / flat(target_scale)[0] - 1) <= 0.01 and n <= 6
+
+
+def _figures_saved(monkeypatch):
+    """Every matplotlib figure saved from here on (drawn, so text extents are known)."""
+    import matplotlib.figure
+    saved, real = [], matplotlib.figure.Figure.savefig
+
+    def keep(fig, *a, **kw):
+        real(fig, *a, **kw)
+        saved.append(fig)
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    return saved
+
+
+def _renderer(fig):
+    """A drawn Agg renderer for a figure pyplot has closed (closing drops its canvas)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return canvas.get_renderer()
+
+
+def test_subset_summary_speaks_only_of_what_ran(tmp_path, monkeypatch):
+    saved = _figures_saved(monkeypatch)
+    st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0),
+                        duration_s=0.5, roles=("fuzzy", "paper"))
+    sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False,
+                meta={"scenario": "short_smoke"}, report=True)
+    text = (tmp_path / "summary.md").read_text()
+    assert "front" not in text and "matched" not in text
+    assert "at s = 1 (paper)" in text
+    # every table row has as many cells as its header: no '|' of |e_x| splits a cell
+    for block in text.split("\n\n"):
+        rows = [ln for ln in block.splitlines() if ln.startswith("|")]
+        if rows:
+            cells = lambda ln: len(re.split(r"(?<!\\)\|", ln))   # noqa: E731
+            assert {cells(ln) for ln in rows} == {cells(rows[0])}, block
+    assert "peak \\|e_x\\|" in text
+    # roa.png: the "no variation" note stays inside each panel
+    roa = next(f for f in saved if f._suptitle and "Convergence" in f._suptitle.get_text())
+    r = _renderer(roa)
+    notes = [(ax, t) for ax in roa.axes for t in ax.texts if "variation" in t.get_text()]
+    assert len(notes) == len(roa.axes) == 2
+    for ax, t in notes:
+        box, panel = t.get_window_extent(r), ax.get_window_extent(r)
+        assert panel.x0 <= box.x0 and box.x1 <= panel.x1
+
+
+def test_pareto_effort_axis_has_readable_ticks(tmp_path, monkeypatch):
+    saved = _figures_saved(monkeypatch)
+    rows = []
+    for case in range(3):
+        for role, scale, eff in (("fuzzy", None, 60.0), ("paper", 1.0, 50.0),
+                                 ("front", 0.5, 40.0), ("front", 2.0, 90.0),
+                                 ("matched", 1.2, 60.5)):
+            rows.append({"case": case, "role": role, "scale": scale, sweep.EFFORT: eff + case,
+                         sweep_report.PARETO_METRIC: 0.01 / (eff + case), "error": ""})
+    sweep_report.pareto_plot(rows, tmp_path / "pareto.png")
+    fig = saved[-1]
+    _renderer(fig)
+    for ax in fig.axes:
+        lo, hi = ax.get_xlim()
+        labels = [t.get_text() for t, v in zip(ax.get_xticklabels(), ax.get_xticks())
+                  if lo <= v <= hi and t.get_text()]
+        assert len(labels) >= 3, labels
