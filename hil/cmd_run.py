@@ -23,8 +23,10 @@ virtual bus).
 COMPARE_EPILOG = """\
 Runs the fuzzy and the classical firmware in lockstep (and the float oracle in-process),
 then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
-it), metrics.json and the figures fig6_reference.png, fig7_noise.png, fig8_ex.png,
-fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png into --out, and prints the table.
+it), metrics.json and eight figures into --out: fig6_reference.png, fig7_noise.png,
+fig8_ex.png, fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png and pareto.png
+(RMS position error vs effort of the classical controller at its gains x s, s = 0.25 ... 4,
+with the fuzzy and matched-effort runs), and prints the table.
 """
 
 
@@ -190,5 +192,6 @@ def _compare(args) -> int:
                           progress=not args.no_progress, artifact=artifact,
                           with_matched=not args.no_matched, fis_spec=str(args.spec), **kw)
     print(res["table"])
-    print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
+    print(f"wrote {out}/compare.md, metrics.json and {len(res['figures'])} figures "
+          f"({', '.join(p.name for p in res['figures'])})")
     return 0

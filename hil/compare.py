@@ -281,6 +281,8 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
                 raise RuntimeError(f"the float oracle failed: {children.tail('float oracle')}")
             with np.load(npz) as z:
                 tr_o = {k: z[k] for k in z.files}
+    if with_oracle and (out / "oracle.out").stat().st_size == 0:
+        (out / "oracle.out").unlink()       # the worker said nothing: no empty file left
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
     for k in runs:
         runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands,
@@ -332,8 +334,10 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     ref = sc.reference().sample(dt * 10, max(1, sc.n_ticks // 10))
-    plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
-    return {"rows": rows, "effort_ratio": eff, "summary": summary,
+    figures = plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
+    if front is not None:
+        figures.append(out / "pareto.png")
+    return {"rows": rows, "effort_ratio": eff, "summary": summary, "figures": figures,
             "table": print_table(rows, eff, matched)}
 
 

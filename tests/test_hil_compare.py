@@ -2,6 +2,8 @@
 classical controller with every gain x 1.5, so the matched-effort search must find 1.5 and
 the report must say the wins were bought with effort."""
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -58,6 +60,14 @@ def test_report_files_and_honest_labels(report):
     for name in plots.FIGURES:
         assert (out / name).stat().st_size > 5000
     assert "effort ratio fuzzy/classical" in res["table"]
+    # the figures it names are the figures it wrote, and `hil compare --help` lists them all
+    assert sorted(p.name for p in res["figures"]) == sorted(p.name for p in out.glob("*.png"))
+    assert len(res["figures"]) == len(plots.FIGURES) + 1
+    helptext = subprocess.run([sys.executable, "-m", "hil", "compare", "--help"],
+                              capture_output=True, text=True, check=True).stdout
+    for p in res["figures"]:
+        assert p.name in helptext
+    assert "eight figures" in helptext and len(res["figures"]) == 8
 
 
 def test_common_band_is_the_wider_one(report):
@@ -90,4 +100,5 @@ def test_oracle_runs_as_a_worker_process(tmp_path):
     assert set(s["runs"]) == {"fuzzy", "classical", "oracle"}
     assert s["oracle_deviation"]["ticks"] == sc.n_ticks
     assert (tmp_path / "out" / "oracle_trace.npz").exists()
+    assert not [p.name for p in (tmp_path / "out").iterdir() if p.stat().st_size == 0]
     assert "Fixed point vs float oracle" in (tmp_path / "out" / "compare.md").read_text()
