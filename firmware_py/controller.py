@@ -357,7 +357,8 @@ class Firmware:
         hist = ",".join(FAULT_NAMES[f] for f in self.fault_history[-5:]) or "none"
         return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} "
                 f"pose_rejected={self.pose_rejected} faults={self.faults} "
-                f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}")
+                f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}"
+                + (f" fault={FAULT_NAMES[self.fault]}" if self.fault != FAULT_NONE else ""))
 
     # --- frames in --------------------------------------------------------------------------
 

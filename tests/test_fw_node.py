@@ -143,7 +143,13 @@ def test_signal_stops_the_node_cleanly(sig):
     assert "Traceback" not in err
     summary = out.strip().splitlines()
     assert len(summary) == 1 and summary[0].startswith("fw-node: ticks=0 drops=0")
-    assert "state=DISARMED" in summary[0]
+    assert "state=DISARMED" in summary[0] and "fault=BAD_TABLE" in summary[0]
+
+
+def test_summary_names_the_bad_table_it_holds():
+    from firmware_py.controller import Firmware
+    fw = Firmware(b"FLUT" + b"\0" * 100)
+    assert fw.table_error and fw.summary().endswith("state=DISARMED fault=BAD_TABLE")
 
 
 def test_every_config_field_is_a_flag_of_the_same_name():
