@@ -268,7 +268,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         if with_oracle:
             npz = out / "oracle_trace.npz"
             npz.unlink(missing_ok=True)
-            worker = children.start("float oracle", [sys.executable, "-m", "hil.oracle",
+            worker = children.start("float oracle", [sys.executable, "-P", "-m", "hil.oracle",
                                                      str(sc.path), str(fis_spec), str(npz)],
                                     out / "oracle.out")
             if log:

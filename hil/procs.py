@@ -8,8 +8,19 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
+# Where the packages this process runs live: a child (python -P -m NAME) gets it first on its
+# PYTHONPATH and not the current directory, so it runs the same code as the harness, never
+# a hil/ or lut_gen/ that happens to sit in the directory the user runs from.
+PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)
+
+
+def project_env(env=None) -> dict:
+    e = dict(os.environ if env is None else env)
+    e["PYTHONPATH"] = os.pathsep.join([PROJECT_ROOT, *filter(None, [e.get("PYTHONPATH")])])
+    return e
 
 
 def _die_with_parent():  # runs in the child between fork and exec
@@ -33,7 +44,7 @@ class Children:
         log = open(log_path, "wb")
         self.logs[name] = (log, log_path)
         p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                             env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+                             env=project_env(env), preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         self.procs[name] = p
         return p
 

@@ -184,11 +184,11 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     notifier = can.Notifier(bus, [reader, *writers])
     bar = _Progress(sc.n_ticks, progress, f"{sc.name} {mode}")
     py = sys.executable
-    fw_argv = [py, "-m", "firmware_py", "--channel", channel, "--interface", interface,
+    fw_argv = [py, "-P", "-m", "firmware_py", "--channel", channel, "--interface", interface,
                "--table", str(table), "--trace", str(fw_trace),
                *firmware_flags(sc, clock)]   # stale: the generous default
     plant_ch = plant_channel if faults else channel
-    plant_argv = [py, "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
+    plant_argv = [py, "-P", "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
                   "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),
                   "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}"]
     if profile == "cia402":
@@ -224,7 +224,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         with procs.TerminateAsInterrupt(), procs.Children() as children:
             children_box["c"] = children
             if faults:
-                children.start("gateway", [py, "-m", "hil", "gateway", "--left", channel,
+                children.start("gateway", [py, "-P", "-m", "hil", "gateway", "--left", channel,
                                            "--right", plant_ch, "--interface", interface,
                                            *[f"--fault={k}={v}" for k, v in faults.items()]],
                                out / "gateway.out")

@@ -102,3 +102,23 @@ def test_oracle_runs_as_a_worker_process(tmp_path):
     assert (tmp_path / "out" / "oracle_trace.npz").exists()
     assert not [p.name for p in (tmp_path / "out").iterdir() if p.stat().st_size == 0]
     assert "Fixed point vs float oracle" in (tmp_path / "out" / "compare.md").read_text()
+
+
+def test_oracle_worker_runs_the_projects_code_not_the_current_directorys(tmp_path, monkeypatch):
+    """A hil/ package in the directory the user runs from must not shadow the project's."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    shadow = tmp_path / "cwd" / "hil"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text("")
+    (shadow / "oracle.py").write_text("raise SystemExit('shadow hil.oracle imported')\n")
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('name = "tiny"\n[run]\nduration_s = 0.1\n[reference]\n'
+                    '[[reference.segment]]\nduration_s = 0.1\nv_r = 0.5\n')
+    sc = load_scenario(str(tiny))
+    runs = {"fuzzy": _classical(sc, 1.5), "classical": _classical(sc, 1.0)}
+    monkeypatch.chdir(tmp_path / "cwd")
+    res = compare.compare(sc, lambda mode: runs[mode], tmp_path / "out", with_matched=False,
+                          with_front=False, progress=False,
+                          fis_spec=str(root / "specs" / "paper_fis.toml"))
+    assert res["summary"]["oracle_deviation"]["ticks"] == sc.n_ticks
