@@ -104,8 +104,13 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise SpecError(p, None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(p, None, f"cannot read: {exc}") from None
+    except IsADirectoryError:
+        raise SpecError(p, None, "is a directory, not a .fis file") from None
+    except UnicodeDecodeError as exc:
+        raise SpecError(p, None, f"not a text file (not UTF-8 at byte {exc.start}): "
+                                 "not a .fis") from None
+    except OSError as exc:
+        raise SpecError(p, None, f"cannot read: {exc.strerror or exc}") from None
     sections: dict = {}
     meta = {"classical": {}, "samples": {}, "vars": {}}
     cur = None

@@ -142,13 +142,11 @@ def universe(var: Variable, samples: int):
 
 def load_spec(path) -> Spec:
     p = Path(path)
+    doc = read_toml(p)              # its errors: one plain line (missing, directory, binary)
     try:
         raw = p.read_bytes()
-    except FileNotFoundError:
-        raise SpecError(p, None, "file not found") from None
     except OSError as exc:
-        raise SpecError(p, None, f"cannot read: {exc}") from None
-    doc = read_toml(p)
+        raise SpecError(p, None, f"cannot read: {exc.strerror or exc}") from None
     return spec_from_dict(doc, p, sha256=hashlib.sha256(raw).digest())
 
 

@@ -156,6 +156,18 @@ def test_cli_bad_spec_is_one_clean_line(tmp_path):
     assert r.returncode == 2 and "outputs.kx.range" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_cli_directory_or_binary_input_is_one_plain_line(tmp_path):
+    binary = tmp_path / "b.bin"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    for verb, f in (("build", tmp_path), ("build", binary), ("import-fis", tmp_path),
+                    ("import-fis", binary)):
+        r = run(verb, f, "-o", tmp_path / "x.out")
+        assert r.returncode == 2, (verb, f, r.stderr)
+        err = r.stderr.strip()
+        assert err.count(str(f)) == 1 and "Errno" not in err and "codec" not in err, err
+        assert "is a directory" in err or "not a text file" in err
+
+
 def test_cli_missing_rule_is_a_warning(tmp_path):
     sp = tmp_path / "few.toml"
     sp.write_text(SPEC.read_text().replace('  ["H", "H", "S-",  "H", "H", "S", "H"],  # 45\n', ""))
