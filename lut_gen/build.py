@@ -105,11 +105,10 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
         "tol": tol, "max_bytes": max_bytes, "file_bytes": len(data),
         "tol_note": ("the compiler meets tol (with a 0.8 margin) on the validation grid below; "
                      "between its points the error can be larger: firmware_check gives the "
-                     "error at fresh random points through the firmware reader. The excess "
-                     "sits where the min of two inputs' memberships switches (a kink along a "
-                     "diagonal, which breakpoints per axis cannot follow): a tighter tol does "
-                     "not remove it, a denser grid (--grid-sub, --grid-even) does, at the cost "
-                     "of more breakpoints"),
+                     "error at fresh random points through the firmware reader. The excess is "
+                     "local, between grid points where the surface bends: a tighter tol does not "
+                     "remove it (breakpoints are chosen among the grid's points), a denser grid "
+                     "(--grid-sub, --grid-even) does, at the cost of more breakpoints"),
         "tol_met": None if max_bytes is not None else {
             "validation_grid": bool(all(t.max_err <= tol for t in tables)),
             "random_points": bool(max(ver["max"].values()) <= tol),
