@@ -875,6 +875,6 @@ def _table(args, out: Path) -> Path:
     done = subprocess.run(argv + ["build", str(spec), "-o", str(dest)], capture_output=True,
                           text=True)
     if done.returncode != 0:
-        raise UserError(f"lut-gen build {spec} failed: "
-                        f"{(done.stderr or done.stdout).strip().splitlines()[-1:]}")
+        last = ((done.stderr or done.stdout).strip().splitlines() or ["no output"])[-1]
+        raise UserError(f"lut-gen build {spec} failed: {last.removeprefix('lut-gen: error: ')}")
     return dest.resolve()

@@ -33,6 +33,16 @@ def test_user_errors_are_one_line(argv, message, capsys, tmp_path):
     assert not (tmp_path / "o" / "runs.csv").exists()
 
 
+def test_bad_spec_names_the_field_in_one_plain_line(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROOT / "specs" / "paper_fis.toml").read_text().replace("params", "parms", 1))
+    rc = cli.main(["sweep", "--serial", "--quiet", "--out", str(tmp_path / "o"),
+                   "--scenario", SMOKE, "--spec", str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert f"lut-gen build {bad} failed: {bad}: inputs.ex.sets.S.parms: unknown field" in err
+
+
 def test_unreachable_scheduler_is_a_user_error(capsys, tmp_path):
     table = tmp_path / "t.flut"
     table.write_bytes(b"not read before the cluster is there")
