@@ -103,6 +103,7 @@ def _no_output_reason(fis: FIS, grid, truth) -> str:
     """Why the FIS gives no output at the first such grid point: a combination of the sets
     active there that no rule covers (fix the rules), or else sets that leave it uncovered."""
     import itertools
+
     from .spec import membership
     at = tuple(int(k[0]) for k in np.nonzero(np.isnan(truth).any(axis=-1)))
     xs = [float(g[k]) / ONE for g, k in zip(grid, at)]

@@ -30,7 +30,7 @@ def test_fault_codes_in_docs_are_the_dbcs():
     listed = {int(c): n for c, n in re.findall(r"(\d) ([A-Z][A-Z_]+)", para)}
     assert listed == {c: n for c, n in dbc.items() if c}
     # and every non-zero code has a row in the "States and faults" table
-    rows = {int(c): n for c, n in re.findall(r"^\| (\d) ([A-Z_]+) \|", PROTOCOL, re.M)}
+    rows = {int(c): n for c, n in re.findall(r"^\| (\d) ([A-Z_]+) \|", PROTOCOL, re.MULTILINE)}
     assert rows == {c: n for c, n in dbc.items() if c}
 
 
@@ -94,7 +94,7 @@ def test_flut_blend_order_as_documented_matches_the_reader():
 
 def test_no_issue_numbers_in_code_docs_or_output():
     """Reports, docs and CLI output speak of the project, not of its issue tracker."""
-    pat = re.compile(r"\bissues?\s*#?\d+|\(issue\b|\bissue note\b|\bthe issue'?s?\b", re.I)
+    pat = re.compile(r"\bissues?\s*#?\d+|\(issue\b|\bissue note\b|\bthe issue'?s?\b", re.IGNORECASE)
     hits = []
     files = [ROOT / "README.md"]
     for d in ("hil", "lut_gen", "firmware_py", "plant_sim", "docs", "bench", "scenarios", "specs"):

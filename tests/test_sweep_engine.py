@@ -357,7 +357,7 @@ def test_subset_summary_speaks_only_of_what_ran(tmp_path, monkeypatch):
     for block in text.split("\n\n"):
         rows = [ln for ln in block.splitlines() if ln.startswith("|")]
         if rows:
-            cells = lambda ln: len(re.split(r"(?<!\\)\|", ln))   # noqa: E731
+            cells = lambda ln: len(re.split(r"(?<!\\)\|", ln))
             assert {cells(ln) for ln in rows} == {cells(rows[0])}, block
     assert "peak \\|e_x\\|" in text
     # roa.png: the "no variation" note stays inside each panel
