@@ -37,7 +37,9 @@ class EstimatorConfig:
     pose_gain: float = 0.25
     theta_gain: float = 0.0625
     speed_window: int = 4
-    pose_spread_ticks: int = 1      # each fix's correction in equal parts over this many ticks
+    # each fix's correction in equal parts over this many ticks; 1 here (at once), while
+    # run() and from_firmware_config take the firmware's (FirmwareConfig: 10)
+    pose_spread_ticks: int = 1
 
     @classmethod
     def from_firmware_config(cls, cfg) -> "EstimatorConfig":
