@@ -89,10 +89,11 @@ _RULE = re.compile(r"^([\d\s\-]+),([\d\s\-]+)\((\s*[\d.eE+\-]+\s*)\)\s*:\s*(\d+)
 
 
 def _is_twin(ps, base, span: float) -> bool:
-    """ps is base shifted by one period (a LABEL~wrap MF written by to_fis)."""
+    """ps is base shifted by one period (a LABEL~wrap MF written by to_fis), to the few
+    digits a tool that rewrites the file may round to (pi as 3.1416)."""
     if len(ps) != len(base) or not span > 0:
         return False
-    return any(all(abs(a - (b + sh)) <= 1e-9 * span for a, b in zip(ps, base))
+    return any(all(abs(a - (b + sh)) <= 1e-3 * span for a, b in zip(ps, base))
                for sh in (-span, span))
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import struct
 import subprocess
 import sys
@@ -250,6 +251,14 @@ def test_fis_saved_by_matlab_without_our_comments_imports(tmp_path):
     assert system(load_spec(out)) == system(spec)
     r = run("import-fis", p, "-o", out, "--classical", "kx=20", "--magnitude", "ez")
     assert r.returncode == 2 and "--magnitude: no input 'ez'" in r.stderr
+    # numbers rewritten to 4 significant digits (pi as 3.142): the wrap is still recognised
+    rounded = tmp_path / "rounded.fis"
+    rounded.write_text(re.sub(r"-?\d+\.\d+(e-?\d+)?", lambda m: f"{float(m.group()):.4g}",
+                              p.read_text()))
+    r = run("import-fis", rounded, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30",
+            "--magnitude", "ex,ey")
+    assert r.returncode == 0, r.stderr
+    assert load_spec(out).inputs[2].wrap and len(load_spec(out).inputs[2].sets) == 5
 
 
 def test_fis_export_means_the_same_system_to_matlab(tmp_path):
