@@ -21,8 +21,8 @@ virtual bus).
 """
 
 COMPARE_EPILOG = """\
-Runs the fuzzy and the classical firmware in lockstep (and the float oracle in-process),
-then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
+Runs the fuzzy and the classical firmware in lockstep (and the float oracle in a worker
+process), then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
 it), metrics.json and eight figures into --out: fig6_reference.png, fig7_noise.png,
 fig8_ex.png, fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png and pareto.png
 (RMS position error vs effort of the classical controller at its gains x s, s = 0.25 ... 4,
