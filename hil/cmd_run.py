@@ -22,10 +22,12 @@ virtual bus).
 """
 
 COMPARE_EPILOG = """\
-Runs the fuzzy and the classical firmware in lockstep (and the float oracle in-process),
-then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
-it), metrics.json and the figures fig6_reference.png, fig7_noise.png, fig8_ex.png,
-fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png into --out, and prints the table.
+Runs the fuzzy and the classical firmware in lockstep (and the float oracle in a worker
+process), then writes compare.md (every metric, the fuzzy/classical ratio with the effort ratio beside
+it), metrics.json and eight figures into --out: fig6_reference.png, fig7_noise.png,
+fig8_ex.png, fig9_ey.png, fig10_trajectories.png, gains.png, lyapunov.png and pareto.png
+(RMS position error vs effort of the classical controller at its gains x s, s = 0.25 ... 4,
+with the fuzzy and matched-effort runs), and prints the table.
 """
 
 
@@ -46,7 +48,8 @@ def _common(p, default_interface=None):
                         "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)")
     p.add_argument("--spec", type=Path, default=Path("specs/paper_fis.toml"),
                    help="the FIS spec the table was built from: k_max for the Lyapunov "
-                        "monitor, and the float oracle's FIS (default: specs/paper_fis.toml)")
+                        "monitor, and the float oracle's FIS; checked before the run, an "
+                        "error if it does not load (default: specs/paper_fis.toml)")
     p.add_argument("--transient-s", type=float, default=None,
                    help="length of the start-up window for delay and settling time "
                         "(default: 5 s, see docs/metrics.md)")
@@ -149,6 +152,12 @@ def _run(args) -> int:
 def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:
     """The scenario's bus faults, then the command line's on top; kill_fw_at_s apart."""
     items = dict(getattr(sc, "bus_faults", None) or {})
+    for key, val in items.items():      # a bad scenario value names the file and the field
+        try:
+            faults.parse_bus_faults({key: val})
+        except UserError as exc:
+            problem = str(exc).removeprefix(f"fault {key}: ")
+            raise UserError(f"{getattr(sc, 'path', 'scenario')}: faults.{key}: {problem}") from None
     items.update(faults.parse_fault_args(cli_faults))
     kill = items.pop("kill_fw_at_s", None)
     if kill is None:
@@ -174,12 +183,12 @@ def _compare(args) -> int:
     out = args.out or Path("out") / sc.name
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
-    if not args.spec.is_file():
-        raise UserError(f"FIS spec {args.spec} not found")
+    runner.gain_bounds(args.spec)       # the spec checked before any run (the oracle reads it too)
     if interface == "virtual" and args.profile != "native":
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil compare ...`)")
 
+    artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     plan = None
     if args.sandbox:
         if args.interface == "virtual":
@@ -213,13 +222,13 @@ def _compare(args) -> int:
     print(f"hil compare: {sc.name} over {where}"
           + (", drive profile cia402 (the float oracle and the matched-effort classical run "
              "in-process, native)" if args.profile == "cia402" else ""))
-    artifact = runner.load_artifact(args.table)   # the matched-effort runs use its calibration
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,
                           with_matched=not args.no_matched, fis_spec=str(args.spec),
                           bus_note=plan.line if plan is not None else None, **kw)
     print(res["table"])
-    print(f"wrote {out}/compare.md, metrics.json and {len(compare.plots.FIGURES)} figures")
+    print(f"wrote {out}/compare.md, metrics.json and {len(res['figures'])} figures "
+          f"({', '.join(p.name for p in res['figures'])})")
     if plan is not None:
         print(f"hil compare: {plan.line}")
     return 0

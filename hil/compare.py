@@ -180,7 +180,7 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
            ]
     if eff is not None and eff > 1 + _TIE and wins:
         out.append("- Every fuzzy win here is bought with more torque; a classical controller "
-                   "with gains raised to the same effort is the fair baseline (issue 9).")
+                   "with gains raised to the same effort is the fair baseline.")
     if matched is not None:
         mw = [r[0] for r in rows if r[9].startswith("fuzzy better")]
         ml = [r[0] for r in rows if r[9].startswith("**classical")]
@@ -269,7 +269,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         if with_oracle:
             npz = out / "oracle_trace.npz"
             npz.unlink(missing_ok=True)
-            worker = children.start("float oracle", [sys.executable, "-m", "hil.oracle",
+            worker = children.start("float oracle", [sys.executable, "-P", "-m", "hil.oracle",
                                                      str(sc.path), str(fis_spec), str(npz)],
                                     out / "oracle.out")
             if log:
@@ -282,6 +282,8 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
                 raise RuntimeError(f"the float oracle failed: {children.tail('float oracle')}")
             with np.load(npz) as z:
                 tr_o = {k: z[k] for k in z.files}
+    if with_oracle and (out / "oracle.out").stat().st_size == 0:
+        (out / "oracle.out").unlink()       # the worker said nothing: no empty file left
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
     for k in runs:
         runs[k]["metrics"] = rejudge(runs[k]["trace"], runs[k]["metrics"], dt, lim, bands,
@@ -308,7 +310,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
         matched = {"scale": scale, "effort": e_m, "search": hist}
     front = None
-    if with_front:   # issue 9: the classical Pareto front, in process (hil.sweep_report)
+    if with_front:   # the classical Pareto front, in process (hil.sweep_report)
         from . import sweep_report
         front = sweep_report.compare_front(sc, runs, out, artifact=artifact,
                                            classical_gains=classical_gains, log=log)
@@ -334,8 +336,10 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     (out / "metrics.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     ref = sc.reference().sample(dt * 10, max(1, sc.n_ticks // 10))
-    plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
-    return {"rows": rows, "effort_ratio": eff, "summary": summary,
+    figures = plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
+    if front is not None:
+        figures.append(out / "pareto.png")
+    return {"rows": rows, "effort_ratio": eff, "summary": summary, "figures": figures,
             "table": print_table(rows, eff, matched)}
 
 

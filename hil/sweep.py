@@ -39,7 +39,7 @@ from .errors import UserError
 PAPER_KC = (20.0, 20.0, 5.0)     # k_x, k_y, k_theta of the paper's classical controller
 PAPER_KD = 30.0
 
-# --vary names -> (scenario section, field). noise.period is the name for the
+# --vary names -> (scenario section, field). noise.period is the short name for the
 # scenario's disturbance.noise.period_s; mismatch.m the plant's mass factor.
 VARY_FIELDS = {
     "noise.amplitude": ("noise", "amplitude"),
@@ -875,6 +875,6 @@ def _table(args, out: Path) -> Path:
     done = subprocess.run(argv + ["build", str(spec), "-o", str(dest)], capture_output=True,
                           text=True)
     if done.returncode != 0:
-        raise UserError(f"lut-gen build {spec} failed: "
-                        f"{(done.stderr or done.stdout).strip().splitlines()[-1:]}")
+        last = ((done.stderr or done.stdout).strip().splitlines() or ["no output"])[-1]
+        raise UserError(f"lut-gen build {spec} failed: {last.removeprefix('lut-gen: error: ')}")
     return dest.resolve()

@@ -57,6 +57,16 @@ def _finite(s: str) -> float:
     return v
 
 
+def _gains(s: str) -> dict:
+    out = {}
+    for kv in s.split(","):
+        k, eq, v = kv.partition("=")
+        if not eq or not k.strip():
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,..., got {kv!r}")
+        out[k.strip()] = _finite(v)
+    return out
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lut-gen", formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -77,7 +87,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--vehicle", default=None, help="vehicle spec (default: specs/vehicle.toml)")
     g = b.add_mutually_exclusive_group()
     g.add_argument("--tol", type=_positive_float, default=None,
-                   help="max abs error per output as a fraction of its range (default 0.005)")
+                   help="max abs error per output as a fraction of its range, met on the "
+                        "validation grid (--grid-sub, --grid-even) only: between its points the "
+                        "error can be larger (about twice for the paper spec at the defaults); "
+                        "the build prints and reports the max at --verify-points fresh random "
+                        "points through the firmware reader (default 0.005)")
     g.add_argument("--max-bytes", type=_positive_int, default=None,
                    help="table memory budget in bytes: least max error that fits")
     b.add_argument("--control-rate-hz", type=_positive_float, default=1000.0,
@@ -90,7 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--verify-points", type=_positive_int, default=2000,
                    help="random points checked through the firmware reader (default: %(default)s)")
 
-    i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut")
+    i = sub.add_parser("inspect", help="print header, axes, Q formats, bytes and CRC status of a .flut",
+                       description="Print the header, axes, Q formats, bytes and CRC status of a .flut. "
+                                   "Exit 2 if FILE is not a valid table (as every command).")
     i.add_argument("file", metavar="FILE")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.add_argument("--spec", default=None, metavar="SPEC",
@@ -119,9 +135,18 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("spec", metavar="SPEC")
     x.add_argument("-o", "--output", required=True, help="e.g. paper.fis")
 
-    m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML")
+    m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML",
+                       description="Read a MATLAB .fis into a spec TOML. What MATLAB has no field "
+                                   "for travels in '% lut_gen:' comment lines of our export; MATLAB "
+                                   "drops them when it saves, so --classical and --magnitude give "
+                                   "it instead (and override those lines). A wrapped input is "
+                                   "recognised by its LABEL~wrap sets without them.")
     m.add_argument("fis", metavar="F.fis")
     m.add_argument("-o", "--output", required=True, help="e.g. spec.toml")
+    m.add_argument("--classical", type=_gains, default=None, metavar="kx=..,ky=..,kth=..,kd=..",
+                   help="the classical gains of the spec, e.g. kx=20,ky=20,kth=5,kd=30")
+    m.add_argument("--magnitude", default=None, metavar="NAME,..",
+                   help="the inputs whose magnitude is used (|x|), e.g. ex,ey; '' for none")
 
     pl = sub.add_parser("plot", help="control surfaces of SPEC as PNG (incl. the paper's Fig. 5 views)")
     pl.add_argument("spec", metavar="SPEC")
@@ -175,7 +200,8 @@ def cmd_build(a) -> int:
     worst = max(report["firmware_check"]["max"].values())
     print(f"{a.output}: {len(data)} bytes ({report['table_bytes']} of tables), built in "
           f"{report['build_seconds']:.1f} s; max error {max(o['max_err'] for o in report['outputs'].values()):.4f} "
-          f"of range on the {report['validation_points']}-point grid, {worst:.4f} at "
+          f"of range on the {report['validation_points']}-point validation grid"
+          f"{f' (where --tol {tol:g} is met)' if a.max_bytes is None else ''}, {worst:.4f} at "
           f"{report['firmware_check']['points']} random points through the firmware reader")
     if a.report:
         from .plots import surfaces_png
@@ -202,9 +228,10 @@ def cmd_inspect(a) -> int:
         info = {"file": a.file, "valid": False, "error": str(exc), "bytes": len(data), "crc_ok": crc_ok}
         if a.json:
             print(json.dumps(info, indent=2))
-        else:
-            print(f"{a.file}: INVALID: {exc} ({len(data)} bytes, CRC {'ok' if crc_ok else 'bad'})")
-        return 1
+            return 2
+        # bad input: one line and exit 2, as eval, verify and export-c on the same file
+        raise UserError(f"{a.file}: invalid table: {exc} ({len(data)} bytes, "
+                        f"CRC {'ok' if crc_ok else 'bad'})") from None
     info = {
         "file": a.file, "valid": True, "format_version": art.version, "bytes": len(data), "crc_ok": True,
         "crc32": f"{int.from_bytes(data[-4:], 'little'):08x}", "spec_sha256": art.spec_sha256.hex(),
@@ -258,7 +285,10 @@ def cmd_eval(a) -> int:
     out = {"inputs": {"ex": a.ex, "ey": a.ey, "eth": eth}, "table": dict(zip(names, g))}
     if a.spec:
         from .mamdani import FIS
-        fis = FIS.from_spec(_load_spec(a.spec))
+        spec = _load_spec(a.spec)
+        if spec.sha256 != art.spec_sha256:
+            print(f"lut-gen: warning: {a.file} was not built from {a.spec} (SHA-256 differs)", file=sys.stderr)
+        fis = FIS.from_spec(spec)
         f = fis.evaluate(*[x / 65536 for x in q])[0]
         out["fis"] = {n: float(f[fis.names.index(n)]) for n in names}
     if a.json:
@@ -304,7 +334,11 @@ def cmd_export_fis(a) -> int:
 def cmd_import_fis(a) -> int:
     from .fis_io import read_fis
     from .spec import spec_to_toml
-    spec = read_fis(a.fis)
+    warnings = []
+    mag = None if a.magnitude is None else [n.strip() for n in a.magnitude.split(",") if n.strip()]
+    spec = read_fis(a.fis, classical=a.classical, magnitude=mag, warnings=warnings)
+    for w in warnings + list(spec.warnings):
+        print(f"lut-gen: warning: {w}", file=sys.stderr)
     _write(a.output, spec_to_toml(spec), "spec")
     print(a.output)
     return 0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import struct
 import subprocess
 import sys
@@ -68,6 +69,17 @@ def test_table_error_within_tol_on_fresh_points(built):
         # up to about twice that (see report.json firmware_check): assert that bound
         assert rep["outputs"][name]["max_err"] <= TOL
         assert e <= 2.5 * TOL, (name, e)
+    # the report says where tol holds, and what the random points measured
+    met = rep["tol_met"]
+    assert met["validation_grid"] is True
+    worst = max(rep["firmware_check"]["max"].values())
+    assert met["random_points_max"] == worst and met["random_points"] == (worst <= TOL)
+
+
+def test_build_help_says_where_tol_holds():
+    r = run("build", "--help")
+    text = " ".join(r.stdout.split())
+    assert "met on the validation grid" in text and "random points" in text
 
 
 def test_gains_signed_inputs_and_clamping(built):
@@ -145,11 +157,33 @@ def test_cli_bad_spec_is_one_clean_line(tmp_path):
     assert r.returncode == 2 and "outputs.kx.range" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_cli_directory_or_binary_input_is_one_plain_line(tmp_path):
+    binary = tmp_path / "b.bin"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    for verb, f in (("build", tmp_path), ("build", binary), ("import-fis", tmp_path),
+                    ("import-fis", binary)):
+        r = run(verb, f, "-o", tmp_path / "x.out")
+        assert r.returncode == 2, (verb, f, r.stderr)
+        err = r.stderr.strip()
+        assert err.count(str(f)) == 1 and "Errno" not in err and "codec" not in err, err
+        assert "is a directory" in err or "not a text file" in err
+
+
 def test_cli_missing_rule_is_a_warning(tmp_path):
     sp = tmp_path / "few.toml"
     sp.write_text(SPEC.read_text().replace('  ["H", "H", "S-",  "H", "H", "S", "H"],  # 45\n', ""))
     spec = load_spec(sp)
     assert any("no rule for ex=H, ey=H, eth=S-" in w for w in spec.warnings)
+
+
+def test_cli_missing_rule_where_no_other_fires_names_the_rule(tmp_path):
+    sp = tmp_path / "gap.toml"
+    sp.write_text(SPEC.read_text().replace('  ["M", "M", "M+",  "M", "M", "M", "M"],  # 14\n', ""))
+    r = run("build", sp, "-o", tmp_path / "x.flut")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    err = r.stderr.strip().splitlines()[-1]
+    assert str(sp) in err and "rules.table has no rule for ex=M, ey=M, eth=M+" in err
+    assert "fix the sets" not in err
 
 
 def test_cli_inspect_and_eval(built, tmp_path):
@@ -163,9 +197,17 @@ def test_cli_inspect_and_eval(built, tmp_path):
     out = json.loads(r.stdout)
     for k in ("kx", "ky", "kth", "kd"):
         assert abs(out["table"][k] - out["fis"][k]) < 2.5 * TOL * 70
+    assert "not built from" not in r.stderr
+    other = tmp_path / "other.toml"
+    other.write_text(SPEC.read_text() + "\n# edited\n")
+    r = run("eval", f, "--ex", "0.02", "--ey", "-0.01", "--eth", "0.3", "--spec", other)
+    assert r.returncode == 0 and f"{f} was not built from {other}" in r.stderr
     f.write_bytes(a[:-1])
     r = run("inspect", f)
-    assert r.returncode != 0 and "INVALID" in r.stdout
+    assert r.returncode == 2 and "invalid table" in r.stderr and "truncated" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stdout == ""
+    r = run("inspect", f, "--json")
+    assert r.returncode == 2 and json.loads(r.stdout)["valid"] is False
     r = run("eval", f, "--ex", "0", "--ey", "0", "--eth", "0")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "truncated" in r.stderr
 
@@ -181,6 +223,42 @@ def test_fis_round_trip_is_lossless(tmp_path):
     r = run("import-fis", p, "-o", tmp_path / "back.toml")
     assert r.returncode == 0, r.stderr
     assert load_spec(tmp_path / "back.toml").semantic() == spec.semantic()
+
+
+def test_fis_saved_by_matlab_without_our_comments_imports(tmp_path):
+    spec = load_spec(SPEC)
+    p = tmp_path / "saved_by_matlab.fis"
+    p.write_text("".join(l for l in to_fis(spec).splitlines(True) if not l.startswith("%")))
+    out = tmp_path / "back.toml"
+    r = run("import-fis", p, "-o", out)
+    assert r.returncode == 2 and "--classical" in r.stderr and "Traceback" not in r.stderr
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30")
+    assert r.returncode == 0, r.stderr
+    assert "--magnitude" in r.stderr            # signed inputs assumed, and said so
+    back = load_spec(out)
+    assert back.inputs[2].wrap and [s.label for s in back.inputs[2].sets] == \
+        [s.label for s in spec.inputs[2].sets]
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30",
+            "--magnitude", "ex,ey")
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+    def system(sp):         # the semantics without the words (description, unit) MATLAB drops
+        d = sp.semantic()
+        for k in ("inputs", "outputs"):
+            d[k] = tuple({f: v for f, v in x.items() if f not in ("description", "unit")}
+                         for x in d[k])
+        return d
+    assert system(load_spec(out)) == system(spec)
+    r = run("import-fis", p, "-o", out, "--classical", "kx=20", "--magnitude", "ez")
+    assert r.returncode == 2 and "--magnitude: no input 'ez'" in r.stderr
+    # numbers rewritten to 4 significant digits (pi as 3.142): the wrap is still recognised
+    rounded = tmp_path / "rounded.fis"
+    rounded.write_text(re.sub(r"-?\d+\.\d+(e-?\d+)?", lambda m: f"{float(m.group()):.4g}",
+                              p.read_text()))
+    r = run("import-fis", rounded, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30",
+            "--magnitude", "ex,ey")
+    assert r.returncode == 0, r.stderr
+    assert load_spec(out).inputs[2].wrap and len(load_spec(out).inputs[2].sets) == 5
 
 
 def test_fis_export_means_the_same_system_to_matlab(tmp_path):
