@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT))
 
 from firmware_py.controller import FAULT_NAMES, Firmware  # noqa: E402
 from hil import faults, inprocess, runner  # noqa: E402
-from plant_sim.reference import Reference  # noqa: E402
+from specfmt.reference import Reference  # noqa: E402
 
 CASES = {
     "clean": ({}, None),

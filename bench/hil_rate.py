@@ -56,7 +56,7 @@ def unrecorded_rate(scenario: str, mode: str, table: str, channel: str) -> dict:
 def inprocess_rate(scenario: str, mode: str, table: str) -> dict:
     import time
 
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     sc = load_scenario(scenario)
     art = runner.load_artifact(table)
     t0 = time.perf_counter()

@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT))
 from firmware_py.lut import load_artifact  # noqa: E402
 from lut_gen.build import build, random_points, verify  # noqa: E402
 from lut_gen.mamdani import FIS  # noqa: E402
-from lut_gen.spec import load_spec, membership  # noqa: E402
-from plant_sim.vehicle import load_vehicle  # noqa: E402
+from specfmt.fis_spec import load_spec, membership  # noqa: E402
+from specfmt.vehicle import load_vehicle  # noqa: E402
 
 BUDGETS = (2048, 4096, 8192, 16384)
 

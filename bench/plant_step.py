@@ -29,7 +29,7 @@ import can  # noqa: E402
 from plant_sim import wire  # noqa: E402
 from plant_sim.model import Plant  # noqa: E402
 from plant_sim.node import PlantNode, run  # noqa: E402
-from plant_sim.scenario import load_scenario  # noqa: E402
+from specfmt.scenario import load_scenario  # noqa: E402
 
 DB = wire.database()
 _TC = DB.get_message_by_frame_id(wire.TORQUE_CMD)

@@ -22,9 +22,9 @@ import dataclasses
 import heapq
 import random
 
-from .errors import UserError
+from specfmt.scenario import BUS_FAULTS
 
-BUS_FAULTS = ("drop", "delay_ms", "dup", "reorder", "corrupt", "silence", "babble", "ids")
+from .errors import UserError
 
 
 @dataclasses.dataclass(frozen=True)

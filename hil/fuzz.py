@@ -165,7 +165,7 @@ def main(argv=None) -> int:
     p.add_argument("--table", default="build/paper.flut")
     p.add_argument("--scenario", default="scenarios/short_smoke.toml")
     args = p.parse_args(argv)
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     try:
         table = open(args.table, "rb").read()
     except OSError as exc:
@@ -220,7 +220,7 @@ def fuzz_loader(load, source_path, seed: int, n: int, tmp_dir) -> dict:
     """Mutate a good file n times; `load` must accept it or raise SpecError, nothing else."""
     from pathlib import Path
 
-    from plant_sim.specfile import SpecError
+    from specfmt.specfile import SpecError
     rng = random.Random(seed)
     src = Path(source_path)
     text = src.read_text()

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from plant_sim.model import Plant
-from plant_sim.reference import Reference
+from specfmt.reference import Reference
 
 from . import trace as trace_mod
 
@@ -255,8 +255,8 @@ def main(argv=None) -> int:
         print("usage: python -m hil.oracle SCENARIO SPEC OUT.npz", file=sys.stderr)
         return 2
     from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
-    from plant_sim.scenario import load_scenario
+    from specfmt.fis_spec import load_spec
+    from specfmt.scenario import load_scenario
     sc = load_scenario(argv[0])
     tr = run(sc, fuzzy_gains(FIS.from_spec(load_spec(argv[1]))))
     np.savez(argv[2], **tr)

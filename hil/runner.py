@@ -31,8 +31,8 @@ CLOCKS = ("lockstep", "realtime")
 
 
 def load_scenario(path):
-    from plant_sim.scenario import load_scenario as _load
-    from plant_sim.specfile import SpecError
+    from specfmt.scenario import load_scenario as _load
+    from specfmt.specfile import SpecError
     try:
         return _load(path)
     except SpecError as exc:
@@ -75,7 +75,7 @@ def gain_bounds(spec_path=DEFAULT_SPEC) -> lyapunov.GainBounds:
     """k_max of Theorem III.1: the top of each output's range in the FIS spec the table was
     built from; unknown -> no upper bound (only k >= 0 is then checked)."""
     try:
-        from lut_gen.spec import load_spec
+        from specfmt.fis_spec import load_spec
         spec = load_spec(Path(spec_path))
         hi = {o.name: o.hi for o in spec.outputs}
         return lyapunov.GainBounds(hi.get("kx"), hi.get("ky"), hi.get("kth"))

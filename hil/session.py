@@ -19,7 +19,7 @@ Q12 = 4096.0
 
 
 def segment_frames(enc: wire.Encoder, seq: int, seg) -> tuple[can.Message, can.Message]:
-    """REF_SEG_A + REF_SEG_B of one plant_sim.reference.Segment (durations are whole ms)."""
+    """REF_SEG_A + REF_SEG_B of one specfmt.reference.Segment (durations are whole ms)."""
     a = enc.encode(wire.REF_SEG_A, SEQ=seq & 0xF, DUR=int(round(seg.duration_s * 1000)),
                    V_R=_q12(seg.v_r), W_R=_q12(seg.omega_r))
     b = enc.encode(wire.REF_SEG_B, SEQ=seq & 0xF, A_R=_q12(seg.a_r), ALPHA_R=_q12(seg.alpha_r))

@@ -211,7 +211,7 @@ def write_case_scenario(scenario_path, case: Case, dest, duration_s: float | Non
     row of a sweep): the original file with the case's values, pose seed and duration put
     in, and the vehicle path made absolute."""
     import tomli_w
-    from plant_sim.specfile import read_toml
+    from specfmt.specfile import read_toml
     src = Path(scenario_path).resolve()
     doc = read_toml(src)
     veh = doc.get("vehicle")
@@ -386,7 +386,7 @@ class Settings:
 
 @functools.lru_cache(maxsize=8)
 def _load(path: str):
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     return load_scenario(path)
 
 
@@ -800,8 +800,8 @@ def add_parser(sub) -> None:
 
 
 def _cmd(args) -> int:
-    from plant_sim.specfile import SpecError
-    from plant_sim.scenario import load_scenario
+    from specfmt.specfile import SpecError
+    from specfmt.scenario import load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

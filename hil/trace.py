@@ -81,7 +81,7 @@ def body_error(x, y, th, xr, yr, thr):
 def merge(fw: dict, plant: dict, reference, dt: float) -> dict[str, np.ndarray]:
     """Join the two node traces on tick and add the analytic reference, the true error and
     the Lyapunov monitor's V0, V0'. `reference` has .at(t) -> (x, y, theta, ...) as
-    plant_sim.reference.Reference; rows present in only one trace are dropped."""
+    specfmt.reference.Reference; rows present in only one trace are dropped."""
     ft = np.asarray(fw["tick"], dtype=np.int64)
     pt = np.asarray(plant["tick"], dtype=np.int64)
     common, fi, pi = np.intersect1d(ft, pt, assume_unique=True, return_indices=True)

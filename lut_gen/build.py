@@ -9,7 +9,7 @@ from firmware_py.lut import load_artifact
 
 from . import artifact
 from .mamdani import FIS
-from .spec import Spec
+from specfmt.fis_spec import Spec
 from .tables import ONE, Compiler, q16
 
 DISCONTINUITY = (

@@ -130,7 +130,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _load_spec(path):
-    from .spec import load_spec
+    from specfmt.fis_spec import load_spec
     spec = load_spec(path)
     for w in spec.warnings:
         print(f"lut-gen: warning: {w}", file=sys.stderr)
@@ -159,7 +159,7 @@ def _write(path, data, what="file") -> None:
 
 
 def cmd_build(a) -> int:
-    from plant_sim.vehicle import DEFAULT_VEHICLE, load_vehicle
+    from specfmt.vehicle import DEFAULT_VEHICLE, load_vehicle
     from .build import build
     spec = _load_spec(a.spec)
     vehicle = load_vehicle(a.vehicle or DEFAULT_VEHICLE)
@@ -303,7 +303,7 @@ def cmd_export_fis(a) -> int:
 
 def cmd_import_fis(a) -> int:
     from .fis_io import read_fis
-    from .spec import spec_to_toml
+    from specfmt.fis_spec import spec_to_toml
     spec = read_fis(a.fis)
     _write(a.output, spec_to_toml(spec), "spec")
     print(a.output)
@@ -329,7 +329,7 @@ COMMANDS = {"build": cmd_build, "inspect": cmd_inspect, "eval": cmd_eval, "verif
 
 
 def main(argv=None) -> int:
-    from plant_sim.specfile import SpecError
+    from specfmt.specfile import SpecError
     from firmware_py.lut import TableError
     args = _parser().parse_args(argv)
     try:

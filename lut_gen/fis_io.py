@@ -19,9 +19,9 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from plant_sim.specfile import SpecError
+from specfmt.specfile import SpecError
 
-from .spec import MF, Spec, Variable, spec_from_dict
+from specfmt.fis_spec import MF, Spec, Variable, spec_from_dict
 
 WRAP = "~wrap"
 

@@ -24,7 +24,7 @@ from bisect import bisect_left, bisect_right
 
 import numpy as np
 
-from .spec import Spec, membership, universe
+from specfmt.fis_spec import Spec, membership, universe
 
 CHUNK = 4096
 

@@ -28,7 +28,7 @@ import dataclasses
 import numpy as np
 
 from .mamdani import FIS
-from .spec import var_vertices
+from specfmt.fis_spec import var_vertices
 
 Q_IN = 16
 ONE = 1 << Q_IN

@@ -44,7 +44,7 @@ from firmware_py import cia402 as p402
 
 from . import wire
 from .model import Plant, TickRecord
-from .scenario import Scenario
+from specfmt.scenario import Scenario
 
 DEFAULT_EDS = Path(__file__).resolve().parent.parent / "protocol" / "wheel_drive.eds"
 STATUS_PERIOD_S = 0.1

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from .specfile import SpecError
+from specfmt.specfile import SpecError
 
 EPILOG = """\
 The plant waits IDLE (PLANT_STATUS at 10 Hz) until the firmware reports ARMED, runs the
@@ -131,7 +131,7 @@ def main(argv=None) -> int:
 
 
 def _main(args, stop) -> int:
-    from .scenario import load_scenario
+    from specfmt.scenario import load_scenario
     try:
         sc = load_scenario(args.scenario)
     except SpecError as exc:

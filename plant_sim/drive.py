@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 
-from .vehicle import Vehicle
+from specfmt.vehicle import Vehicle
 
 
 class Drive:

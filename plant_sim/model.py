@@ -42,9 +42,9 @@ import dataclasses
 import math
 
 from .drive import Drive
-from .scenario import Scenario
+from specfmt.scenario import Scenario
 from .sensors import PoseSensorModel, encoder_count
-from .vehicle import Vehicle
+from specfmt.vehicle import Vehicle
 
 
 @dataclasses.dataclass(frozen=True)

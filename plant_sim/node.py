@@ -28,7 +28,7 @@ import math
 
 from . import wire
 from .model import Plant, TickRecord
-from .scenario import Scenario
+from specfmt.scenario import Scenario
 
 STATUS_PERIOD_S = 0.1
 STATUS_EVERY_TICKS = 100

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .scenario import PoseOutlier, PoseSensor
+from specfmt.scenario import PoseOutlier, PoseSensor
 
 XY_LSB = 1.0 / 4096           # POSE_FIX.X/Y scale (m)
 TH_LSB = 2 * math.pi / 4096   # POSE_FIX.TH scale (rad)

@@ -7,7 +7,7 @@ import pytest
 
 from firmware_py import cia402 as p
 from plant_sim.cia402_drive import DEFAULT_EDS
-from plant_sim.vehicle import load_vehicle
+from specfmt.vehicle import load_vehicle
 
 NODE = 5
 

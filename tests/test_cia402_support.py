@@ -10,7 +10,7 @@ from firmware_py import controller as ctl
 from firmware_py import wire
 from plant_sim.cia402_drive import Cia402PlantNode
 from plant_sim.node import PlantNode
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 from test_fw_support import FakeArtifact, Sender, segment_frames
 
 ROOT = Path(__file__).resolve().parent.parent

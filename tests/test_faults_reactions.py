@@ -29,7 +29,7 @@ def _run(setup, items, seed=4):
 
 
 def _final_error(r):
-    from plant_sim.reference import Reference
+    from specfmt.reference import Reference
     rec = r.plant_rows[-1]
     ref = Reference(r.sc.segments, r.sc.reference_origin()).at(rec.t)
     return float(np.hypot(ref.x - rec.x, ref.y - rec.y))

@@ -42,15 +42,15 @@ def test_firmware_without_a_table_survives_and_never_arms():
 
 
 def test_plant_survives_fuzzed_frames():
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     res = fuzz_plant(seed=11, n=N_FRAMES, scenario=load_scenario(ROOT / "scenarios/short_smoke.toml"))
     assert res["frames"] == N_FRAMES
 
 
 @pytest.mark.parametrize("loader,path", [
-    ("lut_gen.spec:load_spec", "specs/paper_fis.toml"),
-    ("plant_sim.scenario:load_scenario", "scenarios/lateral_offset.toml"),
-    ("plant_sim.vehicle:load_vehicle", "specs/vehicle.toml"),
+    ("specfmt.fis_spec:load_spec", "specs/paper_fis.toml"),
+    ("specfmt.scenario:load_scenario", "scenarios/lateral_offset.toml"),
+    ("specfmt.vehicle:load_vehicle", "specs/vehicle.toml"),
 ])
 def test_loaders_give_clear_errors_on_mutated_files(loader, path, tmp_path):
     import importlib

@@ -1,5 +1,5 @@
 """firmware_py is integer-only: no float literals, no `/`, no float(), no math/numpy, no
-imports of the other three packages, no float-valued clock calls (walks every .py file)."""
+imports of the other packages, no float-valued clock calls (walks every .py file)."""
 from __future__ import annotations
 
 import ast
@@ -9,7 +9,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parent.parent / "firmware_py"
 BANNED_MODULES = {"math", "cmath", "numpy", "decimal", "fractions", "statistics",
-                  "lut_gen", "plant_sim", "hil"}
+                  "lut_gen", "plant_sim", "hil", "specfmt"}
 BANNED_CALLS = {"float", "complex"}
 # clock and sleep calls that take or return float seconds
 BANNED_ATTR_CALLS = {("time", "time"), ("time", "monotonic"), ("time", "perf_counter"),
@@ -65,7 +65,7 @@ def test_integer_only(path):
 
 @pytest.mark.parametrize("src", [
     "x = 0.5", "x = 1e3", "y = a / b", "y /= 2", "z = float(s)", "import math",
-    "from numpy import zeros", "import numpy as np", "from plant_sim.vehicle import x",
+    "from numpy import zeros", "import numpy as np", "from plant_sim.vehicle import x", "import specfmt",
     "import hil.bus", "from lut_gen import cli", "import time\ntime.sleep(1)",
     "t = time.monotonic()", "x = 2j",
 ])

@@ -288,7 +288,7 @@ def test_segment_flow_control():
 
 
 def test_reference_matches_the_analytic_reference():
-    from plant_sim.reference import Reference, Segment   # the harness's ground truth
+    from specfmt.reference import Reference, Segment   # the harness's ground truth
     segs = [(500, 0.0, 0.0, 1.0, 0.0), (1000, 0.5, 0.0, 0.0, 0.5), (1500, 0.5, 0.5, 0.2, -0.4),
             (1000, 0.8, -0.1, -0.3, 0.1)]
     origin = (1.5, -2.0, 3.0)

@@ -23,8 +23,8 @@ LSB = 2.0 ** -16
 def coarse_artifact() -> bytes:
     from lut_gen import artifact, tables
     from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
-    from plant_sim.vehicle import load_vehicle
+    from specfmt.fis_spec import load_spec
+    from specfmt.vehicle import load_vehicle
     spec = load_spec(ROOT / "specs" / "paper_fis.toml")
     fis = FIS.from_spec(spec)
     axes = [np.linspace(v.lo, v.hi, n) for v, n in zip(spec.inputs, (7, 7, 13))]

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from hil import analysis, compare, inprocess, plots, runner, trace as trace_mod
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 BASE = (20.0, 20.0, 5.0, 30.0)
 

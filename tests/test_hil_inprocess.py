@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hil import buslog, inprocess, oracle, runner
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 SMOKE = "scenarios/short_smoke.toml"
 CLASSICAL = (20.0, 20.0, 5.0, 30.0)
@@ -78,7 +78,7 @@ def test_scaled_classical_gains_change_the_run(smoke, classical_direct):
 
 def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact):
     from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
+    from specfmt.fis_spec import load_spec
 
     from hil import trace as trace_mod
     r, fw, pl = runner.simulate(smoke, "fuzzy", artifact=paper_artifact)

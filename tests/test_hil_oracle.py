@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hil import oracle
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 SMOKE = "scenarios/short_smoke.toml"
 
@@ -59,7 +59,7 @@ def test_deviation_of_identical_runs_is_zero(classical_run):
 
 def test_memoized_fuzzy_gains_are_exactly_the_evaluators():
     from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
+    from specfmt.fis_spec import load_spec
     fis = FIS.from_spec(load_spec("specs/paper_fis.toml"))
     g = oracle.fuzzy_gains(fis)
     rng = np.random.default_rng(7)

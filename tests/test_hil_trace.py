@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hil import analysis, trace
-from plant_sim.reference import Reference, Segment
+from specfmt.reference import Reference, Segment
 
 DT = 1e-3
 

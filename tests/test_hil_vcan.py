@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hil import buslog, runner, trace as trace_mod
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 

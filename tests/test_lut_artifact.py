@@ -15,7 +15,7 @@ from firmware_py import lut as fw
 from lut_gen.build import random_points, verify
 from lut_gen.fis_io import read_fis, to_fis
 from lut_gen.mamdani import FIS
-from lut_gen.spec import load_spec
+from specfmt.fis_spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"

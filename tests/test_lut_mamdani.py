@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from lut_gen.mamdani import FIS
-from lut_gen.spec import DEFUZZIFIERS, load_spec, membership
+from specfmt.fis_spec import DEFUZZIFIERS, load_spec, membership
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from lut_gen.spec import load_spec
-from plant_sim.specfile import SpecError
+from specfmt.fis_spec import load_spec
+from specfmt.specfile import SpecError
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"

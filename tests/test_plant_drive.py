@@ -5,7 +5,7 @@ import math
 import pytest
 
 from plant_sim.drive import Drive
-from plant_sim.vehicle import load_vehicle
+from specfmt.vehicle import load_vehicle
 
 VEH = load_vehicle()            # torque limit 15 N*m, watchdog 20 ms
 DT = 1e-3

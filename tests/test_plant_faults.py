@@ -6,8 +6,8 @@ import pytest
 from plant_sim import wire
 from plant_sim.model import Plant
 from plant_sim.node import PlantNode
-from plant_sim.scenario import load_scenario
-from plant_sim.specfile import SpecError
+from specfmt.scenario import load_scenario
+from specfmt.specfile import SpecError
 
 BASE = """
 [run]

@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plant_sim.model import Dynamics, Plant, wrap_angle
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 BASE = """
 [run]

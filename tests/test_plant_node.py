@@ -7,7 +7,7 @@ import pytest
 
 from plant_sim import cli, wire
 from plant_sim.node import PlantNode, run
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 DB = wire.database()
 SMOKE = "scenarios/short_smoke.toml"

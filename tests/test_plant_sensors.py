@@ -4,7 +4,7 @@ import math
 import pytest
 
 from plant_sim.model import Plant
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 from plant_sim.sensors import TH_LSB, XY_LSB, encoder_count, quantize_pose
 
 BASE = """

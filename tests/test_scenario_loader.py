@@ -4,8 +4,8 @@ import textwrap
 
 import pytest
 
-from plant_sim.scenario import load_scenario
-from plant_sim.specfile import SpecError
+from specfmt.scenario import load_scenario
+from specfmt.specfile import SpecError
 
 BASE = """
 [run]

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from plant_sim.reference import Reference, Segment, figure8
-from plant_sim.scenario import load_scenario
+from specfmt.reference import Reference, Segment, figure8
+from specfmt.scenario import load_scenario
 
 
 def test_straight_line_with_acceleration():

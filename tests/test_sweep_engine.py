@@ -12,7 +12,7 @@ import pytest
 
 from hil import sweep, sweep_report, trace
 from hil.errors import UserError
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = str(ROOT / "scenarios" / "short_smoke.toml")

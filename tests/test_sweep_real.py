@@ -74,7 +74,7 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert "5 runs (0 failed)" in capsys.readouterr().out
     for name in ("runs.csv", "summary.md", "pareto.png", "roa.png"):
         assert (tmp_path / name).stat().st_size > 0
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     assert load_scenario(tmp_path / "cases" / "case-0.toml").run.duration_s == 0.3
 
 
@@ -110,7 +110,7 @@ def test_compare_front_plot(table, tmp_path):
     import dataclasses
 
     from hil import analysis, runner, sweep_report, trace as trace_mod
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.5))
     art = runner.load_artifact(table)
@@ -144,7 +144,7 @@ def test_hil_compare_writes_the_classical_front(tmp_path):
     import dataclasses
 
     from hil import analysis, compare, inprocess, runner, trace as trace_mod
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))
 

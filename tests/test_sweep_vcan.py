@@ -8,7 +8,7 @@ the classical gains put into the artifact."""
 import pytest
 
 from hil import buslog, inprocess, runner, sweep
-from plant_sim.scenario import load_scenario
+from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 

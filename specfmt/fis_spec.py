@@ -13,7 +13,7 @@ import math
 import re
 from pathlib import Path
 
-from plant_sim.specfile import SpecError, number, read_toml, reject_unknown, table
+from specfmt.specfile import SpecError, number, read_toml, reject_unknown, table
 
 MF_ARITY = {"trimf": 3, "trapmf": 4}
 DEFUZZIFIERS = ("centroid", "bisector", "mom", "som", "lom")

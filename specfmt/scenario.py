@@ -158,7 +158,10 @@ class PlantFaults:
     torque_limit_drop: TorqueLimitDrop | None = None
 
 
-_BUS_FAULTS = ("drop", "delay_ms", "dup", "reorder", "corrupt", "silence", "babble", "ids", "seed")
+# [faults] fields the harness's bus layer acts on (hil.faults); this file only checks their
+# type and hands them on. Named once here, where the file format is defined.
+BUS_FAULTS = ("drop", "delay_ms", "dup", "reorder", "corrupt", "silence", "babble", "ids")
+_BUS_FAULTS = BUS_FAULTS + ("seed",)
 _PLANT_FAULTS = ("encoder_jump", "pose_outlier", "torque_limit_drop")
 _WHEELS = ("right", "left", "both")
 
