@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import sweep  # noqa: E402
+from hil import classical, runner, sweep  # noqa: E402
 
 RESULT = ROOT / "bench" / "results" / "sweep.json"
 
@@ -33,7 +33,8 @@ def _settings(args):
     return sweep.Settings(scenario_path=str((ROOT / args.scenario).resolve()),
                           simulate=functools.partial(sweep.simulate_inprocess,
                                                      table_path=str((ROOT / args.table).resolve())),
-                          scales=(0.5, 2.0), duration_s=args.duration)
+                          scales=(0.5, 2.0), duration_s=args.duration,
+                          classical=classical.gains_of(runner.load_artifact(ROOT / args.table)))
 
 
 def _jobs(n):

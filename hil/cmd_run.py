@@ -89,8 +89,8 @@ def add_parser(sub) -> None:
     c.add_argument("--no-oracle", action="store_true",
                    help="skip the float oracle (it runs the FIS every tick, ~1 ms a tick)")
     c.add_argument("--no-matched", action="store_true",
-                   help="skip the classical run at matched effort (a bisection of in-process "
-                        "runs on the gain scale, ~6 runs)")
+                   help="skip the classical run at matched effort (a bracketing search of "
+                        "in-process runs on the gain scale, ~2-4 runs)")
     c.set_defaults(func=_compare)
 
 

@@ -13,87 +13,48 @@ from pathlib import Path
 
 import numpy as np
 
-from . import analysis, metrics, oracle as oracle_mod, plots
+from . import analysis, classical, metrics, oracle as oracle_mod, plots
+from .metrics import clean_json
 
 # Which way is better for each headline row (None: informative only, no verdict).
 _LOWER_IS_BETTER = ("peak |", "delay time", "settling time", "RMS", "ripple", "start-up peak")
 _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
 
 
-def matched_effort(sc, target: float, base_gains, *, iters: int = 6, tol: float = 0.02,
-                   hi: float = 8.0, artifact=None, log=None, known=None):
-    """Classical backstepping with every gain times s, s chosen so that its effort matches
-    `target` (the fuzzy run's) within tol, by in-process lockstep runs of the integer
-    firmware. The search is regula falsi (Illinois) on s in [1, hi]: effort grows about
-    linearly with the gain scale here, so it needs about three runs. `known` = (trace,
-    effort) of the scale-1 run if one exists (the classical run itself), saving a run.
-    Returns (s, trace, effort, history): s of the closest run if iters run out, None if
-    the target is outside [effort(1), effort(hi)] (the closest end's run is returned)."""
-    from .inprocess import ScaledClassical
-
+def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
+                   log=None, known=None):
+    """Classical backstepping at the table's own gains times s (hil.classical.at_scale), s
+    chosen by hil.classical.match_effort (the search hil sweep uses, same tolerance) so
+    that its effort matches `target` (the fuzzy run's), by in-process lockstep runs of the
+    integer firmware. The first bracket is [lo, hi] (widened by the search if need be);
+    `known` = (trace, effort) of the scale-1 run if one exists (the classical run itself),
+    saving a run. A run the firmware faulted in counts as too much gain. Returns (s,
+    trace, effort, history): s None when no scale in reach matched (the closest run's
+    trace and effort are returned)."""
     history = []
+    seen = {}
 
-    def run(scale):
-        gains = tuple(g * scale for g in base_gains)
-        art = ScaledClassical(artifact, gains, vehicle=sc.vehicle,
-                              control_period_us=int(round(sc.control_period_s * 1e6)))
-        tr = _classical_trace(sc, art)
-        e = metrics.effort(tr["tau_r"], tr["tau_l"], sc.control_period_s)["effort_int_tau2"]
+    def effort_at(scale):
+        if known is not None and scale == 1.0:
+            tr, e = known
+        else:
+            tr = _classical_trace(sc, classical.at_scale(artifact, scale))
+            e = metrics.effort(tr["tau_r"], tr["tau_l"], sc.control_period_s)["effort_int_tau2"]
         history.append((scale, e))
+        seen[scale] = (tr, e)
         if log:
             log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
-        return tr, e
+        faulted = bool(np.any(np.asarray(tr["fault"])))
+        return (math.inf if faulted else e), tr
 
-    def close(e):
-        return abs(e / target - 1) <= tol
-
-    a = 1.0
-    tr_a, e_a = known if known is not None else run(a)
-    if known is not None:
-        history.append((a, e_a))
-    if close(e_a) or e_a > target:
-        return (a if close(e_a) else None), tr_a, e_a, history
-    # first guess: effort proportional to the scale
-    b = min(hi, max(1.05, target / e_a))
-    tr_b, e_b = run(b)
-    best = min(((a, tr_a, e_a), (b, tr_b, e_b)), key=lambda x: abs(x[2] / target - 1))
-    if close(e_b):
-        return b, tr_b, e_b, history
-    for step in ("extrapolate", "top"):   # not bracketed yet: overshoot on purpose
-        if e_b >= target:
-            break
-        slope = (e_b - e_a) / (b - a)
-        nxt = hi if step == "top" or slope <= 0 else min(hi, b + 1.25 * (target - e_b) / slope)
-        a, tr_a, e_a = b, tr_b, e_b
-        b = nxt
-        tr_b, e_b = run(b)
-        if abs(e_b / target - 1) < abs(best[2] / target - 1):
-            best = (b, tr_b, e_b)
-        if close(e_b):
-            return b, tr_b, e_b, history
-    if e_b < target:
-        return None, tr_b, e_b, history
-    fa, fb = e_a - target, e_b - target
-    side = 0
-    for _ in range(iters):
-        c = (a * fb - b * fa) / (fb - fa)
-        tr_c, e_c = run(c)
-        if abs(e_c / target - 1) < abs(best[2] / target - 1):
-            best = (c, tr_c, e_c)
-        if close(e_c):
-            break
-        fc = e_c - target
-        if fc * fb > 0:                   # c replaces b; Illinois: halve the kept end
-            b, fb = c, fc
-            if side == -1:
-                fa /= 2
-            side = -1
-        else:
-            a, fa = c, fc
-            if side == 1:
-                fb /= 2
-            side = 1
-    return best[0], best[1], best[2], history
+    try:
+        s, e, tr, _ = classical.match_effort(effort_at, target, lo, hi)
+        return s, tr, e, history
+    except classical.MatchError:
+        if not seen:
+            effort_at(1.0)
+        s = min(seen, key=lambda k: abs(seen[k][1] / target - 1))
+        return None, seen[s][0], seen[s][1], history
 
 
 def _classical_trace(sc, art):
@@ -251,10 +212,14 @@ def print_table(rows, eff, matched=None) -> str:
 
 def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml", progress=True,
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, with_front=True,
-            artifact=None,
-            classical_gains=(20.0, 20.0, 5.0, 30.0), log=None) -> dict:
+            artifact=None, log=None) -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
-    matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle)."""
+    matched-effort classical run and the oracle are in-process (hil.inprocess, hil.oracle).
+    `artifact`: the table the runs use; its calibration holds the classical gains the
+    matched-effort and front runs scale (needed for either)."""
+    if (with_matched or with_front) and artifact is None:
+        raise ValueError("compare: the matched-effort and front runs need the table artifact "
+                         "(its calibration holds the classical gains)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if log is None and progress:
@@ -295,22 +260,21 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     matched = None
     if with_matched:
         target = runs["fuzzy"]["metrics"]["effort"]["effort_int_tau2"]
-        known = None
-        if artifact is not None:   # same calibration: the classical run is the scale-1 run
-            tr_c = runs["classical"]["trace"]
-            known = (tr_c, metrics.effort(tr_c["tau_r"], tr_c["tau_l"], dt)["effort_int_tau2"])
-        scale, tr_m, e_m, hist = matched_effort(sc, target, classical_gains, artifact=artifact,
-                                                log=log, known=known)
+        tr_c = runs["classical"]["trace"]   # same calibration: the scale-1 run
+        known = (tr_c, metrics.effort(tr_c["tau_r"], tr_c["tau_l"], dt)["effort_int_tau2"])
+        scale, tr_m, e_m, hist = matched_effort(sc, target, artifact, log=log, known=known)
         m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
         m_m["runner"], m_m["can_bus"] = "in-process", "direct FIFO"
         m_m["gain_scale"] = scale
         runs["classical_matched"] = {"trace": tr_m, "metrics": m_m}
-        matched = {"scale": scale, "effort": e_m, "search": hist}
+        s_run = scale if scale is not None else min(
+            hist, key=lambda h: abs(h[1] / target - 1))[0]
+        matched = {"scale": scale, "effort": e_m, "search": hist,
+                   "gains": list(classical.scaled(classical.gains_of(artifact), s_run))}
     front = None
     if with_front:   # issue 9: the classical Pareto front, in process (hil.sweep_report)
-        from . import sweep_report
-        front = sweep_report.compare_front(sc, runs, out, artifact=artifact,
-                                           classical_gains=classical_gains, log=log)
+        from .compare_front import compare_front
+        front = compare_front(sc, runs, out, artifact=artifact, log=log)
         notes.append("pareto.png: RMS position error vs effort of classical backstepping with "
                      "every gain x s (s = 0.25 ... 4, in-process), with the fuzzy and the "
                      "matched-effort runs")
@@ -335,15 +299,3 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     plots.all_figures({k: v["trace"] for k, v in runs.items()}, out, ref)
     return {"rows": rows, "effort_ratio": eff, "summary": summary,
             "table": print_table(rows, eff, matched)}
-
-
-def clean_json(o):
-    """Non-finite floats (an infinite ratio, a NaN RMS of an empty window) become null:
-    metrics.json stays strict JSON."""
-    if isinstance(o, dict):
-        return {k: clean_json(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [clean_json(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o

@@ -230,3 +230,15 @@ def tracking_metrics(t, ex, ey, eth, bands: Bands = Bands(), steady_from=None,
         out[name] = error_metrics(t, sig, getattr(bands, floor), bands, steady_from,
                                   band_override.get(name), transient_end)
     return out
+
+
+def clean_json(o):
+    """Non-finite floats (an infinite ratio, a NaN RMS of an empty window) become null:
+    metrics.json stays strict JSON."""
+    if isinstance(o, dict):
+        return {k: clean_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [clean_json(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

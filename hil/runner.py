@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
+from . import analysis, buslog, lyapunov, metrics, procs, session, trace as trace_mod, wire
 from .errors import UserError
 
 DEFAULT_TABLE = Path("build/paper.flut")
@@ -106,8 +106,7 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
                   f"of {m['plant_ticks']} WHEEL_ENC recorded): bus load and latencies are from "
                   "an incomplete log; the traces are complete", file=sys.stderr)
     m = {"scenario": sc.name, **extra, **m}
-    from .compare import clean_json
-    (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
+    (out / "metrics.json").write_text(json.dumps(metrics.clean_json(m), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     return {"trace": tr, "metrics": m}
 

@@ -1,13 +1,13 @@
 """Monte-Carlo sweeps: fuzzy against classical backstepping over many seeded cases, with the
-classical controller at the paper's gains, along a line of scaled gains (the Pareto front)
-and at the scale whose control effort matches the fuzzy run's (a bracketing search on the
-scale: Illinois regula falsi in log-log, as safe as bisection and faster).
+classical controller at the table's [classical] gains (the paper's in specs/paper_fis.toml),
+along a line of scaled gains (the Pareto front) and at the scale whose control effort
+matches the fuzzy run's (hil.classical.match_effort, the search hil compare uses).
 
 One *case* is the scenario with a few fields overridden by values drawn from `--vary` by a
 seeded RNG. For every case the sweep runs:
 
     fuzzy              the fuzzy-scheduled firmware (tables)
-    paper              classical, Kc = [20 20 5], Kd = 30 (scale 1)
+    paper              classical at the table's [classical] gains (scale 1)
     front              classical at each scale of --classical-scale (Kc, Kd times the scale)
     matched            classical at the scale where its effort equals the fuzzy run's
 
@@ -34,10 +34,8 @@ import numpy as np
 
 from . import analysis
 from . import trace as trace_mod
+from .classical import MATCH_TOL, gains_of, match_effort, scaled
 from .errors import UserError
-
-PAPER_KC = (20.0, 20.0, 5.0)     # k_x, k_y, k_theta of the paper's classical controller
-PAPER_KD = 30.0
 
 # --vary names -> (scenario section, field). noise.period is the issue's name for the
 # scenario's disturbance.noise.period_s; mismatch.m the plant's mass factor.
@@ -231,10 +229,6 @@ def write_case_scenario(scenario_path, case: Case, dest, duration_s: float | Non
     return dest
 
 
-def classical_gains(scale: float) -> tuple[float, float, float, float]:
-    return (PAPER_KC[0] * scale, PAPER_KC[1] * scale, PAPER_KC[2] * scale, PAPER_KD * scale)
-
-
 # ---------------------------------------------------------------- metrics of one run
 
 
@@ -270,103 +264,6 @@ def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=Non
     return row
 
 
-# ---------------------------------------------------------------- effort matching
-
-
-class MatchError(RuntimeError):
-    pass
-
-
-def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = 0.01,
-                 max_iter: int = 40, max_expand: int = 2):
-    """A bracketing search for the scale s with |effort_at(s) / target - 1| <= tol: the
-    Illinois variant of regula falsi in (log s, log effort), which keeps bisection's
-    guarantee (the answer stays inside the bracket) and needs fewer runs.
-
-    effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and too
-    high (the firmware faulted there), so the search moves below it. The bracket [lo, hi]
-    is widened by 4x at either end, up to max_expand times (default 2: from 0.25..4 to
-    1/64..64), when it does not contain the target. Returns (scale, effort, payload,
-    evaluations). Raises MatchError when no scale in reach gives that effort (e.g. the
-    torque limit caps classical effort below the fuzzy run's) or the steps run out.
-    Assumes effort rises with the scale, which holds for backstepping with computed torque
-    until saturation flattens it."""
-    if not (target > 0 and math.isfinite(target)):
-        raise MatchError(f"fuzzy effort {target!r} is not a positive number")
-    evals = 0
-
-    def f(s):
-        nonlocal evals
-        evals += 1
-        e, payload = effort_at(s)
-        if math.isnan(e):
-            raise MatchError(f"effort at scale {s:.6g} is NaN")
-        return e, payload
-
-    def close(e):
-        return abs(e / target - 1.0) <= tol
-
-    e_lo, p_lo = f(lo)
-    if close(e_lo):
-        return lo, e_lo, p_lo, evals
-    for _ in range(max_expand):
-        if e_lo < target:
-            break
-        lo /= 4.0
-        e_lo, p_lo = f(lo)
-        if close(e_lo):
-            return lo, e_lo, p_lo, evals
-    if e_lo > target:
-        raise MatchError(f"classical effort at scale {lo:.4g} is {e_lo:.6g}, still above the "
-                         f"fuzzy run's {target:.6g}")
-    e_hi, p_hi = f(hi)
-    if close(e_hi):
-        return hi, e_hi, p_hi, evals
-    for _ in range(max_expand):
-        if e_hi > target:
-            break
-        lo, e_lo = hi, e_hi     # the old top is a valid lower end
-        hi *= 4.0
-        e_hi, p_hi = f(hi)
-        if close(e_hi):
-            return hi, e_hi, p_hi, evals
-        if e_hi < e_lo:
-            raise MatchError(f"classical effort falls from {e_lo:.6g} to {e_hi:.6g} as the scale "
-                             f"rises from {lo:.4g} to {hi:.4g}, below the fuzzy run's {target:.6g}")
-    if e_hi < target:
-        raise MatchError(f"classical effort at scale {hi:.4g} is {e_hi:.6g}, still below the "
-                         f"fuzzy run's {target:.6g} (torque limit?)")
-    # Illinois regula falsi on g(log s) = log(effort / target), bisection of log s while an
-    # end is unusable (inf): the bracket always holds the answer, as with bisection, and
-    # the steps converge superlinearly on an effort that is close to a power of the scale.
-    a, b = math.log(lo), math.log(hi)
-    ga = math.log(e_lo / target) if e_lo > 0 else -math.inf
-    gb = math.log(e_hi / target) if e_hi < math.inf else math.inf
-    side = 0
-    for _ in range(max_iter):
-        if math.isfinite(ga) and math.isfinite(gb):
-            x = (ga * b - gb * a) / (ga - gb)
-        else:
-            x = 0.5 * (a + b)
-        e_x, p_x = f(math.exp(x))
-        if close(e_x):
-            return math.exp(x), e_x, p_x, evals
-        gx = math.log(e_x / target) if e_x < math.inf else math.inf
-        if gx > 0:                      # too much effort: x is the new top
-            b, gb = x, gx
-            if side == -1:
-                ga *= 0.5
-            side = -1
-        else:
-            a, ga = x, gx
-            if side == 1:
-                gb *= 0.5
-            side = 1
-    lo, hi = math.exp(a), math.exp(b)
-    raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
-                     f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
-
-
 # ---------------------------------------------------------------- tasks
 
 
@@ -376,9 +273,10 @@ class Settings:
     scenario_path: str
     simulate: object                   # callable(scenario, gains) -> trace dict
     scales: tuple[float, ...]
+    classical: tuple[float, ...]       # (kc_x, kc_y, kc_th, kd) at scale 1: the table's own
     duration_s: float | None = None
     roles: tuple[str, ...] = ROLES     # which runs each case gets; fuzzy always runs
-    match_tol: float = 0.01
+    match_tol: float = MATCH_TOL
     converge_m: float = 0.05
     converge_rad: float = 0.1
     transient_s: float = analysis.TRANSIENT_S
@@ -390,22 +288,22 @@ def _load(path: str):
     return load_scenario(path)
 
 
-def _base_row(case: Case, role: str, scale) -> dict:
+def _base_row(settings: Settings, case: Case, role: str, scale) -> dict:
     row = {c: "" for c in COLUMNS}
     row.update(case.as_columns())
     row["role"] = role
     row["controller"] = "fuzzy" if role == "fuzzy" else "classical"
     if scale is not None:
         row["scale"] = scale
-        row["kc_x"], row["kc_y"], row["kc_th"], row["kd"] = classical_gains(scale)
+        row["kc_x"], row["kc_y"], row["kc_th"], row["kd"] = scaled(settings.classical, scale)
     return row
 
 
 def run_one(settings: Settings, case: Case, scale, band_override=None) -> dict:
     """The metrics of one closed-loop run: the case's scenario, fuzzy (scale None) or
-    classical at scale x the paper's gains."""
+    classical at scale x the table's classical gains."""
     sc = apply_case(_load(settings.scenario_path), case, settings.duration_s)
-    gains = None if scale is None else classical_gains(scale)
+    gains = None if scale is None else scaled(settings.classical, scale)
     trace = settings.simulate(sc, gains)
     return trace_metrics(trace, sc.control_period_s, sc.vehicle.torque_limit_nm, band_override,
                          settings.converge_m, settings.converge_rad, settings.transient_s,
@@ -418,7 +316,7 @@ def _error_text(exc: BaseException) -> str:
 
 
 def run_fuzzy(settings: Settings, case: Case) -> list[dict]:
-    row = _base_row(case, "fuzzy", None)
+    row = _base_row(settings, case, "fuzzy", None)
     try:
         row.update(run_one(settings, case, None))
     except Exception as exc:                  # a failing case is a row, not a lost sweep
@@ -436,7 +334,7 @@ def _common_bands(fuzzy_row: dict):
 
 def run_classical(settings: Settings, case: Case, role: str, scale: float,
                   fuzzy_rows: list[dict]) -> list[dict]:
-    row = _base_row(case, role, scale)
+    row = _base_row(settings, case, role, scale)
     try:
         row.update(run_one(settings, case, scale, _common_bands(fuzzy_rows[0])))
     except Exception as exc:
@@ -447,7 +345,7 @@ def run_classical(settings: Settings, case: Case, role: str, scale: float,
 def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[dict]:
     fz = fuzzy_rows[0]
     if fz.get("error"):
-        row = _base_row(case, "matched", None)
+        row = _base_row(settings, case, "matched", None)
         row["error"] = "fuzzy run failed: nothing to match"
         return [row]
     target = float(fz[EFFORT])
@@ -463,10 +361,10 @@ def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[
         s, e, m, n = match_effort(effort_at, target, min(settings.scales), max(settings.scales),
                                   settings.match_tol)
     except Exception as exc:
-        row = _base_row(case, "matched", None)
+        row = _base_row(settings, case, "matched", None)
         row["error"] = _error_text(exc)
         return [row]
-    row = _base_row(case, "matched", s)
+    row = _base_row(settings, case, "matched", s)
     row.update(m)
     row["match.iterations"] = n
     row["match.effort_ratio"] = e / target
@@ -502,10 +400,10 @@ def plan(settings: Settings, cases: list[Case]) -> list[Task]:
 
 def _task_error_rows(task: Task, exc: BaseException) -> list[dict]:
     """Rows for a task that never returned (a worker died, the scheduler lost it)."""
-    case = task.args[1]
+    settings, case = task.args[0], task.args[1]
     role = task.args[2] if task.fn is run_classical else task.key.split("-")[0]
     scale = task.args[3] if task.fn is run_classical else None
-    row = _base_row(case, role, scale)
+    row = _base_row(settings, case, role, scale)
     row["error"] = _error_text(exc)
     return [row]
 
@@ -720,7 +618,8 @@ _DESCRIPTION = """\
 Run the fixed-point firmware against the plant, in process and in lockstep, for --mc
 seeded cases of a scenario (values drawn uniformly from --vary), each with:
   fuzzy     the fuzzy-scheduled gains (tables)
-  paper     classical backstepping at the paper's gains Kc = [20 20 5], Kd = 30
+  paper     classical backstepping at the table's [classical] gains (scale 1; the
+            paper's Kc = [20 20 5], Kd = 30 in specs/paper_fis.toml)
   front     classical at every scale of --classical-scale (Kc and Kd times the scale)
   matched   classical at the scale whose control effort int tau^2 dt equals the fuzzy
             run's (bisection on the scale, within --match-tol)
@@ -781,8 +680,9 @@ def add_parser(sub) -> None:
     p.add_argument("--controllers", default=",".join(ROLES), metavar="LIST",
                    help="which runs each case gets, from fuzzy,paper,front,matched (default: "
                         "all; fuzzy always runs). E.g. fuzzy,paper for a quick convergence map")
-    p.add_argument("--match-tol", type=float, default=0.01, metavar="F",
-                   help="effort matching tolerance, relative (default 0.01 = 1 %%)")
+    p.add_argument("--match-tol", type=float, default=MATCH_TOL, metavar="F",
+                   help=f"effort matching tolerance, relative (default {MATCH_TOL:g} = "
+                        f"{MATCH_TOL * 100:g} %%, as hil compare)")
     p.add_argument("--converge-m", type=float, default=0.05, metavar="M",
                    help="a run converged if max |e_x|, |e_y| over its last 10 %% are within "
                         "this (default 0.05 m) ...")
@@ -827,10 +727,11 @@ def _cmd(args) -> int:
         apply_case(scenario, c, args.duration)      # a bad --vary for this scenario fails here
     out = Path(args.out) if args.out else Path("out") / scenario.name / "sweep"
     table = _table(args, out)
+    base = gains_of(_artifact(str(table)))      # the table's [classical] gains, scale 1
     settings = Settings(scenario_path=str(Path(args.scenario).resolve()),
                         simulate=functools.partial(simulate_inprocess, table_path=str(table),
                                                    link=args.link),
-                        scales=scales, duration_s=args.duration, roles=roles,
+                        scales=scales, classical=base, duration_s=args.duration, roles=roles,
                         match_tol=args.match_tol,
                         converge_m=args.converge_m, converge_rad=args.converge_rad,
                         transient_s=args.transient_s)
@@ -841,7 +742,8 @@ def _cmd(args) -> int:
         write_case_scenario(args.scenario, c, out / "cases" / f"case-{c.index}.toml", args.duration)
     meta = {"scenario": scenario.name, "table": str(table), "vary": args.vary,
             "seed": args.seed, "torque_limit_nm": scenario.vehicle.torque_limit_nm,
-            "scales": ", ".join(f"{s:.3g}" for s in scales), "match_tol": args.match_tol}
+            "scales": ", ".join(f"{s:.3g}" for s in scales), "match_tol": args.match_tol,
+            "classical": base}
     client, cluster = _start_client(args)
     try:
         runs = sweep(settings, cases, out, client=client, progress=not args.quiet, meta=meta)

@@ -90,6 +90,14 @@ def _ratio_table(fuzzy, classical) -> list[str]:
     return lines
 
 
+def _gains_text(gains) -> str:
+    """The scale-1 classical gains (the table's [classical]) as the summary states them."""
+    if not gains:
+        return "Kc * s, Kd * s"
+    kx, ky, kth, kd = gains
+    return f"Kc = [{kx:g} {ky:g} {kth:g}] * s, Kd = {kd:g} * s"
+
+
 def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
     fz = by_case(rows, "fuzzy")
     paper = by_case(rows, "paper")
@@ -101,8 +109,8 @@ def summary_lines(rows, meta: dict, complete: bool) -> list[str]:
         lines += ["**Interrupted: this summary covers only the runs that finished.**", ""]
     lines += [
         f"- cases: {len(cases)}, runs: {len(rows)}, failed runs: {len(errors)}",
-        f"- controllers: fuzzy (tables {meta.get('table', '?')}); classical Kc = [20 20 5] "
-        f"* s, Kd = 30 * s, at s = 1 (paper), on the front s = {meta.get('scales', '?')}, "
+        f"- controllers: fuzzy (tables {meta.get('table', '?')}); classical "
+        f"{_gains_text(meta.get('classical'))}, at s = 1 (paper), on the front s = {meta.get('scales', '?')}, "
         f"and at the effort-matched s (|effort / fuzzy effort - 1| <= {meta.get('match_tol', 0.01):.1%})",
         f"- varied: {meta.get('vary') or 'nothing (cases differ only in the pose-noise seed)'}; "
         f"seed {meta.get('seed', '?')}",
@@ -284,65 +292,3 @@ def write_report(out_dir, rows, complete: bool = True, meta: dict | None = None)
     (out / "summary.md").write_text("\n".join(summary_lines(rows, meta, complete)) + "\n")
     pareto_plot(rows, out / "pareto.png", meta=meta)
     roa_plot(rows, out / "roa.png", meta=meta)
-
-
-# ---------------------------------------------------------------- hil compare's front
-
-
-def _rms_pos(m: dict) -> float:
-    return math.hypot(m["tracking"]["e_x"]["rms_total"], m["tracking"]["e_y"]["rms_total"])
-
-
-def compare_front(sc, runs: dict, out_dir, *, artifact=None,
-                  classical_gains=(20.0, 20.0, 5.0, 30.0), scales=(0.25, 0.5, 2.0, 4.0),
-                  log=None) -> list[dict]:
-    """The classical Pareto front for `hil compare`: classical runs at `scales` x the
-    paper's gains (in process, the integer firmware), with the compare's own classical
-    (s = 1) and matched-effort runs, against its fuzzy run, as OUT/pareto.png (RMS position
-    error over the run vs effort). `runs` is compare's {name: {"trace", "metrics"}}.
-    Returns the front as [{"scale", "effort_int_tau2", "rms_pos_total"}] in scale order."""
-    from . import analysis, runner
-    from . import trace as trace_mod
-    from .inprocess import ScaledClassical
-    dt, lim = sc.control_period_s, sc.vehicle.torque_limit_nm
-    front = [{"scale": 1.0, "effort_int_tau2": runs["classical"]["metrics"]["effort"]["effort_int_tau2"],
-              "rms_pos_total": _rms_pos(runs["classical"]["metrics"])}]
-    for s in scales:
-        if log:
-            log(f"classical front: gains x {s:g}")
-        art = ScaledClassical(artifact, tuple(g * s for g in classical_gains), vehicle=sc.vehicle,
-                              control_period_us=int(round(dt * 1e6)))
-        _, fw, plant = runner.simulate(sc, "classical", artifact=art)
-        tr = trace_mod.merge(fw, plant, sc.reference(), dt)
-        m = analysis.run_metrics(tr, dt, lim)
-        faulted = bool(np.any(np.asarray(tr["fault"])))
-        front.append({"scale": float(s), "effort_int_tau2": m["effort"]["effort_int_tau2"],
-                      "rms_pos_total": _rms_pos(m), "firmware_fault": faulted})
-    front.sort(key=lambda p: p["scale"])
-    plt = _figure()
-    fig, ax = plt.subplots(figsize=(7, 5))
-    ok = [p for p in front if not p.get("firmware_fault")]
-    ax.plot([p["effort_int_tau2"] for p in ok], [p["rms_pos_total"] for p in ok], "-o",
-            color="tab:blue", label="classical, gains x s")
-    for p in ok:
-        ax.annotate(f"s={p['scale']:.3g}", (p["effort_int_tau2"], p["rms_pos_total"]),
-                    textcoords="offset points", xytext=(4, 4), fontsize=7, color="tab:blue")
-    mf = runs["fuzzy"]["metrics"]
-    ax.scatter([mf["effort"]["effort_int_tau2"]], [_rms_pos(mf)], color="tab:red", s=40,
-               zorder=5, label="fuzzy")
-    if "classical_matched" in runs:
-        mm = runs["classical_matched"]["metrics"]
-        ax.scatter([mm["effort"]["effort_int_tau2"]], [_rms_pos(mm)], color="tab:green",
-                   marker="^", s=40, zorder=5, label="classical, matched effort")
-    from matplotlib.ticker import NullFormatter
-    ax.set_xscale("log")
-    ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt  [N^2 m^2 s]")
-    ax.set_ylabel("RMS position error over the run  [m]")
-    ax.set_title(f"{sc.name}: error vs effort (torque limit {lim:g} N*m)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(Path(out_dir) / "pareto.png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    return front

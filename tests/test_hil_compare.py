@@ -5,14 +5,18 @@ import json
 
 import pytest
 
-from hil import analysis, compare, inprocess, plots, runner, trace as trace_mod
+from hil import analysis, classical, compare, inprocess, plots, runner, trace as trace_mod
 from specfmt.scenario import load_scenario
 
 BASE = (20.0, 20.0, 5.0, 30.0)
 
 
+def _base(sc):
+    return inprocess.ScaledClassical(None, BASE, vehicle=sc.vehicle)
+
+
 def _classical(sc, scale):
-    art = inprocess.ScaledClassical(None, tuple(g * scale for g in BASE), vehicle=sc.vehicle)
+    art = classical.at_scale(_base(sc), scale)
     _, fw, pl = runner.simulate(sc, "classical", artifact=art)
     tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
     m = analysis.run_metrics(tr, sc.control_period_s, sc.vehicle.torque_limit_nm)
@@ -25,7 +29,8 @@ def report(tmp_path_factory):
     sc = load_scenario("scenarios/short_smoke.toml")
     out = tmp_path_factory.mktemp("cmp")
     runs = {"fuzzy": _classical(sc, 1.5), "classical": _classical(sc, 1.0)}
-    res = compare.compare(sc, lambda mode: runs[mode], out, with_oracle=False, log=None)
+    res = compare.compare(sc, lambda mode: runs[mode], out, with_oracle=False, log=None,
+                          artifact=_base(sc))
     return sc, out, res
 
 
@@ -34,7 +39,7 @@ def test_matched_effort_search_recovers_the_known_scale(report):
     m = res["summary"]["matched_effort"]
     assert m["scale"] == pytest.approx(1.5, rel=0.06)
     target = res["summary"]["runs"]["fuzzy"]["effort"]["effort_int_tau2"]
-    assert m["effort"] == pytest.approx(target, rel=0.02)
+    assert m["effort"] == pytest.approx(target, rel=classical.MATCH_TOL)
     assert len(m["search"]) <= 5          # regula falsi, not a long bisection
 
 
@@ -85,7 +90,7 @@ def test_oracle_runs_as_a_worker_process(tmp_path):
     sc = load_scenario(str(tiny))
     runs = {"fuzzy": _classical(sc, 1.5), "classical": _classical(sc, 1.0)}
     res = compare.compare(sc, lambda mode: runs[mode], tmp_path / "out", with_matched=False,
-                          progress=False)
+                          with_front=False, progress=False)
     s = res["summary"]
     assert set(s["runs"]) == {"fuzzy", "classical", "oracle"}
     assert s["oracle_deviation"]["ticks"] == sc.n_ticks

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import sweep, sweep_report, trace
+from hil import classical, sweep, sweep_report, trace
 from hil.errors import UserError
 from specfmt.scenario import load_scenario
 
@@ -67,9 +67,12 @@ class Interrupting:
 VARY = "start.e_y=-0.3:0.3,start.e_theta=-1:1,noise.amplitude=0:0.05,mismatch.m=0.8:1.2"
 
 
+PAPER = (20.0, 20.0, 5.0, 30.0)     # the stand-in's scale-1 classical gains
+
+
 def settings(simulate=standin, scales="0.25:4:5"):
     return sweep.Settings(scenario_path=SMOKE, simulate=simulate,
-                          scales=sweep.parse_scales(scales), duration_s=1.0)
+                          scales=sweep.parse_scales(scales), classical=PAPER, duration_s=1.0)
 
 
 def run(tmp_path, name, cases, client=None, simulate=standin, report=False):
@@ -150,11 +153,11 @@ def test_match_effort_converges_within_tolerance():
 
     target = effort_at(1.37)[0]
     calls.clear()
-    s, e, payload, n = sweep.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
+    s, e, payload, n = classical.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
     assert abs(e / target - 1) <= 0.01
     assert payload == s and n == len(calls)
     # widening the bracket when the target lies outside it
-    s2, e2, _, _ = sweep.match_effort(effort_at, effort_at(9.0)[0], 0.25, 4.0, tol=0.001)
+    s2, e2, _, _ = classical.match_effort(effort_at, effort_at(9.0)[0], 0.25, 4.0, tol=0.001)
     assert s2 == pytest.approx(9.0, rel=0.002)
 
 
@@ -162,14 +165,14 @@ def test_match_effort_reports_unreachable_effort():
     def capped(s):                       # a torque limit caps the effort at 5
         return min(5.0, s), None
 
-    with pytest.raises(sweep.MatchError, match="still below"):
-        sweep.match_effort(capped, 50.0, 0.25, 4.0)
+    with pytest.raises(classical.MatchError, match="still below"):
+        classical.match_effort(capped, 50.0, 0.25, 4.0)
 
     def floor(s):                        # feed-forward alone already costs 2
         return 2.0 + s, None
 
-    with pytest.raises(sweep.MatchError, match="still above"):
-        sweep.match_effort(floor, 1.0, 0.25, 4.0)
+    with pytest.raises(classical.MatchError, match="still above"):
+        classical.match_effort(floor, 1.0, 0.25, 4.0)
 
 
 # ---------------------------------------------------------------- the sweep
@@ -278,7 +281,7 @@ def test_match_effort_treats_faulted_scales_as_too_high():
     def effort_at(s):
         return (math.inf if s > 5 else 10.0 * s), s
 
-    s, e, _, _ = sweep.match_effort(effort_at, 45.0, 0.25, 2.0, tol=0.01)
+    s, e, _, _ = classical.match_effort(effort_at, 45.0, 0.25, 2.0, tol=0.01)
     assert abs(e / 45.0 - 1) <= 0.01 and s < 5
 
 
@@ -295,7 +298,7 @@ def test_fault_in_trace_is_named_and_not_converged():
 
 def test_controllers_subset_runs_only_those(tmp_path):
     st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0),
-                        duration_s=0.5, roles=("fuzzy", "paper"))
+                        classical=PAPER, duration_s=0.5, roles=("fuzzy", "paper"))
     sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False, report=False)
     rows = sweep.read_rows(tmp_path / "runs.csv")
     assert [r["role"] for r in rows] == ["fuzzy", "paper"] * 2
@@ -312,12 +315,12 @@ def test_match_effort_interpolation_needs_few_runs():
         calls.clear()
         target = effort_at(target_scale)[0]
         calls.clear()
-        s, e, _, n = sweep.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
+        s, e, _, n = classical.match_effort(effort_at, target, 0.25, 4.0, tol=0.01)
         assert abs(e / target - 1) <= 0.01
         assert n <= 5, (target_scale, calls)
     # a curve that flattens (the torque limit) still takes only a few runs
     for target_scale in (0.8, 1.28, 2.9):
         def flat(s):
             return 500.0 * (1 - math.exp(-s / 1.5)) + 5.0 * s, s
-        s, e, _, n = sweep.match_effort(flat, flat(target_scale)[0], 0.25, 4.0, tol=0.01)
+        s, e, _, n = classical.match_effort(flat, flat(target_scale)[0], 0.25, 4.0, tol=0.01)
         assert abs(e / flat(target_scale)[0] - 1) <= 0.01 and n <= 6

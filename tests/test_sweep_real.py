@@ -23,9 +23,11 @@ def table(tmp_path_factory):
 
 
 def _settings(table):
+    from hil import classical, runner
     return sweep.Settings(scenario_path=SMOKE,
                           simulate=functools.partial(sweep.simulate_inprocess, table_path=str(table)),
-                          scales=(0.5, 2.0), duration_s=0.5)
+                          scales=(0.5, 2.0), duration_s=0.5,
+                          classical=classical.gains_of(runner.load_artifact(table)))
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +111,8 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
 def test_compare_front_plot(table, tmp_path):
     import dataclasses
 
-    from hil import analysis, runner, sweep_report, trace as trace_mod
+    from hil import analysis, runner, trace as trace_mod
+    from hil.compare_front import compare_front
     from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.5))
@@ -119,7 +122,7 @@ def test_compare_front_plot(table, tmp_path):
         _, fw, pl = runner.simulate(sc, mode, artifact=art)
         tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
         runs[mode] = {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
-    front = sweep_report.compare_front(sc, runs, tmp_path, artifact=art, scales=(0.5, 2.0))
+    front = compare_front(sc, runs, tmp_path, artifact=art, scales=(0.5, 2.0))
     assert [p["scale"] for p in front] == [0.5, 1.0, 2.0]
     efforts = [p["effort_int_tau2"] for p in front]
     assert efforts == sorted(efforts) and efforts[0] < efforts[2]
@@ -143,19 +146,21 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
 def test_hil_compare_writes_the_classical_front(tmp_path):
     import dataclasses
 
-    from hil import analysis, compare, inprocess, runner, trace as trace_mod
+    from hil import analysis, classical, compare, inprocess, runner, trace as trace_mod
     from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))
+    base = inprocess.ScaledClassical(None, (20.0, 20.0, 5.0, 30.0), vehicle=sc.vehicle)
 
-    def classical(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
-        art = inprocess.ScaledClassical(None, sweep.classical_gains(scale), vehicle=sc.vehicle)
+    def run_at(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
+        art = classical.at_scale(base, scale)
         _, fw, pl = runner.simulate(sc, "classical", artifact=art)
         tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
         return {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
 
-    runs = {"fuzzy": classical(1.5), "classical": classical(1.0)}
-    res = compare.compare(sc, lambda mode: runs[mode], tmp_path, with_oracle=False, log=None)
+    runs = {"fuzzy": run_at(1.5), "classical": run_at(1.0)}
+    res = compare.compare(sc, lambda mode: runs[mode], tmp_path, with_oracle=False, log=None,
+                          artifact=base)
     front = res["summary"]["classical_front"]
     assert [p["scale"] for p in front] == [0.25, 0.5, 1.0, 2.0, 4.0]
     assert (tmp_path / "pareto.png").stat().st_size > 1000

@@ -7,7 +7,7 @@ the classical gains put into the artifact."""
 
 import pytest
 
-from hil import buslog, inprocess, runner, sweep
+from hil import buslog, classical, runner, sweep
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
@@ -33,7 +33,7 @@ def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     sc = sweep.apply_case(load_scenario(SMOKE), case, 1.0)
     art = runner.load_artifact(table)
     if mode == "classical":           # what simulate_inprocess does for scale 1
-        art = inprocess.ScaledClassical(art, sweep.classical_gains(1.0))
+        art = classical.at_scale(art, 1.0)
     r, _, _ = runner.simulate(sc, mode, artifact=art, link="direct")
     faults = res["metrics"]["firmware_faults_seen"]
     assert faults == [] and res["metrics"]["ticks"] == sc.n_ticks, (faults, res["metrics"]["ticks"])

@@ -1,0 +1,126 @@
+"""Classical backstepping as the comparisons use it, defined once for `hil compare` and
+`hil sweep`: the gains (always the table's own calibration, i.e. the `[classical]` of the
+spec it was built from), that controller at gain scale s, and the scale whose control
+effort matches a target.
+
+    base = gains_of(artifact)            # (kc_x, kc_y, kc_th, kd) of the table
+    scaled(base, s)                      # every gain times s
+    at_scale(artifact, s)                # an artifact whose classical mode runs at s x base
+    match_effort(effort_at, target, lo, hi)
+"""
+from __future__ import annotations
+
+import math
+
+GAIN_FIELDS = ("kc_x", "kc_y", "kc_th", "kd")   # calibration fields of the classical mode
+MATCH_TOL = 0.01   # |effort / target - 1| at which a scale counts as effort-matched
+
+
+def gains_of(artifact) -> tuple[float, float, float, float]:
+    """The classical gains the firmware's classical mode reads from this artifact."""
+    cal, bits = artifact.calibration, artifact.calibration_frac_bits
+    return tuple(cal[n] / (1 << bits[n]) for n in GAIN_FIELDS)
+
+
+def scaled(base, scale: float) -> tuple[float, float, float, float]:
+    return tuple(g * scale for g in base)
+
+
+def at_scale(artifact, scale: float):
+    """The artifact with its classical gains times `scale` (the fuzzy tables untouched)."""
+    from .inprocess import ScaledClassical
+    return ScaledClassical(artifact, scaled(gains_of(artifact), scale))
+
+
+class MatchError(RuntimeError):
+    pass
+
+
+def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = MATCH_TOL,
+                 max_iter: int = 40, max_expand: int = 2):
+    """A bracketing search for the scale s with |effort_at(s) / target - 1| <= tol: the
+    Illinois variant of regula falsi in (log s, log effort), which keeps bisection's
+    guarantee (the answer stays inside the bracket) and needs fewer runs.
+
+    effort_at(s) -> (effort, payload); effort = math.inf marks a scale as unusable and too
+    high (the firmware faulted there), so the search moves below it. The bracket [lo, hi]
+    is widened by 4x at either end, up to max_expand times (default 2: from 0.25..4 to
+    1/64..64), when it does not contain the target. Returns (scale, effort, payload,
+    evaluations). Raises MatchError when no scale in reach gives that effort (e.g. the
+    torque limit caps classical effort below the fuzzy run's) or the steps run out.
+    Assumes effort rises with the scale, which holds for backstepping with computed torque
+    until saturation flattens it."""
+    if not (target > 0 and math.isfinite(target)):
+        raise MatchError(f"fuzzy effort {target!r} is not a positive number")
+    evals = 0
+
+    def f(s):
+        nonlocal evals
+        evals += 1
+        e, payload = effort_at(s)
+        if math.isnan(e):
+            raise MatchError(f"effort at scale {s:.6g} is NaN")
+        return e, payload
+
+    def close(e):
+        return abs(e / target - 1.0) <= tol
+
+    e_lo, p_lo = f(lo)
+    if close(e_lo):
+        return lo, e_lo, p_lo, evals
+    for _ in range(max_expand):
+        if e_lo < target:
+            break
+        lo /= 4.0
+        e_lo, p_lo = f(lo)
+        if close(e_lo):
+            return lo, e_lo, p_lo, evals
+    if e_lo > target:
+        raise MatchError(f"classical effort at scale {lo:.4g} is {e_lo:.6g}, still above the "
+                         f"fuzzy run's {target:.6g}")
+    e_hi, p_hi = f(hi)
+    if close(e_hi):
+        return hi, e_hi, p_hi, evals
+    for _ in range(max_expand):
+        if e_hi > target:
+            break
+        lo, e_lo = hi, e_hi     # the old top is a valid lower end
+        hi *= 4.0
+        e_hi, p_hi = f(hi)
+        if close(e_hi):
+            return hi, e_hi, p_hi, evals
+        if e_hi < e_lo:
+            raise MatchError(f"classical effort falls from {e_lo:.6g} to {e_hi:.6g} as the scale "
+                             f"rises from {lo:.4g} to {hi:.4g}, below the fuzzy run's {target:.6g}")
+    if e_hi < target:
+        raise MatchError(f"classical effort at scale {hi:.4g} is {e_hi:.6g}, still below the "
+                         f"fuzzy run's {target:.6g} (torque limit?)")
+    # Illinois regula falsi on g(log s) = log(effort / target), bisection of log s while an
+    # end is unusable (inf): the bracket always holds the answer, as with bisection, and
+    # the steps converge superlinearly on an effort that is close to a power of the scale.
+    a, b = math.log(lo), math.log(hi)
+    ga = math.log(e_lo / target) if e_lo > 0 else -math.inf
+    gb = math.log(e_hi / target) if e_hi < math.inf else math.inf
+    side = 0
+    for _ in range(max_iter):
+        if math.isfinite(ga) and math.isfinite(gb):
+            x = (ga * b - gb * a) / (ga - gb)
+        else:
+            x = 0.5 * (a + b)
+        e_x, p_x = f(math.exp(x))
+        if close(e_x):
+            return math.exp(x), e_x, p_x, evals
+        gx = math.log(e_x / target) if e_x < math.inf else math.inf
+        if gx > 0:                      # too much effort: x is the new top
+            b, gb = x, gx
+            if side == -1:
+                ga *= 0.5
+            side = -1
+        else:
+            a, ga = x, gx
+            if side == 1:
+                gb *= 0.5
+            side = 1
+    lo, hi = math.exp(a), math.exp(b)
+    raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
+                     f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
