@@ -12,7 +12,6 @@ import argparse
 import json
 import select
 import signal
-import sys
 import time
 
 import can
@@ -92,12 +91,3 @@ def _cmd(args) -> int:
         print(json.dumps({"to_right": vars(to_right.count), "to_left": vars(to_left.count)}),
               flush=True)
     return 0
-
-
-def main(argv=None) -> int:
-    from .cli import main as cli_main
-    return cli_main(["gateway", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
