@@ -40,8 +40,7 @@ from pathlib import Path
 import canopen
 from canopen.sdo import SdoAbortedError
 
-from firmware_py import cia402 as p402
-
+from . import cia402_profile as p402
 from . import wire
 from .model import Plant, TickRecord
 from specfmt.scenario import Scenario
@@ -150,27 +149,27 @@ class EmulatedDrive:
         prev, self.cw = self.cw, cw
         st = self.state
         if st == p402.FAULT:
-            if cw & 0x80 and not prev & 0x80:
+            if cw & p402.CW_FAULT_RESET and not prev & p402.CW_FAULT_RESET:
                 self.state = p402.SWITCH_ON_DISABLED
                 self.fault_code = 0
                 self.emcy(0)                       # error reset
             return
-        if st == p402.FAULT_REACTION_ACTIVE or cw & 0x80:
+        if st == p402.FAULT_REACTION_ACTIVE or cw & p402.CW_FAULT_RESET:
             return
         if not cw & 0x02:                          # disable voltage
             self.state = p402.SWITCH_ON_DISABLED
-        elif cw & 0x06 == 0x02:                    # quick stop
+        elif cw & 0x06 == p402.CW_QUICK_STOP:
             if st == p402.OPERATION_ENABLED:
                 self.state = p402.QUICK_STOP_ACTIVE
             elif st in (p402.READY_TO_SWITCH_ON, p402.SWITCHED_ON):
                 self.state = p402.SWITCH_ON_DISABLED
-        elif cw & 0x0F == 0x06:                    # shutdown
+        elif cw & 0x0F == p402.CW_SHUTDOWN:
             if st in (p402.SWITCH_ON_DISABLED, p402.SWITCHED_ON, p402.OPERATION_ENABLED):
                 self.state = p402.READY_TO_SWITCH_ON
-        elif cw & 0x0F == 0x07:                    # switch on / disable operation
+        elif cw & 0x0F == p402.CW_SWITCH_ON:       # also disable operation
             if st in (p402.READY_TO_SWITCH_ON, p402.OPERATION_ENABLED):
                 self.state = p402.SWITCHED_ON
-        elif cw & 0x0F == 0x0F:                    # enable operation
+        elif cw & 0x0F == p402.CW_ENABLE_OPERATION:
             if st == p402.SWITCHED_ON:
                 self.state = p402.OPERATION_ENABLED
             elif st == p402.READY_TO_SWITCH_ON:
@@ -414,7 +413,7 @@ class Cia402PlantNode:
             "ticks": self.plant.tick,
             "syncs": self.sync_count,
             "sync_losses": self.sync_losses,
-            "drives": {d.node_id: {"state": p402.STATE_NAMES[d.state],
+            "drives": {d.node_id: {"state": d.state,
                                    "nmt": d.node.nmt.state, "emcy": d.emcy_sent,
                                    "bad_rpdo": d.bad_rpdo} for d in self.drives},
         }

@@ -11,6 +11,7 @@ import pytest
 from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
+from plant_sim import cia402_profile as dp
 from plant_sim.cia402_drive import DEFAULT_EDS, EmulatedDrive, _Outbox
 from test_cia402_support import Pump
 
@@ -49,7 +50,7 @@ def test_master_controlwords_walk_a_drive_to_operation_enabled_in_three_cycles()
         send_cw(d, cw)
     assert seen[:4] == [("SWITCH ON DISABLED", 0x06), ("READY TO SWITCH ON", 0x07),
                         ("SWITCHED ON", 0x0F), ("OPERATION ENABLED", 0x0F)]
-    assert d.state == p.OPERATION_ENABLED
+    assert d.state == dp.OPERATION_ENABLED
 
 
 def test_idle_stop_and_fault_reset_commands():
@@ -64,16 +65,16 @@ def test_emulated_drive_needs_a_rising_edge_of_bit_7_to_leave_fault():
     d = drive()
     d.fault(p.EMCY_OVERTEMPERATURE)
     d.wheel_torque(0.0)                              # still wheel: reaction ends at once
-    assert d.state == p.FAULT
+    assert d.state == dp.FAULT
     send_cw(d, 0x80)
-    assert d.state == p.SWITCH_ON_DISABLED
+    assert d.state == dp.SWITCH_ON_DISABLED
     d.fault(p.EMCY_OVERTEMPERATURE)
     d.wheel_torque(0.0)
     send_cw(d, 0x80)                                 # bit 7 still high: no edge, no reset
-    assert d.state == p.FAULT
+    assert d.state == dp.FAULT
     send_cw(d, 0x00)
     send_cw(d, 0x80)
-    assert d.state == p.SWITCH_ON_DISABLED
+    assert d.state == dp.SWITCH_ON_DISABLED
     assert d.emcy_sent == [p.EMCY_OVERTEMPERATURE, 0, p.EMCY_OVERTEMPERATURE, 0]
 
 
@@ -86,11 +87,11 @@ def test_quick_stop_brakes_the_wheel_then_disables():
     d.node.set_data(p.MODES_OF_OPERATION, 0, bytes((p.MODE_CST,)))
     assert d.wheel_torque(3.0) == pytest.approx(5.0)          # 500 per mille of 10 N*m
     send_cw(d, 0x02)
-    assert d.state == p.QUICK_STOP_ACTIVE
+    assert d.state == dp.QUICK_STOP_ACTIVE
     assert d.wheel_torque(3.0) == pytest.approx(-15.0)        # 5 N*m/(rad/s) capped at max
     assert d.wheel_torque(-1.0) == pytest.approx(5.0)
     assert d.wheel_torque(0.001) == 0.0
-    assert d.state == p.SWITCH_ON_DISABLED
+    assert d.state == dp.SWITCH_ON_DISABLED
 
 
 # --- scaling ------------------------------------------------------------------------------
@@ -266,7 +267,7 @@ def test_a_drive_fault_emcy_stops_the_vehicle():
     last = run.rows[-1]
     assert abs(last.v) < 0.01 and abs(last.omega) < 0.02       # both wheels braked to rest
     states = {d.node_id: d.state for d in run.plant.drives}
-    assert states == {2: p.FAULT, 3: p.SWITCH_ON_DISABLED}
+    assert states == {2: dp.FAULT, 3: dp.SWITCH_ON_DISABLED}
 
 
 def test_rearm_resets_the_drive_fault_and_runs_again():
@@ -277,7 +278,7 @@ def test_rearm_resets_the_drive_fault_and_runs_again():
     run.command(ctl.CMD_REARM)
     assert run.run_until(lambda: run.core.state == ctl.STATE_ARMED, 2_000_000)
     assert 0x80 in [d[0] for d, _ in run.frames(0x203)]
-    assert all(d.state == p.OPERATION_ENABLED for d in run.plant.drives)
+    assert all(d.state == dp.OPERATION_ENABLED for d in run.plant.drives)
 
 
 def test_missing_sync_trips_the_drive_watchdog():
@@ -291,7 +292,7 @@ def test_missing_sync_trips_the_drive_watchdog():
     emcy = run.frames(p.EMCY_BASE + 2, since=mark) + run.frames(p.EMCY_BASE + 3, since=mark)
     assert len(emcy) == 2 and all(d[:2] == b"\x00\x81" for d, _ in emcy)   # 0x8100
     assert all(20_000 <= t - t0 <= 21_000 for _, t in emcy)                # 0x2000 = 20 ms
-    assert all(d.state == p.FAULT_REACTION_ACTIVE for d in run.plant.drives)
+    assert all(d.state == dp.FAULT_REACTION_ACTIVE for d in run.plant.drives)
     assert all(d.wheel_torque(0.0) == 0.0 for d in run.plant.drives)
     run.fw_alive = True                           # the firmware comes back: it sees the EMCY
     run.run(50_000)
@@ -330,7 +331,7 @@ def test_stopping_the_node_quick_stops_and_silences_the_drives():
     run.put("fw", run.fw.shutdown_frames())
     run.fw_alive = False
     run.run(10_000)
-    assert all(d.state in (p.QUICK_STOP_ACTIVE, p.SWITCH_ON_DISABLED) for d in run.plant.drives)
+    assert all(d.state in (dp.QUICK_STOP_ACTIVE, dp.SWITCH_ON_DISABLED) for d in run.plant.drives)
     assert not any(d.operational for d in run.plant.drives)
     assert run.plant.sync_losses == 0                 # pre-operational: no watchdog
 

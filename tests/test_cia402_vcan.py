@@ -13,6 +13,7 @@ from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
 from firmware_py.node import monotonic_us
+from plant_sim import cia402_profile as dp
 from plant_sim import node as plant_node
 from test_cia402_support import Pump
 
@@ -137,7 +138,7 @@ def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
         rig.fw_bus.send = lambda *a, **k: None     # its cable is cut: no SYNC any more
         assert rig.record_until(lambda: rig.frames(0x82) and rig.frames(0x83), 5)
     assert rig.frames(0x82)[0][:2] == rig.frames(0x83)[0][:2] == b"\x00\x81"
-    assert all(d.state in (p.FAULT_REACTION_ACTIVE, p.FAULT) for d in rig.p.plant.drives)
+    assert all(d.state in (dp.FAULT_REACTION_ACTIVE, dp.FAULT) for d in rig.p.plant.drives)
     assert rig.p.plant.sync_losses == 2
 
 

@@ -15,7 +15,7 @@ ALLOWED = {
     "specfmt": set(),
     "firmware_py": set(),
     "lut_gen": {"specfmt", "firmware_py"},
-    "plant_sim": {"specfmt", "firmware_py"},
+    "plant_sim": {"specfmt"},
     "hil": {"specfmt", "lut_gen", "firmware_py", "plant_sim"},
 }
 
