@@ -78,34 +78,31 @@ class FirmwareConfig:
         p = []
         if self.mode not in (MODE_FUZZY, MODE_CLASSICAL):
             p.append(f"mode must be {MODE_FUZZY} (fuzzy) or {MODE_CLASSICAL} (classical)")
-        if not 1 <= self.stale_ticks <= 1000000:
-            p.append("stale_ticks must be 1..1000000")
-        if not 1 <= self.telemetry_every <= 1000000:
-            p.append("telemetry_every must be 1..1000000")
-        for name in ("pose_gain_q16", "pose_gain_theta_q16"):
-            if not 0 <= getattr(self, name) <= fx.ONE_Q16:
-                p.append(f"{name} must be 0..65536 (a gain 0..1)")
-        if not 1 <= self.pose_spread_ticks <= 10000:
-            p.append("pose_spread_ticks must be 1..10000")
-        if not 0 <= self.pose_gate_mm <= 1000000:
-            p.append("pose_gate_mm must be 0..1000000 (0 = no gate)")
-        if not 1 <= self.pose_gate_limit <= 1000000:
-            p.append("pose_gate_limit must be 1..1000000")
-        if not 1 <= self.speed_window <= 256:
-            p.append("speed_window must be 1..256")
-        if not 1 <= self.queue_depth <= 255:
-            p.append("queue_depth must be 1..255 (REF_ACK.FREE is 8-bit)")
+        for name, (lo, hi, why) in CONFIG_BOUNDS.items():
+            if not lo <= getattr(self, name) <= hi:
+                p.append(f"{name} must be {lo}..{hi}" + (f" ({why})" if why else ""))
         if self.ref_end not in REF_END_POLICIES:
             p.append(f"ref_end must be one of {', '.join(REF_END_POLICIES)}")
-        if self.status_period_us < 1000:
-            p.append("status_period_us must be >= 1000")
-        if self.counter_timeout_us < 0:
-            p.append("counter_timeout_us must be >= 0")
-        if not 1 <= self.max_counter_jump <= 15:
-            p.append("max_counter_jump must be 1..15")
-        if not 1 <= self.max_counts_per_tick <= 1 << 23:
-            p.append("max_counts_per_tick must be 1..8388608")
         return p
+
+
+# The range of every integer field of FirmwareConfig: (lo, hi, why), both ends allowed.
+# FirmwareConfig.problems() and fw-node's flags check these same numbers.
+CONFIG_BOUNDS = {
+    "stale_ticks": (1, 1000000, ""),
+    "telemetry_every": (1, 1000000, ""),
+    "pose_gain_q16": (0, fx.ONE_Q16, "a gain 0..1"),
+    "pose_gain_theta_q16": (0, fx.ONE_Q16, "a gain 0..1"),
+    "pose_spread_ticks": (1, 10000, ""),
+    "pose_gate_mm": (0, 1000000, "0 = no gate"),
+    "pose_gate_limit": (1, 1000000, ""),
+    "speed_window": (1, 256, ""),
+    "queue_depth": (1, 255, "REF_ACK.FREE is 8-bit"),
+    "status_period_us": (1000, 100000000, ""),
+    "counter_timeout_us": (0, 100000000, ""),
+    "max_counter_jump": (1, 15, ""),
+    "max_counts_per_tick": (1, 1 << 23, ""),
+}
 
 
 class CalibrationError(ValueError):

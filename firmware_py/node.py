@@ -46,6 +46,12 @@ def _int_in(lo: int, hi: int):
     return parse
 
 
+def _bounded(field: str):
+    """A flag for a FirmwareConfig field, in the range the config itself declares."""
+    lo, hi, _ = ctl.CONFIG_BOUNDS[field]
+    return _int_in(lo, hi)
+
+
 def _gain_q16(text: str) -> int:
     try:
         v = fx.parse_fixed(text, 16)
@@ -97,59 +103,59 @@ def build_parser() -> argparse.ArgumentParser:
                       help="gain mode reported until an ARM command selects one (FW_CMD.MODE "
                            "wins): fuzzy = gains from the table, classical = the fixed gains of "
                            "the calibration (default: %(default)s)")
-    ctrl.add_argument("--stale-ticks", type=_int_in(1, 1000000), default=d.stale_ticks,
+    ctrl.add_argument("--stale-ticks", type=_bounded("stale_ticks"), default=d.stale_ticks,
                       help="ARMED and no WHEEL_ENC for this many control periods -> fault "
                            "STALE_ENCODER (default: %(default)s; raise it for lockstep runs on "
                            "a slow or loaded machine)")
-    ctrl.add_argument("--telemetry-every", type=_int_in(1, 1000000), default=d.telemetry_every,
+    ctrl.add_argument("--telemetry-every", type=_bounded("telemetry_every"), default=d.telemetry_every,
                       help="send FW_STATUS, FW_TELEM_E, FW_TELEM_K, REF_ACK every N ticks "
                            "while ARMED (default: %(default)s)")
     g = ctrl.add_mutually_exclusive_group()
     g.add_argument("--pose-gain", type=_gain_q16, dest="pose_gain_q16", metavar="G",
                    help="x/y correction gain per POSE_FIX, 0..1: q += G (fix - q) "
                         f"(default: {d.pose_gain_q16}/65536 = 0.25)")
-    g.add_argument("--pose-gain-q16", type=_int_in(0, 65536), dest="pose_gain_q16",
+    g.add_argument("--pose-gain-q16", type=_bounded("pose_gain_q16"), dest="pose_gain_q16",
                    metavar="N", help="the same gain as an integer N/65536")
     g = ctrl.add_mutually_exclusive_group()
     g.add_argument("--pose-gain-theta", type=_gain_q16, dest="pose_gain_theta_q16",
                    metavar="G", help="heading correction gain per POSE_FIX, 0..1 "
                                      f"(default: {d.pose_gain_theta_q16}/65536 = 0.0625)")
-    g.add_argument("--pose-gain-theta-q16", type=_int_in(0, 65536), dest="pose_gain_theta_q16",
+    g.add_argument("--pose-gain-theta-q16", type=_bounded("pose_gain_theta_q16"), dest="pose_gain_theta_q16",
                    metavar="N", help="the same gain as an integer N/65536")
-    ctrl.add_argument("--pose-spread-ticks", type=_int_in(1, 10000), default=d.pose_spread_ticks,
+    ctrl.add_argument("--pose-spread-ticks", type=_bounded("pose_spread_ticks"), default=d.pose_spread_ticks,
                       help="apply each POSE_FIX correction in equal parts over N ticks (1 = at "
                            "once); spreading keeps the pose step out of the one-tick dv_c/dt of "
                            "law (19), which turns it into a torque spike (default: %(default)s)")
-    ctrl.add_argument("--pose-gate-mm", type=_int_in(0, 1000000), default=d.pose_gate_mm,
+    ctrl.add_argument("--pose-gate-mm", type=_bounded("pose_gate_mm"), default=d.pose_gate_mm,
                       help="reject a POSE_FIX farther than this from the estimate in x or y as "
                            "an outlier (0 = accept all; default: %(default)s)")
-    ctrl.add_argument("--pose-gate-limit", type=_int_in(1, 1000000), default=d.pose_gate_limit,
+    ctrl.add_argument("--pose-gate-limit", type=_bounded("pose_gate_limit"), default=d.pose_gate_limit,
                       help="this many rejected fixes in a row mean the estimate is lost: FAULT "
                            "POSE_LOST, zero torque (default: %(default)s)")
-    ctrl.add_argument("--max-counter-jump", type=_int_in(1, 15), default=d.max_counter_jump,
+    ctrl.add_argument("--max-counter-jump", type=_bounded("max_counter_jump"), default=d.max_counter_jump,
                       help="a frame whose 4-bit counter steps by more than this is out of order "
                            "(reordered, replayed) and dropped; up to this, the frames between "
                            "count as lost (default: %(default)s)")
-    ctrl.add_argument("--max-counts-per-tick", type=_int_in(1, 1 << 23),
+    ctrl.add_argument("--max-counts-per-tick", type=_bounded("max_counts_per_tick"),
                       default=d.max_counts_per_tick,
                       help="an encoder step larger than this per control period is a glitch: "
                            "FAULT ENCODER_JUMP, zero torque (default: %(default)s, 10 m/s with "
                            "the default encoder at 1 kHz)")
-    ctrl.add_argument("--speed-window", type=_int_in(1, 256), default=d.speed_window,
+    ctrl.add_argument("--speed-window", type=_bounded("speed_window"), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
                            "encoder; default: %(default)s)")
-    ctrl.add_argument("--queue-depth", type=_int_in(1, 255), default=d.queue_depth,
+    ctrl.add_argument("--queue-depth", type=_bounded("queue_depth"), default=d.queue_depth,
                       help="reference segments held (default: %(default)s)")
     ctrl.add_argument("--ref-end", choices=ctl.REF_END_POLICIES, default=d.ref_end,
                       help="what happens when the last queued segment ends: fault = "
                            "REF_UNDERRUN (safe stop), hold = keep its final velocities, stop = "
                            "v_r = w_r = 0 at its last pose (default: %(default)s)")
-    ctrl.add_argument("--status-period-us", type=_int_in(1000, 100000000),
+    ctrl.add_argument("--status-period-us", type=_bounded("status_period_us"),
                       default=d.status_period_us,
                       help="FW_STATUS period while not ARMED, microseconds "
                            "(default: %(default)s = 10 Hz)")
-    ctrl.add_argument("--counter-timeout-us", type=_int_in(0, 100000000),
+    ctrl.add_argument("--counter-timeout-us", type=_bounded("counter_timeout_us"),
                       default=d.counter_timeout_us,
                       help="after this much silence of a frame id its next counter is accepted "
                            "whatever it is (a restarted sender; default: %(default)s)")
