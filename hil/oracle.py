@@ -15,18 +15,13 @@ import math
 
 import numpy as np
 
-from plant_sim.model import Plant
+from plant_sim.model import Plant, wrap_angle
 from specfmt.reference import Reference
 
 from . import trace as trace_mod
 
 
-def wrap(a: float) -> float:
-    """(-pi, pi]"""
-    a = math.fmod(a + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
+wrap = wrap_angle     # (-pi, pi], the plant's: one scalar wrap for the float side
 
 
 @dataclasses.dataclass(frozen=True)

@@ -242,7 +242,7 @@ def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=Non
     the trace, and so every metric, ends at the faulting tick), and `converged` = 1 when
     the run went the full n_ticks without a fault and its final position errors are within
     converge_m and the heading error within converge_rad (0 otherwise, or on any NaN)."""
-    from firmware_py.controller import FAULT_NAMES
+    from .wire import FAULT_NAMES
     m = flatten(analysis.run_metrics(trace, dt, torque_limit, band_override=band_override,
                                      transient_s=transient_s))
     row = {k: m.get(k) for k in METRIC_COLUMNS if k not in SWEEP_COLUMNS}

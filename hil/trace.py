@@ -7,12 +7,15 @@ plant's floats (SI)."""
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
 import numpy as np
 
+from firmware_py.controller import TRACE_COLUMNS as FW_COLUMNS  # noqa: F401 (the owners' lists)
+from plant_sim.model import TickRecord
+
 from . import lyapunov
+from .metrics import wrap_angle
 
 Q16 = 65536.0
 
@@ -27,10 +30,9 @@ COLUMNS = (
     "state", "fault", "V0", "V0dot",
 )
 
-FW_COLUMNS = ("tick", "state", "mode", "fault", "x", "y", "th", "xr", "yr", "thr", "ex", "ey",
-              "eth", "kx", "ky", "kth", "kd", "vc", "wc", "v", "w", "tau_r", "tau_l")
-PLANT_COLUMNS = ("tick", "t", "x", "y", "theta", "v", "omega", "tau_r_cmd", "tau_l_cmd",
-                 "tau_r", "tau_l", "slip_vx", "disp_x", "missed")
+# The node traces' columns (docs/contracts.md) are their owners': fw-node's trace and the
+# plant's TickRecord.
+PLANT_COLUMNS = TickRecord.COLUMNS
 
 
 def read_csv(path, columns=None) -> dict[str, np.ndarray]:
@@ -67,15 +69,11 @@ def _fmt(v) -> str:
     return repr(fv)
 
 
-def _wrap(a):
-    return np.mod(np.asarray(a, dtype=float) + math.pi, 2 * math.pi) - math.pi
-
-
 def body_error(x, y, th, xr, yr, thr):
-    """e = R(theta)^T (q_r - q), e_theta wrapped to [-pi, pi)."""
+    """e = R(theta)^T (q_r - q), e_theta wrapped to (-pi, pi] (docs/contracts.md)."""
     dx, dy = xr - x, yr - y
     c, s = np.cos(th), np.sin(th)
-    return c * dx + s * dy, -s * dx + c * dy, _wrap(thr - th)
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(thr - th)
 
 
 def merge(fw: dict, plant: dict, reference, dt: float) -> dict[str, np.ndarray]:

@@ -3,29 +3,28 @@ protocol/robot.dbc (an implementation independent of the firmware's hand packing
 E2E protection every frame carries (4-bit rolling counter, CRC8 SAE J1850)."""
 from __future__ import annotations
 
-import functools
-from pathlib import Path
-
 import can
-import cantools
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "protocol" / "robot.dbc"
+from specfmt import dbc
+from specfmt.dbc import DBC_PATH, database  # noqa: F401 (the one loader)
 
 # Frame names used by the harness (ids come from the DBC, never from constants here).
 FW_CMD, TORQUE_CMD, WHEEL_ENC, POSE_FIX = "FW_CMD", "TORQUE_CMD", "WHEEL_ENC", "POSE_FIX"
 REF_SEG_A, REF_SEG_B, REF_ACK, REF_ORIGIN = "REF_SEG_A", "REF_SEG_B", "REF_ACK", "REF_ORIGIN"
 FW_STATUS, FW_TELEM_E, FW_TELEM_K, PLANT_STATUS = "FW_STATUS", "FW_TELEM_E", "FW_TELEM_K", "PLANT_STATUS"
 
-CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = 0, 1, 2, 3
-MODE_FUZZY, MODE_CLASSICAL = 0, 1
+# The enumerated values, from the DBC's VAL_ tables.
+_CMD = dbc.choices("FW_CMD", "CMD")
+CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = (_CMD[n] for n in
+                                                 ("DISARM", "ARM", "REARM", "RESET_REF"))
+_MODE = dbc.choices("FW_CMD", "MODE")
+MODE_FUZZY, MODE_CLASSICAL = _MODE["FUZZY"], _MODE["CLASSICAL"]
 MODES = {"fuzzy": MODE_FUZZY, "classical": MODE_CLASSICAL}
-FW_DISARMED, FW_ARMED, FW_FAULT = 0, 1, 2
-PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = 0, 1, 2
-
-
-@functools.lru_cache(maxsize=1)
-def database() -> cantools.database.can.Database:
-    return cantools.database.load_file(str(DBC_PATH))
+_FW = dbc.choices("FW_STATUS", "STATE")
+FW_DISARMED, FW_ARMED, FW_FAULT = _FW["DISARMED"], _FW["ARMED"], _FW["FAULT"]
+_PLANT = dbc.choices("PLANT_STATUS", "STATE")
+PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = _PLANT["IDLE"], _PLANT["RUNNING"], _PLANT["FINISHED"]
+FAULT_NAMES = dbc.names("FW_STATUS", "FAULT")   # FW_STATUS.FAULT / the traces' fault code
 
 
 # The harness and the plant are one side of the bus (the one that tests the firmware), so

@@ -17,17 +17,19 @@ are a 4-bit counter stepping by 1 per frame of that id (the DBC's CM_ comment).
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
-import cantools
+from specfmt import dbc
+from specfmt.dbc import DBC_PATH, database  # noqa: F401 (the one loader, used here and by tests)
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "protocol" / "robot.dbc"
+# Frame ids and the enumerated values, from the DBC (its VAL_ tables), not written here.
+FW_CMD, TORQUE_CMD, WHEEL_ENC, POSE_FIX = (dbc.frame_id(n) for n in
+                                           ("FW_CMD", "TORQUE_CMD", "WHEEL_ENC", "POSE_FIX"))
+FW_STATUS, PLANT_STATUS = dbc.frame_id("FW_STATUS"), dbc.frame_id("PLANT_STATUS")
 
-FW_CMD, TORQUE_CMD, WHEEL_ENC, POSE_FIX = 16, 256, 272, 288
-FW_STATUS, PLANT_STATUS = 768, 1024
-
-PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = 0, 1, 2
-FW_DISARMED, FW_ARMED, FW_FAULT = 0, 1, 2
+_PLANT = dbc.choices("PLANT_STATUS", "STATE")
+PLANT_IDLE, PLANT_RUNNING, PLANT_FINISHED = _PLANT["IDLE"], _PLANT["RUNNING"], _PLANT["FINISHED"]
+_FW = dbc.choices("FW_STATUS", "STATE")
+FW_DISARMED, FW_ARMED, FW_FAULT = _FW["DISARMED"], _FW["ARMED"], _FW["FAULT"]
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -58,15 +60,6 @@ def seal(can_id: int, data: bytes) -> bytes:
     """data with byte 0 replaced by its CRC."""
     return bytes((frame_crc(can_id, data),)) + bytes(data[1:])
 
-
-_DB = None
-
-
-def database():
-    global _DB
-    if _DB is None:
-        _DB = cantools.database.load_file(str(DBC_PATH))
-    return _DB
 
 
 @dataclasses.dataclass(frozen=True)
