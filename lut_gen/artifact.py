@@ -6,14 +6,10 @@ import struct
 import zlib
 
 from firmware_py import lut as fw
+from firmware_py.controller import CALIBRATION_Q
 
-# (name, fractional bits, where the value comes from)
-CALIBRATION = (
-    ("wheel_radius_m", 24), ("half_track_m", 24), ("com_offset_m", 24),
-    ("mass_kg", 16), ("inertia_kgm2", 16), ("torque_limit_nm", 16),
-    ("counts_per_rev", 0), ("counter_bits", 0), ("control_period_us", 0),
-    ("kc_x", 16), ("kc_y", 16), ("kc_th", 16), ("kd", 16),
-)
+# (name, fractional bits) in block order: the Q formats the firmware works in are its own
+CALIBRATION = tuple(CALIBRATION_Q.items())
 
 
 def to_fixed(x: float, frac_bits: int) -> int:

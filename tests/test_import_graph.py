@@ -110,3 +110,17 @@ def test_the_checker_sees_cycles_and_lazy_imports(tmp_path):
                    "from . import wire\nimport plant_sim.model\nimport numpy\n")
     known = {"hil.compare", "hil.wire", "hil", "plant_sim.model", "plant_sim"}
     assert imports_of("hil.m", src, known) == {"hil.compare", "hil.wire", "plant_sim.model"}
+
+
+TEST_ONLY = {"skfuzzy", "networkx", "scipy"}     # pyproject's test extra, not the runtime
+
+
+def test_no_package_imports_a_test_only_dependency():
+    bad = []
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            mods = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                    else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
+                    else [])
+            bad += [f"{name}: {m}" for m in mods if m.split(".")[0] in TEST_ONLY]
+    assert bad == []
