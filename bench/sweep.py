@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import classical, runner, sweep  # noqa: E402
+from hil import classical, runner, sweep, sweep_cases  # noqa: E402
 
 RESULT = ROOT / "bench" / "results" / "sweep.json"
 
@@ -39,7 +39,7 @@ def _settings(args):
 
 def _jobs(n):
     """n runs, alternating fuzzy and classical at the paper's gains, distinct pose seeds."""
-    return [(sweep.Case(i, 1000 + i, ()), None if i % 2 == 0 else 1.0) for i in range(n)]
+    return [(sweep_cases.Case(i, 1000 + i, ()), None if i % 2 == 0 else 1.0) for i in range(n)]
 
 
 def cpu_run(st, case, scale) -> float:
@@ -70,7 +70,7 @@ def dask_rate(args, workers: int) -> dict:
                       dashboard_address=":0", silence_logs=40) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         # warm-up: imports and the table load on every worker, not timed
-        warm = [client.submit(cpu_run, st, sweep.Case(0, 1, ()), None, pure=False,
+        warm = [client.submit(cpu_run, st, sweep_cases.Case(0, 1, ()), None, pure=False,
                               workers=[w]) for w in client.scheduler_info()["workers"]]
         wait(warm)
         startup = time.perf_counter() - t0

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import cmd_run, gateway, sandbox, sweep
+from . import cmd_run, cmd_sweep, gateway, sandbox
 from .errors import UserError
 
 # Each entry: module with add_parser(subparsers) that sets `func` on its parser.
-_SUBCOMMANDS = [sandbox, gateway, sweep, cmd_run]
+_SUBCOMMANDS = [sandbox, gateway, cmd_sweep, cmd_run]
 
 
 def build_parser() -> argparse.ArgumentParser:

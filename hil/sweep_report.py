@@ -1,4 +1,4 @@
-"""The sweep's report from its rows (hil.sweep.read_rows of DIR/runs.csv): summary.md with the
+"""The sweep's report from its rows (hil.sweep_rows.read_rows of DIR/runs.csv): summary.md with the
 fuzzy/classical ratios, pareto.png (tracking error vs effort) and roa.png (which starting
 errors converge). Works on a partial runs.csv too (an interrupted sweep)."""
 from __future__ import annotations

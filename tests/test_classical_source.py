@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from hil import analysis, classical, cli, compare, inprocess, runner, sweep, trace as trace_mod
+from hil import analysis, classical, cli, compare, inprocess, runner, sweep_rows, trace as trace_mod
 from specfmt.scenario import load_scenario
 
 OTHER = {"kx": 12.0, "ky": 28.0, "kth": 3.0, "kd": 22.0}
@@ -76,7 +76,7 @@ def test_sweep_rows_scale_the_tables_gains(other_table, tmp_path):
                    "--serial", "--duration", "0.2", "--controllers", "fuzzy,paper,front",
                    "--classical-scale", "0.5:2:2", "--quiet", "--out", str(tmp_path)])
     assert rc == 0
-    rows = [r for r in sweep.read_rows(tmp_path / "runs.csv") if r["role"] != "fuzzy"]
+    rows = [r for r in sweep_rows.read_rows(tmp_path / "runs.csv") if r["role"] != "fuzzy"]
     assert sorted(r["scale"] for r in rows) == [0.5, 1.0, 2.0]
     for r in rows:
         assert (r["kc_x"], r["kc_y"], r["kc_th"], r["kd"]) == pytest.approx(

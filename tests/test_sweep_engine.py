@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import classical, sweep, sweep_report, trace
+from hil import classical, cmd_sweep, sweep, sweep_cases, sweep_report, sweep_rows, trace
 from hil.errors import UserError
 from specfmt.scenario import load_scenario
 
@@ -72,7 +72,7 @@ PAPER = (20.0, 20.0, 5.0, 30.0)     # the stand-in's scale-1 classical gains
 
 def settings(simulate=standin, scales="0.25:4:5"):
     return sweep.Settings(scenario_path=SMOKE, simulate=simulate,
-                          scales=sweep.parse_scales(scales), classical=PAPER, duration_s=1.0)
+                          scales=cmd_sweep.parse_scales(scales), classical=PAPER, duration_s=1.0)
 
 
 def run(tmp_path, name, cases, client=None, simulate=standin, report=False):
@@ -86,36 +86,36 @@ def run(tmp_path, name, cases, client=None, simulate=standin, report=False):
 
 
 def test_parse_scales_geometric_and_errors():
-    s = sweep.parse_scales("0.25:4:5")
+    s = cmd_sweep.parse_scales("0.25:4:5")
     assert s == pytest.approx((0.25, 0.5, 1.0, 2.0, 4.0))
     for bad in ("1:2", "a:b:3", "2:1:3", "0:1:3", "1:2:1"):
         with pytest.raises(UserError, match="--classical-scale"):
-            sweep.parse_scales(bad)
+            cmd_sweep.parse_scales(bad)
 
 
 def test_parse_vary_names_and_errors():
-    v = sweep.parse_vary("start.e_y=-0.5:0.5, noise.period=1:3")
+    v = sweep_cases.parse_vary("start.e_y=-0.5:0.5, noise.period=1:3")
     assert v == {"start.e_y": (-0.5, 0.5), "noise.period": (1.0, 3.0)}
     with pytest.raises(UserError, match="unknown field 'start.ey'"):
-        sweep.parse_vary("start.ey=0:1")
+        sweep_cases.parse_vary("start.ey=0:1")
     with pytest.raises(UserError, match="A <= B"):
-        sweep.parse_vary("start.e_y=1:0")
+        sweep_cases.parse_vary("start.e_y=1:0")
     with pytest.raises(UserError, match="two numbers"):
-        sweep.parse_vary("start.e_y=0:x")
+        sweep_cases.parse_vary("start.e_y=0:x")
     with pytest.raises(UserError, match="twice"):
-        sweep.parse_vary("start.e_y=0:1,start.e_y=0:2")
+        sweep_cases.parse_vary("start.e_y=0:1,start.e_y=0:2")
 
 
 # ---------------------------------------------------------------- cases
 
 
 def test_cases_reproducible_and_in_range():
-    vary = sweep.parse_vary(VARY)
-    a = sweep.make_cases(6, 7, vary)
-    assert a == sweep.make_cases(6, 7, vary)
-    assert a != sweep.make_cases(6, 8, vary)
+    vary = sweep_cases.parse_vary(VARY)
+    a = sweep_cases.make_cases(6, 7, vary)
+    assert a == sweep_cases.make_cases(6, 7, vary)
+    assert a != sweep_cases.make_cases(6, 8, vary)
     # case i does not depend on how many cases there are
-    assert sweep.make_cases(3, 7, vary) == a[:3]
+    assert sweep_cases.make_cases(3, 7, vary) == a[:3]
     for c in a:
         for name, value in c.values:
             lo, hi = vary[name]
@@ -125,8 +125,8 @@ def test_cases_reproducible_and_in_range():
 
 def test_apply_case_sets_fields():
     sc = load_scenario(SMOKE)
-    case = sweep.Case(0, 123, (("noise.period", 0.7), ("start.e_y", 0.2), ("mismatch.m", 1.1)))
-    got = sweep.apply_case(sc, case, duration_s=0.5)
+    case = sweep_cases.Case(0, 123, (("noise.period", 0.7), ("start.e_y", 0.2), ("mismatch.m", 1.1)))
+    got = sweep_cases.apply_case(sc, case, duration_s=0.5)
     assert got.noise.period_s == 0.7 and got.noise.amplitude == sc.noise.amplitude
     assert got.start.e_y == 0.2 and got.mismatch.mass_kg == 1.1
     assert got.pose_sensor.seed == 123
@@ -138,7 +138,7 @@ def test_apply_case_without_noise_table_is_a_user_error():
     sc = load_scenario(ROOT / "scenarios" / "lateral_offset.toml")
     assert sc.noise is None
     with pytest.raises(UserError, match="no \\[disturbance.noise\\]"):
-        sweep.apply_case(sc, sweep.Case(0, 1, (("noise.amplitude", 0.1),)))
+        sweep_cases.apply_case(sc, sweep_cases.Case(0, 1, (("noise.amplitude", 0.1),)))
 
 
 # ---------------------------------------------------------------- effort matching
@@ -179,9 +179,9 @@ def test_match_effort_reports_unreachable_effort():
 
 
 def test_sweep_rows_and_report(tmp_path):
-    cases = sweep.make_cases(3, 1, sweep.parse_vary("start.e_y=-0.3:0.3,start.e_theta=-1:1"))
+    cases = sweep_cases.make_cases(3, 1, sweep_cases.parse_vary("start.e_y=-0.3:0.3,start.e_theta=-1:1"))
     out = run(tmp_path, "a", cases, report=True)
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     # per case: fuzzy, paper, 5 front scales, matched
     assert len(rows) == 3 * 8
     assert [r["role"] for r in rows[:8]] == ["fuzzy", "paper"] + ["front"] * 5 + ["matched"]
@@ -189,7 +189,7 @@ def test_sweep_rows_and_report(tmp_path):
     fz = {r["case"]: r for r in rows if r["role"] == "fuzzy"}
     for r in rows:
         if r["role"] == "matched":
-            ratio = r[sweep.EFFORT] / fz[r["case"]][sweep.EFFORT]
+            ratio = r[sweep_rows.EFFORT] / fz[r["case"]][sweep_rows.EFFORT]
             assert abs(ratio - 1) <= 0.01
             assert r["match.effort_ratio"] == pytest.approx(ratio)
             assert r["kd"] == pytest.approx(30 * r["scale"])
@@ -204,22 +204,22 @@ def test_sweep_rows_and_report(tmp_path):
 
 
 def test_same_seed_same_bytes(tmp_path):
-    vary = sweep.parse_vary(VARY)
-    a = run(tmp_path, "a", sweep.make_cases(3, 5, vary))
-    b = run(tmp_path, "b", sweep.make_cases(3, 5, vary))
-    c = run(tmp_path, "c", sweep.make_cases(3, 6, vary))
+    vary = sweep_cases.parse_vary(VARY)
+    a = run(tmp_path, "a", sweep_cases.make_cases(3, 5, vary))
+    b = run(tmp_path, "b", sweep_cases.make_cases(3, 5, vary))
+    c = run(tmp_path, "c", sweep_cases.make_cases(3, 6, vary))
     assert (a / "runs.csv").read_bytes() == (b / "runs.csv").read_bytes()
-    summary = [sweep_report.summary_lines(sweep.read_rows(d / "runs.csv"), {}, True) for d in (a, b)]
+    summary = [sweep_report.summary_lines(sweep_rows.read_rows(d / "runs.csv"), {}, True) for d in (a, b)]
     assert summary[0] == summary[1]
     assert (a / "runs.csv").read_bytes() != (c / "runs.csv").read_bytes()
 
 
 def test_failing_case_is_a_row_and_the_sweep_goes_on(tmp_path):
-    cases = [sweep.Case(0, 11, (("mismatch.m", 1.0),)),
-             sweep.Case(1, 12, (("mismatch.m", 2.0),)),    # the stand-in raises here
-             sweep.Case(2, 13, (("mismatch.m", 0.9),))]
+    cases = [sweep_cases.Case(0, 11, (("mismatch.m", 1.0),)),
+             sweep_cases.Case(1, 12, (("mismatch.m", 2.0),)),    # the stand-in raises here
+             sweep_cases.Case(2, 13, (("mismatch.m", 0.9),))]
     out = run(tmp_path, "f", cases, report=True)
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     bad = [r for r in rows if r["case"] == 1]
     good = [r for r in rows if r["case"] != 1]
     assert len(bad) == 8 and all(r["error"] for r in bad)
@@ -231,12 +231,12 @@ def test_failing_case_is_a_row_and_the_sweep_goes_on(tmp_path):
 
 
 def test_interrupt_leaves_readable_rows_and_summary(tmp_path):
-    cases = sweep.make_cases(3, 2, sweep.parse_vary("start.e_y=-0.3:0.3"))
-    full = sweep.read_rows(run(tmp_path, "full", cases) / "runs.csv")
+    cases = sweep_cases.make_cases(3, 2, sweep_cases.parse_vary("start.e_y=-0.3:0.3"))
+    full = sweep_rows.read_rows(run(tmp_path, "full", cases) / "runs.csv")
     out = tmp_path / "i"
     with pytest.raises(KeyboardInterrupt):
         sweep.sweep(settings(Interrupting(12)), cases, out, progress=False)
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     # what finished before Ctrl-C is on disk, exactly as the uninterrupted sweep has it
     assert 1 <= len(rows) < len(full)
     assert rows == full[:len(rows)]
@@ -246,7 +246,7 @@ def test_interrupt_leaves_readable_rows_and_summary(tmp_path):
 @pytest.mark.timeout(120)
 def test_dask_and_serial_give_identical_rows(tmp_path):
     distributed = pytest.importorskip("distributed")
-    cases = sweep.make_cases(3, 9, sweep.parse_vary(VARY))
+    cases = sweep_cases.make_cases(3, 9, sweep_cases.parse_vary(VARY))
     serial = run(tmp_path, "serial", cases)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=":0") as cluster, \
@@ -267,11 +267,11 @@ def test_ratio_stats():
 
 
 def test_case_scenario_file_loads_back_to_the_same_scenario(tmp_path):
-    case = sweep.Case(4, 99, (("noise.amplitude", 0.03), ("noise.period", 1.5),
+    case = sweep_cases.Case(4, 99, (("noise.amplitude", 0.03), ("noise.period", 1.5),
                               ("start.e_y", -0.2), ("mismatch.m", 1.2)))
-    path = sweep.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.5)
+    path = sweep_cases.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.5)
     got = load_scenario(path)
-    want = sweep.apply_case(load_scenario(SMOKE), case, 1.5)
+    want = sweep_cases.apply_case(load_scenario(SMOKE), case, 1.5)
     for field in ("run", "start", "noise", "mismatch", "pose_sensor", "segments", "vehicle"):
         assert getattr(got, field) == getattr(want, field), field
 
@@ -287,20 +287,20 @@ def test_match_effort_treats_faulted_scales_as_too_high():
 
 def test_fault_in_trace_is_named_and_not_converged():
     sc = load_scenario(SMOKE)
-    tr = standin(sweep.apply_case(sc, sweep.Case(0, 1, ()), 0.5), (20.0, 20.0, 5.0, 30.0))
-    ok = sweep.trace_metrics(tr, 0.001, 15.0, n_ticks=500)
+    tr = standin(sweep_cases.apply_case(sc, sweep_cases.Case(0, 1, ()), 0.5), (20.0, 20.0, 5.0, 30.0))
+    ok = sweep_rows.trace_metrics(tr, 0.001, 15.0, n_ticks=500)
     assert ok["fw_fault"] == "" and ok["converged"] == 1
     cut = {k: v[:100].copy() for k, v in tr.items()}
     cut["fault"][-1] = 4                      # the firmware's OVERFLOW fault on its last tick
-    bad = sweep.trace_metrics(cut, 0.001, 15.0, n_ticks=500)
+    bad = sweep_rows.trace_metrics(cut, 0.001, 15.0, n_ticks=500)
     assert bad["fw_fault"] == "OVERFLOW" and bad["converged"] == 0 and bad["ticks"] == 100
 
 
 def test_controllers_subset_runs_only_those(tmp_path):
     st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0),
                         classical=PAPER, duration_s=0.5, roles=("fuzzy", "paper"))
-    sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False, report=False)
-    rows = sweep.read_rows(tmp_path / "runs.csv")
+    sweep.sweep(st, sweep_cases.make_cases(2, 1, {}), tmp_path, progress=False, report=False)
+    rows = sweep_rows.read_rows(tmp_path / "runs.csv")
     assert [r["role"] for r in rows] == ["fuzzy", "paper"] * 2
 
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from hil import cli, sweep
+from hil import cli, sweep, sweep_cases, sweep_rows
 
 SMOKE = "scenarios/short_smoke.toml"
 VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04"
@@ -33,14 +33,14 @@ def _settings(table):
 @pytest.fixture(scope="module")
 def serial_run(table, tmp_path_factory):
     out = tmp_path_factory.mktemp("serial")
-    cases = sweep.make_cases(2, 4, sweep.parse_vary(VARY))
+    cases = sweep_cases.make_cases(2, 4, sweep_cases.parse_vary(VARY))
     sweep.sweep(_settings(table), cases, out, progress=False)
     return out, cases
 
 
 def test_real_sweep_rows(serial_run):
     out, _ = serial_run
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     assert [r["role"] for r in rows] == ["fuzzy", "paper", "front", "front", "matched"] * 2
     assert not any(r["error"] for r in rows), [r["error"] for r in rows if r["error"]]
     fz = {r["case"]: r for r in rows if r["role"] == "fuzzy"}
@@ -48,10 +48,10 @@ def test_real_sweep_rows(serial_run):
         assert r["ticks"] == 500 and r["timing.deadline_misses"] == 0
         assert r["timing.fault_ticks"] == 0
         if r["role"] == "matched":
-            assert abs(r[sweep.EFFORT] / fz[r["case"]][sweep.EFFORT] - 1) <= 0.01
+            assert abs(r[sweep_rows.EFFORT] / fz[r["case"]][sweep_rows.EFFORT] - 1) <= 0.01
     # the classical effort rises along the gain line in every case
     for c in fz:
-        front = sorted((r["scale"], r[sweep.EFFORT]) for r in rows
+        front = sorted((r["scale"], r[sweep_rows.EFFORT]) for r in rows
                        if r["case"] == c and r["role"] in ("front", "paper"))
         assert [e for _, e in front] == sorted(e for _, e in front)
     assert "Fuzzy vs classical at matched effort" in (out / "summary.md").read_text()
@@ -103,7 +103,7 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
             p.kill()
     assert p.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     assert 3 <= len(rows) < 200 * 5
     assert "Interrupted" in (out / "summary.md").read_text()
 

@@ -7,7 +7,7 @@ the classical gains put into the artifact."""
 
 import pytest
 
-from hil import buslog, classical, runner, sweep
+from hil import buslog, classical, runner, sweep_cases
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
@@ -24,13 +24,13 @@ def table(paper_flut):
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("index, mode", [(0, "fuzzy"), (1, "classical")])
 def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
-    case = sweep.make_cases(2, 3, sweep.parse_vary(VARY))[index]
-    path = sweep.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.0)
+    case = sweep_cases.make_cases(2, 3, sweep_cases.parse_vary(VARY))[index]
+    path = sweep_cases.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.0)
     res = runner.run_processes(path, mode, channel="vcan0", interface="socketcan",
                                table=table, out=tmp_path / "run", progress=False)
     over_vcan = buslog.torque_frames(buslog.read_log(tmp_path / "run" / "bus.log"))
 
-    sc = sweep.apply_case(load_scenario(SMOKE), case, 1.0)
+    sc = sweep_cases.apply_case(load_scenario(SMOKE), case, 1.0)
     art = runner.load_artifact(table)
     if mode == "classical":           # what simulate_inprocess does for scale 1
         art = classical.at_scale(art, 1.0)
