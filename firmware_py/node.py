@@ -13,16 +13,15 @@ import signal
 import sys
 import time
 
-from . import cia402
-from .busio import BusIO
+from . import busio, cia402
 from . import controller as ctl
 from . import fx
 from . import wire
 
 PROG = "fw-node"
 VCAN_HINT = "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
-POLL_MS = 2                     # longest wait for a frame before the timer work runs again
-MAX_BATCH = 64                  # frames read before the node answers
+POLL_MS = busio.POLL_MS         # longest wait for a frame before the timer work runs again
+MAX_BATCH = 64                  # frames read before the native node answers
 _DEFAULTS = ctl.FirmwareConfig()
 
 
@@ -245,47 +244,47 @@ class TraceWriter:
         self.f.close()
 
 
-def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_us) -> dict:
-    """The node loop: frames from `bus` into `fw`, its answers back onto `bus`, the timer
-    work every POLL_MS at most, until should_stop() is true. Returns counters."""
-    import can
-    io = BusIO(bus)
-    poller, stats, send = io.poller, io.stats, io.send
+class NativeNode:
+    """The controller core as a node of the one loop (busio.run), as cia402.Cia402Firmware
+    is: no start or shutdown frames, its timer work every POLL_MS, a trace row per frame
+    that ran a tick. When the node fell behind (real-time runs on a slow machine), only the
+    newest WHEEL_ENC of a backlog is worth a tick: the older ones' torques would come too
+    late (the firmware sees the counter jump and accounts for the elapsed periods)."""
 
-    while not should_stop():
-        send(fw.on_timer(clock_us()))
-        poller.poll(POLL_MS)
-        batch = []
-        try:
-            while len(batch) < MAX_BATCH:
-                msg = bus.recv(timeout=0)
-                if msg is None:
-                    break
-                batch.append(msg)
-        except can.CanError as exc:     # the interface went away (link down, adapter gone)
-            stats["bus_error"] = str(exc)
-            break
-        stats["rx"] += len(batch)
-        # When the node fell behind (real-time runs on a slow machine), only the newest
-        # WHEEL_ENC of a backlog is worth a tick: the older ones' torques would come too
-        # late. The firmware sees the counter jump and accounts for the elapsed periods.
-        newest_enc = -1
-        for i, msg in enumerate(batch):
-            if msg.arbitration_id == wire.WHEEL_ENC and not msg.is_extended_id:
-                newest_enc = i
-        for i, msg in enumerate(batch):
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                stats["skipped"] += 1
-                continue
-            if msg.arbitration_id == wire.WHEEL_ENC and i != newest_enc:
-                stats["superseded"] += 1
-                continue
-            out = fw.on_frame(msg.arbitration_id, bytes(msg.data), clock_us())
-            row = fw.trace_row()
-            if row is not None and trace is not None:
-                trace.write(row)
-            send(out)
-    return stats
+    max_batch = MAX_BATCH
+    latest_only = wire.WHEEL_ENC
+    error = None
+
+    def __init__(self, fw: ctl.Firmware, trace=None):
+        self.fw = fw
+        self.trace = trace            # callable(row) or None
+
+    def start(self, now_us: int):
+        return []
+
+    def poll(self, now_us: int):
+        return self.fw.on_timer(now_us)
+
+    def next_deadline_us(self, now_us: int) -> int:
+        return now_us + POLL_MS * 1000
+
+    def on_frame(self, arb_id: int, data: bytes, now_us: int):
+        out = self.fw.on_frame(arb_id, data, now_us)
+        row = self.fw.trace_row()
+        if row is not None and self.trace is not None:
+            self.trace(row)
+        return out
+
+    def shutdown_frames(self):
+        return []
+
+
+def run_node(bus, fw: ctl.Firmware, should_stop, trace=None, clock_us=monotonic_us) -> dict:
+    """The native node on the one loop: frames from `bus` into `fw`, its answers back onto
+    `bus`, the timer work every POLL_MS at most, until should_stop() is true. Returns
+    counters."""
+    return busio.run(bus, NativeNode(fw, trace.write if trace is not None else None),
+                     should_stop, clock_us)
 
 
 def main(argv=None) -> int:
@@ -308,10 +307,11 @@ def main(argv=None) -> int:
         trace = TraceWriter(args.trace) if args.trace else None
         bus = open_bus(args)
         if node is None:
-            stats = run_node(bus, fw, lambda: bool(stop), trace)
+            node_ = NativeNode(fw)
         else:
-            node.trace = trace.write if trace is not None else None
-            stats = cia402.run(bus, node, lambda: bool(stop), monotonic_us)
+            node_ = node
+        node_.trace = trace.write if trace is not None else None
+        stats = busio.run(bus, node_, lambda: bool(stop), monotonic_us)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

@@ -52,7 +52,8 @@ Scaling (all integers from the calibration, `Cia402Config`):
 """
 # The profile's modules: codec (ids, objects, frames), config (Cia402Config, TorqueScale),
 # master (Axis, Cia402Master), adapter (Cia402Firmware), flags (fw-node's --profile cia402
-# flags), loop (its I/O loop). The names below are the profile's API.
+# flags); its I/O loop is fw-node's one loop (busio.run). The names below are the
+# profile's API.
 from __future__ import annotations
 
 from .codec import *  # noqa: F403 (the wire constants and frame functions)
@@ -60,4 +61,4 @@ from .config import Cia402Config, TorqueScale  # noqa: F401
 from .master import Axis, Cia402Master  # noqa: F401
 from .adapter import Cia402Firmware  # noqa: F401
 from .flags import SYNC_MODES, add_arguments, config_from_args  # noqa: F401
-from .loop import POLL_MS, run  # noqa: F401
+from ..busio import POLL_MS, run  # noqa: F401 (the one node loop, both profiles)

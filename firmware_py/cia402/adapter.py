@@ -23,6 +23,11 @@ class Cia402Firmware:
         node.trace_rows                    # core trace rows of the ticks run (if kept)
     """
 
+    # fw-node's loop (busio.run): every frame that is there is read before the node answers,
+    # and every one is handled (a cycle needs both axes' TPDOs)
+    max_batch = None
+    latest_only = None
+
     def __init__(self, core, config: Cia402Config, *, lockstep: bool = False, trace=None):
         if core.cal is None:
             raise ValueError(f"the controller has no valid table: {core.table_error}")
