@@ -6,6 +6,7 @@ the project (so that neither the compiler nor the harness stands on the simulato
     specfmt.fis_spec    the FIS spec (specs/paper_fis.toml) -> Spec
     specfmt.scenario    scenarios/*.toml -> Scenario (docs/scenarios.md)
     specfmt.reference   the reference trajectory a scenario describes (segments, shapes)
+    specfmt.dbc         protocol/robot.dbc through cantools: frame ids, VAL_ enums
 
 firmware_py reads none of them: it gets its numbers from the table artifact and the bus.
 """
