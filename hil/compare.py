@@ -272,7 +272,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         matched = {"scale": scale, "effort": e_m, "search": hist,
                    "gains": list(classical.scaled(classical.gains_of(artifact), s_run))}
     front = None
-    if with_front:   # issue 9: the classical Pareto front, in process (hil.compare_front)
+    if with_front:   # the classical Pareto front, in process (hil.compare_front)
         from .compare_front import compare_front
         front = compare_front(sc, runs, out, artifact=artifact, log=log)
         notes.append("pareto.png: RMS position error vs effort of classical backstepping with "
