@@ -106,8 +106,8 @@ def add_parser(sub) -> None:
                    help="with --sandbox: the sandbox backend (auto, host, uml, qemu, qemu-kvm, "
                         "qemu-tcg; default auto, see `hil sandbox --help`)")
     c.add_argument("--no-matched", action="store_true",
-                   help="skip the classical run at matched effort (a bisection of in-process "
-                        "runs on the gain scale, ~6 runs)")
+                   help="skip the classical run at matched effort (a bracketing search of "
+                        "in-process runs on the gain scale, ~2-4 runs)")
     c.set_defaults(func=_compare)
 
 

@@ -15,18 +15,13 @@ import math
 
 import numpy as np
 
-from plant_sim.model import Plant
-from plant_sim.reference import Reference
+from plant_sim.model import Plant, wrap_angle
+from specfmt.reference import Reference
 
 from . import trace as trace_mod
 
 
-def wrap(a: float) -> float:
-    """(-pi, pi]"""
-    a = math.fmod(a + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
+wrap = wrap_angle     # (-pi, pi], the plant's: one scalar wrap for the float side
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,8 +252,8 @@ def main(argv=None) -> int:
         print("usage: python -m hil.oracle SCENARIO SPEC OUT.npz", file=sys.stderr)
         return 2
     from lut_gen.mamdani import FIS
-    from lut_gen.spec import load_spec
-    from plant_sim.scenario import load_scenario
+    from specfmt.fis_spec import load_spec
+    from specfmt.scenario import load_scenario
     sc = load_scenario(argv[0])
     tr = run(sc, fuzzy_gains(FIS.from_spec(load_spec(argv[1]))))
     np.savez(argv[2], **tr)

@@ -4,6 +4,7 @@ Each function takes `runs`, an ordered mapping label -> trace (hil.trace.merge o
 writes one PNG. The Agg backend and fixed sizes/DPI keep the files reproducible."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -122,3 +123,22 @@ def all_figures(runs, out_dir, reference_sample=None) -> list[Path]:
     gains(runs, paths[5])
     lyapunov(runs, paths[6])
     return paths
+
+
+def readable_log_x(ax) -> None:
+    """A log x axis over the plotted data with ~5 labelled ticks: efforts often span less
+    than a decade, where the default log ticks label one value or none."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+    ax.set_xscale("log")
+    lo, hi = (float(v) for v in ax.dataLim.intervalx)
+    if math.isfinite(lo) and math.isfinite(hi) and hi > 0:
+        lo = lo if lo > 0 else hi / 1000
+        ticks = [hi]
+        for digits in (2, 3, 4):        # as few digits as keep the ticks apart
+            if hi > lo:
+                ticks = sorted({float(f"{t:.{digits}g}") for t in np.geomspace(lo, hi, 5)})
+            if len(ticks) >= 4:
+                break
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.3g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())

@@ -24,7 +24,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from . import analysis, buslog, lyapunov, procs, session, trace as trace_mod, wire
+from . import analysis, buslog, lyapunov, metrics, procs, session, trace as trace_mod, wire
 from .errors import UserError
 
 DEFAULT_TABLE = Path("build/paper.flut")
@@ -32,8 +32,8 @@ CLOCKS = ("lockstep", "realtime")
 
 
 def load_scenario(path):
-    from plant_sim.scenario import load_scenario as _load
-    from plant_sim.specfile import SpecError
+    from specfmt.scenario import load_scenario as _load
+    from specfmt.specfile import SpecError
     try:
         return _load(path)
     except SpecError as exc:
@@ -76,8 +76,8 @@ def gain_bounds(spec_path=DEFAULT_SPEC) -> lyapunov.GainBounds:
     """k_max of Theorem III.1: the top of each output's range in the FIS spec the table was
     built from. A spec that is missing or does not load is the user's to fix (a UserError
     naming the file and field), not a bound check silently reported as held."""
-    from lut_gen.spec import load_spec
-    from plant_sim.specfile import SpecError
+    from specfmt.fis_spec import load_spec
+    from specfmt.specfile import SpecError
     p = Path(spec_path)
     if not p.is_file():
         raise UserError(f"FIS spec {p} not found (it gives k_max for the Lyapunov monitor; "
@@ -113,8 +113,7 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
                   f"of {m['plant_ticks']} WHEEL_ENC recorded): bus load and latencies are from "
                   "an incomplete log; the traces are complete", file=sys.stderr)
     m = {"scenario": sc.name, **extra, **m}
-    from .compare import clean_json
-    (out / "metrics.json").write_text(json.dumps(clean_json(m), indent=2, sort_keys=True,
+    (out / "metrics.json").write_text(json.dumps(metrics.clean_json(m), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     return {"trace": tr, "metrics": m}
 

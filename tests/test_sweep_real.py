@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from hil import cli, sweep
+from hil import cli, sweep, sweep_cases, sweep_rows
 
 SMOKE = "scenarios/short_smoke.toml"
 VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04"
@@ -23,22 +23,24 @@ def table(tmp_path_factory):
 
 
 def _settings(table):
+    from hil import classical, runner
     return sweep.Settings(scenario_path=SMOKE,
                           simulate=functools.partial(sweep.simulate_inprocess, table_path=str(table)),
-                          scales=(0.5, 2.0), duration_s=0.5)
+                          scales=(0.5, 2.0), duration_s=0.5,
+                          classical=classical.gains_of(runner.load_artifact(table)))
 
 
 @pytest.fixture(scope="module")
 def serial_run(table, tmp_path_factory):
     out = tmp_path_factory.mktemp("serial")
-    cases = sweep.make_cases(2, 4, sweep.parse_vary(VARY))
+    cases = sweep_cases.make_cases(2, 4, sweep_cases.parse_vary(VARY))
     sweep.sweep(_settings(table), cases, out, progress=False)
     return out, cases
 
 
 def test_real_sweep_rows(serial_run):
     out, _ = serial_run
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     assert [r["role"] for r in rows] == ["fuzzy", "paper", "front", "front", "matched"] * 2
     assert not any(r["error"] for r in rows), [r["error"] for r in rows if r["error"]]
     fz = {r["case"]: r for r in rows if r["role"] == "fuzzy"}
@@ -46,10 +48,10 @@ def test_real_sweep_rows(serial_run):
         assert r["ticks"] == 500 and r["timing.deadline_misses"] == 0
         assert r["timing.fault_ticks"] == 0
         if r["role"] == "matched":
-            assert abs(r[sweep.EFFORT] / fz[r["case"]][sweep.EFFORT] - 1) <= 0.01
+            assert abs(r[sweep_rows.EFFORT] / fz[r["case"]][sweep_rows.EFFORT] - 1) <= 0.01
     # the classical effort rises along the gain line in every case
     for c in fz:
-        front = sorted((r["scale"], r[sweep.EFFORT]) for r in rows
+        front = sorted((r["scale"], r[sweep_rows.EFFORT]) for r in rows
                        if r["case"] == c and r["role"] in ("front", "paper"))
         assert [e for _, e in front] == sorted(e for _, e in front)
     assert "Fuzzy vs classical at matched effort" in (out / "summary.md").read_text()
@@ -74,7 +76,7 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert "5 runs (0 failed)" in capsys.readouterr().out
     for name in ("runs.csv", "summary.md", "pareto.png", "roa.png"):
         assert (tmp_path / name).stat().st_size > 0
-    from plant_sim.scenario import load_scenario
+    from specfmt.scenario import load_scenario
     assert load_scenario(tmp_path / "cases" / "case-0.toml").run.duration_s == 0.3
 
 
@@ -101,7 +103,7 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
             p.kill()
     assert p.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_rows.read_rows(out / "runs.csv")
     assert 3 <= len(rows) < 200 * 5
     assert "Interrupted" in (out / "summary.md").read_text()
 
@@ -109,8 +111,9 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
 def test_compare_front_plot(table, tmp_path):
     import dataclasses
 
-    from hil import analysis, runner, sweep_report, trace as trace_mod
-    from plant_sim.scenario import load_scenario
+    from hil import analysis, runner, trace as trace_mod
+    from hil.compare_front import compare_front
+    from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.5))
     art = runner.load_artifact(table)
@@ -119,7 +122,7 @@ def test_compare_front_plot(table, tmp_path):
         _, fw, pl = runner.simulate(sc, mode, artifact=art)
         tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
         runs[mode] = {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
-    front = sweep_report.compare_front(sc, runs, tmp_path, artifact=art, scales=(0.5, 2.0))
+    front = compare_front(sc, runs, tmp_path, artifact=art, scales=(0.5, 2.0))
     assert [p["scale"] for p in front] == [0.5, 1.0, 2.0]
     efforts = [p["effort_int_tau2"] for p in front]
     assert efforts == sorted(efforts) and efforts[0] < efforts[2]
@@ -143,19 +146,21 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
 def test_hil_compare_writes_the_classical_front(tmp_path):
     import dataclasses
 
-    from hil import analysis, compare, inprocess, runner, trace as trace_mod
-    from plant_sim.scenario import load_scenario
+    from hil import analysis, classical, compare, inprocess, runner, trace as trace_mod
+    from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))
+    base = inprocess.ScaledClassical(None, (20.0, 20.0, 5.0, 30.0), vehicle=sc.vehicle)
 
-    def classical(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
-        art = inprocess.ScaledClassical(None, sweep.classical_gains(scale), vehicle=sc.vehicle)
+    def run_at(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
+        art = classical.at_scale(base, scale)
         _, fw, pl = runner.simulate(sc, "classical", artifact=art)
         tr = trace_mod.merge(fw, pl, sc.reference(), sc.control_period_s)
         return {"trace": tr, "metrics": analysis.run_metrics(tr, sc.control_period_s, 15.0)}
 
-    runs = {"fuzzy": classical(1.5), "classical": classical(1.0)}
-    res = compare.compare(sc, lambda mode: runs[mode], tmp_path, with_oracle=False, log=None)
+    runs = {"fuzzy": run_at(1.5), "classical": run_at(1.0)}
+    res = compare.compare(sc, lambda mode: runs[mode], tmp_path, with_oracle=False, log=None,
+                          artifact=base)
     front = res["summary"]["classical_front"]
     assert [p["scale"] for p in front] == [0.25, 0.5, 1.0, 2.0, 4.0]
     assert (tmp_path / "pareto.png").stat().st_size > 1000
