@@ -50,7 +50,7 @@ fuzz: $(STAMP)
 
 lint: $(STAMP)
 	$(PY) -m pip install -q ruff
-	$(VENV)/bin/ruff check lut_gen firmware_py plant_sim hil tests bench
+	$(VENV)/bin/ruff check specfmt lut_gen firmware_py plant_sim hil tests bench
 
 clean:
 	rm -rf build out .pytest_cache

@@ -104,7 +104,7 @@ def _no_output_reason(fis: FIS, grid, truth) -> str:
     active there that no rule covers (fix the rules), or else sets that leave it uncovered."""
     import itertools
 
-    from .spec import membership
+    from specfmt.fis_spec import membership
     at = tuple(int(k[0]) for k in np.nonzero(np.isnan(truth).any(axis=-1)))
     xs = [float(g[k]) / ONE for g, k in zip(grid, at)]
     where = ", ".join(f"{v.name}={x:g}" for v, x in zip(fis.inputs, xs))

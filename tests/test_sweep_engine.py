@@ -349,9 +349,9 @@ def _renderer(fig):
 
 def test_subset_summary_speaks_only_of_what_ran(tmp_path, monkeypatch):
     saved = _figures_saved(monkeypatch)
-    st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0),
+    st = sweep.Settings(scenario_path=SMOKE, simulate=standin, scales=(0.5, 2.0), classical=PAPER,
                         duration_s=0.5, roles=("fuzzy", "paper"))
-    sweep.sweep(st, sweep.make_cases(2, 1, {}), tmp_path, progress=False,
+    sweep.sweep(st, sweep_cases.make_cases(2, 1, {}), tmp_path, progress=False,
                 meta={"scenario": "short_smoke"}, report=True)
     text = (tmp_path / "summary.md").read_text()
     assert "front" not in text and "matched" not in text
