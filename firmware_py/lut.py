@@ -14,7 +14,8 @@ import zlib
 from bisect import bisect_right
 
 MAGIC = b"FLUT"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 1              # surface tables (this module)
+RULES_FORMAT_VERSION = 2        # rule-level inference, kinds rules / exact (fuzzy_rules.py)
 BAD_TABLE = 2                   # fault code for every table problem
 GAIN_NAMES = ("kx", "ky", "kth", "kd")
 
@@ -113,6 +114,7 @@ class Artifact:
 
     def __init__(self, version, spec_sha256, inputs, input_flags, calibration, frac_bits, tables):
         self.version = version
+        self.kind = "surface"
         self.spec_sha256 = spec_sha256
         self.inputs = inputs                      # input names, in axis-index order
         self.input_flags = input_flags
@@ -150,8 +152,9 @@ def load_artifact(data: bytes) -> Artifact:
      sha) = HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         raise TableError(f"not a .flut file (magic {magic!r}, expected {MAGIC!r})")
-    if version != FORMAT_VERSION:
-        raise TableError(f"unsupported format version {version} (this firmware reads {FORMAT_VERSION})")
+    if version not in (FORMAT_VERSION, RULES_FORMAT_VERSION):
+        raise TableError(f"unsupported format version {version} (this firmware reads "
+                         f"{FORMAT_VERSION}: surface tables, {RULES_FORMAT_VERSION}: rules/exact)")
     if hsize != HEADER.size:
         raise TableError(f"header size {hsize}, expected {HEADER.size}")
     if total != len(data):
@@ -163,8 +166,12 @@ def load_artifact(data: bytes) -> Artifact:
         raise TableError(f"inputs/outputs must be Q16, file says Q{in_frac}/Q{out_frac}")
     if n_in != 3:
         raise TableError(f"{n_in} inputs; the controller needs 3 (ex, ey, eth)")
+    if version == RULES_FORMAT_VERSION and n_out != len(GAIN_NAMES):
+        raise TableError(f"{n_out} outputs; the controller needs {len(GAIN_NAMES)} ({', '.join(GAIN_NAMES)})")
     off = HEADER.size
-    need = off + n_in * INPUT.size + n_cal * CALIB.size + n_out * TABLE.size + CRC.size
+    need = off + n_in * INPUT.size + n_cal * CALIB.size + CRC.size
+    if version == FORMAT_VERSION:
+        need += n_out * TABLE.size
     if need > total:
         raise TableError(f"truncated: directories need {need} bytes, file has {total}")
     inputs, flags = [], []
@@ -183,6 +190,10 @@ def load_artifact(data: bytes) -> Artifact:
             raise TableError(f"calibration entry {nm!r}: {fb} fractional bits")
         calib[nm], cfrac[nm] = val, fb
         off += CALIB.size
+    if version == RULES_FORMAT_VERSION:
+        # the header's flags field is the kind there (docs/flut-format.md)
+        from .fuzzy_rules import load_body
+        return load_body(data, off, total - CRC.size, _flags, sha, inputs, flags, calib, cfrac)
     descs = []
     for k in range(n_out):
         raw, fb, n_axes, a0, a1, a2, _p, c0, c1, c2 = TABLE.unpack_from(data, off)

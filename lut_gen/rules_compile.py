@@ -1,0 +1,347 @@
+"""Compile a spec into the rule-level kinds of the .flut (format version 2): `rules`, `exact`.
+
+The front end is the same for both: each input's sets as trapezoid pieces (vertices in the
+input's Q format; a wrapped set as its copies shifted by the period), the rule table as set
+indices. Per output the firmware then has the clip level of each output set and needs the
+centroid F(c) of max_j min(c_j, mu_j(u)). Outputs whose sets have the same shape relative to
+their range (k_x and k_y in the paper spec) share one "shape":
+  * exact: the shape's knots (every vertex, every crossing of two sets' edges, the range
+    ends) in a normalised Q20 coordinate and each set's membership there (Q15); the
+    firmware integrates the piecewise-linear aggregate in closed form.
+  * rules: a table of F over the clip levels the rules can reach (normalised to the range,
+    u16 Q16), breakpoints chosen greedily against those reachable clip vectors until the
+    max error is below tol (the firmware interpolates it like a surface table).
+Layout: docs/flut-format.md; reader: firmware_py/fuzzy_rules.py.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+
+from firmware_py import fuzzy_rules as fr
+from firmware_py import lut as fw
+
+from .mamdani import FIS
+from .spec import Spec, mf_value, var_vertices
+from .tables import candidate_axis, q16
+
+KINDS = ("surface", "rules", "exact")
+# what each kind can defuzzify, and why not the rest (refused at build time)
+SUPPORTED = {"surface": ("centroid", "bisector", "mom", "som", "lom"),
+             "rules": ("centroid", "bisector"),
+             "exact": ("centroid",)}
+WHY_NOT = {
+    ("rules", "mom"): "the mean/smallest/largest of maximum jumps where two clip levels tie, "
+                      "which no interpolated clip-space table can follow",
+    ("exact", "bisector"): "the bisector of a piecewise-linear area needs a square root; the "
+                           "exact kind has only the centroid's closed form",
+    ("exact", "mom"): "not implemented in the exact kind's closed form (only the centroid is)",
+}
+
+
+def refuse_reason(kind: str, defuzzifier: str) -> str | None:
+    """Why `kind` cannot do `defuzzifier` (None: it can)."""
+    if defuzzifier in SUPPORTED[kind]:
+        return None
+    key = (kind, "mom" if defuzzifier in ("som", "lom") else defuzzifier)
+    why = WHY_NOT.get(key, "not supported")
+    return (f"the {kind} kind cannot do the {defuzzifier} defuzzifier: {why} "
+            f"(it supports {', '.join(SUPPORTED[kind])}; the surface kind supports all)")
+
+
+def _trap(mf) -> tuple:
+    p = mf.params
+    return (p[0], p[1], p[1], p[2]) if mf.kind == "trimf" else tuple(p)
+
+
+def vertex_frac_bits(var) -> int:
+    """The most fractional bits (16..24) that keep every vertex and range end in int32."""
+    m = max([abs(var.lo), abs(var.hi)] + [abs(p) + (var.span if var.wrap else 0)
+                                          for s in var.sets for p in s.params])
+    f = 24
+    while f > 16 and m * (1 << f) >= 2 ** 31 - 1:
+        f -= 1
+    if m * (1 << f) >= 2 ** 31 - 1:
+        raise ValueError(f"input {var.name}: vertices up to {m:g} do not fit the Q16 int32 format")
+    return f
+
+
+def input_pieces(var) -> tuple[int, list]:
+    """(frac bits, [(set, a, b, c, d)]) of one input: each set's trapezoid, plus on a wrapped
+    universe its copies shifted by +-period that reach into the range."""
+    f = vertex_frac_bits(var)
+    shifts = (0.0, var.span, -var.span) if var.wrap else (0.0,)
+    out = []
+    for s, mf in enumerate(var.sets):
+        for sh in shifts:
+            v = [p + sh for p in _trap(mf)]
+            if sh and not (v[0] <= var.hi and v[3] >= var.lo):
+                continue
+            out.append((s,) + tuple(int(np.floor(p * (1 << f) + 0.5)) for p in v))
+    return f, out
+
+
+# ---------------------------------------------------------------- output shapes
+
+def normalised_sets(var) -> list:
+    """Each set's trapezoid in the coordinate (u - lo) / span."""
+    return [tuple((p - var.lo) / var.span for p in _trap(mf)) for mf in var.sets]
+
+
+def _mu(tr, x):
+    a, b, c, d = tr
+    from .spec import MF
+    return mf_value(MF("x", "trapmf", (a, b, c, d)), x)
+
+
+def shape_key(var) -> tuple:
+    return tuple(tuple(int(round(p * (1 << fr.X_BITS))) for p in t) for t in normalised_sets(var))
+
+
+def shapes_of(spec: Spec) -> tuple[list, list]:
+    """(shape index per output, first output index of each shape)."""
+    keys, first, idx = [], [], []
+    for j, o in enumerate(spec.outputs):
+        k = shape_key(o)
+        if k not in keys:
+            keys.append(k)
+            first.append(j)
+        idx.append(keys.index(k))
+    return idx, first
+
+
+def exact_knots(var) -> tuple[list, list]:
+    """(knots Q20, per set the Q15 membership at each knot) of one output's shape."""
+    sets = normalised_sets(var)
+    pts = {0.0, 1.0}
+    for t in sets:
+        pts.update(p for p in t if 0.0 < p < 1.0)
+    base = sorted(pts)
+    extra = []
+    for p, q in zip(base, base[1:]):
+        mp = [float(_mu(t, p)) for t in sets]
+        mq = [float(_mu(t, q)) for t in sets]
+        for j in range(len(sets)):
+            for k in range(j + 1, len(sets)):
+                dp, dq = mp[j] - mp[k], mq[j] - mq[k]
+                if dp * dq < 0:
+                    extra.append(p + dp / (dp - dq) * (q - p))
+    one = 1 << fr.X_BITS
+    knots = sorted({int(round(x * one)) for x in base + extra})
+    mus = [[int(np.floor(float(_mu(t, k / one)) * 32768 + 0.5)) for k in knots] for t in sets]
+    return knots, mus
+
+
+# ---------------------------------------------------------------- reachable clip levels
+
+def reachable_clips(fis: FIS, n_random: int = 60000, seed: int = 2024) -> list:
+    """Per output, the (N, n_sets) clip levels the rules produce over the input space: at
+    random points and on the grid of every vertex, boundary and in-between points."""
+    rng = np.random.default_rng(seed)
+    axes = [candidate_axis(v, 4, 21 if not v.wrap else 41) / 65536 for v in fis.inputs]
+    grid = np.meshgrid(*axes, indexing="ij")
+    cols = [np.concatenate([g.ravel(), rng.uniform(v.lo, v.hi, n_random)])
+            for g, v in zip(grid, fis.inputs)]
+    res = [[] for _ in fis.outputs]
+    for s in range(0, cols[0].size, 20000):
+        cuts = fis.cuts(*[c[s:s + 20000] for c in cols])
+        for j, c in enumerate(cuts):
+            res[j].append(np.nan_to_num(c, nan=0.0))
+    return [np.unique(np.round(np.concatenate(r) * 65536) / 65536, axis=0) for r in res]
+
+
+def _F(fis: FIS, j: int, cut: np.ndarray, method: str) -> np.ndarray:
+    """Normalised defuzzified value of output j's shape at clip rows `cut`."""
+    o = fis.outputs[j]
+    y = fis.defuzz(j, cut, method)
+    y = (y - o.lo) / o.span
+    return np.where(np.isnan(y), 0.5, y)      # no set fired: never reached, any value will do
+
+
+def _interp(bps: list, vals: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Multilinear interpolation (clamped) of the node values at pts (N, n_axes)."""
+    n = pts.shape[0]
+    idx, ws = [], []
+    for k, b in enumerate(bps):
+        x = np.clip(pts[:, k], b[0], b[-1])
+        i = np.clip(np.searchsorted(b, x, "right") - 1, 0, len(b) - 2)
+        idx.append(i)
+        ws.append((x - b[i]) / (b[i + 1] - b[i]))
+    out = np.zeros(n)
+    d = len(bps)
+    for corner in range(1 << d):
+        w = np.ones(n)
+        ix = []
+        for k in range(d):
+            hi = corner >> (d - 1 - k) & 1
+            w = w * (ws[k] if hi else 1 - ws[k])
+            ix.append(idx[k] + hi)
+        out += w * vals[tuple(ix)]
+    return out
+
+
+def table_bytes(counts) -> int:
+    nv = int(np.prod(counts))
+    v = 2 * (nv + sum(counts))
+    return fr.RULES_SHAPE.size + v + (-v) % 4
+
+
+class ShapeTable:
+    """Greedy non-uniform breakpoints for one shape's clip-space table."""
+
+    def __init__(self, fis: FIS, j: int, clips: np.ndarray, kinks, method: str):
+        self.fis, self.j, self.method = fis, j, method
+        lo, hi = clips.min(axis=0), clips.max(axis=0)
+        self.axes = tuple(int(s) for s in np.flatnonzero(hi > lo))
+        self.fixed = np.where(hi > lo, 0.0, lo)
+        self.pts = clips[:, list(self.axes)]
+        self.truth = _F(fis, j, clips, method)
+        self.bps = []
+        for k, s in enumerate(self.axes):
+            a, b = int(np.floor(lo[s] * 32768)), int(np.ceil(hi[s] * 32768))
+            self.bps.append(sorted({a, b} | {q for q in kinks if a < q < b}))
+        self._cache = {}
+
+    def nodes(self, bps) -> np.ndarray:
+        """Node values (u16 Q16 of the normalised range) on the grid of Q15 breakpoints."""
+        grid = np.meshgrid(*[np.array(b) / 32768 for b in bps], indexing="ij")
+        shape = grid[0].shape
+        cut = np.tile(self.fixed, (grid[0].size, 1))
+        for k, s in enumerate(self.axes):
+            cut[:, s] = grid[k].ravel()
+        keys = [tuple(r) for r in np.round(cut * 32768).astype(np.int64)]
+        todo = [i for i, kk in enumerate(keys) if kk not in self._cache]
+        if todo:
+            v = _F(self.fis, self.j, cut[todo], self.method)
+            for i, x in zip(todo, v):
+                self._cache[keys[i]] = x
+        vals = np.array([self._cache[kk] for kk in keys]).reshape(shape)
+        return np.clip(np.floor(vals * 65536 + 0.5), 0, 65535)
+
+    def errors(self, bps) -> np.ndarray:
+        q = self.nodes(bps) / 65536
+        return np.abs(_interp([np.array(b) / 32768 for b in bps], q, self.pts) - self.truth)
+
+    def build(self, target: float, max_bytes: int | None):
+        err = self.errors(self.bps)
+        while err.max() > target:
+            w = int(np.argmax(err))
+            best = None
+            for k in range(len(self.axes)):
+                b = self.bps[k]
+                x = self.pts[w, k] * 32768
+                i = min(max(int(np.searchsorted(b, x, "right")) - 1, 0), len(b) - 2)
+                if b[i + 1] - b[i] < 2:
+                    continue
+                nb = [list(t) for t in self.bps]
+                nb[k] = sorted(b + [(b[i] + b[i + 1]) // 2])
+                add = table_bytes([len(t) for t in nb]) - table_bytes([len(t) for t in self.bps])
+                if max_bytes is not None and table_bytes([len(t) for t in nb]) > max_bytes:
+                    continue
+                e = self.errors(nb)
+                score = ((err.max() - e.max()) / add, (err[w] - e[w]) / add)
+                if best is None or score > best[0]:
+                    best = (score, nb, e)
+            if best is None:
+                break
+            _, self.bps, err = best
+        self.err = err
+        self.values = self.nodes(self.bps).astype(np.int64)
+        return self
+
+    @property
+    def nbytes(self) -> int:
+        return table_bytes([len(b) for b in self.bps])
+
+
+# ---------------------------------------------------------------- packing
+
+def pack(spec: Spec, kind: str, calib: list, shapes: list, shape_of: list) -> bytes:
+    code = {"rules": fr.KIND_RULES, "exact": fr.KIND_EXACT}[kind]
+    body = bytearray()
+    for v in spec.inputs:
+        flags = (fw.IN_MAGNITUDE if v.magnitude else 0) | (fw.IN_WRAP if v.wrap else 0)
+        body += fw.INPUT.pack(v.name.encode().ljust(8, b"\0"), flags)
+    for name, f, val in calib:
+        body += fw.CALIB.pack(name.encode().ljust(24, b"\0"), f, val)
+    fronts = [input_pieces(v) for v in spec.inputs]
+    n_pieces = sum(len(p) for _, p in fronts)
+    body += fr.FUZZ.pack(n_pieces, len(spec.rules), len(shapes), *[len(v.sets) for v in spec.inputs])
+    for v, (f, _) in zip(spec.inputs, fronts):
+        body += fr.IRANGE.pack(int(np.floor(v.lo * (1 << f) + 0.5)), int(np.floor(v.hi * (1 << f) + 0.5)),
+                               f, len(v.sets))
+    for o, sh in zip(spec.outputs, shape_of):
+        lo = int(q16(o.lo))
+        body += fr.OUTPUT.pack(o.name.encode().ljust(8, b"\0"), lo, int(q16(o.hi)) - lo, len(o.sets), sh)
+    for i, (_, ps) in enumerate(fronts):
+        for p in ps:
+            body += fr.PIECE.pack(i, *p)
+    for r in spec.rules:
+        body += bytes(r)
+    body += b"\0" * ((-len(body)) % 4)
+    for s in shapes:
+        if kind == "exact":
+            knots, mus = s
+            body += fr.EXACT_SHAPE.pack(len(knots), len(mus))
+            body += struct.pack(f"<{len(knots)}I", *knots)
+            body += struct.pack(f"<{len(knots) * len(mus)}H", *[m for row in mus for m in row])
+        else:
+            counts = [len(b) for b in s.bps] + [0] * (3 - len(s.bps))
+            body += fr.RULES_SHAPE.pack(len(s.axes), sum(1 << a for a in s.axes), *counts)
+            for b in s.bps:
+                body += struct.pack(f"<{len(b)}H", *b)
+            body += struct.pack(f"<{s.values.size}H", *[int(v) for v in s.values.ravel(order="C")])
+        body += b"\0" * ((-len(body)) % 4)
+    total = fw.HEADER.size + len(body) + fw.CRC.size
+    head = fw.HEADER.pack(fw.MAGIC, fr.FORMAT_VERSION, fw.HEADER.size, total, len(spec.inputs),
+                          len(spec.outputs), len(calib), 16, 16, code, spec.sha256)
+    data = head + bytes(body)
+    return data + fw.CRC.pack(zlib.crc32(data))
+
+
+def fuzzy_bytes(data: bytes, n_inputs: int, n_cal: int) -> int:
+    """Bytes of the fuzzy system in a version-2 file: everything but header, input and
+    calibration records and the CRC."""
+    return len(data) - fw.HEADER.size - n_inputs * fw.INPUT.size - n_cal * fw.CALIB.size - fw.CRC.size
+
+
+def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_bytes: int | None = None,
+                 margin: float = 0.8, progress=None) -> tuple[bytes, dict]:
+    """(artifact bytes, compile details) of kind rules or exact."""
+    why = refuse_reason(kind, spec.defuzzifier)
+    if why:
+        raise ValueError(why)
+    if kind == "rules" and any(len(o.sets) > 3 for o in spec.outputs):
+        raise ValueError("the rules kind tabulates the defuzzifier with one axis per output set and "
+                         "supports at most 3 sets per output; use --kind exact or surface")
+    shape_of, first = shapes_of(spec)
+    fis = FIS.from_spec(spec)
+    info = {"shapes": len(first), "shape_of": {o.name: s for o, s in zip(spec.outputs, shape_of)}}
+    if kind == "exact":
+        shapes = [exact_knots(spec.outputs[j]) for j in first]
+        info["knots"] = [len(k) for k, _ in shapes]
+    else:
+        if progress:
+            progress("rules: clip levels the rules reach (random points and the vertex grid)")
+        clips = reachable_clips(fis)
+        shapes = []
+        budget = None if max_bytes is None else max_bytes // len(first)
+        for s, j in enumerate(first):
+            members = [k for k, sh in enumerate(shape_of) if sh == s]
+            c = np.unique(np.concatenate([clips[k] for k in members]), axis=0)
+            kinks = {m for row in exact_knots(spec.outputs[j])[1] for m in row if 0 < m < 32768}
+            kinks = {q >> 0 for q in kinks}
+            if progress:
+                progress(f"rules: table for shape {s} ({', '.join(spec.outputs[k].name for k in members)}) "
+                         f"over {len(c)} reachable clip vectors")
+            shapes.append(ShapeTable(fis, j, c, kinks, spec.defuzzifier).build(tol * margin, budget))
+        info["tables"] = [{"outputs": [spec.outputs[k].name for k, sh in enumerate(shape_of) if sh == s],
+                           "axes": [spec.outputs[first[s]].sets[a].label for a in t.axes],
+                           "breakpoints": [len(b) for b in t.bps], "bytes": t.nbytes,
+                           "max_err_reachable": float(t.err.max()), "points": int(t.pts.shape[0])}
+                          for s, t in enumerate(shapes)]
+    data = pack(spec, kind, calib, shapes, shape_of)
+    info["fuzzy_bytes"] = fuzzy_bytes(data, len(spec.inputs), len(calib))
+    return data, info
