@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from firmware_py.lut import load_artifact
+from firmware_py.lut import GAIN_NAMES, load_artifact
 
 from . import artifact
 from .mamdani import FIS
@@ -23,6 +23,10 @@ DISCONTINUITY = (
 def firmware_values(art, pts_q16: np.ndarray, names) -> np.ndarray:
     """Outputs (engineering units) through firmware_py.lut at Q16 points (N, n_inputs)."""
     out = np.empty((len(pts_q16), len(names)))
+    if tuple(names) == GAIN_NAMES:          # the firmware's own entry point, all four at once
+        for i, p in enumerate(pts_q16.tolist()):
+            out[i] = art.gains(*p)
+        return out / ONE
     for i, p in enumerate(pts_q16.tolist()):
         for k, n in enumerate(names):
             out[i, k] = art.lookup(n, *p)
@@ -85,8 +89,12 @@ def theorem_checks(art, fis: FIS, tables) -> dict:
 
 def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
           control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None,
-          grid_sub: int = 8, grid_even: int = 21):
-    """(artifact bytes, report dict, compiler) for spec."""
+          grid_sub: int = 8, grid_even: int = 21, kind: str = "surface"):
+    """(artifact bytes, report dict, compiler, tables) for spec; for kind rules or exact
+    (rule-level inference, lut_gen/rules_compile.py) compiler and tables are None."""
+    if kind != "surface":
+        return _build_rule_kind(spec, vehicle, kind, tol, max_bytes, control_rate_hz,
+                                verify_points, progress)
     t0 = time.perf_counter()
     fis = FIS.from_spec(spec)
     comp = Compiler(fis, sub=grid_sub, even=grid_even, progress=progress)
@@ -101,6 +109,7 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
     uni = comp.uniform(tables)
     names = [v.name for v in fis.inputs]
     report = {
+        "kind": "surface",
         "spec": spec.path, "spec_sha256": spec.sha256.hex(), "defuzzifier": spec.defuzzifier,
         "tol": tol, "max_bytes": max_bytes, "file_bytes": len(data),
         "tol_note": ("the compiler meets tol (with a 0.8 margin) on the validation grid below; "
@@ -130,3 +139,32 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
             "max_err": t.max_err, "rms_err": t.rms_err,
         }
     return data, report, comp, tables
+
+
+def _build_rule_kind(spec, vehicle, kind, tol, max_bytes, control_rate_hz, verify_points, progress):
+    from .rules_compile import compile_kind
+    t0 = time.perf_counter()
+    calib = artifact.calibration(vehicle, spec.classical, control_rate_hz)
+    data, info = compile_kind(spec, kind, calib, tol=tol, max_bytes=max_bytes, progress=progress)
+    t_build = time.perf_counter() - t0
+    art = load_artifact(data)
+    fis = FIS.from_spec(spec)
+    if progress:
+        progress(f"verifying through firmware_py at {verify_points} random points")
+    ver = verify(art, fis, verify_points)
+    zero = art.gains(0, 0, 0)
+    report = {
+        "kind": kind, "spec": spec.path, "spec_sha256": spec.sha256.hex(),
+        "defuzzifier": spec.defuzzifier, "tol": tol if kind == "rules" else None,
+        "max_bytes": max_bytes, "file_bytes": len(data),
+        "table_bytes": info["fuzzy_bytes"],
+        "bytes_note": "table_bytes here: the whole fuzzy system (input pieces, rules, output "
+                      "records, shapes); the file adds header, input and calibration records, CRC",
+        "build_seconds": round(t_build, 3),
+        "compile": info,
+        "discontinuity_at_eth_0": DISCONTINUITY,
+        "firmware_check": ver,
+        "K_at_e0": [g / ONE for g in zero],
+        "calibration": {n: {"value": v, "frac_bits": f} for n, f, v in calib},
+    }
+    return data, report, None, None

@@ -9,6 +9,7 @@ from pathlib import Path
 EXAMPLES = """\
 examples:
   lut-gen build specs/paper_fis.toml -o build/paper.flut --report build
+  lut-gen build specs/paper_fis.toml -o build/paper_exact.flut --kind exact
   lut-gen inspect build/paper.flut
   lut-gen eval build/paper.flut --ex 0.02 --ey -0.01 --eth 0.3 --spec specs/paper_fis.toml
   lut-gen verify build/paper.flut --spec specs/paper_fis.toml --points 5000
@@ -68,11 +69,20 @@ def _parser() -> argparse.ArgumentParser:
     sub.required = True
 
     b = sub.add_parser("build", help="compile SPEC into a .flut artifact (+ report.json, surfaces.png)",
-                       description="Compile SPEC into int16 tables with breakpoints chosen to meet --tol "
-                                   "at the least memory (or the least error under --max-bytes); write "
+                       description="Compile SPEC into what the firmware evaluates (--kind): the rule base "
+                                   "with a clip-space centroid table (rules), with the centroid in closed "
+                                   "form (exact), or int16 surface tables (surface); tables get "
+                                   "breakpoints chosen to meet --tol at the least memory (or the least "
+                                   "error under --max-bytes); write "
                                    "the .flut with the vehicle calibration; verify it through the "
                                    "firmware's own reader.")
     b.add_argument("spec", metavar="SPEC", help="FIS spec (TOML), e.g. specs/paper_fis.toml")
+    b.add_argument("--kind", choices=("surface", "rules", "exact"), default="rules",
+                   help="what the firmware gets (default: %(default)s): rules = integer "
+                        "memberships and rule firing, then a table of the centroid over the clip "
+                        "levels (a few KiB; --tol applies); exact = the same with the centroid in "
+                        "closed form (< 1 KiB, centroid only); surface = tables of the final gain "
+                        "surfaces (the most bytes; --tol, --max-bytes and --grid-* apply)")
     b.add_argument("-o", "--output", default="build/paper.flut", help="artifact path (default: %(default)s)")
     b.add_argument("--vehicle", default=None, help="vehicle spec (default: specs/vehicle.toml)")
     g = b.add_mutually_exclusive_group()
@@ -164,14 +174,33 @@ def cmd_build(a) -> int:
     spec = _load_spec(a.spec)
     vehicle = load_vehicle(a.vehicle or DEFAULT_VEHICLE)
     tol = a.tol if a.tol is not None else 0.005
+    if a.kind == "exact" and (a.tol is not None or a.max_bytes is not None):
+        raise UserError("--tol and --max-bytes do not apply to --kind exact (its centroid is computed, "
+                        "not tabulated)")
     try:
         data, report, comp, tables = build(spec, vehicle, tol=tol, max_bytes=a.max_bytes,
                                            control_rate_hz=a.control_rate_hz,
                                            verify_points=a.verify_points, progress=_progress,
-                                           grid_sub=a.grid_sub, grid_even=a.grid_even)
+                                           grid_sub=a.grid_sub, grid_even=a.grid_even,
+                                           kind=a.kind)
     except ValueError as exc:
         raise UserError(f"{a.spec}: {exc}") from None
     _write(a.output, data, "artifact")
+    if a.kind != "surface":
+        worst = max(report["firmware_check"]["max"].values())
+        print(f"{a.output}: kind {a.kind}, {len(data)} bytes ({report['table_bytes']} of fuzzy system), "
+              f"built in {report['build_seconds']:.1f} s; max error {worst:.5f} of range at "
+              f"{report['firmware_check']['points']} random points through the firmware reader")
+        if a.report:
+            from .mamdani import FIS
+            from .plots import surfaces_png
+            _write(Path(a.report) / "report.json", json.dumps(report, indent=2, sort_keys=True) + "\n", "report")
+            try:
+                surfaces_png(FIS.from_spec(spec), Path(a.report) / "surfaces.png")
+            except OSError as exc:
+                raise UserError(f"{a.report}: cannot write surfaces.png: {exc}") from None
+            print(f"{a.report}/report.json, {a.report}/surfaces.png")
+        return 0
     worst = max(report["firmware_check"]["max"].values())
     print(f"{a.output}: {len(data)} bytes ({report['table_bytes']} of tables), built in "
           f"{report['build_seconds']:.1f} s; max error {max(o['max_err'] for o in report['outputs'].values()):.4f} "
@@ -206,7 +235,8 @@ def cmd_inspect(a) -> int:
             print(f"{a.file}: INVALID: {exc} ({len(data)} bytes, CRC {'ok' if crc_ok else 'bad'})")
         return 1
     info = {
-        "file": a.file, "valid": True, "format_version": art.version, "bytes": len(data), "crc_ok": True,
+        "file": a.file, "valid": True, "format_version": art.version, "kind": art.kind,
+        "bytes": len(data), "crc_ok": True,
         "crc32": f"{int.from_bytes(data[-4:], 'little'):08x}", "spec_sha256": art.spec_sha256.hex(),
         "inputs": [{"name": n, "q": "Q16", "magnitude": bool(f & fw.IN_MAGNITUDE), "wrap": bool(f & fw.IN_WRAP)}
                    for n, f in zip(art.inputs, art.input_flags)],
@@ -218,6 +248,8 @@ def cmd_inspect(a) -> int:
         "calibration": {n: {"raw": v, "frac_bits": art.calibration_frac_bits[n],
                             "value": v / (1 << art.calibration_frac_bits[n])} for n, v in art.calibration.items()},
     }
+    if art.kind != "surface":
+        info["fuzzy"] = _rule_kind_info(art)
     rc = 0
     if a.spec is not None:
         import hashlib
@@ -233,17 +265,42 @@ def cmd_inspect(a) -> int:
     if a.spec is not None and rc:
         print(f"{a.file}: built from another spec (sha256 {info['spec_sha256'][:16]}..., "
               f"{a.spec} is {want[:16]}...): rebuild it with `lut-gen build {a.spec}`")
-    print(f"{a.file}: valid .flut v{art.version}, {len(data)} bytes, CRC32 {info['crc32']} ok")
+    print(f"{a.file}: valid .flut v{art.version} (kind {art.kind}), {len(data)} bytes, CRC32 {info['crc32']} ok")
     print(f"  spec sha256 {info['spec_sha256']}")
     print("  inputs: " + ", ".join(f"{i['name']} (Q16{', |x|' if i['magnitude'] else ''}{', wrap' if i['wrap'] else ''})"
                                    for i in info["inputs"]))
     for t in info["tables"]:
         axes = "; ".join(f"{n} {d['points']} pts [{d['from']:g}, {d['to']:g}]" for n, d in t["axes"].items())
         print(f"  table {t['name']:4s} {t['q']}, {t['values']} values, {t['bytes']} bytes: {axes or 'constant'}")
+    if "fuzzy" in info:
+        fz = info["fuzzy"]
+        print(f"  rule base: {fz['rules']} rules; membership pieces per input "
+              + ", ".join(f"{n} {k}" for n, k in fz["pieces"].items()))
+        for o in fz["outputs"]:
+            print(f"  output {o['name']:4s} range [{o['lo']:g}, {o['hi']:g}], {o['sets']} sets, shape {o['shape']}")
+        for k, sh in enumerate(fz["shapes"]):
+            what = (f"{sh['knots']} knots" if art.kind == "exact" else
+                    f"table over clip levels of sets {sh['axes']}, points {sh['points']}")
+            print(f"  shape {k}: {what}")
     print("  calibration:")
     for n, d in info["calibration"].items():
         print(f"    {n:18s} Q{d['frac_bits']:<2d} {d['raw']:>12d}  = {d['value']:g}")
     return rc
+
+
+def _rule_kind_info(art) -> dict:
+    """The rule base and output shapes of a rules/exact artifact, for inspect."""
+    shapes = []
+    for sh in art.shapes:
+        if art.kind == "exact":
+            shapes.append({"knots": len(sh[0])})
+        else:
+            shapes.append({"axes": list(sh.axes), "points": [len(b) for b in sh.bps]})
+    return {"rules": len(art.rules),
+            "pieces": {n: len(p) for n, p in zip(art.inputs, art.pieces)},
+            "outputs": [{"name": n, "lo": lo / 65536, "hi": (lo + span) / 65536, "sets": ns, "shape": sh}
+                        for n, lo, span, ns, sh in art.outputs],
+            "shapes": shapes}
 
 
 def cmd_eval(a) -> int:

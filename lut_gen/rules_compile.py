@@ -327,7 +327,15 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
             progress("rules: clip levels the rules reach (random points and the vertex grid)")
         clips = reachable_clips(fis)
         shapes = []
-        budget = None if max_bytes is None else max_bytes // len(first)
+        budget = None
+        if max_bytes is not None:
+            # the budget is for the whole fuzzy system: what the front end leaves, per shape
+            front = fuzzy_bytes(pack(spec, kind, calib, [], shape_of), len(spec.inputs), len(calib))
+            budget = (max_bytes - front) // len(first)
+            if budget < table_bytes([2, 2, 2]):
+                raise ValueError(f"--max-bytes {max_bytes} leaves {max_bytes - front} bytes for "
+                                 f"{len(first)} tables after the rule base's {front}")
+            margin = 0.0          # least error within the budget
         for s, j in enumerate(first):
             members = [k for k, sh in enumerate(shape_of) if sh == s]
             c = np.unique(np.concatenate([clips[k] for k in members]), axis=0)

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"
 TOL = 0.02
 # a coarse candidate grid keeps the build a few seconds; the code path is the default one
-FAST = ["--grid-sub", "2", "--grid-even", "9", "--tol", str(TOL), "--verify-points", "200"]
+FAST = ["--kind", "surface", "--grid-sub", "2", "--grid-even", "9", "--tol", str(TOL), "--verify-points", "200"]
 
 
 def run(*args, cwd=ROOT):
@@ -202,7 +202,7 @@ def test_fis_export_means_the_same_system_to_matlab(tmp_path):
 
 def test_max_bytes_budget_is_respected_and_beats_uniform(tmp_path):
     out = tmp_path / "small.flut"
-    r = run("build", SPEC, "-o", out, "--report", tmp_path, "--max-bytes", "6000",
+    r = run("build", SPEC, "-o", out, "--kind", "surface", "--report", tmp_path, "--max-bytes", "6000",
             "--grid-sub", "2", "--grid-even", "9", "--verify-points", "50")
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "report.json").read_text())

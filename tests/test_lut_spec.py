@@ -52,7 +52,8 @@ def test_uncovered_input_is_a_warning(tmp_path):
 
 def test_export_c_header(tmp_path):
     flut = tmp_path / "t.flut"
-    r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(SPEC), "-o", str(flut), "--max-bytes", "3000",
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(SPEC), "-o", str(flut), "--kind", "surface",
+                        "--max-bytes", "3000",
                         "--grid-sub", "1", "--grid-even", "5", "--verify-points", "20"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
