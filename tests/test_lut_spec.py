@@ -73,3 +73,50 @@ def test_export_c_header(tmp_path):
                             str(tmp_path / "use"), str(c)], capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
         assert subprocess.run([str(tmp_path / "use")]).returncode == 0
+
+
+@pytest.mark.parametrize("kind", ["rules", "exact"])
+def test_export_c_gains_function_matches_the_python_reader(tmp_path, kind):
+    # the C function of the rule-level kinds against firmware_py's gains(), to the LSB, at
+    # random points (signed, beyond the ranges too) and at every vertex of every input
+    import numpy as np
+    from firmware_py.lut import load_artifact
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        pytest.skip("no C compiler")
+    flut = tmp_path / "t.flut"
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(SPEC), "-o", str(flut), "--kind", kind,
+                        "--verify-points", "20"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    h = tmp_path / "paper_lut.h"
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "export-c", str(flut), "-o", str(h)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "static inline void paper_lut_gains(" in h.read_text()
+    c = tmp_path / "run.c"
+    c.write_text('#include <stdio.h>\n#include "paper_lut.h"\nint main(void) {\n'
+                 '    long a, b, e; int32_t o[4];\n'
+                 '    while (scanf("%ld %ld %ld", &a, &b, &e) == 3) {\n'
+                 '        paper_lut_gains((int32_t)a, (int32_t)b, (int32_t)e, o);\n'
+                 '        printf("%d %d %d %d\\n", o[0], o[1], o[2], o[3]);\n    }\n    return 0;\n}\n')
+    exe = tmp_path / "run"
+    r = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-const-variable",
+                        "-o", str(exe), str(c)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    art = load_artifact(flut.read_bytes())
+    rng = np.random.default_rng(77)
+    n = 12000
+    pts = np.stack([rng.integers(-20000, 20000, n), rng.integers(-20000, 20000, n),
+                    rng.integers(-205887, 205888, n)], axis=1).tolist()
+    spec = load_spec(SPEC)
+    verts = [sorted({round(p * 65536) + d for s in v.sets for p in s.params for d in (-1, 0, 1)})
+             for v in spec.inputs]
+    pts += [[x, verts[1][k % len(verts[1])], verts[2][k % len(verts[2])]] for k, x in enumerate(verts[0])]
+    pts += [[verts[0][k % len(verts[0])], y, verts[2][(3 * k) % len(verts[2])]] for k, y in enumerate(verts[1])]
+    pts += [[0, 0, 205887], [0, 0, -205887], [655, 1311, 205887]]
+    r = subprocess.run([str(exe)], input="\n".join(" ".join(map(str, p)) for p in pts) + "\n",
+                       capture_output=True, text=True, timeout=60)
+    got = [tuple(map(int, line.split())) for line in r.stdout.splitlines()]
+    assert len(got) == len(pts)
+    bad = [(p, g) for p, g in zip(pts, got) if g != art.gains(*p)]
+    assert bad == []
