@@ -131,11 +131,11 @@ class RuleArtifact:
     # ------------------------------------------------------------ defuzzifiers
 
     def _table(self, k: int, c: list) -> int:
-        """Normalised centroid (Q16 of the output range) from the clip-space table."""
-        return self.shapes[self.outputs[k][4]].lookup(c)
+        """Normalised centroid (Q20 of the output range) from the clip-space table (Q16)."""
+        return self.shapes[self.outputs[k][4]].lookup(c) << (X_BITS - 16)
 
     def _exact(self, k: int, c: list) -> int:
-        """Normalised centroid (Q16 of the output range) of max_j min(c_j, mu_j(u)), exact:
+        """Normalised centroid (Q20 of the output range) of max_j min(c_j, mu_j(u)), exact:
         area and first moment of the piecewise-linear aggregate summed over its pieces."""
         knots, intervals = self.shapes[self.outputs[k][4]]
         a2 = 0          # 2 x area
@@ -187,8 +187,7 @@ class RuleArtifact:
             m6 += dx * (pf * (2 * px + xr) + fr * (px + 2 * xr))
         if a2 <= 0:
             return 0
-        z = _rdiv(m6, 3 * a2)                       # centroid, Q20 of the range
-        return (z + (1 << (X_BITS - 17))) >> (X_BITS - 16)
+        return _rdiv(m6, 3 * a2)
 
     # ------------------------------------------------------------ entry points
 
@@ -203,7 +202,7 @@ class RuleArtifact:
         res = []
         for k, (_, lo, span, _, _) in enumerate(self.outputs):
             z = d(k, clip[k])
-            res.append(lo + ((z * span + (1 << 15)) >> 16))
+            res.append(lo + ((z * span + (1 << (X_BITS - 1))) >> X_BITS))
         return tuple(res)
 
     def lookup(self, name: str, *x_q16: int) -> int:

@@ -35,7 +35,7 @@ static inline int64_t P_mf(int64_t x, const int32_t *v) {
 }
 
 #if P_KIND == 2
-/* normalised centroid, Q16 of the range (fuzzy_rules.RuleArtifact._exact) */
+/* normalised centroid, Q20 of the range (fuzzy_rules.RuleArtifact._exact) */
 static inline int64_t P_defuzz(int k, const int64_t *c) {
     int sh = P_out_shape[k];
     int nk = P_shape_nknots[sh], ns = P_shape_nsets[sh];
@@ -90,8 +90,7 @@ static inline int64_t P_defuzz(int k, const int64_t *c) {
         m6 += dx * (pf * (2 * px + xr) + fr * (px + 2 * xr));
     }
     if (a2 <= 0) return 0;
-    int64_t z = P_rdiv(m6, 3 * a2);
-    return (z + (1 << (P_X_BITS - 17))) >> (P_X_BITS - 16);
+    return P_rdiv(m6, 3 * a2);
 }
 #else
 /* one axis of the clip-space table at a time, last axis first (lut.Table._blend) */
@@ -101,7 +100,7 @@ static inline int64_t P_blend(int sh, int64_t base, int k, const int64_t *ts, co
     int64_t hi = ts[k] ? P_blend(sh, base + stride[k], k + 1, ts, stride) : lo;
     return lo + (((hi - lo) * ts[k] + (1 << 15)) >> 16);
 }
-/* normalised centroid, Q16 of the range, from the table (lut.Table.lookup) */
+/* normalised centroid, Q20 of the range, from the Q16 table (lut.Table.lookup) */
 static inline int64_t P_defuzz(int k, const int64_t *c) {
     int sh = P_out_shape[k], na = P_shape_naxes[sh];
     int64_t ts[3], stride[3], base = 0, s = 1;
@@ -118,7 +117,7 @@ static inline int64_t P_defuzz(int k, const int64_t *c) {
         base += i * stride[a];
         ts[a] = (((v - lo) << 16) + (w >> 1)) / w;
     }
-    return P_blend(sh, base, 0, ts, stride);
+    return P_blend(sh, base, 0, ts, stride) << (P_X_BITS - 16);
 }
 #endif
 
@@ -147,7 +146,7 @@ static inline void P_gains(int32_t ex, int32_t ey, int32_t eth, int32_t out[4]) 
             if (f > clip[j][q[3 + j]]) clip[j][q[3 + j]] = f;
     }
     for (int k = 0; k < 4; k++)
-        out[k] = (int32_t)(P_out_lo[k] + ((P_defuzz(k, clip[k]) * P_out_span[k] + (1 << 15)) >> 16));
+        out[k] = (int32_t)(P_out_lo[k] + ((P_defuzz(k, clip[k]) * P_out_span[k] + (1 << (P_X_BITS - 1))) >> P_X_BITS));
 }
 """
 
