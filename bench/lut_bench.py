@@ -1,10 +1,15 @@
 """Benchmark of lut_gen / firmware_py.lut -> bench/results/lut.json.
 
-  build time of the paper spec (default flags); 4-gain lookup through firmware_py.lut vs one
-  skfuzzy.control compute (ratio); max/RMS error and bytes of the default table, of
-  non-uniform tables under --max-bytes and of uniform grids at 2, 4, 8 and 16 KiB.
+  per kind (surface, rules, exact; `lut-gen build --kind`): bytes (tables and constants, and
+  the file), max and p99 error at --points fresh random points against the float evaluator,
+  gains() call time, the fuzzy tick median (bench/fw_tick.py, all kinds in one run, so
+  compare them as ratios), build time;
+  build time of the paper spec (surface, default flags); 4-gain lookup through
+  firmware_py.lut vs one skfuzzy.control compute (ratio); max/RMS error and bytes of the
+  default surface table, of non-uniform tables under --max-bytes and of uniform grids at 2,
+  4, 8 and 16 KiB.
 
-Run: .venv/bin/python bench/lut_bench.py [--skfuzzy-points N] [--lookups N]
+Run: .venv/bin/python bench/lut_bench.py [--skfuzzy-points N] [--lookups N] [--points N]
 """
 from __future__ import annotations
 
@@ -27,6 +32,57 @@ from lut_gen.spec import load_spec, membership  # noqa: E402
 from plant_sim.vehicle import load_vehicle  # noqa: E402
 
 BUDGETS = (2048, 4096, 8192, 16384)
+TARGETS = {"rules": {"bytes": 8192, "max_err": 0.005, "tick_median_us": 50},
+           "exact": {"bytes": 1024, "max_err": 0.0005}}
+
+
+def kinds(spec, veh, fis, n_points: int, ticks: int, repeat: int) -> dict:
+    """Bytes, error at fresh random points, call and tick time, build time per kind."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from fw_tick import bench_repeated
+    from firmware_py import controller as ctl
+    pts = random_points(fis, n_points, 2718)
+    ref = fis.evaluate(*(pts.T / 65536))
+    span = np.array([o.span for o in fis.outputs])
+    res = {}
+    arts = {}
+    for kind in ("surface", "rules", "exact"):
+        t0 = time.perf_counter()
+        data, rep, _, _ = build(spec, veh, kind=kind)
+        t_build = time.perf_counter() - t0
+        art = load_artifact(data)
+        arts[kind] = data
+        plist = pts.tolist()
+        t0 = time.perf_counter()
+        got = np.array([art.gains(*p) for p in plist], dtype=float) / 65536
+        t_call = (time.perf_counter() - t0) / len(plist)
+        e = np.abs(got - ref) / span
+        res[kind] = {"bytes": rep["table_bytes"], "file_bytes": len(data),
+                     "max_err": {n: round(float(e[:, k].max()), 6) for k, n in enumerate(fis.names)},
+                     "p99_err": {n: round(float(np.percentile(e[:, k], 99)), 6) for k, n in enumerate(fis.names)},
+                     "worst_max_err": round(float(e.max()), 6),
+                     "points": n_points, "gains_call_us": round(t_call * 1e6, 2),
+                     "build_seconds": round(t_build, 2)}
+        print(f"{kind}: {res[kind]['bytes']} bytes, max err {res[kind]['worst_max_err']}, "
+              f"gains {res[kind]['gains_call_us']} us, build {res[kind]['build_seconds']} s", flush=True)
+    for kind, data in arts.items():
+        r = bench_repeated(lambda: ctl.Firmware(data), ctl.MODE_FUZZY, ticks, repeat)
+        res[kind]["fuzzy_tick_median_us"] = r["median_us"]
+        res[kind]["fuzzy_tick_p99_us"] = r["p99_us"]
+    r = bench_repeated(lambda: ctl.Firmware(arts["surface"]), ctl.MODE_CLASSICAL, ticks, repeat)
+    res["classical_tick_median_us"] = r["median_us"]
+    for kind, t in TARGETS.items():
+        got = res[kind]
+        res[kind]["targets"] = t
+        res[kind]["meets"] = {"bytes": got["bytes"] <= t["bytes"], "max_err": got["worst_max_err"] <= t["max_err"]}
+        if "tick_median_us" in t:
+            res[kind]["meets"]["tick_median_us"] = got["fuzzy_tick_median_us"] <= t["tick_median_us"]
+    res["note"] = ("bytes: surface = its tables; rules/exact = the whole fuzzy system (input pieces, rules, "
+                   "output records, shapes); file_bytes adds header, inputs, calibration, CRC. Errors: "
+                   "fraction of each output's range vs lut_gen's float evaluator at fresh random points. "
+                   "Ticks: bench/fw_tick.py's closed loop, every kind in this one run (shared machine: "
+                   "compare as ratios)")
+    return res
 
 
 def skfuzzy_sim(fis):
@@ -54,14 +110,25 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--skfuzzy-points", type=int, default=30)
     ap.add_argument("--lookups", type=int, default=20000)
+    ap.add_argument("--points", type=int, default=20000, help="fresh random points per kind")
+    ap.add_argument("--ticks", type=int, default=10000, help="ticks per fw_tick run")
+    ap.add_argument("--repeat", type=int, default=3, help="fw_tick runs per kind")
+    ap.add_argument("--kinds-only", action="store_true", help="only the per-kind section")
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "lut.json"))
     a = ap.parse_args()
     spec = load_spec(ROOT / "specs" / "paper_fis.toml")
     veh = load_vehicle()
     fis = FIS.from_spec(spec)
+    by_kind = kinds(spec, veh, fis, a.points, a.ticks, a.repeat)
+    if a.kinds_only:
+        out = json.loads(Path(a.output).read_text()) if Path(a.output).exists() else {}
+        out["kinds"] = by_kind
+        Path(a.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.output).write_text(json.dumps(out, indent=2) + "\n")
+        return 0
 
     t0 = time.perf_counter()
-    data, rep, comp, tables = build(spec, veh)
+    data, rep, comp, tables = build(spec, veh, kind="surface")
     t_build = time.perf_counter() - t0
     art = load_artifact(data)
 
@@ -97,6 +164,7 @@ def main() -> int:
         sizes.append({"budget_bytes": b, "nonuniform": summary(nonu), "uniform": summary(uni)})
     out = {
         "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
+        "kinds": by_kind,
         "build_seconds": round(t_build, 2), "build_target_seconds": 10,
         "lookup_4_gains_us": round(t_lut * 1e6, 2),
         "skfuzzy_compute_ms": round(t_sk * 1e3, 2),

@@ -165,6 +165,24 @@ def _build_rule_kind(spec, vehicle, kind, tol, max_bytes, control_rate_hz, verif
         "discontinuity_at_eth_0": DISCONTINUITY,
         "firmware_check": ver,
         "K_at_e0": [g / ONE for g in zero],
+        "theorem_III_1": _rule_kind_bounds(art),
         "calibration": {n: {"value": v, "frac_bits": f} for n, f, v in calib},
     }
     return data, report, None, None
+
+
+def _rule_kind_bounds(art) -> dict:
+    """0 <= k <= k_max and k_y > 0 for the rule-level kinds: every gain is lo + z * span with
+    z the normalised centroid; a centroid lies between the ends of its support, and a table's
+    interpolation between its node values."""
+    out = {}
+    for name, lo, span, _, shape in art.outputs:
+        if art.kind == "exact":
+            z_lo, z_hi, why = 0.0, 1.0, "a centroid of sets inside the range lies inside it"
+        else:
+            v = art.shapes[shape].values
+            z_lo, z_hi, why = min(v) / 65536, max(v) / 65536, "interpolation stays within the node values"
+        k_lo, k_hi = (lo + z_lo * span) / ONE, (lo + z_hi * span) / ONE
+        out[name] = {"min": k_lo, "max": k_hi, "holds": k_lo >= 0 and k_hi <= (lo + span) / ONE, "why": why}
+    return {"bounds_0_le_k_le_kmax": out, "ky_positive_everywhere": {"holds": out["ky"]["min"] > 0,
+                                                                     "min": out["ky"]["min"]}}
