@@ -308,8 +308,11 @@ def fuzzy_bytes(data: bytes, n_inputs: int, n_cal: int) -> int:
 
 
 def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_bytes: int | None = None,
-                 margin: float = 0.8, progress=None) -> tuple[bytes, dict]:
-    """(artifact bytes, compile details) of kind rules or exact."""
+                 margin: float = 0.6, progress=None) -> tuple[bytes, dict]:
+    """(artifact bytes, compile details) of kind rules or exact. A rules table meets
+    tol * margin at the reachable clip vectors it was fitted to; fresh inputs give clip
+    vectors between those, with up to ~1.5x the error (measured: bench/results/lut.json),
+    hence the margin."""
     why = refuse_reason(kind, spec.defuzzifier)
     if why:
         raise ValueError(why)
