@@ -343,7 +343,6 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
             members = [k for k, sh in enumerate(shape_of) if sh == s]
             c = np.unique(np.concatenate([clips[k] for k in members]), axis=0)
             kinks = {m for row in exact_knots(spec.outputs[j])[1] for m in row if 0 < m < 32768}
-            kinks = {q >> 0 for q in kinks}
             if progress:
                 progress(f"rules: table for shape {s} ({', '.join(spec.outputs[k].name for k in members)}) "
                          f"over {len(c)} reachable clip vectors")

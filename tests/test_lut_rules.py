@@ -211,3 +211,16 @@ def test_cli_on_both_kinds(built, tmp_path):
     r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(SPEC), "-o", str(tmp_path / "e.flut"),
                         "--kind", "exact", "--tol", "0.01"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "do not apply to --kind exact" in r.stderr
+
+
+def test_rules_under_max_bytes_fits_and_is_more_accurate(built, fis):
+    spec = load_spec(SPEC)
+    calib = artifact.calibration(load_vehicle(), spec.classical, 1000.0)
+    data, info = compile_kind(spec, "rules", calib, max_bytes=4500)
+    assert info["fuzzy_bytes"] <= 4500 < len(data)
+    pts = random_points(fis, 2000, 515)
+    small = _errors(fw.load_artifact(data), fis, pts).max()
+    default = _errors(fw.load_artifact(built["rules"]), fis, pts).max()
+    assert small < default
+    with pytest.raises(ValueError, match="leaves"):
+        compile_kind(spec, "rules", calib, max_bytes=800)
