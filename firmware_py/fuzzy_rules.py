@@ -137,15 +137,31 @@ class RuleArtifact:
     def _exact(self, k: int, c: list) -> int:
         """Normalised centroid (Q20 of the output range) of max_j min(c_j, mu_j(u)), exact:
         area and first moment of the piecewise-linear aggregate summed over its pieces."""
-        knots, intervals = self.shapes[self.outputs[k][4]]
         a2 = 0          # 2 x area
         m6 = 0          # 6 x first moment
-        for i, act in intervals:
-            xl = knots[i]
-            xr = knots[i + 1]
-            w = xr - xl
+        for xl, xr, w, act in self.shapes[self.outputs[k][4]][1]:
             live = [(c[s], ml, mr) for s, ml, mr in act if c[s]]
             if not live:
+                continue
+            if len(live) == 1:
+                # one set here (most intervals): the general case below, unrolled
+                cl, ml, mr = live[0]
+                pf = cl if cl < ml else ml
+                fr = cl if cl < mr else mr
+                px = xl
+                if ml < cl < mr or mr < cl < ml:
+                    x = (xl + _rdiv((cl - ml) * w, mr - ml) if mr > ml
+                         else xl + _rdiv((ml - cl) * w, ml - mr))
+                    if xl < x < xr:
+                        m = ml + _rdiv((mr - ml) * (x - xl), w)
+                        f = cl if cl < m else m
+                        dx = x - xl
+                        a2 += dx * (pf + f)
+                        m6 += dx * (pf * (2 * xl + x) + f * (xl + 2 * x))
+                        px, pf = x, f
+                dx = xr - px
+                a2 += dx * (pf + fr)
+                m6 += dx * (pf * (2 * px + xr) + fr * (px + 2 * xr))
                 continue
             # interior kinks: where a set's edge meets a clip level of a set present here
             xs = []
@@ -277,7 +293,9 @@ def load_body(data: bytes, off: int, end: int, kind: int, sha, inputs, flags, ca
                             if mu[s * nk + i] or mu[s * nk + i + 1])
                 if act:
                     intervals.append((i, act))
-            shapes.append((knots, tuple(intervals), ns))
+            # per interval between knots: its ends, width and the sets nonzero on it
+            shapes.append((knots, tuple((knots[i], knots[i + 1], knots[i + 1] - knots[i], act)
+                                        for i, act in intervals), ns))
         else:
             (na, mask, *counts), off = _u(RULES_SHAPE.format, data, off, end, f"shape {k}")
             axes = tuple(s for s in range(16) if mask >> s & 1)

@@ -178,9 +178,10 @@ def rules_c(art, p: str) -> list:
         knots, mus, koff, moff, nk, ns = [], [], [], [], [], []
         for kn, intervals in art.shapes:
             n = len(kn)
-            sets = 1 + max(s for _, act in intervals for s, _, _ in act)
+            sets = 1 + max(s for *_, act in intervals for s, _, _ in act)
             rows = [[0] * n for _ in range(sets)]
-            for i, act in intervals:
+            for xl, _, _, act in intervals:
+                i = kn.index(xl)
                 for s, ml, mr in act:
                     rows[s][i], rows[s][i + 1] = ml >> 1, mr >> 1
             koff.append(len(knots))
