@@ -9,7 +9,13 @@
   default surface table, of non-uniform tables under --max-bytes and of uniform grids at 2,
   4, 8 and 16 KiB.
 
+  With --hil-compare DIR: `hil compare` on scenarios/paper_mixed.toml in process with each
+  kind's table (DIR/<kind>.flut, DIR/out_<kind>; minutes per kind), and its fixed-point vs
+  float-oracle deviation per kind; a kind whose DIR/out_<kind>/metrics.json exists is read,
+  not re-run.
+
 Run: .venv/bin/python bench/lut_bench.py [--skfuzzy-points N] [--lookups N] [--points N]
+         [--kinds-only] [--hil-compare DIR]
 """
 from __future__ import annotations
 
@@ -34,6 +40,29 @@ from plant_sim.vehicle import load_vehicle  # noqa: E402
 BUDGETS = (2048, 4096, 8192, 16384)
 TARGETS = {"rules": {"bytes": 8192, "max_err": 0.005, "tick_median_us": 50},
            "exact": {"bytes": 1024, "max_err": 0.0005}}
+
+
+def hil_compare(spec, veh, outdir: Path) -> dict:
+    """Pose/gain deviation of the fixed-point run from the float oracle on paper_mixed, per kind."""
+    import subprocess
+    res = {"scenario": "scenarios/paper_mixed.toml", "target_pose_deviation_max_m": 1e-3}
+    for kind in ("surface", "rules", "exact"):
+        out = outdir / f"out_{kind}"
+        table = outdir / f"{kind}.flut"
+        cmd = [sys.executable, "-m", "hil", "compare", "--scenario", "scenarios/paper_mixed.toml",
+               "--interface", "virtual", "--table", str(table), "--out", str(out), "--no-matched",
+               "--no-progress"]
+        if not (out / "metrics.json").exists():
+            data, _, _, _ = build(spec, veh, kind=kind)
+            outdir.mkdir(parents=True, exist_ok=True)
+            table.write_bytes(data)
+            print(f"hil compare with the {kind} table (minutes)", flush=True)
+            subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+        d = json.loads((out / "metrics.json").read_text())["oracle_deviation"]
+        res[kind] = {k: d[k] for k in ("pose_deviation_max_m", "pose_deviation_rms_m", "heading_deviation_max_rad",
+                                       "gain_deviation_max", "ticks")}
+        res[kind]["command"] = " ".join(["hil"] + cmd[3:])
+    return res
 
 
 def kinds(spec, veh, fis, n_points: int, ticks: int, repeat: int) -> dict:
@@ -114,12 +143,16 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=10000, help="ticks per fw_tick run")
     ap.add_argument("--repeat", type=int, default=3, help="fw_tick runs per kind")
     ap.add_argument("--kinds-only", action="store_true", help="only the per-kind section")
+    ap.add_argument("--hil-compare", type=Path, default=None, metavar="DIR",
+                    help="also hil compare on paper_mixed per kind (tables and runs in DIR)")
     ap.add_argument("-o", "--output", default=str(ROOT / "bench" / "results" / "lut.json"))
     a = ap.parse_args()
     spec = load_spec(ROOT / "specs" / "paper_fis.toml")
     veh = load_vehicle()
     fis = FIS.from_spec(spec)
     by_kind = kinds(spec, veh, fis, a.points, a.ticks, a.repeat)
+    if a.hil_compare is not None:
+        by_kind["paper_mixed_vs_float_oracle"] = hil_compare(spec, veh, a.hil_compare)
     if a.kinds_only:
         out = json.loads(Path(a.output).read_text()) if Path(a.output).exists() else {}
         out["kinds"] = by_kind

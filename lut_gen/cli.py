@@ -80,8 +80,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--kind", choices=("surface", "rules", "exact"), default="rules",
                    help="what the firmware gets (default: %(default)s): rules = integer "
                         "memberships and rule firing, then a table of the centroid over the clip "
-                        "levels (a few KiB; --tol applies); exact = the same with the centroid in "
-                        "closed form (< 1 KiB, centroid only); surface = tables of the final gain "
+                        "levels (a few KiB; --tol and --max-bytes apply; centroid or bisector); "
+                        "exact = the same with the centroid in closed form (< 1 KiB, centroid "
+                        "only); surface = tables of the final gain "
                         "surfaces (the most bytes; --tol, --max-bytes and --grid-* apply)")
     b.add_argument("-o", "--output", default="build/paper.flut", help="artifact path (default: %(default)s)")
     b.add_argument("--vehicle", default=None, help="vehicle spec (default: specs/vehicle.toml)")

@@ -224,3 +224,9 @@ def test_rules_under_max_bytes_fits_and_is_more_accurate(built, fis):
     assert small < default
     with pytest.raises(ValueError, match="leaves"):
         compile_kind(spec, "rules", calib, max_bytes=800)
+
+
+def test_rules_is_the_default_kind():
+    # the rules kind meets the targets (bench/results/lut.json), so a plain build gives it
+    from lut_gen.cli import _parser
+    assert _parser().parse_args(["build", str(SPEC)]).kind == "rules"
