@@ -178,7 +178,7 @@ def _rule_kind_bounds(art) -> dict:
     out = {}
     for name, lo, span, _, shape in art.outputs:
         if art.kind == "exact":
-            z_lo, z_hi, why = 0.0, 1.0, "a centroid of sets inside the range lies inside it"
+            z_lo, z_hi, why = 0.0, 1.0, "the aggregate is integrated over the range only"
         else:
             v = art.shapes[shape].values
             z_lo, z_hi, why = min(v) / 65536, max(v) / 65536, "interpolation stays within the node values"

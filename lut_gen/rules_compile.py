@@ -322,13 +322,17 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     shape_of, first = shapes_of(spec)
     fis = FIS.from_spec(spec)
     info = {"shapes": len(first), "shape_of": {o.name: s for o, s in zip(spec.outputs, shape_of)}}
+    if progress:
+        progress(f"{kind}: clip levels the rules reach (random points and the vertex grid)")
+    clips = reachable_clips(fis)
+    for o, c in zip(spec.outputs, clips):
+        if (c.max(axis=1) <= 0).any():
+            raise ValueError(f"no rule fires for {o.name} somewhere on the input ranges (the firmware "
+                             "would have no centroid there): fix the sets or add rules")
     if kind == "exact":
         shapes = [exact_knots(spec.outputs[j]) for j in first]
         info["knots"] = [len(k) for k, _ in shapes]
     else:
-        if progress:
-            progress("rules: clip levels the rules reach (random points and the vertex grid)")
-        clips = reachable_clips(fis)
         shapes = []
         budget = None
         if max_bytes is not None:

@@ -230,3 +230,14 @@ def test_rules_is_the_default_kind():
     # the rules kind meets the targets (bench/results/lut.json), so a plain build gives it
     from lut_gen.cli import _parser
     assert _parser().parse_args(["build", str(SPEC)]).kind == "rules"
+
+
+@pytest.mark.parametrize("kind", ["rules", "exact"])
+def test_a_gap_where_no_rule_fires_is_refused(tmp_path, kind):
+    sp = tmp_path / "gap.toml"
+    sp.write_text(SPEC.read_text().replace('sets.H = { type = "trapmf", params = [0.025, 0.035, 0.2, 0.2] }',
+                                           'sets.H = { type = "trapmf", params = [0.1, 0.12, 0.2, 0.2] }', 1))
+    r = subprocess.run([sys.executable, "-m", "lut_gen", "build", str(sp), "-o", str(tmp_path / "x.flut"),
+                        "--kind", kind], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no rule fires for kx" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.flut").exists()
