@@ -14,12 +14,11 @@ import pytest
 
 from firmware_py import fuzzy_rules as fr
 from firmware_py import lut as fw
-from lut_gen import artifact
 from lut_gen.build import random_points
+from lut_gen.cli import main as lut_gen
 from lut_gen.mamdani import FIS
-from lut_gen.rules_compile import compile_kind
+from lut_gen.rules_compile import fuzzy_bytes
 from lut_gen.spec import load_spec, membership
-from plant_sim.vehicle import load_vehicle
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"
@@ -33,11 +32,15 @@ def fis():
     return FIS.from_spec(load_spec(SPEC))
 
 
+def _build(path, *args) -> bytes:
+    assert lut_gen(["build", str(SPEC), "-o", str(path), "--verify-points", "50", *map(str, args)]) == 0
+    return Path(path).read_bytes()
+
+
 @pytest.fixture(scope="module")
-def built():
-    spec = load_spec(SPEC)
-    calib = artifact.calibration(load_vehicle(), spec.classical, 1000.0)
-    return {k: compile_kind(spec, k, calib)[0] for k in ("rules", "exact")}
+def built(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kinds")
+    return {k: _build(d / f"{k}.flut", "--kind", k) for k in ("rules", "exact")}
 
 
 def _errors(art, fis, pts):
@@ -129,11 +132,9 @@ def test_both_kinds_against_skfuzzy_on_a_small_sample(built, fis):
             assert e.max() <= BOUND[kind] + 2e-4, (kind, p, e)
 
 
-def test_same_spec_same_bytes(built):
-    spec = load_spec(SPEC)
-    calib = artifact.calibration(load_vehicle(), spec.classical, 1000.0)
+def test_same_spec_same_bytes(built, tmp_path):
     for kind, data in built.items():
-        assert compile_kind(spec, kind, calib)[0] == data
+        assert _build(tmp_path / "again.flut", "--kind", kind) == data
 
 
 def _recrc(b: bytearray) -> bytes:
@@ -213,17 +214,16 @@ def test_cli_on_both_kinds(built, tmp_path):
     assert r.returncode == 2 and "do not apply to --kind exact" in r.stderr
 
 
-def test_rules_under_max_bytes_fits_and_is_more_accurate(built, fis):
-    spec = load_spec(SPEC)
-    calib = artifact.calibration(load_vehicle(), spec.classical, 1000.0)
-    data, info = compile_kind(spec, "rules", calib, max_bytes=4500)
-    assert info["fuzzy_bytes"] <= 4500 < len(data)
+def test_rules_under_max_bytes_fits_and_is_more_accurate(built, fis, tmp_path, capsys):
+    data = _build(tmp_path / "mb.flut", "--kind", "rules", "--max-bytes", 4500)
+    art = fw.load_artifact(data)
+    assert fuzzy_bytes(data, 3, len(art.calibration)) <= 4500 < len(data)
     pts = random_points(fis, 2000, 515)
-    small = _errors(fw.load_artifact(data), fis, pts).max()
+    small = _errors(art, fis, pts).max()
     default = _errors(fw.load_artifact(built["rules"]), fis, pts).max()
     assert small < default
-    with pytest.raises(ValueError, match="leaves"):
-        compile_kind(spec, "rules", calib, max_bytes=800)
+    assert lut_gen(["build", str(SPEC), "-o", str(tmp_path / "x.flut"), "--max-bytes", "800"]) == 2
+    assert "leaves" in capsys.readouterr().err
 
 
 def test_rules_is_the_default_kind():
