@@ -24,7 +24,7 @@ from firmware_py import fuzzy_rules as fr
 from firmware_py import lut as fw
 
 from .mamdani import FIS
-from .spec import Spec, mf_value, var_vertices
+from specfmt.fis_spec import Spec, mf_value, var_vertices
 from .tables import candidate_axis, q16
 
 KINDS = ("surface", "rules", "exact")
@@ -92,7 +92,7 @@ def normalised_sets(var) -> list:
 
 def _mu(tr, x):
     a, b, c, d = tr
-    from .spec import MF
+    from specfmt.fis_spec import MF
     return mf_value(MF("x", "trapmf", (a, b, c, d)), x)
 
 

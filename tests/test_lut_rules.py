@@ -18,7 +18,7 @@ from lut_gen.build import random_points
 from lut_gen.cli import main as lut_gen
 from lut_gen.mamdani import FIS
 from lut_gen.rules_compile import fuzzy_bytes
-from lut_gen.spec import load_spec, membership
+from specfmt.fis_spec import load_spec, membership
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "specs" / "paper_fis.toml"
