@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import struct
 
-from .lut import GAIN_NAMES, Table, TableError, _name
+from .lut_table import GAIN_NAMES, Table, TableError, _name
 
 FORMAT_VERSION = 2
 KIND_RULES = 1

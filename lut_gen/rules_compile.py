@@ -152,6 +152,21 @@ def reachable_clips(fis: FIS, n_random: int = 60000, seed: int = 2024) -> list:
     return [np.unique(np.round(np.concatenate(r) * 65536) / 65536, axis=0) for r in res]
 
 
+def _no_fire_reason(fis: FIS, output: str) -> str:
+    """Where on the vertex grid no rule fires, and which rule is missing there (the surface
+    kind's diagnosis); the generic line when only a random point showed it."""
+    from .tables import _no_output_reason
+    axes = [candidate_axis(v, 4, 21 if not v.wrap else 41) for v in fis.inputs]
+    grid = np.meshgrid(*[a / 65536 for a in axes], indexing="ij")
+    cuts = fis.cuts(*[g.ravel() for g in grid])
+    dead = np.stack([np.nan_to_num(c, nan=0.0).max(axis=1) <= 0 for c in cuts], axis=-1)
+    if dead.any():
+        truth = np.where(dead, np.nan, 0.0).reshape(grid[0].shape + (len(cuts),))
+        return f"no rule fires for {output}: {_no_output_reason(fis, axes, truth)}"
+    return (f"no rule fires for {output} somewhere on the input ranges (the firmware would have "
+            "no centroid there): fix the sets or add rules")
+
+
 def _F(fis: FIS, j: int, cut: np.ndarray, method: str) -> np.ndarray:
     """Normalised defuzzified value of output j's shape at clip rows `cut`."""
     o = fis.outputs[j]
@@ -327,8 +342,7 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     clips = reachable_clips(fis)
     for o, c in zip(spec.outputs, clips):
         if (c.max(axis=1) <= 0).any():
-            raise ValueError(f"no rule fires for {o.name} somewhere on the input ranges (the firmware "
-                             "would have no centroid there): fix the sets or add rules")
+            raise ValueError(_no_fire_reason(fis, o.name))
     if kind == "exact":
         shapes = [exact_knots(spec.outputs[j]) for j in first]
         info["knots"] = [len(k) for k, _ in shapes]
