@@ -75,7 +75,7 @@ def start(p: Plan, args, out: Path, log) -> None:
     network namespaces); results() waits for them."""
     out = Path(out)
 
-    def guest():
+    def in_guest():
         a, b = (shlex.join(_run_argv(m, args, out, GUEST_CHANNELS[m], "socketcan"))
                 for m in MODES)
         # both at once; the guest's status is the first failing run's
@@ -88,7 +88,7 @@ def start(p: Plan, args, out: Path, log) -> None:
             raise UserError(f"the bus runs in the {p.where} guest failed (exit {rc}); see "
                             f"{out}/fuzzy and {out}/classical")
 
-    def udp():
+    def over_udp():
         env = dict(os.environ, **netns.env(p.line))
         procs = {m: subprocess.Popen(netns.argv(_run_argv(m, args, out, netns.GROUP,
                                                           netns.INTERFACE)), env=env,
@@ -106,7 +106,7 @@ def start(p: Plan, args, out: Path, log) -> None:
             raise UserError(f"the {' and '.join(bad)} run over udp_multicast failed "
                             f"(exit {rcs[bad[0]]}); see {out}/{bad[0]}")
 
-    work = guest if p.backend is not None and p.where != "host" else udp
+    work = in_guest if p.backend is not None and p.where != "host" else over_udp
 
     def body():
         try:

@@ -1,0 +1,52 @@
+"""Where no CAN socket can be had: the nodes still run as processes, on python-can's
+udp_multicast bus, in private network namespaces that hold only loopback."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil.sandbox import backends, netns
+
+ROOT = Path(__file__).resolve().parent.parent
+HIL = [sys.executable, "-m", "hil"]
+SMOKE = ROOT / "scenarios" / "short_smoke.toml"
+
+needs_netns = pytest.mark.skipif(not netns.usable()[0], reason="no network namespace here: "
+                                 + netns.usable()[1])
+
+
+@needs_netns
+def test_the_namespace_has_only_loopback_and_the_bus_in_the_environment(tmp_path):
+    r = subprocess.run(netns.argv(["sh", "-c", "ip -o link; echo ROUTES; ip route"]),
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    links = [ln.split(":")[1].strip() for ln in r.stdout.splitlines() if ": " in ln and "link/" in ln]
+    assert links == ["lo"], r.stdout
+    routes = r.stdout.split("ROUTES", 1)[1]
+    assert "224.0.0.0/4 dev lo" in routes and "default" not in routes and "eth" not in routes
+
+
+@needs_netns
+@pytest.mark.skipif(backends.host_can_socket()[0], reason="this kernel has CAN: --backend host "
+                    "takes the host's vcan, not the fallback")
+def test_compare_without_any_can_runs_the_nodes_over_udp_multicast_and_says_so(tmp_path, paper_flut):
+    out = tmp_path / "cmp"
+    r = subprocess.run(HIL + ["compare", "--sandbox", "--backend", "host", "--scenario", str(SMOKE),
+                              "--table", str(paper_flut), "--out", str(out), "--no-oracle",
+                              "--no-matched", "--no-progress"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.strip().splitlines()
+    for line in (lines[0], lines[-1]):
+        assert "udp_multicast" in line and "not SocketCAN" in line and "host: " in line
+    md = (out / "compare.md").read_text()
+    assert "udp_multicast between processes in private network namespaces" in md
+    for mode in ("fuzzy", "classical"):
+        m = json.loads((out / mode / "metrics.json").read_text())
+        assert m["runner"] == "processes" and m["can_bus"].startswith("udp_multicast")
+        assert m["ticks"] == m["plant_ticks"] > 0
+    # the bus log holds the harness's own frames too (udp_multicast does not echo them)
+    ids = {ln.split()[2].split("#")[0] for ln in (out / "fuzzy" / "bus.log").read_text().splitlines()}
+    assert {"010", "200"} <= ids, sorted(ids)       # FW_CMD and REF_SEG_A, sent by the harness
