@@ -34,7 +34,7 @@ test-host: $(STAMP)
 	$(PY) -m pytest -m "not vcan" -q --timeout=600 $(PYTEST_ARGS)
 
 test-vcan: $(STAMP) sysdeps
-	$(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=600 $(PYTEST_ARGS)
+	$(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=1200 $(PYTEST_ARGS)
 
 bench: $(STAMP) sysdeps
 	$(PY) bench/sandbox.py

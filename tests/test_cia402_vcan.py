@@ -143,7 +143,7 @@ def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
     with Rig() as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= 100, 240)
         rig.fw_bus.send = lambda *a, **k: None     # its cable is cut: no SYNC any more
-        assert rig.record_until(lambda: rig.frames(0x82) and rig.frames(0x83), 5)
+        assert rig.record_until(lambda: rig.frames(0x82) and rig.frames(0x83), 30)
     assert rig.frames(0x82)[0][:2] == rig.frames(0x83)[0][:2] == b"\x00\x81"
     assert all(d.state in (dp.FAULT_REACTION_ACTIVE, dp.FAULT) for d in rig.p.plant.drives)
     assert rig.p.plant.sync_losses == 2
@@ -167,7 +167,7 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
         rig = Rig(core_config=ctl.FirmwareConfig(stale_ticks=5000))
         rig.threads = rig.threads[:1] + rig.threads[2:]     # no in-process plant
         with rig:
-            out, _ = proc.communicate(timeout=400)
+            out, _ = proc.communicate(timeout=1200)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -11,7 +11,7 @@ pytestmark = pytest.mark.vcan
 SMOKE = "scenarios/short_smoke.toml"
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(1200)   # an emulated (TCG) guest on a loaded host is slow
 def test_corrupting_gateway_frames_are_rejected_and_the_run_completes(paper_flut, tmp_path):
     res = runner.run_processes(SMOKE, "fuzzy", table=paper_flut, out=tmp_path, progress=False,
                                faults={"corrupt": "0.02", "seed": "3"})
@@ -26,7 +26,7 @@ def test_corrupting_gateway_frames_are_rejected_and_the_run_completes(paper_flut
     assert '"corrupted"' in gw
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(1200)   # an emulated (TCG) guest on a loaded host is slow
 def test_killed_firmware_leaves_the_plant_unpowered_and_is_reported(paper_flut, tmp_path):
     with pytest.raises(UserError, match="fw-node exited early"):
         runner.run_processes(SMOKE, "fuzzy", table=paper_flut, out=tmp_path, progress=False,

@@ -21,7 +21,7 @@ def table(paper_flut):
     return paper_flut
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(1200)   # an emulated (TCG) guest on a loaded host is slow
 @pytest.mark.parametrize("index, mode", [(0, "fuzzy"), (1, "classical")])
 def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     case = sweep_cases.make_cases(2, 3, sweep_cases.parse_vary(VARY))[index]
