@@ -81,6 +81,13 @@ def add_parser(sub) -> None:
     p.add_argument("--lockstep-timeout-ms", type=float, default=None, metavar="MS",
                    help="socketcan lockstep: how long the plant waits for a tick's torque "
                         "before it counts a miss (default 2000, or 50 with bus faults)")
+    p.add_argument("--bus-bitrate", type=float, default=None, metavar="BIT/S",
+                   help="--interface virtual: model the CAN bus at this bit rate (e.g. 1000000): "
+                        "each frame takes its exact length in bits, the lowest id wins "
+                        "arbitration, a frame waits while the bus is busy, and the plant ticks "
+                        "on its own clock (a torque not arrived by the tick is a miss); the "
+                        "recorder stamps each frame when it was received. Default: the "
+                        "scenario's run.bus_bitrate; 0 = off, frames arrive when sent")
     p.add_argument("--plant-channel", default="vcan1",
                    help="with bus faults over socketcan: the plant's bus (default vcan1)")
     p.add_argument("--no-record", action="store_true",
@@ -135,8 +142,12 @@ def _run(args) -> int:
             raise UserError("kill_fw_at_s needs --interface socketcan (a process to kill)")
         spec = faults.parse_bus_faults(items, seed=int(items.get("seed", 0) or 0))
         res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
-                                   link="virtual", faults=spec if spec.active else None, **kw)
+                                   link="virtual", faults=spec if spec.active else None,
+                                   bitrate=_bitrate(args.bus_bitrate), **kw)
     else:
+        if args.bus_bitrate is not None:
+            raise UserError("--bus-bitrate models the bus of the in-process run: it needs "
+                            "--interface virtual (a socketcan bus has its own timing)")
         faults.parse_bus_faults(items)          # a bad value is a user error before any start
         res = runner.run_processes(args.scenario, args.mode, clock=args.clock, channel=channel,
                                    interface=interface, table=args.table, out=out,
@@ -147,6 +158,18 @@ def _run(args) -> int:
                                    profile=args.profile, **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
+
+
+def _bitrate(value):
+    """--bus-bitrate: None = the scenario's, 0 = off (instant delivery), else 10k..1M."""
+    if value is None:
+        return None
+    if value == 0:
+        return 0
+    if not 10_000 <= value <= 1_000_000:
+        raise UserError(f"--bus-bitrate: {value:g} is not a classic CAN bit rate "
+                        "(10000 to 1000000 bit/s, or 0 for off)")
+    return value
 
 
 def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:

@@ -11,7 +11,9 @@ Faults handled here (scenario `[faults]` fields, or `hil run --fault NAME=VALUE`
   reorder=P         with probability P a frame is held and delivered after the next frame
   corrupt=P         with probability P one random payload bit is flipped
   silence=T0:DT     nothing passes in [T0, T0+DT) s (a cable pulled, a bus-off node)
-  babble=ID:HZ      a foreign node floods id ID (hex ok) at HZ frames/s
+  babble=ID:HZ[:T0] a foreign node floods id ID (hex ok) at HZ frames/s (from T0 s on, in the
+                    runs with the plant on its own clock, hil.clocked; with a bus bitrate it
+                    takes bus time and wins arbitration against every higher id)
   ids=ID,ID,...     restrict drop/delay/dup/reorder/corrupt to these ids (default: all)
 Faults that belong to a node (encoder jump, pose outliers, torque-limit drop, a killed
 firmware) are scenario fields of the plant and the runner; see docs/safety.md.
@@ -36,6 +38,7 @@ class BusFaultSpec:
     corrupt: float = 0.0
     silence: tuple[float, float] | None = None
     babble: tuple[int, float] | None = None
+    babble_from_s: float = 0.0
     ids: frozenset[int] | None = None
     seed: int = 0
 
@@ -105,7 +108,16 @@ def parse_bus_faults(items: dict, seed: int = 0) -> BusFaultSpec:
         elif name == "silence":
             kw[name] = _pair(name, val)
         elif name == "babble":
-            kw[name] = _pair(name, val, first=lambda s: _int_id("babble", s))
+            parts = list(val) if isinstance(val, (list, tuple)) else str(val).split(":")
+            if len(parts) == 3:
+                try:
+                    kw["babble_from_s"] = float(parts[2])
+                except ValueError:
+                    raise UserError(f"fault babble: {val!r}: T0 {parts[2]!r} is not a number") from None
+                if not 0 <= kw["babble_from_s"] <= 1e6:
+                    raise UserError(f"fault babble: {val!r}: T0 must be >= 0 s")
+                parts = parts[:2]
+            kw[name] = _pair(name, parts, first=lambda s: _int_id("babble", s))
         elif name == "ids":
             vals = val if isinstance(val, (list, tuple)) else str(val).split(",")
             kw[name] = frozenset(_int_id("ids", v) for v in vals if str(v).strip())
@@ -146,7 +158,7 @@ class BusFaults:
         self._queue: list = []          # (release_s, order, arb_id, data)
         self._order = 0
         self._held: dict[int, tuple] = {}   # per id: a frame waiting to be overtaken
-        self._babble_t = 0.0
+        self._babble_t = spec.babble_from_s
 
     def _push(self, t: float, arb_id: int, data: bytes) -> None:
         heapq.heappush(self._queue, (t, self._order, arb_id, data))

@@ -354,15 +354,17 @@ def summary_line(m: dict, out) -> str:
 
 # --- the in-process lockstep loop ---------------------------------------------------------
 
-def firmware_config(sc, mode: str):
+def firmware_config(sc, mode: str, clock: str = "lockstep"):
     """firmware_py's FirmwareConfig for the scenario, parsed by fw-node's own argument parser
-    from exactly the flags firmware_flags(sc) passes to the fw-node process, so the
-    in-process firmware and the process are configured identically."""
+    from exactly the flags firmware_flags(sc, clock) passes to the fw-node process, so the
+    in-process firmware and the process are configured identically. (clock "realtime":
+    the in-process run with the plant on its own clock, where the firmware's stale guard
+    is its own default, not the lockstep's generous one.)"""
     import contextlib
     import io
 
     from firmware_py import node
-    argv = ["--mode", mode, *firmware_flags(sc, "lockstep")]
+    argv = ["--mode", mode, *firmware_flags(sc, clock)]
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
@@ -383,23 +385,43 @@ def load_artifact(table):
         raise UserError(f"table {p} is unusable: {exc}") from None
 
 
+def clocked(sc, faults=None, bitrate=None) -> bool:
+    """Does the in-process run need the plant on its own clock (hil.clocked)? With a bus
+    bitrate, or a delay fault: in lockstep a delay only stretches time."""
+    if bitrate is None:
+        bitrate = sc.run.bus_bitrate or None
+    return bool(bitrate) or bool(faults is not None and faults.active and faults.delay_ms > 0)
+
+
 def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "direct",
-             listeners=(), faults=None, keep_partial: bool = False):
-    """One in-process lockstep run; returns (InProcessRun, fw trace dict, plant trace dict)."""
+             listeners=(), faults=None, keep_partial: bool = False, bitrate=None):
+    """One in-process run; returns (the run, fw trace dict, plant trace dict). Lockstep
+    (hil.inprocess) unless clocked(sc, faults, bitrate): then the plant ticks on its own
+    clock (hil.clocked), over a bus of `bitrate` bit/s (None: the scenario's
+    run.bus_bitrate; 0 there: instant delivery)."""
     from firmware_py.controller import TRACE_COLUMNS, Firmware
 
     from . import inprocess
     if artifact is None:
         artifact = load_artifact(table)
-    fw = Firmware(None, firmware_config(sc, mode), artifact=artifact)
+    if bitrate is None:
+        bitrate = sc.run.bus_bitrate or None
+    on_clock = clocked(sc, faults, bitrate)
+    fw = Firmware(None, firmware_config(sc, mode, "realtime" if on_clock else "lockstep"),
+                  artifact=artifact)
     if fw.table_error:
         raise UserError(f"the firmware rejected the table: {fw.table_error}")
-    r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners, faults=faults)
+    if on_clock:
+        from .clocked import ClockedRun
+        r = ClockedRun(sc, fw, mode, bitrate=bitrate, listeners=listeners, faults=faults)
+    else:
+        r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners, faults=faults)
     r.interrupted = False
     try:
         r.run()
     except KeyboardInterrupt:
-        r.link.close()
+        if r.link is not None:
+            r.link.close()
         if not keep_partial:
             raise
         r.interrupted = True          # the caller writes what ran, then re-raises
@@ -414,8 +436,9 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
 def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=None,
                   out="out/run", link: str = "virtual",
                   transient_s: float = analysis.TRANSIENT_S, spec=DEFAULT_SPEC,
-                  faults=None) -> dict:
-    """`hil run --interface virtual`: the same outputs as run_processes, from one process."""
+                  faults=None, bitrate=None) -> dict:
+    """`hil run --interface virtual`: the same outputs as run_processes, from one process.
+    bitrate (or the scenario's run.bus_bitrate): the bus timing model, hil.clocked."""
     sc = load_scenario(scenario_path) if not hasattr(scenario_path, "segments") else scenario_path
     if artifact is None:
         artifact = load_artifact(table)     # a bad table or spec: an error before anything
@@ -426,13 +449,16 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     t_wall = time.monotonic()
     try:
         r, fw, plant = simulate(sc, mode, artifact=artifact, table=table, link=link,
-                                listeners=writers, faults=faults, keep_partial=True)
+                                listeners=writers, faults=faults, keep_partial=True,
+                                bitrate=bitrate)
     finally:
         for w in writers:
             w.stop()
     trace_mod.write_csv(fw, out / "fw_trace.csv", columns=tuple(fw))
     trace_mod.write_csv(plant, out / "plant_trace.csv", columns=tuple(plant))
-    extra = {"mode": mode, "clock": "lockstep", "can_bus": f"in-process {link}",
+    on_clock = r.link is None
+    extra = {"mode": mode, "clock": "plant clock" if on_clock else "lockstep",
+             "can_bus": f"in-process {link}",
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
              "firmware_faults_seen": list(r.fw.fault_history),
              "firmware_counters": {"drops": r.fw.drops, "drop_reasons": dict(r.fw.drop_reasons),
@@ -440,6 +466,17 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
              "plant_summary": r.plant.summary()}
     if hasattr(r.link, "counters"):
         extra["bus_faults"] = r.link.counters()
+    if on_clock:
+        if r.path_faults or r.babble:
+            extra["bus_faults"] = r.counters()
+        rep = r.bus_report()
+        if rep:
+            extra["bus_timing"] = rep
+            if rep["overloaded"]:
+                print(f"hil: warning: the bus cannot carry the traffic at {rep['bitrate']:g} "
+                      f"bit/s: offered load {rep['offered_load']:.0%}, {rep['still_queued']} "
+                      f"frames still queued at the end, up to {rep['max_queue']} waiting",
+                      file=sys.stderr)
     if r.interrupted:
         # Ctrl-C: the log and both node traces up to here are written; the merged trace and
         # metrics too where the partial run allows, marked as interrupted

@@ -37,6 +37,7 @@ class Run:
     control_rate_hz: float = 1000.0
     substeps: int = 4
     telemetry_every: int = 10
+    bus_bitrate: float = 0.0     # in-process runs: CAN bit time and arbitration (0 = off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,8 +269,12 @@ def load_scenario(path) -> Scenario:
 
     run = _numbers(table(doc, "run", path), Run, path, "run.", {
         "duration_s": (0, 3600, True), "control_rate_hz": (0, 10000, True),
-        "substeps": (1, 1000, False), "telemetry_every": (1, 100000, False)},
+        "substeps": (1, 1000, False), "telemetry_every": (1, 100000, False),
+        "bus_bitrate": (0, 1_000_000, False)},
         ints=("substeps", "telemetry_every"))
+    if 0 < run.bus_bitrate < 10_000:
+        raise SpecError(path, "run.bus_bitrate",
+                        f"must be 0 (off) or a CAN bit rate of 10000 to 1000000 bit/s, got {run.bus_bitrate:g}")
     if not (run.duration_s * run.control_rate_hz) >= 1:
         raise SpecError(path, "run.duration_s", "shorter than one control period")
     start = _numbers(table(doc, "start", path, required=False), Start, path, "start.", {
