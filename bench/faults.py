@@ -1,8 +1,18 @@
-"""Each fault against the clean run, in the in-process lockstep loop (deterministic):
-detection latency in control ticks and the tracking-error penalty. Writes
-bench/results/faults.json.
+"""Each fault against the clean run, in process (deterministic): detection latency in
+control ticks, the tracking-error penalty, and whether the case left a trace (a detected
+fault, or tracking changed by more than MEASURABLE). Writes bench/results/faults.json.
 
     .venv/bin/python bench/faults.py [--scenario scenarios/short_smoke.toml]
+                                     [--delay-scenario scenarios/paper_mixed.toml]
+
+Three groups:
+  cases       the bus faults on --scenario; lockstep except where a case needs the plant on
+              its own clock (a delay, a bus bitrate: hil/clocked.py)
+  delays      delay_ms 0, 0.5, 1, 2, 5 on --delay-scenario, fuzzy and classical, with the
+              plant on its own clock, without bus timing and on a 1 Mbit/s bus; the penalty
+              is against delay 0 on the same bus
+  starvation  a babbling node on an id below every control frame at a rate that fills a
+              1 Mbit/s bus, from 1 s on: ticks until the firmware enters FAULT
 """
 from __future__ import annotations
 
@@ -19,75 +29,156 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_py.controller import FAULT_NAMES, Firmware  # noqa: E402
-from hil import faults, inprocess, runner  # noqa: E402
+from hil import clocked, faults, inprocess, runner  # noqa: E402
 from specfmt.reference import Reference  # noqa: E402
 
+MEASURABLE = 1e-3        # a relative change of the RMS position error above this is a trace
+
+# name: (fault items, start of the fault in s or None, bus bitrate or None)
 CASES = {
-    "clean": ({}, None),
-    "drop 2 %": ({"drop": "0.02"}, None),
-    "delay 2 ms": ({"delay_ms": "2"}, None),
-    "duplicate 5 %": ({"dup": "0.05"}, None),
-    "reorder 5 %": ({"reorder": "0.05"}, None),
-    "corrupt 5 %": ({"corrupt": "0.05"}, None),
-    "silence 0.3 s at 1 s": ({"silence": "1.0:0.3"}, 1.0),
-    "babble 0x7FF at 2 kHz": ({"babble": "0x7ff:2000"}, None),
+    "clean": ({}, None, None),
+    "clean, 1 Mbit/s bus": ({}, None, 1e6),
+    "drop 2 %": ({"drop": "0.02"}, None, None),
+    "delay 2 ms": ({"delay_ms": "2"}, None, None),
+    "duplicate 5 %": ({"dup": "0.05"}, None, None),
+    "reorder 5 %": ({"reorder": "0.05"}, None, None),
+    "corrupt 5 %": ({"corrupt": "0.05"}, None, None),
+    "silence 0.3 s at 1 s": ({"silence": "1.0:0.3"}, 1.0, None),
+    "babble 0x7FF at 2 kHz": ({"babble": "0x7ff:2000"}, None, None),
+    "babble 0x7FF at 2 kHz, 1 Mbit/s bus": ({"babble": "0x7ff:2000"}, None, 1e6),
+    "starvation: babble 0x001 at 10 kHz from 1 s, 1 Mbit/s bus":
+        ({"babble": "0x001:10000:1.0"}, 1.0, 1e6),
 }
+DELAYS_MS = ("0", "0.5", "1", "2", "5")
 
 
-def run_case(sc, art, items, stale_ticks):
-    cfg = dataclasses.replace(runner.firmware_config(sc, "fuzzy"), stale_ticks=stale_ticks)
+def run_case(sc, art, items, stale_ticks, mode="fuzzy", bitrate=None):
+    spec = faults.parse_bus_faults(items, seed=1)
+    on_clock = runner.clocked(sc, spec, bitrate)
+    cfg = dataclasses.replace(
+        runner.firmware_config(sc, mode, "realtime" if on_clock else "lockstep"),
+        stale_ticks=stale_ticks)
     fw = Firmware(None, cfg, artifact=art)
-    r = inprocess.InProcessRun(sc, fw, "fuzzy", faults=faults.parse_bus_faults(items, seed=1))
+    if on_clock:
+        r = clocked.ClockedRun(sc, fw, mode, bitrate=bitrate, faults=spec)
+    else:
+        r = inprocess.InProcessRun(sc, fw, mode, faults=spec)
     r.run()
     ref = Reference(sc.segments, sc.reference_origin())
     err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])
-    # the first FW_STATUS that reports a fault, on the simulated clock
-    from hil import wire
+    # when the firmware entered FAULT, on the plant's tick clock (s)
     fault_t = None
-    for m in r.messages:
-        if m.arbitration_id == wire.frame_id(wire.FW_STATUS) and m.data[2]:
-            fault_t = m.timestamp
-            break
-    return r, fw, err, fault_t
+    if on_clock:
+        if r.fault_events:
+            fault_t = (r.fault_events[0][0] - r.run_start_ns) / 1e9
+    else:
+        from hil import wire
+        for m in r.messages:    # the first FW_STATUS that reports a fault
+            if m.arbitration_id == wire.frame_id(wire.FW_STATUS) and m.data[2]:
+                fault_t = m.timestamp
+                break
+    return r, fw, err, fault_t, on_clock
+
+
+def summarise(r, fw, err, on_clock, clean_rms):
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    s = r.plant.summary()
+    res = {"clock": "plant clock" if on_clock else "lockstep",
+           "faults": [FAULT_NAMES[f] for f in fw.fault_history], "drops": fw.drops,
+           "drop_reasons": dict(fw.drop_reasons), "lost": fw.lost,
+           "plant_misses": s["misses"], "watchdog_trips": s["watchdog_trips"],
+           "rms_position_error_m": rms, "max_position_error_m": float(err.max()),
+           "rms_penalty_vs_clean": rms / clean_rms if clean_rms else None}
+    counters = r.counters() if on_clock else getattr(r.link, "counters", dict)()
+    if counters:
+        res["injected"] = counters
+    if on_clock and r.bus.bitrate:
+        rep = r.bus_report()
+        res["bus"] = {k: rep[k] for k in ("busy_fraction", "offered_load", "still_queued",
+                                          "max_queue", "overloaded")}
+    if fw.fault_history:
+        res["rms_penalty_vs_clean"] = None   # the run stopped: error after FAULT is not tracking
+        res["trace"] = "detected: " + ",".join(res["faults"])
+    elif clean_rms and abs(rms / clean_rms - 1) > MEASURABLE:
+        res["trace"] = f"tracking changed {100 * (rms / clean_rms - 1):+.2f} %"
+    else:
+        res["trace"] = "none" + (" (frames rejected and counted)" if fw.drops else "")
+    return res
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default=str(ROOT / "scenarios/short_smoke.toml"))
+    p.add_argument("--delay-scenario", default=str(ROOT / "scenarios/paper_mixed.toml"))
     p.add_argument("--table", default=str(ROOT / "build/paper.flut"))
     p.add_argument("--stale-ticks", type=int, default=50)
+    p.add_argument("--skip-delays", action="store_true", help="only the fault cases")
     p.add_argument("-o", "--output", default=str(ROOT / "bench/results/faults.json"))
     args = p.parse_args(argv)
     sc = runner.load_scenario(args.scenario)
     art = runner.load_artifact(args.table)
     period = sc.control_period_s
     results = {}
-    clean_rms = None
-    for name, (items, start_s) in CASES.items():
+    clean_rms = {}          # per bus bitrate: the cases on a timed bus against its clean run
+    for name, (items, start_s, bitrate) in CASES.items():
         t0 = time.perf_counter()
-        r, fw, err, fault_t = run_case(sc, art, items, args.stale_ticks)
-        rms = float(np.sqrt(np.mean(err ** 2)))
-        clean_rms = rms if name == "clean" else clean_rms
-        res = {"faults": [FAULT_NAMES[f] for f in fw.fault_history], "drops": fw.drops,
-               "drop_reasons": dict(fw.drop_reasons), "lost": fw.lost,
-               "plant_misses": r.plant.summary()["misses"],
-               "watchdog_trips": r.plant.summary()["watchdog_trips"],
-               "rms_position_error_m": rms, "max_position_error_m": float(err.max()),
-               "rms_penalty_vs_clean": rms / clean_rms if clean_rms else None,
-               "wall_s": time.perf_counter() - t0}
-        if hasattr(r.link, "counters"):
-            res["injected"] = r.link.counters()
+        r, fw, err, fault_t, on_clock = run_case(sc, art, items, args.stale_ticks,
+                                                 bitrate=bitrate)
+        res = summarise(r, fw, err, on_clock, clean_rms.get(bitrate))
+        if not items:
+            clean_rms[bitrate] = res["rms_position_error_m"]
+            res["rms_penalty_vs_clean"] = 1.0
+            res["trace"] = "-"
         if start_s is not None and fault_t is not None:
             res["detection_latency_ticks"] = int(round((fault_t - start_s) / period))
-        if fw.fault_history:
-            res["rms_penalty_vs_clean"] = None   # the run stopped: error after FAULT is not tracking
+        res["wall_s"] = time.perf_counter() - t0
         results[name] = res
-        print(f"{name:24s} faults={res['faults']} drops={res['drops']} "
-              f"rms={rms * 1e3:.2f} mm detection={res.get('detection_latency_ticks')}", flush=True)
-    out = {"scenario": sc.name, "stale_ticks": args.stale_ticks, "cases": results}
+        print(f"{name:58s} faults={res['faults']} misses={res['plant_misses']} "
+              f"rms={res['rms_position_error_m'] * 1e3:.3f} mm "
+              f"detection={res.get('detection_latency_ticks')} trace: {res['trace']}", flush=True)
+    out = {"scenario": sc.name, "stale_ticks": args.stale_ticks,
+           "measurable_rms_change": MEASURABLE, "cases": results,
+                  "no_trace": [n for n, r in results.items() if r["trace"].startswith("none")]}
+    if not args.skip_delays:
+        dsc = runner.load_scenario(args.delay_scenario)
+        delays = {}
+        for mode in ("fuzzy", "classical"):
+            for bus_name, bitrate in (("no bus timing", None), ("1 Mbit/s", 1e6)):
+                base = None
+                for d in DELAYS_MS:
+                    t0 = time.perf_counter()
+                    items = {"delay_ms": d} if d != "0" else {}
+                    # delay 0 on the plant's clock too: the same loop as the delayed runs
+                    r, fw, err, _, on_clock = run_case(dsc, art, items, args.stale_ticks,
+                                                       mode=mode, bitrate=bitrate or 0)
+                    if not on_clock:
+                        r, fw, err, _, on_clock = _clocked_clean(dsc, art, args.stale_ticks, mode)
+                    res = summarise(r, fw, err, on_clock, base)
+                    if base is None:
+                        base = res["rms_position_error_m"]
+                        res["rms_penalty_vs_clean"] = 1.0
+                    res["wall_s"] = time.perf_counter() - t0
+                    key = f"{mode}, {bus_name}, delay {d} ms"
+                    delays[key] = res
+                    print(f"{key:40s} misses={res['plant_misses']} trips={res['watchdog_trips']} "
+                          f"rms={res['rms_position_error_m'] * 1e3:.3f} mm "
+                          f"penalty={res['rms_penalty_vs_clean']} faults={res['faults']}",
+                          flush=True)
+        out["delays"] = {"scenario": dsc.name, "ticks": dsc.n_ticks, "runs": delays}
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(out, indent=2) + "\n")
     return 0
+
+
+def _clocked_clean(sc, art, stale_ticks, mode):
+    """Delay 0 without bus timing: the plant on its own clock with instant delivery."""
+    cfg = dataclasses.replace(runner.firmware_config(sc, mode, "realtime"), stale_ticks=stale_ticks)
+    fw = Firmware(None, cfg, artifact=art)
+    r = clocked.ClockedRun(sc, fw, mode, bitrate=None)
+    r.run()
+    ref = Reference(sc.segments, sc.reference_origin())
+    err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])
+    return r, fw, err, None, True
 
 
 if __name__ == "__main__":

@@ -100,6 +100,10 @@ class InstantBus:
     def pending(self) -> int:
         return len(self._q)
 
+    def pending_from(self, src: str) -> int:
+        return sum(1 for q in self._q if q[0] == src) + (
+            self._current is not None and self._current[0] == src)
+
     def start(self, t_ns: int) -> bool:
         if self._current is not None or not self._q:
             return False
@@ -148,6 +152,11 @@ class TimedBus:
 
     def pending(self) -> int:
         return len(self._pending)
+
+    def pending_from(self, src: str) -> int:
+        """Frames of `src` not yet received (queued or on the bus)."""
+        return sum(1 for p in self._pending if p[2] == src) + (
+            self._current is not None and self._current[0] == src)
 
     def start(self, t_ns: int) -> bool:
         """At t_ns with the bus idle (after free_ns): arbitration among the pending frames."""

@@ -15,7 +15,11 @@ firmware <-> plant deliveries from the plant's tick 0 on (their times are on its
 clock): a delayed frame reaches its peer late without being sent twice, and a babbling node
 is a node on the bus (with a bitrate it takes bus time and wins arbitration by its id).
 No wall clock anywhere: the same scenario gives the same frames every run. Time is kept in
-integer nanoseconds; a frame that arrives at the very instant of a tick is in time."""
+integer nanoseconds. The plant's tick at t0 + (k+1) dt comes before any frame that arrives at
+that very instant: a command applies from the moment it arrives, so one that arrives at the
+tick drives the next period (a round trip of a whole period or more is a miss); with no
+delay and no bitrate the torque of tick k arrives at t0 + k dt and drives period k, as in
+lockstep (the same torque bytes)."""
 from __future__ import annotations
 
 import dataclasses
@@ -174,18 +178,18 @@ class ClockedRun(InProcessRun):
     # --- the loop -----------------------------------------------------------------------
 
     def _settle(self) -> None:
-        """Everything that happens at now_ns: arrivals, the plant's tick, the firmware's
+        """Everything that happens at now_ns: the plant's tick, arrivals, the firmware's
         timer, then (the bus idle) the start of the next frame, until nothing is left."""
         while True:
             moved = False
+            if self._plant_due():     # first: a frame arriving at the tick is late for it
+                deadline = self.plant.next_deadline(self._now_s())
+                self._emit("plant", self.plant.poll(max(deadline, self._now_s())))
+                moved = True
             self._release_faulty()
             while self._arrivals and self._arrivals[0][0] <= self.now_ns:
                 _, _, dst, arb, data = heapq.heappop(self._arrivals)
                 self._dispatch(dst, arb, data)
-                moved = True
-            if self._plant_due():
-                deadline = self.plant.next_deadline(self._now_s())
-                self._emit("plant", self.plant.poll(max(deadline, self._now_s())))
                 moved = True
             if self._fw_timer_ns <= self.now_ns:
                 before = len(self.fw.fault_history)
@@ -245,8 +249,11 @@ class ClockedRun(InProcessRun):
         self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))
         self._harness_send(session_mod.origin_frame(self.enc, self.sc.reference_origin()))
         # arm once the first segments are queued (the harness's top-up is one at a time)
+        # and every harness frame is through: with arbitration REF_ORIGIN (0x220) loses to
+        # the segments and REF_ACK, and an ARM (0x010) sent meanwhile would overtake it
         self._run_until(lambda: self.next_seg > 0 and not self.in_flight
-                        and (self.free == 0 or self.next_seg == len(self.segments)),
+                        and (self.free == 0 or self.next_seg == len(self.segments))
+                        and not self.bus.pending_from("hil"),
                         "queue the reference")
         self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_ARM, MODE=self.mode))
         self._run_until(lambda: self.plant.done, "finish")
