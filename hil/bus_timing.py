@@ -131,7 +131,7 @@ class TimedBus:
         if not bitrate > 0:
             raise ValueError("bitrate must be > 0")
         self.bitrate = float(bitrate)
-        self._pending: list = []        # heap of (arb_id, order, src, msg, queued_ns)
+        self._pending: list = []        # heap of (arb_id, order, src, msg, queued_ns, bits)
         self._order = 0
         self._current = None            # (src, msg, start_ns, rx_ns, free_ns)
         self.free_ns = 0
@@ -145,8 +145,9 @@ class TimedBus:
         return int(round(bits * 1e9 / self.bitrate))
 
     def queue(self, src: str, msg, t_ns: int) -> None:
-        self.offered_bits += message_bits(msg)
-        heapq.heappush(self._pending, (msg.arbitration_id, self._order, src, msg, t_ns))
+        bits = message_bits(msg)
+        self.offered_bits += bits
+        heapq.heappush(self._pending, (msg.arbitration_id, self._order, src, msg, t_ns, bits))
         self._order += 1
         self.max_pending = max(self.max_pending, len(self._pending))
 
@@ -162,8 +163,7 @@ class TimedBus:
         """At t_ns with the bus idle (after free_ns): arbitration among the pending frames."""
         if self._current is not None or not self._pending or t_ns < self.free_ns:
             return False
-        arb, _, src, msg, queued = heapq.heappop(self._pending)
-        bits = message_bits(msg)
+        arb, _, src, msg, queued, bits = heapq.heappop(self._pending)
         rx = t_ns + self._ns(bits - IFS_BITS)
         free = t_ns + self._ns(bits)
         self._current = (src, msg, t_ns, rx, free)

@@ -473,9 +473,10 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
         if rep:
             extra["bus_timing"] = rep
             if rep["overloaded"]:
-                print(f"hil: warning: the bus cannot carry the traffic at {rep['bitrate']:g} "
-                      f"bit/s: offered load {rep['offered_load']:.0%}, {rep['still_queued']} "
-                      f"frames still queued at the end, up to {rep['max_queue']} waiting",
+                print(f"hil: warning: the bus did not carry the traffic at {rep['bitrate']:g} "
+                      f"bit/s: {rep['still_queued']} frames still queued at the end, up to "
+                      f"{rep['max_queue']} waiting (offered load over the whole run "
+                      f"{rep['offered_load']:.0%}, bus busy {rep['busy_fraction']:.0%})",
                       file=sys.stderr)
     if r.interrupted:
         # Ctrl-C: the log and both node traces up to here are written; the merged trace and

@@ -179,7 +179,7 @@ def test_an_overloaded_bus_makes_the_loop_miss_and_is_reported(smoke, tmp_path, 
     bt = m["bus_timing"]
     assert bt["overloaded"] and bt["offered_load"] > 1 and bt["still_queued"] > 0
     assert m["timing"]["deadline_misses"] > smoke.n_ticks // 2
-    assert "cannot carry the traffic" in capsys.readouterr().err
+    assert "did not carry the traffic" in capsys.readouterr().err
     assert res["metrics"]["clock"] == "plant clock"
 
 
