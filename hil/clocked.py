@@ -15,11 +15,13 @@ firmware <-> plant deliveries from the plant's tick 0 on (their times are on its
 clock): a delayed frame reaches its peer late without being sent twice, and a babbling node
 is a node on the bus (with a bitrate it takes bus time and wins arbitration by its id).
 No wall clock anywhere: the same scenario gives the same frames every run. Time is kept in
-integer nanoseconds. The plant's tick at t0 + (k+1) dt comes before any frame that arrives at
-that very instant: a command applies from the moment it arrives, so one that arrives at the
-tick drives the next period (a round trip of a whole period or more is a miss); with no
-delay and no bitrate the torque of tick k arrives at t0 + k dt and drives period k, as in
-lockstep (the same torque bytes)."""
+integer nanoseconds. The plant integrates a whole period with one torque (zero-order hold),
+the newest command that arrived during it, as plant_sim's real-time role does: a command
+drives the period in which it arrives, floor(round trip / dt) periods after the one it was
+computed for (up to a period earlier than its arrival, never later). The plant's tick at
+t0 + (k+1) dt comes before any frame that arrives at that very instant, so a round trip of
+a whole period is a miss; with no delay and no bitrate the torque of tick k arrives at
+t0 + k dt and drives period k, as in lockstep (the same torque bytes)."""
 from __future__ import annotations
 
 import dataclasses

@@ -74,3 +74,13 @@ def test_fault_args_parse():
     assert parse_fault_args(["drop=0.1", "silence=1:2"]) == {"drop": "0.1", "silence": "1:2"}
     with pytest.raises(UserError, match="NAME=VALUE"):
         parse_fault_args(["drop"])
+
+
+def test_babble_can_start_later():
+    spec = parse_bus_faults({"babble": "0x001:1000:0.5"})
+    assert spec.babble == (0x001, 1000.0) and spec.babble_from_s == 0.5
+    bf, out = run({"babble": "0x001:1000:0.5"}, n=1000)
+    ts = [t for t, a, _ in out if a == 0x001 and t < 1.0]
+    assert ts and min(ts) >= 0.5 and 495 <= len(ts) <= 505
+    with pytest.raises(UserError, match="T0"):
+        parse_bus_faults({"babble": "0x001:1000:x"})
