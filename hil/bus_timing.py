@@ -142,7 +142,7 @@ class TimedBus:
         self.max_wait_ns: dict[int, int] = {}
 
     def _ns(self, bits: int) -> int:
-        return int(round(bits * 1e9 / self.bitrate))
+        return round(bits * 1e9 / self.bitrate)
 
     def queue(self, src: str, msg, t_ns: int) -> None:
         bits = message_bits(msg)

@@ -63,7 +63,7 @@ class ClockedRun(InProcessRun):
                                 ("plant", "fw"): BusFaults(dataclasses.replace(clean, seed=faults.seed + 1))}
             if faults.babble and faults.babble[1] > 0:
                 bid, hz = faults.babble
-                self.babble = {"id": bid, "period_ns": int(round(1e9 / hz)),
+                self.babble = {"id": bid, "period_ns": round(1e9 / hz),
                                "from_s": faults.babble_from_s, "next_ns": None,
                                "rng": random.Random(faults.seed + 2), "sent": 0,
                                "overflow": 0, "waiting": False, "owed": 0}
@@ -118,7 +118,7 @@ class ClockedRun(InProcessRun):
             return None
         ts = [f.next_release() for f in self.path_faults.values()]
         ts = [t for t in ts if t is not None]
-        return self.run_start_ns + int(round(min(ts) * 1e9)) if ts else None
+        return self.run_start_ns + round(min(ts) * 1e9) if ts else None
 
     def _dispatch(self, dst: str, arb: int, data: bytes) -> None:
         now_s, now_us = self._now_s(), self.now_ns // 1000
@@ -141,7 +141,7 @@ class ClockedRun(InProcessRun):
     def _shift_fault_windows(self) -> None:
         b = self.babble
         if b is not None:
-            b["next_ns"] = self.run_start_ns + int(round(b["from_s"] * 1e9))
+            b["next_ns"] = self.run_start_ns + round(b["from_s"] * 1e9)
 
     def _note_faults(self, before: int) -> None:
         for code in self.fw.fault_history[before:]:
@@ -217,10 +217,10 @@ class ClockedRun(InProcessRun):
 
     def _plant_due(self) -> bool:
         d = self.plant.next_deadline(self._now_s())
-        return int(round(d * 1e9)) <= self.now_ns
+        return round(d * 1e9) <= self.now_ns
 
     def _next_ns(self) -> int:
-        cands = [int(round(self.plant.next_deadline(self._now_s()) * 1e9)), self._fw_timer_ns]
+        cands = [round(self.plant.next_deadline(self._now_s()) * 1e9), self._fw_timer_ns]
         if self._arrivals:
             cands.append(self._arrivals[0][0])
         b = self.bus.next_ns()

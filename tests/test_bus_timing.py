@@ -1,8 +1,10 @@
 """The CAN bus timing model (hil.bus_timing): exact frame lengths, arbitration by lowest id,
 a busy bus makes frames wait, an overloaded bus queues and says so; and the in-process run
 on it (hil.clocked) through `hil run --bus-bitrate`."""
+import itertools
 import json
 import random
+from pathlib import Path
 
 import can
 import pytest
@@ -161,7 +163,7 @@ def test_at_1_mbit_the_recorder_shows_the_bus_and_nothing_is_late(smoke):
     assert r.plant.summary()["misses"] == 0 and r.plant.plant.tick == smoke.n_ticks
     msgs = r.messages
     # frames are stamped when received: no two overlap on the bus
-    for a, b in zip(msgs, msgs[1:]):
+    for a, b in itertools.pairwise(msgs):
         assert b.timestamp * 1e9 - a.timestamp * 1e9 >= bus_timing.message_bits(b) * 1000 - 1
     # POSE_FIX (0x120) and WHEEL_ENC (0x110) are queued at the same instant: WHEEL_ENC
     # wins, and then the torque it triggers (0x100) beats the waiting POSE_FIX too
@@ -184,7 +186,7 @@ def test_an_overloaded_bus_makes_the_loop_miss_and_is_reported(smoke, tmp_path, 
 
 
 def test_bus_bitrate_is_a_scenario_field(tmp_path):
-    text = open(SMOKE).read().replace("duration_s = 2.0", "duration_s = 2.0\nbus_bitrate = 500000", 1)
+    text = Path(SMOKE).read_text().replace("duration_s = 2.0", "duration_s = 2.0\nbus_bitrate = 500000", 1)
     p = tmp_path / "s.toml"
     p.write_text(text)
     assert load_scenario(p).run.bus_bitrate == 500000

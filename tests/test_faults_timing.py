@@ -101,7 +101,7 @@ def test_a_low_id_babbler_starves_the_bus_and_the_firmware_stops(sc):
     # the plant's drive did not get a command either: its watchdog zeroed the torque
     assert r.plant.summary()["watchdog_trips"] == 1
     wd = r.plant.plant.drive.watchdog_periods
-    k = int(round(t0 / period))
+    k = round(t0 / period)
     assert all(p.tau_r == 0 and p.tau_l == 0 for p in r.plant_rows[k + wd + 1:])
     rep = r.bus_report()
     assert rep["overloaded"] and rep["still_queued"] > 100
