@@ -92,7 +92,15 @@ def _cia402_bus_load(messages, n_ticks: int, dt: float, bitrate: float) -> dict:
     sel = messages[starts[-1]:end]
     bits = sum(metrics.can_frame_bits_worst(m.dlc, m.is_extended_id) for m in sel)
     return {"bus_load": bits / (n_ticks * dt * bitrate), "bits_per_tick": bits / n_ticks,
-            "frames_per_tick": len(sel) / n_ticks, "bitrate": bitrate}
+            "frames_per_tick": len(sel) / n_ticks, "bitrate": bitrate,
+            "bus_load_exact": exact_bits(sel) / (n_ticks * dt * bitrate)}
+
+
+def exact_bits(messages) -> int:
+    """Bits on the wire of these frames with the stuff bits their own bits need (what
+    can-utils' `canbusload -e` counts; hil.bus_timing), error frames excluded."""
+    from .bus_timing import message_bits
+    return sum(message_bits(m) for m in messages if not m.is_error_frame)
 
 
 def cia402_round_trips(messages) -> np.ndarray:
@@ -174,4 +182,5 @@ def bus_load_per_tick(messages, n_ticks: int, dt: float, bitrate: float = 1e6) -
         "bits_per_tick": bits / n_ticks,
         "frames_per_tick": len(sel) / n_ticks,
         "bitrate": bitrate,
+        "bus_load_exact": exact_bits(sel) / (duration * bitrate),
     }

@@ -200,3 +200,13 @@ def test_hil_run_bus_bitrate_flag_is_checked(tmp_path, capsys):
     rc = main(["run", "--scenario", SMOKE, "--interface", "virtual", "--bus-bitrate", "5",
                "--out", str(tmp_path)])
     assert rc == 2 and "--bus-bitrate" in capsys.readouterr().err
+
+
+def test_recorded_logs_report_the_exact_load_beside_the_worst_case(smoke, tmp_path):
+    from hil import buslog
+    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+    runner.run_inprocess(SMOKE, "classical", artifact=art, out=tmp_path)
+    msgs = buslog.read_log(tmp_path / "bus.log")
+    load = buslog.bus_load_per_tick(msgs, smoke.n_ticks, smoke.control_period_s)
+    assert 0.5 * load["bus_load"] < load["bus_load_exact"] < load["bus_load"]
+    assert buslog.exact_bits(msgs) == sum(bus_timing.message_bits(m) for m in msgs)
