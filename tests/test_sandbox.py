@@ -190,9 +190,23 @@ def guests():
 
 
 def _guest_pids():
-    out = subprocess.run(["pgrep", "-f", "linux.uml|qemu-system"], capture_output=True,
-                         text=True).stdout
+    """Processes of any sandbox boot: UML, vng, virtme-run and QEMU all carry the boot's
+    work dir (/tmp/hil-sandbox-*) in their arguments."""
+    out = subprocess.run(["pgrep", "-f", "hil-sandbox-"], capture_output=True, text=True).stdout
     return set(out.split())
+
+
+def _alive(pids) -> set:
+    """Those of pids still running (not gone, not a zombie)."""
+    alive = set()
+    for pid in pids:
+        try:
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":
+            alive.add(pid)
+    return alive
 
 
 def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path, monkeypatch):
@@ -210,7 +224,7 @@ def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path,
         assert f"out-{name}" in r.stdout and "shm-ok" in r.stdout
         assert "err" in r.stderr and f"backend {name}" in r.stderr
         assert marker.read_text().strip() == str(tmp_path)
-        assert _guest_pids() <= before, f"a {name} process outlived the command"
+        assert not _alive(_guest_pids() - before), f"a {name} process outlived the command"
 
 
 def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
@@ -226,7 +240,8 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
         while not started.exists():
             assert time.monotonic() < deadline, "guest never started the command"
             time.sleep(0.2)
-        assert _guest_pids() - before, "no guest process while the command runs"
+        ours = _guest_pids() - before
+        assert ours, "no guest process while the command runs"
         p.send_signal(signal.SIGINT)
         p.wait(timeout=60)
     finally:
@@ -235,7 +250,7 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
             p.wait()
     assert p.returncode != 0
     time.sleep(1)
-    assert _guest_pids() <= before, "a guest process outlived the sandbox"
+    assert not _alive(ours), "a guest process outlived the sandbox"
 
 
 def test_qemu_fallback_gets_a_vcan_smoke_run_where_uml_boots():
