@@ -64,7 +64,9 @@ def _run_argv(mode: str, args, out: Path, channel: str, interface: str) -> list[
     argv = [sys.executable, "-m", "hil", "run", "--scenario", str(args.scenario),
             "--mode", mode, "--interface", interface, "--channel", channel,
             "--table", str(args.table), "--spec", str(args.spec), "--profile", args.profile,
-            "--out", str(out / mode), "--no-progress"]
+            "--out", str(out / mode)]
+    if args.no_progress:
+        argv.append("--no-progress")
     if args.transient_s is not None:
         argv += ["--transient-s", repr(args.transient_s)]
     return argv
@@ -119,7 +121,8 @@ def start(p: Plan, args, out: Path, log) -> None:
 
 
 def result(p: Plan, mode: str, out: Path) -> dict:
-    """The finished run of `mode`, read back from its folder."""
+    """The finished run of `mode`, read back from its folder (each run prints its own
+    progress lines meanwhile)."""
     p.thread.join()
     if p.error is not None:
         raise p.error

@@ -119,16 +119,21 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
 
 
 class _Progress:
-    """A tqdm bar on stderr (when enabled) that also counts ticks for an on_tick hook."""
+    """A tqdm bar on stderr (when enabled) that also counts ticks for an on_tick hook. Where
+    stderr is no terminal (a log file, a CI job, a sandbox guest's output) a bar is a stream
+    of carriage returns: there a plain line every tenth of the run says how far it is."""
 
     def __init__(self, total, enabled, desc):
         self.bar = None
         self.ticks = 0
         self.on_tick = None
-        if enabled:
+        self.total, self.desc, self.lines, self.next_line = total, desc, False, 0
+        if enabled and sys.stderr.isatty():
             from tqdm import tqdm
             self.bar = tqdm(total=total, desc=desc, unit="tick", file=sys.stderr,
                             mininterval=0.5, leave=False)
+        elif enabled and total:
+            self.lines, self.next_line, self.t0 = True, total // 10, time.monotonic()
 
     def update(self, n):
         self.ticks += n
@@ -136,6 +141,10 @@ class _Progress:
             self.on_tick(self.ticks)
         if self.bar is not None:
             self.bar.update(n)
+        elif self.lines and self.ticks >= self.next_line:
+            print(f"{self.desc}: tick {self.ticks}/{self.total} "
+                  f"({time.monotonic() - self.t0:.0f} s)", file=sys.stderr, flush=True)
+            self.next_line += max(1, self.total // 10)
 
     def close(self):
         if self.bar is not None:
