@@ -19,6 +19,7 @@ from collections import deque
 
 from . import fx
 from . import laws
+from . import supervision
 from . import wire
 
 STATE_DISARMED, STATE_ARMED, STATE_FAULT = 0, 1, 2
@@ -26,9 +27,13 @@ STATE_NAMES = ("DISARMED", "ARMED", "FAULT")
 MODE_FUZZY, MODE_CLASSICAL = 0, 1
 MODE_NAMES = ("fuzzy", "classical")
 FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVERFLOW, \
-    FAULT_STOPPED, FAULT_POSE_LOST, FAULT_DRIVE, FAULT_ENCODER_JUMP = range(9)
+    FAULT_STOPPED, FAULT_POSE_LOST, FAULT_DRIVE, FAULT_ENCODER_JUMP, FAULT_TRACKING_LOST, \
+    FAULT_OVERSPEED = range(11)
 FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED",
-               "POSE_LOST", "DRIVE", "ENCODER_JUMP")
+               "POSE_LOST", "DRIVE", "ENCODER_JUMP", "TRACKING_LOST", "OVERSPEED")
+# The faults whose reaction is a controlled stop (both wheels braked to standstill within
+# the torque limit, then zero torque): the encoders and the drives are still trusted.
+STOP_FAULTS = (FAULT_TRACKING_LOST, FAULT_OVERSPEED)
 CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
 REF_END_POLICIES = ("fault", "hold", "stop")
 
@@ -50,7 +55,10 @@ CALIBRATION_Q = {
     "mass_kg": 16, "inertia_kgm2": 16, "torque_limit_nm": 16,
     "counts_per_rev": 0, "counter_bits": 0, "control_period_us": 0,
     "kc_x": 16, "kc_y": 16, "kc_th": 16, "kd": 16,
+    "max_wheel_speed_rad_s": 16,
 }
+# Fields a table may lack (older tables): absent means no wheel-speed limit.
+CALIBRATION_OPTIONAL = ("max_wheel_speed_rad_s",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +81,16 @@ class FirmwareConfig:
     max_counter_jump: int = 7         # a counter step above this is out of order: dropped
     max_counts_per_tick: int = 1024   # a wheel faster than this (10 m/s at the default
                                       # encoder and 1 kHz) is an encoder glitch: FAULT
+    # supervision (docs/safety.md): a following-error window and the wheel-speed limit of
+    # the table's calibration, both reacting with a controlled stop
+    tracking_window_mm: int = 2000    # |position error| above this for longer than
+    tracking_time_ms: int = 1000      # this: FAULT TRACKING_LOST (window 0 = off)
+    speed_band_pct: int = 10          # torque shaped over the top 10 % below the limit
+    overspeed_margin_pct: int = 20    # a wheel 20 % above the limit: FAULT OVERSPEED
+    stop_full_torque_mrad_s: int = 1000   # controlled stop: full brake torque above this
+                                          # wheel speed, proportional below
+    stop_timeout_ms: int = 3000       # not at standstill by then: zero torque anyway (above
+                                      # the bound of docs/safety.md at the defaults)
 
     def problems(self) -> list[str]:
         p = []
@@ -102,6 +120,12 @@ CONFIG_BOUNDS = {
     "counter_timeout_us": (0, 100000000, ""),
     "max_counter_jump": (1, 15, ""),
     "max_counts_per_tick": (1, 1 << 23, ""),
+    "tracking_window_mm": (0, 1000000, "0 = no window"),
+    "tracking_time_ms": (0, 1000000, ""),
+    "speed_band_pct": (1, 100, ""),
+    "overspeed_margin_pct": (0, 1000, ""),
+    "stop_full_torque_mrad_s": (1, 1000000, ""),
+    "stop_timeout_ms": (1, 1000000, ""),
 }
 
 
@@ -116,6 +140,8 @@ class Calibration:
     def __init__(self, values: dict, frac_bits: dict, speed_window: int):
         c = {}
         for name, q in CALIBRATION_Q.items():
+            if name not in values and name in CALIBRATION_OPTIONAL:
+                continue
             if name not in values:
                 raise CalibrationError(f"calibration field {name} missing from the table")
             v = values[name]
@@ -132,7 +158,9 @@ class Calibration:
                          ("mass_kg", c["mass_kg"] > 0), ("inertia_kgm2", c["inertia_kgm2"] > 0),
                          ("torque_limit_nm", 0 < c["torque_limit_nm"] <= 32767 * 65536 // 1000),
                          ("counts_per_rev", cpr > 0), ("counter_bits", 2 <= bits <= 24),
-                         ("control_period_us", 50 <= dt <= 1000000)):
+                         ("control_period_us", 50 <= dt <= 1000000),
+                         ("max_wheel_speed_rad_s", 0 <= c.get("max_wheel_speed_rad_s", 0)
+                          <= 1000 << 16)):
             if not ok:
                 raise CalibrationError(f"calibration field {name} out of range: {c[name]}")
         w = speed_window
@@ -153,11 +181,19 @@ class Calibration:
         self.kv = fx.div_round(self.m_per_count_q48 * _US, 2 * w * dt)
         self.kw = fx.div_round((self.m_per_count_q48 * _US) << 24, 2 * half_track * w * dt)
         self.rate_q16 = fx.div_round(_US << 16, dt)                   # 1/dt, for dv_c/dt
+        self.max_wheel_q16 = c.get("max_wheel_speed_rad_s", 0)        # 0: no limit
+        self._units = (cpr, dt, w)
         # what the tick reads, in one tuple (one attribute lookup per tick)
         self.tick_consts = (self.enc_mask, self.enc_half, self.period_us, self.kv, self.kw,
                             self.th48_per_count, self.m_per_count_q48, self.rate_q16,
                             self.m_q16, self.i_q16, self.md_q16, self.r_q24,
                             self.r_over_half_track_q24, self.tau_limit_q16)
+
+    def wheel_units(self, q16: int) -> int:
+        """A wheel speed (Q16 rad/s) in the units the tick measures wheels in: twice the
+        wheel's counts over the speed window (sum_s + sum_d is the right wheel's)."""
+        cpr, dt, w = self._units
+        return fx.div_round((q16 * cpr * dt * w * 2) << 46, fx.TWO_PI_Q62 * _US)
 
 
 _EX, _KX, _VC, _V, _TAU = (TRACE_COLUMNS.index(c) for c in ("ex", "kx", "vc", "v", "tau_r"))
@@ -171,6 +207,10 @@ _HALF_BAM = fx.HALF_BAM
 _ENC_CRC0 = wire.ID_CRC_STATE[wire.WHEEL_ENC]
 _INV_2PI = fx.INV_TWO_PI_Q36
 _B = fx.OVF_BIAS
+_shape, _outside, _brake = supervision.shape_torque, supervision.outside_window, \
+    supervision.brake_torque
+_STILL_TICKS = 20        # controlled stop: neither wheel more than a count from where it was
+                         # this many periods ago is standstill (under 0.5 mm/s), then zero
 
 
 def _seg_value(v0_q32: int, a_q32: int, t_qus: int) -> int:
@@ -204,10 +244,12 @@ class Firmware:
             self.cal = Calibration(artifact.calibration, artifact.calibration_frac_bits,
                                    self.config.speed_window)
             self.artifact = artifact
+            self.sup = supervision.Supervisor(self.cal, self.config)
         except Exception as exc:      # a bad table must never crash the node: report it
             self.table_error = f"{type(exc).__name__}: {exc}"
             self.artifact = None
             self.cal = None
+            self.sup = None
         self.state = STATE_DISARMED
         self.fault = FAULT_BAD_TABLE if self.cal is None else FAULT_NONE
         self.mode = self.config.mode
@@ -222,6 +264,9 @@ class Firmware:
         self.ignored = 0              # frames of ids the firmware does not receive
         self.faults = 0               # entries into FAULT
         self.fault_history: list[int] = []
+        self.stopping = False         # FAULT with a controlled stop under way
+        self.stop_result = None       # how the last controlled stop ended
+        self.stop_periods = 0         # ... after this many control periods of braking
         self._rx_cnt: dict[int, tuple[int, int]] = {}   # id -> (last counter, when)
         self._rx_cand: dict[int, int] = {}   # a rejected counter that may start a new run
         self._tx_cnt = [0] * 2048
@@ -291,6 +336,9 @@ class Firmware:
     def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
         """Call often (the node does every few ms): the stale-encoder check and 10 Hz status."""
         out = []
+        if self.stopping and now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
+            self._end_stop("stale encoder")     # no speed to brake on: let go
+            out.append(self._torque_frame(self._last_echo, 0, 0))
         if self.state == STATE_ARMED and self.run_tick > 0:
             # armed and waiting for tick 0 is not stale: nothing has been commanded yet
             if now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
@@ -355,7 +403,9 @@ class Firmware:
         return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} "
                 f"pose_rejected={self.pose_rejected} faults={self.faults} "
                 f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}"
-                + (f" fault={FAULT_NAMES[self.fault]}" if self.fault != FAULT_NONE else ""))
+                + (f" fault={FAULT_NAMES[self.fault]}" if self.fault != FAULT_NONE else "")
+                + (f" stop={self.stop_result or 'braking'} after {self.stop_periods} periods"
+                   if self.stop_result or self.stopping else ""))
 
     # --- frames in --------------------------------------------------------------------------
 
@@ -375,6 +425,8 @@ class Firmware:
                 self.state = STATE_DISARMED
         elif cmd == CMD_ARM or cmd == CMD_REARM:
             if self.state == STATE_FAULT and cmd == CMD_REARM:
+                if self.stopping:
+                    self._end_stop("rearmed")
                 self.state = STATE_DISARMED
                 self.fault = FAULT_NONE
             if self.state == STATE_DISARMED:
@@ -405,6 +457,8 @@ class Firmware:
 
     def _on_enc(self, cnt, enc_r, enc_l, now_us, periods=1):
         self._last_echo = cnt
+        if self.stopping:
+            return self._stop_tick(cnt, enc_r, enc_l, now_us, periods)
         if self.state != STATE_ARMED:
             return [self._torque_frame(cnt, 0, 0)]
         late = (self.run_tick > 0
@@ -484,6 +538,7 @@ class Firmware:
         self._win_i = 0
         self._sum_s = self._sum_d = 0
         self.vc_prev = self.wc_prev = 0
+        self._track_us = 0            # time the position error has been outside the window
         self.last = (0,) * len(TRACE_COLUMNS)   # the last tick's row, pose in Q32 / 48-bit
 
     def _start_run(self, enc_r: int, enc_l: int) -> None:
@@ -654,6 +709,20 @@ class Firmware:
                                             r_over_half_track)
         tau_r = -lim if tau_r < -lim else lim if tau_r > lim else tau_r
         tau_l = -lim if tau_l < -lim else lim if tau_l > lim else tau_l
+        sup = self.sup
+        stop = FAULT_NONE
+        if sup.top:                   # the wheel-speed limit (docs/safety.md)
+            sr, sl = self._sum_s + self._sum_d, self._sum_s - self._sum_d
+            if sr > sup.over or -sr > sup.over or sl > sup.over or -sl > sup.over:
+                stop = FAULT_OVERSPEED
+            tau_r = _shape(tau_r, sr, sup)
+            tau_l = _shape(tau_l, sl, sup)
+        if _outside(ex, ey, sup.window2):
+            self._track_us += period_us * periods
+            if self._track_us > sup.window_us:
+                stop = stop or FAULT_TRACKING_LOST
+        else:
+            self._track_us = 0
 
         self.last = (self.run_period, STATE_ARMED, self.mode, self.fault, self.x, self.y,
                      th, self.xr, self.yr, self.thr, ex, ey, eth, kx, ky, kth, kd,
@@ -663,6 +732,8 @@ class Firmware:
             # the state or the error left its range: nothing downstream can be trusted
             self.sat.count += 1
             return self._fault_tick(echo, FAULT_OVERFLOW)
+        if stop:
+            return self._stop_fault_tick(echo, stop)
         if o3 | o4:
             # u or tau before the drive limit beyond int32 (a C port holds these Q16
             # products in 64-bit accumulators): the torque is clipped to the limit above,
@@ -703,6 +774,71 @@ class Firmware:
                      self.th, self.xr, self.yr, self.thr) + r[_EX:_TAU] + (0, 0)
         self._row = True
         return [self._torque_frame(echo, 0, 0)] + self._status_frames()
+
+    def _stop_fault_tick(self, echo: int, code: int):
+        """End a tick in FAULT with a controlled stop: this tick's torque is already the
+        brake's; the trace row (the run's last) carries it."""
+        self._enter_fault(code)
+        self.stopping = True
+        self.stop_result = None
+        self.stop_periods = 0
+        self._stop_us = 0
+        self._still = 0
+        self._still_at = self.enc
+        sup = self.sup
+        tr = _brake(self._sum_s + self._sum_d, sup)
+        tl = _brake(self._sum_s - self._sum_d, sup)
+        r = self.last
+        self.last = (self.run_period, self.state, self.mode, self.fault, self.x, self.y,
+                     self.th, self.xr, self.yr, self.thr) + r[_EX:_TAU] + (tr, tl)
+        self._row = True
+        return [self._torque_frame(echo, (tr * 1000 + (1 << 15)) >> 16,
+                                   (tl * 1000 + (1 << 15)) >> 16)] + self._status_frames()
+
+    def _stop_tick(self, echo: int, enc_r: int, enc_l: int, now_us: int, periods: int):
+        """One tick of the controlled stop (FAULT): each wheel braked against its measured
+        speed within the torque limit until both stand still for _STILL_TICKS periods, then
+        zero torque. Ends early, with zero torque, on a stale or implausible encoder or
+        after stop_timeout_ms. No trace row (the run ended at the fault)."""
+        late = now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us
+        self._last_enc_us = now_us
+        mask, half = self.cal.enc_mask, self.cal.enc_half
+        pr, pl = self.enc
+        dr = ((enc_r - pr + half) & mask) - half
+        dl = ((enc_l - pl + half) & mask) - half
+        self.enc = (enc_r, enc_l)
+        lim_counts = self.config.max_counts_per_tick * periods
+        if late or dr > lim_counts or -dr > lim_counts or dl > lim_counts or -dl > lim_counts:
+            self._end_stop("stale encoder" if late else "encoder jump")
+            return [self._torque_frame(echo, 0, 0)]
+        self._spread_into_window(dr + dl, dr - dl, periods)
+        sr, sl = self._sum_s + self._sum_d, self._sum_s - self._sum_d
+        sup = self.sup
+        self.stop_periods += periods
+        self._stop_us += self.cal.period_us * periods
+        # standstill: neither wheel more than one count (an edge it may sit on) away from
+        # where it was _STILL_TICKS periods ago
+        qr, ql = self._still_at
+        mr = ((enc_r - qr + half) & mask) - half
+        ml = ((enc_l - ql + half) & mask) - half
+        if -1 <= mr <= 1 and -1 <= ml <= 1:
+            self._still += periods
+        else:
+            self._still = 0
+            self._still_at = (enc_r, enc_l)
+        if self._still >= _STILL_TICKS:
+            self._end_stop("standstill")
+            return [self._torque_frame(echo, 0, 0)]
+        if self._stop_us > sup.stop_us:
+            self._end_stop("timeout")
+            return [self._torque_frame(echo, 0, 0)]
+        tr, tl = _brake(sr, sup), _brake(sl, sup)
+        return [self._torque_frame(echo, (tr * 1000 + (1 << 15)) >> 16,
+                                   (tl * 1000 + (1 << 15)) >> 16)]
+
+    def _end_stop(self, why: str) -> None:
+        self.stopping = False
+        self.stop_result = why
 
     def _enter_fault(self, code: int) -> None:
         self.state = STATE_FAULT

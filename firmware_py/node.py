@@ -140,6 +140,31 @@ def build_parser() -> argparse.ArgumentParser:
                       help="an encoder step larger than this per control period is a glitch: "
                            "FAULT ENCODER_JUMP, zero torque (default: %(default)s, 10 m/s with "
                            "the default encoder at 1 kHz)")
+    sup = p.add_argument_group("supervision (docs/safety.md)")
+    sup.add_argument("--tracking-window-mm", type=_bounded("tracking_window_mm"),
+                     default=d.tracking_window_mm,
+                     help="following-error window: |position error| above this for longer than "
+                          "--tracking-time-ms is FAULT TRACKING_LOST with a controlled stop "
+                          "(0 = no window; default: %(default)s)")
+    sup.add_argument("--tracking-time-ms", type=_bounded("tracking_time_ms"),
+                     default=d.tracking_time_ms,
+                     help="how long the error may stay outside the window (default: %(default)s)")
+    sup.add_argument("--speed-band-pct", type=_bounded("speed_band_pct"), default=d.speed_band_pct,
+                     help="the torque is shaped over this top share of the table's wheel-speed "
+                          "limit (max_wheel_speed_rad_s of the vehicle spec), falling to zero at "
+                          "the limit (default: %(default)s)")
+    sup.add_argument("--overspeed-margin-pct", type=_bounded("overspeed_margin_pct"),
+                     default=d.overspeed_margin_pct,
+                     help="a wheel this far above the limit is FAULT OVERSPEED with a controlled "
+                          "stop (default: %(default)s)")
+    sup.add_argument("--stop-full-torque-mrad-s", type=_bounded("stop_full_torque_mrad_s"),
+                     default=d.stop_full_torque_mrad_s,
+                     help="controlled stop: each wheel is braked at the full torque limit above "
+                          "this wheel speed, proportionally below (default: %(default)s)")
+    sup.add_argument("--stop-timeout-ms", type=_bounded("stop_timeout_ms"),
+                     default=d.stop_timeout_ms,
+                     help="a controlled stop not at standstill after this long ends with zero "
+                          "torque (default: %(default)s)")
     ctrl.add_argument("--speed-window", type=_bounded("speed_window"), default=d.speed_window,
                       help="measured v, omega are the mean encoder speed over this many ticks "
                            "(1 = one-tick difference, quantized to 9.6 mm/s with the default "
@@ -177,7 +202,11 @@ def config_from_args(args) -> ctl.FirmwareConfig:
         pose_gate_limit=args.pose_gate_limit, speed_window=args.speed_window,
         queue_depth=args.queue_depth, ref_end=args.ref_end,
         status_period_us=args.status_period_us, counter_timeout_us=args.counter_timeout_us,
-        max_counter_jump=args.max_counter_jump, max_counts_per_tick=args.max_counts_per_tick)
+        max_counter_jump=args.max_counter_jump, max_counts_per_tick=args.max_counts_per_tick,
+        tracking_window_mm=args.tracking_window_mm, tracking_time_ms=args.tracking_time_ms,
+        speed_band_pct=args.speed_band_pct, overspeed_margin_pct=args.overspeed_margin_pct,
+        stop_full_torque_mrad_s=args.stop_full_torque_mrad_s,
+        stop_timeout_ms=args.stop_timeout_ms)
 
 
 def load_firmware(args, config) -> ctl.Firmware:

@@ -258,7 +258,8 @@ class ScaledClassical:
                         com_offset_m=v.com_offset_m, mass_kg=v.mass_kg,
                         inertia_kgm2=v.inertia_kgm2, torque_limit_nm=v.torque_limit_nm,
                         counts_per_rev=v.counts_per_rev, counter_bits=v.counter_bits,
-                        control_period_us=control_period_us)
+                        control_period_us=control_period_us,
+                        max_wheel_speed_rad_s=v.max_wheel_speed_rad_s)
             bits = dict(CALIBRATION_Q)
             cal = {k: int(round(x * (1 << bits[k]))) for k, x in real.items()}
         for name, g in zip(("kc_x", "kc_y", "kc_th", "kd"), gains):

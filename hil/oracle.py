@@ -6,6 +6,9 @@ Same structure as firmware_py, step for step: encoder deltas -> odometry (midpoi
 heading), the pose fix blended in with the same gains, the reference integrated per tick
 from the same segments, body-frame error, gains, laws (14) and (19)-(20) with dv_c/dt by
 backward difference, computed torque (17) in the P frame, saturation at the drive limit.
+It follows the firmware's supervision too (firmware_py.supervision): the wheel-speed
+torque shaping, FAULT OVERSPEED and TRACKING_LOST, and the controlled stop after them; like
+the firmware's trace, its trace ends at the faulting tick (the plant runs on).
 What it leaves out is only what fixed point adds: Q formats, rounding, tables."""
 from __future__ import annotations
 
@@ -43,13 +46,39 @@ class EstimatorConfig:
                    speed_window=cfg.speed_window, pose_spread_ticks=cfg.pose_spread_ticks)
 
 
+@dataclasses.dataclass(frozen=True)
+class SupervisionConfig:
+    """The firmware's supervision settings in SI units (FirmwareConfig defaults; the wheel
+    limit is the vehicle's max_wheel_speed_rad_s). window_m 0 = no window."""
+    window_m: float = 2.0
+    window_s: float = 1.0
+    band: float = 0.10
+    margin: float = 0.20
+    stop_full_rad_s: float = 1.0
+    stop_timeout_s: float = 3.0
+    max_counts_per_tick: int = 1024
+
+    @classmethod
+    def from_firmware_config(cls, cfg) -> "SupervisionConfig":
+        return cls(window_m=cfg.tracking_window_mm / 1000, window_s=cfg.tracking_time_ms / 1000,
+                   band=cfg.speed_band_pct / 100, margin=cfg.overspeed_margin_pct / 100,
+                   stop_full_rad_s=cfg.stop_full_torque_mrad_s / 1000,
+                   stop_timeout_s=cfg.stop_timeout_ms / 1000,
+                   max_counts_per_tick=cfg.max_counts_per_tick)
+
+
+FAULT_TRACKING_LOST, FAULT_OVERSPEED, FAULT_ENCODER_JUMP = 9, 10, 8   # the DBC's codes
+_STILL_TICKS = 20           # firmware_py.controller's standstill confirmation
+
+
 class FloatController:
     """The firmware's control node in float. Frames are replaced by calls:
     `pose_fix(x, y, theta)` when a POSE_FIX arrives, `tick(enc_r, enc_l)` for a WHEEL_ENC,
     returning (tau_r, tau_l) in N*m."""
 
     def __init__(self, vehicle, dt: float, segments, origin, gains_fn,
-                 est: EstimatorConfig = EstimatorConfig()):
+                 est: EstimatorConfig = EstimatorConfig(),
+                 sup: SupervisionConfig = SupervisionConfig()):
         self.r, self.R, self.d = vehicle.wheel_radius_m, vehicle.half_track_m, vehicle.com_offset_m
         self.m, self.I = vehicle.mass_kg, vehicle.inertia_kgm2
         self.limit = vehicle.torque_limit_nm
@@ -67,6 +96,12 @@ class FloatController:
         self.win = collections.deque([(0, 0)] * est.speed_window, maxlen=est.speed_window)
         self.prev_vc = None
         self.row: dict = {}
+        self.sup = sup
+        self.max_wheel = getattr(vehicle, "max_wheel_speed_rad_s", 0.0)
+        self.fault = 0
+        self.stopping = False
+        self.stop_result = None
+        self._track_t = 0.0
 
     def _delta(self, now: int, before: int) -> int:
         half = self.wrap_mod // 2
@@ -92,7 +127,52 @@ class FloatController:
         self.pose = (x + cx / k, y + cy / k, wrap(th + cth / k))
         self.pend = None if k == 1 else (cx - cx / k, cy - cy / k, cth - cth / k, k - 1)
 
+    def _wheel_speeds(self):
+        """Both wheels' speeds [rad/s] over the speed window, as the firmware measures them."""
+        s_sum = sum(a for a, _ in self.win)
+        d_sum = sum(b for _, b in self.win)
+        f = 2 * math.pi / (self.cpr * self.est.speed_window * self.dt * 2)
+        return (s_sum + d_sum) * f, (s_sum - d_sum) * f
+
+    def _shape(self, tau: float, w: float) -> float:
+        top = self.max_wheel
+        a = abs(w)
+        if top <= 0 or a <= top * (1 - self.sup.band):
+            return tau
+        ceil = max(-self.limit, min(self.limit, self.limit * (top - a) / (top * self.sup.band)))
+        return min(tau, ceil) if w >= 0 else max(tau, -ceil)
+
+    def _brake(self, w: float) -> float:
+        return max(-self.limit, min(self.limit, -self.limit * w / self.sup.stop_full_rad_s))
+
+    def _stop_tick(self, enc_r: int, enc_l: int):
+        dr, dl = self._delta(enc_r, self.enc[0]), self._delta(enc_l, self.enc[1])
+        self.enc = (enc_r, enc_l)
+        lim = self.sup.max_counts_per_tick
+        if abs(dr) > lim or abs(dl) > lim:
+            self.stopping, self.stop_result = False, "encoder jump"
+            return 0.0, 0.0
+        self.win.append((dr + dl, dr - dl))
+        self.stop_t += self.dt
+        qr, ql = self.still_at
+        if abs(self._delta(enc_r, qr)) <= 1 and abs(self._delta(enc_l, ql)) <= 1:
+            self.still += 1
+        else:
+            self.still, self.still_at = 0, (enc_r, enc_l)
+        if self.still >= _STILL_TICKS:
+            self.stopping, self.stop_result = False, "standstill"
+            return 0.0, 0.0
+        if self.stop_t > self.sup.stop_timeout_s + 1e-9:
+            self.stopping, self.stop_result = False, "timeout"
+            return 0.0, 0.0
+        wr, wl = self._wheel_speeds()
+        return self._brake(wr), self._brake(wl)
+
     def tick(self, enc_r: int, enc_l: int):
+        """(tau_r, tau_l) for this WHEEL_ENC. After a supervision fault: the controlled
+        stop's torques, and self.row is left as the faulting tick's."""
+        if self.fault:
+            return self._stop_tick(enc_r, enc_l) if self.stopping else (0.0, 0.0)
         if self.k == 0:   # tick 0: encoder baseline, pose from the last fix (or the origin)
             self.enc = (enc_r, enc_l)
             self.pose = self.last_fix if self.last_fix is not None else (0.0, 0.0, 0.0)
@@ -137,9 +217,27 @@ class FloatController:
         tau_l = 0.5 * self.r * (f - mz / self.R)
         tau_r = max(-self.limit, min(self.limit, tau_r))
         tau_l = max(-self.limit, min(self.limit, tau_l))
+        fault = 0
+        if self.max_wheel > 0:
+            wr, wl = self._wheel_speeds()
+            if max(abs(wr), abs(wl)) > self.max_wheel * (1 + self.sup.margin):
+                fault = FAULT_OVERSPEED
+            tau_r, tau_l = self._shape(tau_r, wr), self._shape(tau_l, wl)
+        if self.sup.window_m > 0 and math.hypot(ex, ey) > self.sup.window_m:
+            self._track_t += self.dt
+            if self._track_t > self.sup.window_s + 1e-9:
+                fault = fault or FAULT_TRACKING_LOST
+        else:
+            self._track_t = 0.0
+        if fault:
+            self.fault, self.stopping = fault, True
+            self.stop_t, self.still, self.still_at = 0.0, 0, self.enc
+            tau_r, tau_l = self._wheel_speeds()
+            tau_r, tau_l = self._brake(tau_r), self._brake(tau_l)
         self.row = dict(tick=self.k, x=x, y=y, th=th, xr=rs.x, yr=rs.y, thr=wrap(rs.theta),
                         ex=ex, ey=ey, eth=eth, kx=kx, ky=ky, kth=kth, kd=kd, vc=vc, wc=wc,
-                        v=v_meas, w=w_meas, tau_r=tau_r, tau_l=tau_l)
+                        v=v_meas, w=w_meas, tau_r=tau_r, tau_l=tau_l,
+                        state=2 if fault else 1, fault=fault)
         self.k += 1
         return tau_r, tau_l
 
@@ -190,15 +288,19 @@ def fuzzy_gains(fis):
 
 
 def run(scenario, gains_fn, est: EstimatorConfig | None = None,
-        n_ticks=None, progress=False) -> dict[str, np.ndarray]:
+        n_ticks=None, progress=False, sup: SupervisionConfig | None = None) -> dict[str, np.ndarray]:
     """Closed loop of FloatController and Plant for the scenario; returns the merged trace
-    (hil.trace.COLUMNS) with the controller's values in SI units."""
-    if est is None:
+    (hil.trace.COLUMNS) with the controller's values in SI units. Like the firmware's, the
+    controller's trace ends at a faulting tick (the plant, and the controlled stop, run on
+    to the end); the last row's state and fault say how the run ended."""
+    if est is None or sup is None:
         from .runner import firmware_config
-        est = EstimatorConfig.from_firmware_config(firmware_config(scenario, "fuzzy"))
+        cfg = firmware_config(scenario, "fuzzy")
+        est = est or EstimatorConfig.from_firmware_config(cfg)
+        sup = sup or SupervisionConfig.from_firmware_config(cfg)
     plant = Plant(None, scenario)
     ctl = FloatController(scenario.vehicle, scenario.control_period_s, scenario.segments,
-                          scenario.reference_origin(), gains_fn, est)
+                          scenario.reference_origin(), gains_fn, est, sup)
     n = scenario.n_ticks if n_ticks is None else n_ticks
     fw_rows, plant_rows = [], []
     ticks = range(n)
@@ -212,14 +314,15 @@ def run(scenario, gains_fn, est: EstimatorConfig | None = None,
         if fix is not None:          # the plant sends POSE_FIX before WHEEL_ENC
             ctl.pose_fix(fix.x, fix.y, fix.theta)
         enc = plant.encoder_counts()
+        faulted = ctl.fault != 0
         tau = ctl.tick(enc[0], enc[1])
-        fw_rows.append(ctl.row)
+        if not faulted:
+            fw_rows.append(ctl.row)
         plant_rows.append(plant.step(*tau))
-    fw = {c: np.array([r[c] for r in fw_rows], dtype=float) * (trace_mod.Q16 if c != "tick" else 1)
+    raw = ("tick", "state", "fault")
+    fw = {c: np.array([r[c] for r in fw_rows], dtype=float) * (trace_mod.Q16 if c not in raw else 1)
           for c in fw_rows[0]}
-    fw["state"] = np.ones(n)
-    fw["mode"] = np.zeros(n)
-    fw["fault"] = np.zeros(n)
+    fw["mode"] = np.zeros(len(fw_rows))
     pl = {c: np.array([getattr(r, c) for r in plant_rows], dtype=float) for c in plant_rows[0].COLUMNS}
     return trace_mod.merge(fw, pl, scenario.reference(), scenario.control_period_s)
 

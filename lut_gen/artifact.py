@@ -25,6 +25,7 @@ def calibration(vehicle, classical: dict, control_rate_hz: float) -> list:
         "counts_per_rev": vehicle.counts_per_rev, "counter_bits": vehicle.counter_bits,
         "control_period_us": 1e6 / control_rate_hz,
         "kc_x": classical["kx"], "kc_y": classical["ky"], "kc_th": classical["kth"], "kd": classical["kd"],
+        "max_wheel_speed_rad_s": vehicle.max_wheel_speed_rad_s,
     }
     return [(n, f, to_fixed(src[n], f)) for n, f in CALIBRATION]
 

@@ -22,6 +22,7 @@ class Vehicle:
     watchdog_ms: float
     counts_per_rev: int
     counter_bits: int
+    max_wheel_speed_rad_s: float = 50.0
 
     def scaled(self, **factors: float) -> "Vehicle":
         """A copy with fields multiplied, e.g. scaled(mass_kg=1.1) for a mismatched plant."""
@@ -34,7 +35,7 @@ class Vehicle:
 _SECTIONS = {
     "geometry": ("wheel_radius_m", "half_track_m", "com_offset_m"),
     "inertia": ("mass_kg", "inertia_kgm2"),
-    "drive": ("torque_limit_nm", "lag_s", "deadband_nm", "watchdog_ms"),
+    "drive": ("torque_limit_nm", "lag_s", "deadband_nm", "watchdog_ms", "max_wheel_speed_rad_s"),
     "encoder": ("counts_per_rev", "counter_bits"),
 }
 
@@ -58,6 +59,8 @@ def load_vehicle(path=DEFAULT_VEHICLE) -> Vehicle:
         lag_s=number(dr, "lag_s", path, default=0.0, lo=0, hi=1.0, prefix="drive."),
         deadband_nm=number(dr, "deadband_nm", path, default=0.0, lo=0, hi=32.0, prefix="drive."),
         watchdog_ms=number(dr, "watchdog_ms", path, default=20.0, lo=0, lo_open=True, hi=10000, prefix="drive."),
+        max_wheel_speed_rad_s=number(dr, "max_wheel_speed_rad_s", path, default=50.0, lo=0, lo_open=True,
+                                     hi=1000, prefix="drive."),
         counts_per_rev=number(e, "counts_per_rev", path, lo=1, hi=1 << 24, integer=True, prefix="encoder."),
         counter_bits=number(e, "counter_bits", path, lo=8, hi=24, integer=True, prefix="encoder."),
     )

@@ -27,10 +27,10 @@ def test_fault_codes_in_docs_are_the_dbcs():
     assert len(dbc) == len(ctl.FAULT_NAMES)
     i = PROTOCOL.index("`FAULT` (16..23)", PROTOCOL.index("### FW_STATUS"))
     para = PROTOCOL[i:PROTOCOL.index("`DROPS`", i)]
-    listed = {int(c): n for c, n in re.findall(r"(\d) ([A-Z][A-Z_]+)", para)}
+    listed = {int(c): n for c, n in re.findall(r"(\d+) ([A-Z][A-Z_]+)", para)}
     assert listed == {c: n for c, n in dbc.items() if c}
     # and every non-zero code has a row in the "States and faults" table
-    rows = {int(c): n for c, n in re.findall(r"^\| (\d) ([A-Z_]+) \|", PROTOCOL, re.MULTILINE)}
+    rows = {int(c): n for c, n in re.findall(r"^\| (\d+) ([A-Z_]+) \|", PROTOCOL, re.MULTILINE)}
     assert rows == {c: n for c, n in dbc.items() if c}
 
 

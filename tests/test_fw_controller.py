@@ -293,7 +293,8 @@ def test_reference_matches_the_analytic_reference():
             (1000, 0.8, -0.1, -0.3, 0.1)]
     origin = (1.5, -2.0, 3.0)
     segs = [tuple([d] + [q(x, 12) / 4096 for x in rest]) for d, *rest in segs]  # as sent
-    fw, s = make(ctl.FirmwareConfig(pose_gain_q16=0, pose_gain_theta_q16=0)), Sender()
+    fw, s = make(ctl.FirmwareConfig(pose_gain_q16=0, pose_gain_theta_q16=0,
+                                    tracking_window_mm=0)), Sender()
     arm(fw, s, segments=segs, origin=origin)
     o = (q(origin[0], 12) / 4096, q(origin[1], 12) / 4096,
          round(origin[2] * 4096 / (2 * math.pi)) * 2 * math.pi / 4096)
