@@ -42,6 +42,102 @@ def run_metrics(trace: dict, dt: float, torque_limit: float, messages=None,
     return out
 
 
+# Convergence, the one definition `hil compare`, `hil run` and the sweep's convergence map
+# share: the run went its full length without a fault, and its final errors (max |e| over
+# the last FINAL_FRACTION of the run) are inside the band.
+CONVERGE_M = 0.05
+CONVERGE_RAD = 0.1
+FINAL_FRACTION = 0.1
+
+
+def final_errors(trace: dict) -> dict:
+    """max |e| over the last FINAL_FRACTION of the trace, per error signal."""
+    t = np.asarray(trace["t"], dtype=float)
+    tail = t >= t[-1] - FINAL_FRACTION * (t[-1] - t[0])
+    return {name: float(np.max(np.abs(np.asarray(trace[col], dtype=float)[tail])))
+            for name, col in (("e_x", "ex"), ("e_y", "ey"), ("e_theta", "eth"))}
+
+
+def converged(final: dict, full: bool, faulted: bool, converge_m: float = CONVERGE_M,
+              converge_rad: float = CONVERGE_RAD) -> bool:
+    """True when the run went its full length (`full`) without a fault and every final
+    error is finite and inside the band (position converge_m, heading converge_rad)."""
+    import math
+    ok = full and not faulted and all(math.isfinite(v) for v in final.values())
+    return bool(ok and final["e_x"] <= converge_m and final["e_y"] <= converge_m
+                and final["e_theta"] <= converge_rad)
+
+
+def first_fault(trace: dict) -> tuple[int, int | None]:
+    """(code, index into the trace) of the first non-zero fault code, (0, None) if none."""
+    codes = np.asarray(trace["fault"], dtype=float)
+    nz = np.nonzero(codes)[0]
+    return (int(codes[nz[0]]), int(nz[0])) if nz.size else (0, None)
+
+
+def run_end(trace: dict, n_ticks: int, dt: float, *, interrupted: bool = False, plant=None,
+            converge_m: float = CONVERGE_M, converge_rad: float = CONVERGE_RAD) -> dict:
+    """How a run ended and whether it converged. `ended` is "completed" (all n_ticks),
+    "fault" (the firmware faulted: `fault` names the code, `at_tick` / `at_s` where; the
+    trace ends there) or "interrupted" (stopped short without a fault, e.g. Ctrl-C).
+    `plant` (the plant's own trace, which runs on after a fault) adds `stop`: how far and
+    how long the robot moved after the fault before standing still (|v| < 1 mm/s and
+    |omega| < 0.005 rad/s to the end of the run), and whether it stands still at the end."""
+    from .wire import FAULT_NAMES
+    ticks = np.asarray(trace["tick"], dtype=float)
+    code, i = first_fault(trace)
+    last = int(ticks[-1]) if ticks.size else -1
+    if code:
+        ended = "fault"
+        at = int(ticks[i])
+    elif interrupted or ticks.size < n_ticks:
+        ended, at = "interrupted", last
+    else:
+        ended, at = "completed", last
+    name = (FAULT_NAMES[code] if 0 < code < len(FAULT_NAMES) else f"fault {code}") if code else None
+    final = final_errors(trace)
+    out = {"ended": ended, "fault": name, "at_tick": at, "at_s": float((at + 1) * dt),
+           "ticks": int(ticks.size), "scenario_ticks": int(n_ticks), "final": final,
+           "converged": converged(final, ticks.size >= n_ticks, bool(code), converge_m, converge_rad),
+           "converge_band": {"position_m": converge_m, "heading_rad": converge_rad}}
+    out["summary"] = describe_end(out)
+    if code and plant is not None:
+        out["stop"] = stop_after(plant, at, dt)
+    return out
+
+
+def stop_after(plant: dict, tick: int, dt: float, v_still: float = 1e-3,
+               w_still: float = 5e-3) -> dict:
+    """The robot's motion after `tick` from the plant trace: time and path length until it
+    stands still for good (|v| < v_still, |omega| < w_still from there to the end)."""
+    pt = np.asarray(plant["tick"], dtype=float)
+    i = int(np.searchsorted(pt, tick))
+    v = np.abs(np.asarray(plant["v"], dtype=float)[i:])
+    w = np.abs(np.asarray(plant["omega"], dtype=float)[i:])
+    if v.size == 0:
+        return {"standstill_at_end": None, "time_s": None, "distance_m": None}
+    moving = np.nonzero((v >= v_still) | (w >= w_still))[0]
+    j = int(moving[-1]) + 1 if moving.size else 0
+    still = j < v.size
+    x = np.asarray(plant["x"], dtype=float)[i:i + j + 1]
+    y = np.asarray(plant["y"], dtype=float)[i:i + j + 1]
+    return {"standstill_at_end": bool(still), "time_s": float(j * dt) if still else None,
+            "distance_m": float(np.sum(np.hypot(np.diff(x), np.diff(y)))),
+            "speed_at_fault_m_s": float(v[0]), "omega_at_fault_rad_s": float(w[0]),
+            "speed_at_end_m_s": float(v[-1])}
+
+
+def describe_end(end: dict) -> str:
+    """One line: "FAULT TRACKING_LOST at tick 3458 (3.459 s), did not converge"."""
+    if end["ended"] == "fault":
+        how = f"FAULT {end['fault']} at tick {end['at_tick']} ({end['at_s']:.4g} s)"
+    elif end["ended"] == "interrupted":
+        how = f"interrupted after tick {end['at_tick']} of {end['scenario_ticks']}"
+    else:
+        how = f"completed ({end['ticks']} ticks)"
+    return how + (", converged" if end["converged"] else ", did not converge")
+
+
 # The figures compare.md puts side by side, as (label, path into the metrics dict, unit).
 def headline(m: dict):
     rows = []

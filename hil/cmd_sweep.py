@@ -140,11 +140,12 @@ def add_parser(sub) -> None:
     p.add_argument("--match-tol", type=float, default=MATCH_TOL, metavar="F",
                    help=f"effort matching tolerance, relative (default {MATCH_TOL:g} = "
                         f"{MATCH_TOL * 100:g} %%, as hil compare)")
-    p.add_argument("--converge-m", type=float, default=0.05, metavar="M",
-                   help="a run converged if max |e_x|, |e_y| over its last 10 %% are within "
-                        "this (default 0.05 m) ...")
-    p.add_argument("--converge-rad", type=float, default=0.1, metavar="RAD",
-                   help="... and max |e_theta| within this (default 0.1 rad)")
+    p.add_argument("--converge-m", type=float, default=analysis.CONVERGE_M, metavar="M",
+                   help="a run converged if it ran to the end without a firmware fault and "
+                        "max |e_x|, |e_y| over its last 10 %% are within this (default "
+                        "%(default)s m; hil compare reports convergence the same way) ...")
+    p.add_argument("--converge-rad", type=float, default=analysis.CONVERGE_RAD, metavar="RAD",
+                   help="... and max |e_theta| within this (default %(default)s rad)")
     p.add_argument("--transient-s", type=float, default=analysis.TRANSIENT_S, metavar="S",
                    help="start-up window for delay and settling time "
                         f"(default {analysis.TRANSIENT_S:g} s, as hil run)")

@@ -19,6 +19,8 @@ from .metrics import clean_json
 # Which way is better for each headline row (None: informative only, no verdict).
 _LOWER_IS_BETTER = ("peak |", "delay time", "settling time", "RMS", "ripple", "start-up peak")
 _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
+ORACLE_POSE_BOUND_M = 1e-3   # the fixed point's pose deviation from the float oracle
+NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 
 def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
@@ -85,9 +87,14 @@ def _ratio(a, b):
     return a / b
 
 
-def verdict(label: str, ratio, effort_ratio) -> str:
+def verdict(label: str, ratio, effort_ratio, ranked: bool = True) -> str:
+    """The verdict of one figure; ranked False (a run of the pair faulted, was interrupted
+    or did not converge) gives NOT_RANKED for every judged figure: a run that did not track
+    is not better or worse at tracking figure by figure."""
     if ratio is None or not any(label.startswith(p) for p in _LOWER_IS_BETTER):
         return ""
+    if not ranked:
+        return NOT_RANKED
     if abs(ratio - 1) <= _TIE:
         return "tie"
     if ratio < 1:
@@ -97,9 +104,16 @@ def verdict(label: str, ratio, effort_ratio) -> str:
     return "**classical better**"
 
 
+def ranked(*ms) -> bool:
+    """Whether a pair of runs is judged figure by figure: both converged (analysis.run_end;
+    a run without an `end` record counts as converged)."""
+    return all(m.get("end", {}).get("converged", True) for m in ms)
+
+
 def table_rows(mf: dict, mc: dict, mm: dict | None = None):
     """(label, unit, fuzzy, classical, ratio, effort ratio, verdict, matched, ratio to matched,
     verdict against matched) per headline figure."""
+    rk, rk_m = ranked(mf, mc), mm is not None and ranked(mf, mm)
     eff = _ratio(mf["effort"]["effort_int_tau2"], mc["effort"]["effort_int_tau2"])
     eff_m = None if mm is None else _ratio(mf["effort"]["effort_int_tau2"], mm["effort"]["effort_int_tau2"])
     hm = analysis.headline(mm) if mm is not None else [(None, None, None)] * len(analysis.headline(mf))
@@ -107,8 +121,8 @@ def table_rows(mf: dict, mc: dict, mm: dict | None = None):
     for (label, vf, unit), (_, vc, _), (_, vm, _) in zip(analysis.headline(mf), analysis.headline(mc), hm):
         r = _ratio(vf, vc)
         rm = _ratio(vf, vm) if mm is not None else None
-        rows.append((label, unit, vf, vc, r, eff, verdict(label, r, eff),
-                     vm, rm, verdict(label, rm, eff_m) if mm is not None else ""))
+        rows.append((label, unit, vf, vc, r, eff, verdict(label, r, eff, rk),
+                     vm, rm, verdict(label, rm, eff_m, rk_m) if mm is not None else ""))
     return rows, eff
 
 
@@ -120,24 +134,101 @@ def _num(v) -> str:
     return f"{v:.4g}"
 
 
+def _stop_note(m: dict) -> str:
+    st = m.get("end", {}).get("stop")
+    if not st:
+        return ""
+    if not st["standstill_at_end"]:
+        return f"; the robot is still moving at the end ({st['speed_at_end_m_s']:.3g} m/s)"
+    return (f"; controlled stop from {st['speed_at_fault_m_s']:.3g} m/s: standstill after "
+            f"{st['time_s']:.3g} s, {st['distance_m']:.3g} m")
+
+
 def _describe(name, m) -> str:
     return f"{name} ({m.get('runner', '?')}, {m.get('can_bus', 'in-process')})"
 
 
+def _end_of(m: dict) -> str:
+    e = m.get("end")
+    return e["summary"] if e else "how it ended is not known"
+
+
+def span_of(runs: dict, keys) -> dict:
+    """The ticks each compared run has and the common span the table's figures are over."""
+    ticks = {k: int(len(runs[k]["trace"]["t"])) for k in keys if k in runs}
+    n = min(ticks.values())
+    k0 = min(ticks, key=ticks.get)
+    t = runs[k0]["trace"]["t"]
+    return {"ticks": ticks, "common_ticks": n, "differ": len(set(ticks.values())) > 1,
+            "common_end_s": float(t[n - 1] - t[0]) if n else 0.0}
+
+
+def _truncated(tr: dict, n: int) -> dict:
+    return {k: (np.asarray(v)[:n] if np.ndim(v) == 1 and len(v) >= n else v) for k, v in tr.items()}
+
+
+def checks(deviation: dict | None, runs: dict) -> list[dict]:
+    """The pass/fail checks of a comparison: the fixed point against the float oracle."""
+    out = []
+    if deviation is not None:
+        d = deviation["pose_deviation_max_m"]
+        out.append({"check": "fixed point vs float oracle, pose deviation max",
+                    "value_m": d, "bound_m": ORACLE_POSE_BOUND_M,
+                    "passed": bool(d <= ORACLE_POSE_BOUND_M), "over_ticks": deviation["ticks"]})
+        ef, eo = runs["fuzzy"]["metrics"].get("end"), runs.get("oracle", {}).get("metrics", {}).get("end")
+        if ef and eo:
+            same = (ef["ended"], ef["fault"]) == (eo["ended"], eo["fault"])
+            out.append({"check": "fixed point and float oracle end the same way",
+                        "fixed": ef["summary"], "oracle": eo["summary"], "passed": bool(same)})
+    return out
+
+
 def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str],
-             matched: dict | None = None, bus_note: str | None = None) -> str:
+             matched: dict | None = None, bus_note: str | None = None,
+             span: dict | None = None, checks_: list | None = None) -> str:
     mf, mc = runs["fuzzy"]["metrics"], runs["classical"]["metrics"]
     wins = [r[0] for r in rows if r[6].startswith("fuzzy better")]
     losses = [r[0] for r in rows if r[6].startswith("**classical")]
-    out = [f"# {sc.name}: fuzzy vs classical backstepping", "",
-           sc.description or "", "",
+    dt_ms = sc.control_period_s * 1e3
+    head = [f"# {sc.name}: fuzzy vs classical backstepping", "",
+            sc.description or "", ""]
+    head += ["How each run ended (converged: ran to the end without a fault, final errors "
+             f"within {analysis.CONVERGE_M:g} m and {analysis.CONVERGE_RAD:g} rad, the sweep's "
+             "definition):", ""]
+    head += [f"- {k}: {_end_of(v['metrics'])}" + _stop_note(v["metrics"]) for k, v in runs.items()]
+    head.append("")
+    if span is not None and span["differ"]:
+        head += [f"**The runs end at different ticks** ("
+                 + ", ".join(f"{k} {n}" for k, n in span["ticks"].items())
+                 + f" ticks of {dt_ms:g} ms): every figure and ratio in the tables below is "
+                 f"over the common span, the first {span['common_ticks']} ticks "
+                 f"(0 to {span['common_end_s'] + sc.control_period_s:.4g} s).", ""]
+    failed = [c for c in (checks_ or []) if not c["passed"]]
+    for c in failed:
+        if "bound_m" in c:
+            head.append(f"**Failed check**: {c['check']} {c['value_m'] * 1e3:.4g} mm, bound "
+                        f"{c['bound_m'] * 1e3:g} mm (over {c['over_ticks']} ticks).")
+        else:
+            head.append(f"**Failed check**: {c['check']}: fixed point {c['fixed']}; "
+                        f"float oracle {c['oracle']}.")
+    if failed:
+        head.append("")
+    n_judged = sum(1 for r in rows if r[6])
+    if ranked(mf, mc):
+        verdict_line = (f"- Fuzzy better on {len(wins)} of {n_judged} judged figures"
+                        + (f"; classical better on: {', '.join(losses)}." if losses
+                           else "; classical better on none."))
+    else:
+        verdict_line = (f"- Fuzzy vs classical is **not ranked** figure by figure: fuzzy "
+                        f"{_end_of(mf)}; classical {_end_of(mc)}. A run that did not track "
+                        "is not better or worse at tracking.")
+    out = head + [
            "Runs: " + "; ".join(_describe(k, v["metrics"]) for k, v in runs.items()) + ". "
-           f"{mf['ticks']} ticks of {sc.control_period_s * 1e3:g} ms. Metric definitions: docs/metrics.md.",
+           f"{mf['ticks']} ticks of {dt_ms:g} ms (fuzzy). Metric definitions: docs/metrics.md.",
            *(["", f"The fuzzy and classical runs' {bus_note}."] if bus_note else []),
            "", "## Summary", "",
            f"- Control effort (integral of tau^2) fuzzy/classical: **{_num(eff)}**.",
-           f"- Fuzzy better on {len(wins)} of {sum(1 for r in rows if r[6])} judged figures"
-           + (f"; classical better on: {', '.join(losses)}." if losses else "; classical better on none."),
+           verdict_line,
            ]
     if eff is not None and eff > 1 + _TIE and wins:
         out.append("- Every fuzzy win here is bought with more torque; a classical controller "
@@ -145,7 +236,12 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
     if matched is not None:
         mw = [r[0] for r in rows if r[9].startswith("fuzzy better")]
         ml = [r[0] for r in rows if r[9].startswith("**classical")]
-        if matched["scale"] is None:
+        mm = runs["classical_matched"]["metrics"]
+        if not ranked(mf, mm):
+            out.append(f"- Classical at matched effort (gains x {_num(matched['scale'])}): "
+                       f"**not ranked** figure by figure: fuzzy {_end_of(mf)}; matched "
+                       f"classical {_end_of(mm)}.")
+        elif matched["scale"] is None:
             out.append(f"- No classical gain scale in the searched range matched the fuzzy effort "
                        f"(closest: effort {matched['effort']:.4g}); the matched column shows that run.")
         else:
@@ -183,6 +279,13 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
                 f"RMS {d['torque_deviation_rms_nm']:.4g} N m",
                 "- gain deviation max: " + ", ".join(f"{k} {v:.3g}" for k, v in d["gain_deviation_max"].items()),
                 ""]
+    if checks_:
+        out += ["## Checks", "", "| check | result |", "|---|---|"]
+        for c in checks_:
+            what = (f"{c['value_m'] * 1e3:.4g} mm (bound {c['bound_m'] * 1e3:g} mm)" if "bound_m" in c
+                    else f"fixed point {c['fixed']}; oracle {c['oracle']}")
+            out.append(f"| {c['check']} | {'passed' if c['passed'] else '**FAILED**'}: {what} |")
+        out.append("")
     out += ["## Bus and timing", "", "| | fuzzy | classical |", "|---|---|---|"]
     for key, label in (("bus_load", "bus load (worst-case stuffing, 1 Mbit/s)"),
                        ("frames_per_tick", "frames per tick")):
@@ -281,13 +384,33 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         notes.append("pareto.png: RMS position error vs effort of classical backstepping with "
                      "every gain x s (s = 0.25 ... 4, in-process), with the fuzzy and the "
                      "matched-effort runs")
-    rows, eff = table_rows(runs["fuzzy"]["metrics"], runs["classical"]["metrics"],
-                           runs["classical_matched"]["metrics"] if matched else None)
-    md = markdown(sc, runs, rows, eff, deviation, notes, matched, bus_note=bus_note)
+    for k, v in runs.items():            # every run says how it ended
+        if "end" not in v["metrics"]:
+            v["metrics"]["end"] = analysis.run_end(v["trace"], sc.n_ticks, dt)
+    keys = [k for k in ("fuzzy", "classical", "classical_matched") if k in runs]
+    span = span_of(runs, keys)
+    table_m = {k: runs[k]["metrics"] for k in keys}
+    if span["differ"]:      # the table over the common span: the same seconds for every run
+        n = span["common_ticks"]
+        for k in keys:
+            if span["ticks"][k] != n:
+                m = analysis.run_metrics(_truncated(runs[k]["trace"], n), dt, lim,
+                                         band_override=bands, transient_s=transient_s)
+                m["end"] = runs[k]["metrics"]["end"]
+                table_m[k] = m
+    rows, eff = table_rows(table_m["fuzzy"], table_m["classical"],
+                           table_m["classical_matched"] if matched else None)
+    checks_ = checks(deviation, runs)
+    md = markdown(sc, runs, rows, eff, deviation, notes, matched, bus_note=bus_note,
+                  span=span, checks_=checks_)
     (out / "compare.md").write_text(md + "\n")
     summary = {
         "scenario": sc.name,
         "runs": {k: v["metrics"] for k, v in runs.items()},
+        "ends": {k: v["metrics"]["end"]["summary"] for k, v in runs.items()},
+        "table_span": span,
+        "checks": checks_,
+        "checks_passed": all(c["passed"] for c in checks_),
         "ratios": {r[0]: r[4] for r in rows},
         "effort_ratio": eff,
         "common_bands": bands,

@@ -106,6 +106,8 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
     m["timing"]["deadline_misses"] = int(np.nansum(plant["missed"]))
     m["plant_ticks"] = int(len(plant["tick"]))
     m["firmware_ticks"] = int(len(fw["tick"]))
+    m["end"] = analysis.run_end(tr, sc.n_ticks, dt, plant=plant,
+                                interrupted="interrupted_at_tick" in extra)
     if messages is not None:
         m["bus_log"] = log_completeness(messages, m["plant_ticks"])
         if not m["bus_log"]["complete"]:
@@ -349,7 +351,8 @@ def summary_line(m: dict, out) -> str:
             f"peak |e_x| {tm['e_x']['peak'] * 1e3:.2f} mm, peak |e_y| {tm['e_y']['peak'] * 1e3:.2f} mm, "
             f"effort {m['effort']['effort_int_tau2']:.4g} N^2m^2s, "
             f"misses {m['timing']['deadline_misses']}, faults seen {m.get('firmware_faults_seen', [])}"
-            f" -> {out}/metrics.json")
+            + (f"; {m['end']['summary']}" if "end" in m else "")
+            + f" -> {out}/metrics.json")
 
 
 # --- the in-process lockstep loop ---------------------------------------------------------

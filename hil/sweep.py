@@ -50,8 +50,8 @@ class Settings:
     duration_s: float | None = None
     roles: tuple[str, ...] = ROLES     # which runs each case gets; fuzzy always runs
     match_tol: float = MATCH_TOL
-    converge_m: float = 0.05
-    converge_rad: float = 0.1
+    converge_m: float = analysis.CONVERGE_M     # the definition hil compare shares
+    converge_rad: float = analysis.CONVERGE_RAD
     transient_s: float = analysis.TRANSIENT_S
 
 

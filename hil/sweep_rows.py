@@ -56,7 +56,8 @@ COLUMNS = CASE_COLUMNS + RUN_COLUMNS + METRIC_COLUMNS + ("error",)
 
 
 def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=None,
-                  converge_m: float = 0.05, converge_rad: float = 0.1,
+                  converge_m: float = analysis.CONVERGE_M,
+                  converge_rad: float = analysis.CONVERGE_RAD,
                   transient_s: float = analysis.TRANSIENT_S, n_ticks: int | None = None) -> dict:
     """The row's metrics from a run's merged trace (hil.trace columns): run_metrics
     flattened, plus `final.<e>` = max |e| over the last 10 % of the run, the RMS of the
@@ -70,20 +71,15 @@ def trace_metrics(trace: dict, dt: float, torque_limit: float, band_override=Non
                                      transient_s=transient_s))
     row = {k: m.get(k) for k in METRIC_COLUMNS if k not in SWEEP_COLUMNS}
     t = np.asarray(trace["t"], dtype=float)
-    tail = t >= t[-1] - 0.1 * (t[-1] - t[0])
-    final = {}
-    for name, col in (("e_x", "ex"), ("e_y", "ey"), ("e_theta", "eth")):
-        final[name] = float(np.max(np.abs(np.asarray(trace[col], dtype=float)[tail])))
-        row[f"final.{name}"] = final[name]
+    final = analysis.final_errors(trace)      # the definition hil compare reports too
+    for name, v in final.items():
+        row[f"final.{name}"] = v
     row["rms_pos_total"] = math.hypot(m["tracking.e_x.rms_total"], m["tracking.e_y.rms_total"])
-    codes = np.asarray(trace["fault"], dtype=float)
-    first = codes[np.nonzero(codes)[0][0]] if np.any(codes) else 0
+    first, _ = analysis.first_fault(trace)
     row["fw_fault"] = (FAULT_NAMES[int(first)] if 0 < first < len(FAULT_NAMES)
                        else f"fault {int(first)}") if first else ""
     full = n_ticks is None or t.size >= n_ticks
-    ok = full and not first and all(math.isfinite(v) for v in final.values())
-    row["converged"] = int(ok and final["e_x"] <= converge_m and final["e_y"] <= converge_m
-                           and final["e_theta"] <= converge_rad)
+    row["converged"] = int(analysis.converged(final, full, bool(first), converge_m, converge_rad))
     return row
 
 
