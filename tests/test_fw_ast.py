@@ -54,8 +54,8 @@ def package_files():
 
 def test_package_has_the_modules():
     names = {p.name for p in package_files()}
-    assert {"__init__.py", "fx.py", "wire.py", "laws.py", "controller.py", "node.py",
-            "__main__.py"} <= names
+    assert {"__init__.py", "fx.py", "wire.py", "laws.py", "controller.py", "supervision.py",
+            "node.py", "__main__.py"} <= names
 
 
 @pytest.mark.parametrize("path", package_files(), ids=lambda p: p.name)
