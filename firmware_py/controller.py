@@ -31,9 +31,6 @@ FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVER
     FAULT_OVERSPEED = range(11)
 FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED",
                "POSE_LOST", "DRIVE", "ENCODER_JUMP", "TRACKING_LOST", "OVERSPEED")
-# The faults whose reaction is a controlled stop (both wheels braked to standstill within
-# the torque limit, then zero torque): the encoders and the drives are still trusted.
-STOP_FAULTS = (FAULT_TRACKING_LOST, FAULT_OVERSPEED)
 CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
 REF_END_POLICIES = ("fault", "hold", "stop")
 
@@ -336,7 +333,8 @@ class Firmware:
     def on_timer(self, now_us: int) -> list[tuple[int, bytes]]:
         """Call often (the node does every few ms): the stale-encoder check and 10 Hz status."""
         out = []
-        if self.stopping and now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
+        stale_us = self.config.stale_ticks * self.cal.period_us if self.cal else 0
+        if self.stopping and now_us - self._last_enc_us > stale_us:
             self._end_stop("stale encoder")     # no speed to brake on: let go
             out.append(self._torque_frame(self._last_echo, 0, 0))
         if self.state == STATE_ARMED and self.run_tick > 0:
