@@ -1,6 +1,7 @@
 """Each fault against the clean run, in the in-process lockstep loop (deterministic):
-detection latency in control ticks and the tracking-error penalty. Writes
-bench/results/faults.json.
+detection latency in control ticks and the tracking-error penalty; then the supervision
+(docs/safety.md): which fault each supervision case ends in, at which tick, and the
+controlled stop's time and distance. Writes bench/results/faults.json.
 
     .venv/bin/python bench/faults.py [--scenario scenarios/short_smoke.toml]
 """
@@ -51,6 +52,51 @@ def run_case(sc, art, items, stale_ticks):
     return r, fw, err, fault_t
 
 
+def supervision_cases(art) -> dict:
+    """heading_opp with fuzzy gains (the robot spins away: TRACKING_LOST), and lateral_offset
+    with classical gains and the wheel-speed limit lowered to 10 rad/s with no margin
+    (OVERSPEED): where the run ended, and the controlled stop from the plant's trace."""
+    from hil import analysis
+    from hil import trace as trace_mod
+    from specfmt.scenario import load_scenario
+    out = {}
+    limited = inprocess.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))
+    limited.calibration["max_wheel_speed_rad_s"] = 10 << 16
+    limited.calibration_frac_bits["max_wheel_speed_rad_s"] = 16
+    cases = {"heading_opp fuzzy": ("scenarios/heading_opp.toml", "fuzzy", art, {}),
+             "heading_opp classical": ("scenarios/heading_opp.toml", "classical", art, {}),
+             "lateral_offset classical, limit 10 rad/s, margin 0":
+                 ("scenarios/lateral_offset.toml", "classical", limited,
+                  {"overspeed_margin_pct": 0})}
+    for name, (path, mode, a, cfg_over) in cases.items():
+        sc = load_scenario(ROOT / path)
+        cfg = dataclasses.replace(runner.firmware_config(sc, mode), **cfg_over)
+        fw = Firmware(None, cfg, artifact=a)
+        r = inprocess.InProcessRun(sc, fw, mode)
+        t0 = time.perf_counter()
+        r.run()
+        fw_tr = _fw_trace(r)
+        pl = {c: np.array([getattr(rec, c) for rec in r.plant_rows], dtype=float)
+              for c in trace_mod.PLANT_COLUMNS}
+        tr = trace_mod.merge(fw_tr, pl, sc.reference(), sc.control_period_s)
+        end = analysis.run_end(tr, sc.n_ticks, sc.control_period_s, plant=pl)
+        v = sc.vehicle
+        wheel = np.max((np.abs(pl["v"]) + v.half_track_m * np.abs(pl["omega"])) / v.wheel_radius_m)
+        out[name] = {"end": end["summary"], "fault": end["fault"], "at_tick": end["at_tick"],
+                     "stop": end.get("stop"), "stop_result": fw.stop_result,
+                     "max_wheel_speed_rad_s": float(wheel), "wall_s": time.perf_counter() - t0}
+        st = end.get("stop") or {}
+        print(f"{name:50s} {end['summary']}; stop {st.get('time_s')} s, "
+              f"{st.get('distance_m')} m; max wheel {wheel:.1f} rad/s", flush=True)
+    return out
+
+
+def _fw_trace(r) -> dict:
+    from firmware_py.controller import TRACE_COLUMNS
+    return {c: np.array([row[i] for row in r.fw_rows], dtype=float)
+            for i, c in enumerate(TRACE_COLUMNS)}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default=str(ROOT / "scenarios/short_smoke.toml"))
@@ -84,7 +130,8 @@ def main(argv=None) -> int:
         results[name] = res
         print(f"{name:24s} faults={res['faults']} drops={res['drops']} "
               f"rms={rms * 1e3:.2f} mm detection={res.get('detection_latency_ticks')}", flush=True)
-    out = {"scenario": sc.name, "stale_ticks": args.stale_ticks, "cases": results}
+    out = {"scenario": sc.name, "stale_ticks": args.stale_ticks, "cases": results,
+           "supervision": supervision_cases(art)}
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(out, indent=2) + "\n")
     return 0
