@@ -155,7 +155,7 @@ def _end_of(m: dict) -> str:
 
 def span_of(runs: dict, keys) -> dict:
     """The ticks each compared run has and the common span the table's figures are over."""
-    ticks = {k: int(len(runs[k]["trace"]["t"])) for k in keys if k in runs}
+    ticks = {k: len(runs[k]["trace"]["t"]) for k in keys if k in runs}
     n = min(ticks.values())
     k0 = min(ticks, key=ticks.get)
     t = runs[k0]["trace"]["t"]
@@ -192,13 +192,13 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
     dt_ms = sc.control_period_s * 1e3
     head = [f"# {sc.name}: fuzzy vs classical backstepping", "",
             sc.description or "", ""]
-    head += ["How each run ended (converged: ran to the end without a fault, final errors "
-             f"within {analysis.CONVERGE_M:g} m and {analysis.CONVERGE_RAD:g} rad, the sweep's "
-             "definition):", ""]
+    head += [("How each run ended (converged: ran to the end without a fault, final errors "
+              f"within {analysis.CONVERGE_M:g} m and {analysis.CONVERGE_RAD:g} rad, the sweep's "
+              "definition):"), ""]
     head += [f"- {k}: {_end_of(v['metrics'])}" + _stop_note(v["metrics"]) for k, v in runs.items()]
     head.append("")
     if span is not None and span["differ"]:
-        head += [f"**The runs end at different ticks** ("
+        head += ["**The runs end at different ticks** ("
                  + ", ".join(f"{k} {n}" for k, n in span["ticks"].items())
                  + f" ticks of {dt_ms:g} ms): every figure and ratio in the tables below is "
                  f"over the common span, the first {span['common_ticks']} ticks "

@@ -59,7 +59,7 @@ class SupervisionConfig:
     max_counts_per_tick: int = 1024
 
     @classmethod
-    def from_firmware_config(cls, cfg) -> "SupervisionConfig":
+    def from_firmware_config(cls, cfg) -> SupervisionConfig:
         return cls(window_m=cfg.tracking_window_mm / 1000, window_s=cfg.tracking_time_ms / 1000,
                    band=cfg.speed_band_pct / 100, margin=cfg.overspeed_margin_pct / 100,
                    stop_full_rad_s=cfg.stop_full_torque_mrad_s / 1000,

@@ -3,6 +3,7 @@ limit, the controlled stop and its bound, and how compare.md reports a run that 
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -115,7 +116,7 @@ def test_heading_opp_fuzzy_ends_tracking_lost_and_stops_within_the_bound(heading
 def test_overspeed_is_a_controlled_stop(paper_artifact, tmp_path):
     """lateral_offset reaches 32 rad/s at its start; with the limit at 10 rad/s and no
     margin the shaping holds the wheels at the limit and the first step over it faults."""
-    base = open("scenarios/lateral_offset.toml").read()
+    base = Path("scenarios/lateral_offset.toml").read_text()
     p = tmp_path / "fast.toml"
     p.write_text(base + "\n[firmware]\noverspeed_margin_pct = 0\n")
     sc = load_scenario(p)
@@ -173,7 +174,7 @@ def faulted_compare(paper_flut, tmp_path_factory):
     """heading_opp cut to 5 s: the fuzzy run faults mid-way (TRACKING_LOST at ~3.5 s), the
     classical one converges... or at least runs to the end."""
     out = tmp_path_factory.mktemp("cmp_fault")
-    text = open("scenarios/heading_opp.toml").read().replace("duration_s = 20.0", "duration_s = 5.0")
+    text = Path("scenarios/heading_opp.toml").read_text().replace("duration_s = 20.0", "duration_s = 5.0")
     p = out / "heading_opp_5s.toml"
     p.write_text(text)
     sc = load_scenario(p)
