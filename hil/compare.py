@@ -24,7 +24,7 @@ NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 
 def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
-                   log=None, known=None):
+                   log=None, known=None, n_ticks: int | None = None):
     """Classical backstepping at the table's own gains times s (hil.classical.at_scale), s
     chosen by hil.classical.match_effort (the search hil sweep uses, same tolerance) so
     that its effort matches `target` (the fuzzy run's), by in-process lockstep runs of the
@@ -32,7 +32,8 @@ def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 
     `known` = (trace, effort) of the scale-1 run if one exists (the classical run itself),
     saving a run. A run the firmware faulted in counts as too much gain. Returns (s,
     trace, effort, history): s None when no scale in reach matched (the closest run's
-    trace and effort are returned)."""
+    trace and effort are returned). n_ticks: the effort is over the first n_ticks only (the
+    fuzzy run's length when it ended early, so that both efforts cover the same seconds)."""
     history = []
     seen = {}
 
@@ -41,7 +42,8 @@ def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 
             tr, e = known
         else:
             tr = _classical_trace(sc, classical.at_scale(artifact, scale))
-            e = metrics.effort(tr["tau_r"], tr["tau_l"], sc.control_period_s)["effort_int_tau2"]
+            e = metrics.effort(tr["tau_r"][:n_ticks], tr["tau_l"][:n_ticks],
+                               sc.control_period_s)["effort_int_tau2"]
         history.append((scale, e))
         seen[scale] = (tr, e)
         if log:
@@ -238,7 +240,9 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
         ml = [r[0] for r in rows if r[9].startswith("**classical")]
         mm = runs["classical_matched"]["metrics"]
         if not ranked(mf, mm):
-            out.append(f"- Classical at matched effort (gains x {_num(matched['scale'])}): "
+            which = (f"gains x {matched['scale']:.3g}" if matched["scale"] is not None else
+                     "no scale in the searched range matched, the closest run shown")
+            out.append(f"- Classical at matched effort ({which}): "
                        f"**not ranked** figure by figure: fuzzy {_end_of(mf)}; matched "
                        f"classical {_end_of(mm)}.")
         elif matched["scale"] is None:
@@ -367,8 +371,11 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     if with_matched:
         target = runs["fuzzy"]["metrics"]["effort"]["effort_int_tau2"]
         tr_c = runs["classical"]["trace"]   # same calibration: the scale-1 run
-        known = (tr_c, metrics.effort(tr_c["tau_r"], tr_c["tau_l"], dt)["effort_int_tau2"])
-        scale, tr_m, e_m, hist = matched_effort(sc, target, artifact, log=log, known=known)
+        end_f = runs["fuzzy"]["metrics"].get("end")   # a fuzzy run that ended early: its span
+        n_f = len(runs["fuzzy"]["trace"]["t"]) if end_f and end_f["ended"] != "completed" else None
+        known = (tr_c, metrics.effort(tr_c["tau_r"][:n_f], tr_c["tau_l"][:n_f], dt)["effort_int_tau2"])
+        scale, tr_m, e_m, hist = matched_effort(sc, target, artifact, log=log, known=known,
+                                                n_ticks=n_f)
         m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
         m_m["runner"], m_m["can_bus"] = "in-process", "direct FIFO"
         m_m["gain_scale"] = scale
