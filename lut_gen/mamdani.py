@@ -17,6 +17,15 @@ many points per call:
 Signed e_x / e_y are accepted (magnitude inputs take |x|); inputs are clipped to their
 ranges; a wrapped input is folded into its range first. A point where no rule fires gives
 NaN (skfuzzy raises there).
+
+The general Mamdani system (any spec that is not `plain`: OR rules, NOT, don't-care,
+weights, prod and-method or implication, sum / probor aggregation) takes the same steps
+with MATLAB's definitions: a rule's firing is the and-method (or-method) over its named
+inputs' memberships (1 - mu for NOT), times its weight; each rule implies its output set
+(min: clipped, prod: scaled), and the implied sets are aggregated over the rules (max,
+sum, probor). With max aggregation that is the per-set cut of step 2 again. Input sets
+that are not piecewise linear (or are degenerate, e.g. trimf [0 0 0]) are evaluated by
+their formula at the point, as MATLAB does; the output universe is sampled as above.
 """
 from __future__ import annotations
 
@@ -24,7 +33,7 @@ from bisect import bisect_left, bisect_right
 
 import numpy as np
 
-from specfmt.fis_spec import Spec, membership, universe
+from specfmt.fis_spec import PIECEWISE_LINEAR, Spec, membership, universe
 
 CHUNK = 4096
 
@@ -73,14 +82,30 @@ class FIS:
         self.in_m = [[membership(v, s, uu) for s in v.sets] for v, uu in zip(spec.inputs, self.in_u)]
         self._out = [_Output(o, spec.output_samples) for o in spec.outputs]
         n = len(spec.inputs)
-        rules = np.array(spec.rules, dtype=int)
-        self._ante = rules[:, :n]
-        # per output, per set: which rules conclude it
-        self._concl = [[np.flatnonzero(rules[:, n + j] == t) for t in range(len(o.sets))]
-                       for j, o in enumerate(spec.outputs)]
-        self._ante_list = [tuple(int(v) for v in r) for r in self._ante]
+        # sets evaluated by formula at the point (interpolation on the samples is exact only
+        # for a piecewise-linear set without a zero-width ramp)
+        self._direct = [[s.kind not in PIECEWISE_LINEAR or s.degenerate for s in v.sets] for v in spec.inputs]
+        # the paper's kind of system: the fast paths below (and the rules / exact kinds)
+        self.fast = spec.plain and not any(any(d) for d in self._direct)
+        self._imp, self._agg = spec.implication, spec.aggregation
+        if spec.aggregation == "max":
+            # one term per output set: its cut is the max over the rules concluding it
+            self._terms = [[(t, [r for r, ru in enumerate(spec.rules) if ru[n + j] == t])
+                            for t in range(len(o.sets))] for j, o in enumerate(spec.outputs)]
+        else:
+            # sum / probor add up each rule's implied set: one term per rule
+            self._terms = [[(ru[n + j], [r]) for r, ru in enumerate(spec.rules) if ru[n + j] is not None]
+                           for j in range(len(spec.outputs))]
+        self._term_set = [[t for t, _ in terms] for terms in self._terms]
+        if self.fast:
+            rules = np.array(spec.rules, dtype=int)
+            self._ante = rules[:, :n]
+            # per output, per set: which rules conclude it
+            self._concl = [[np.flatnonzero(rules[:, n + j] == t) for t in range(len(o.sets))]
+                           for j, o in enumerate(spec.outputs)]
+            self._ante_list = [tuple(int(v) for v in r) for r in self._ante]
+            self._concl_lists = [[rs.tolist() for rs in c] for c in self._concl]
         self._in_lists = [(uu.tolist(), [m.tolist() for m in ms]) for uu, ms in zip(self.in_u, self.in_m)]
-        self._concl_lists = [[rs.tolist() for rs in c] for c in self._concl]
         for o in self._out:
             _weights(o)
 
@@ -106,8 +131,8 @@ class FIS:
     def evaluate_one(self, ex: float, ey: float, eth: float) -> tuple:
         """(kx, ky, kth, kd) at one point, the same values as evaluate() (to rounding) at a
         fraction of its per-call cost: for a closed-loop oracle that asks once per tick.
-        Centroid only; other defuzzifiers take the vectorized path."""
-        if self.spec.defuzzifier != "centroid":
+        Centroid only; other defuzzifiers and the general system take the vectorized path."""
+        if self.spec.defuzzifier != "centroid" or not self.fast or len(self.inputs) != 3:
             return tuple(float(v) for v in self.evaluate(ex, ey, eth)[0])
         mu = []
         for i, x in enumerate((ex, ey, eth)):
@@ -127,9 +152,45 @@ class FIS:
             out.append(_centroid_one(o, cuts))
         return tuple(out)
 
+    def memberships(self, i: int, x) -> np.ndarray:
+        """(N, n_sets) memberships of input i at the (folded) points x."""
+        v = self.inputs[i]
+        return np.stack([membership(v, s, x) if d else np.interp(x, self.in_u[i], mm)
+                         for s, d, mm in zip(v.sets, self._direct[i], self.in_m[i])], axis=1)
+
+    def firing(self, mu: list) -> np.ndarray:
+        """(N, R) firing strength of every rule, weight included (the general definition)."""
+        spec = self.spec
+        n = len(self.inputs)
+        conj = np.minimum if spec.and_method == "min" else np.multiply
+        disj = np.maximum if spec.or_method == "max" else _probor
+        fire = np.empty((mu[0].shape[0], len(spec.rules)))
+        for r, rule in enumerate(spec.rules):
+            op = conj if spec.connection(r) == "and" else disj
+            acc = None
+            for i, k in enumerate(rule[:n]):
+                if k is None:
+                    continue
+                m = mu[i][:, k] if k >= 0 else 1.0 - mu[i][:, ~k]
+                acc = m if acc is None else op(acc, m)
+            fire[:, r] = acc * spec.weight(r)
+        return fire
+
     def cuts(self, *xs) -> list[np.ndarray]:
-        """Per output, the (N, T) cut level of each of its sets (None-rules sets give NaN)."""
+        """Per output, the (N, K) level of each of its terms: with max aggregation a term is
+        an output set and its level the set's cut (sets no rule names give NaN); with sum /
+        probor aggregation a term is one rule's implied set."""
         xs = [self.fold(i, x) for i, x in enumerate(xs)]
+        if not self.fast:
+            fire = self.firing([self.memberships(i, x) for i, x in enumerate(xs)])
+            out = []
+            for terms in self._terms:
+                c = np.full((fire.shape[0], len(terms)), np.nan)
+                for k, (_, rs) in enumerate(terms):
+                    if rs:
+                        c[:, k] = fire[:, rs].max(axis=1)
+                out.append(c)
+            return out
         mu = [np.stack([np.interp(x, uu, mm) for mm in ms], axis=1)
               for x, uu, ms in zip(xs, self.in_u, self.in_m)]                  # (N, n_sets)
         fire = mu[0][:, self._ante[:, 0]]
@@ -174,15 +235,19 @@ class FIS:
         else:
             vals = np.unique(np.concatenate([[-1.0], levels]))
             codes = np.searchsorted(vals, key)
-        codes = codes.reshape(key.shape).astype(np.int64)
-        row = np.zeros(key.shape[0], dtype=np.int64)
-        for t in range(key.shape[1]):
-            row = row * len(vals) + codes[:, t]
-        _, first, inv = np.unique(row, return_index=True, return_inverse=True)
+        if key.shape[1] * np.log2(len(vals) + 1) < 62:
+            codes = codes.reshape(key.shape).astype(np.int64)
+            row = np.zeros(key.shape[0], dtype=np.int64)
+            for t in range(key.shape[1]):
+                row = row * len(vals) + codes[:, t]
+            _, first, inv = np.unique(row, return_index=True, return_inverse=True)
+        else:       # many terms (a rule each, sum / probor aggregation): rows as they are
+            _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
         uniq = cut[first]
         out = np.empty(uniq.shape[0])
         for s in range(0, uniq.shape[0], CHUNK):
-            out[s:s + CHUNK] = _defuzz(self._out[j], uniq[s:s + CHUNK], method)
+            out[s:s + CHUNK] = _defuzz(self._out[j], uniq[s:s + CHUNK], method,
+                                       self._term_set[j], self._imp, self._agg)
         return out[inv.ravel()]
 
     def evaluate_grid(self, *axes, outputs=None, method: str | None = None) -> np.ndarray:
@@ -192,6 +257,8 @@ class FIS:
         axes = [np.atleast_1d(np.asarray(a, dtype=float)) for a in axes]
         shape = tuple(a.size for a in axes)
         k = len(axes)
+        if not self.fast or k < 2:
+            return self._evaluate_grid_points(axes, outputs, method)
         mu = []
         for i, a in enumerate(axes):
             x = self.fold(i, a)
@@ -225,18 +292,59 @@ class FIS:
             res[..., col] = self.defuzz(j, cut, method, levels=levels).reshape(shape)
         return res
 
-def _defuzz(out: _Output, cut: np.ndarray, method: str) -> np.ndarray:
+    def _evaluate_grid_points(self, axes, outputs, method):
+        """evaluate_grid for the general system: the grid's points in slabs of the first axis."""
+        shape = tuple(a.size for a in axes)
+        n_sel = len(self.outputs) if outputs is None else len(outputs)
+        res = np.empty(shape + (n_sel,))
+        rest = int(np.prod(shape[1:])) if len(shape) > 1 else 1
+        per = max(1, 200000 // rest)
+        for s in range(0, shape[0], per):
+            sub = [axes[0][s:s + per]] + list(axes[1:])
+            mesh = np.meshgrid(*sub, indexing="ij")
+            got = self.evaluate(*[m.ravel() for m in mesh], method=method, outputs=outputs)
+            res[s:s + per] = got.reshape(tuple(a.size for a in sub) + (n_sel,))
+        return res
+
+
+def _probor(a, b):
+    return a + b - a * b
+
+def _defuzz(out: _Output, cut: np.ndarray, method: str, term_set=None, imp: str = "min",
+            agg: str = "max") -> np.ndarray:
+    """Crisp values for rows of term levels `cut` (N, K); term k implies output set
+    term_set[k] (default: term k is set k)."""
     n = cut.shape[0]
     u = out.u
+    ts = list(range(cut.shape[1])) if term_set is None else term_set
     active = [t for t in range(cut.shape[1]) if not np.isnan(cut[0, t])]
-    ex = np.concatenate([out.crossings(t, cut[:, t]) for t in active], axis=1)
+    # a clipped set bends where it meets its cut level: those points join the samples
+    # (a scaled set, prod implication, bends only where the set does: at the samples)
+    if imp == "min" and active:
+        ex = np.concatenate([out.crossings(ts[t], cut[:, t]) for t in active], axis=1)
+    else:
+        ex = np.zeros((n, 0))
     # the aggregated set at the universe samples and at the crossing points
     fb = np.zeros((n, u.size))
     fe = np.zeros(ex.shape)
     exz = np.where(np.isnan(ex), u[0], ex)
     for t in active:
-        np.maximum(fb, np.minimum(cut[:, t:t + 1], out.m[t][None, :]), out=fb)
-        np.maximum(fe, np.minimum(cut[:, t:t + 1], np.interp(exz, u, out.m[t])), out=fe)
+        m, c = out.m[ts[t]], cut[:, t:t + 1]
+        if imp == "min" and agg == "max":
+            np.maximum(fb, np.minimum(c, m[None, :]), out=fb)
+            np.maximum(fe, np.minimum(c, np.interp(exz, u, m)), out=fe)
+            continue
+        gb = np.minimum(c, m[None, :]) if imp == "min" else c * m[None, :]
+        ge = np.minimum(c, np.interp(exz, u, m)) if imp == "min" else c * np.interp(exz, u, m)
+        if agg == "max":
+            np.maximum(fb, gb, out=fb)
+            np.maximum(fe, ge, out=fe)
+        elif agg == "sum":
+            fb += gb
+            fe += ge
+        else:
+            fb = _probor(fb, gb)
+            fe = _probor(fe, ge)
     with np.errstate(divide="ignore", invalid="ignore"):
         if method == "centroid":
             return _centroid(out, fb, ex, fe)
@@ -378,16 +486,17 @@ def _maximum(u, fb, ex, fe, method):
     dup2 = np.zeros(srt.shape, dtype=bool)
     dup2[:, 1:] = srt[:, 1:] == srt[:, :-1]
     fe = np.where(dup2 | np.isnan(srt), -1.0, fe)
-    mx = np.maximum(fb.max(axis=1), fe.max(axis=1))
+    mx = np.maximum(fb.max(axis=1), fe.max(axis=1, initial=-1.0))
     tb = fb == mx[:, None]
     te = fe == mx[:, None]
     xs = np.where(np.isnan(srt), 0.0, srt)
     if method == "mom":
         r = ((tb * u).sum(axis=1) + (te * xs).sum(axis=1)) / (tb.sum(axis=1) + te.sum(axis=1))
     elif method == "som":
-        r = np.minimum(np.where(tb, u, np.inf).min(axis=1), np.where(te, xs, np.inf).min(axis=1))
+        r = np.minimum(np.where(tb, u, np.inf).min(axis=1), np.where(te, xs, np.inf).min(axis=1, initial=np.inf))
     else:
-        r = np.maximum(np.where(tb, u, -np.inf).max(axis=1), np.where(te, xs, -np.inf).max(axis=1))
+        r = np.maximum(np.where(tb, u, -np.inf).max(axis=1),
+                       np.where(te, xs, -np.inf).max(axis=1, initial=-np.inf))
     return np.where(mx > 0, r, np.nan)
 
 

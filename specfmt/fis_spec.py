@@ -1,8 +1,11 @@
 """The FIS spec file (specs/paper_fis.toml): loading, validation, writing.
 
-A spec is a Mamdani system: input and output variables, each with a range and labelled
-membership functions (trimf / trapmf, as in MATLAB and skfuzzy), a rule table and the
-operator choices. Every problem is reported as a SpecError naming the file and the field.
+A spec is a Mamdani system: 1-4 input and 1-8 output variables, each with a range and
+labelled membership functions (the MATLAB / skfuzzy types in MF_ARITY, with MATLAB's
+parameter order), a rule table (AND / OR, NOT, don't-care, weights) and the operator
+choices. The controller-only fields ([classical], magnitude flags) are optional here; the
+firmware build asks for them (firmware_shape_problems). Every problem is reported as a
+SpecError naming the file and the field.
 """
 from __future__ import annotations
 
@@ -15,24 +18,39 @@ from pathlib import Path
 
 from specfmt.specfile import SpecError, number, read_toml, reject_unknown, table
 
-MF_ARITY = {"trimf": 3, "trapmf": 4}
+# MATLAB's parameter order: gaussmf [sigma c], gauss2mf [sig1 c1 sig2 c2], gbellmf [a b c],
+# sigmf [a c], zmf / smf [a b], pimf [a b c d]; constant [c] is membership c everywhere
+# (fuzzylite's Constant term)
+MF_ARITY = {"trimf": 3, "trapmf": 4, "gaussmf": 2, "gauss2mf": 4, "gbellmf": 3, "sigmf": 2,
+            "zmf": 2, "smf": 2, "pimf": 4, "constant": 1}
+PIECEWISE_LINEAR = ("trimf", "trapmf")
 DEFUZZIFIERS = ("centroid", "bisector", "mom", "som", "lom")
-# Only the MATLAB Mamdani defaults are implemented; the fields exist so a spec says so.
-METHODS = {"and_method": ("min",), "implication": ("min",), "aggregation": ("max",)}
+# the first of each is MATLAB's Mamdani default
+METHODS = {"and_method": ("min", "prod"), "or_method": ("max", "probor"),
+           "implication": ("min", "prod"), "aggregation": ("max", "sum", "probor")}
 OUTPUT_NAMES = ("kx", "ky", "kth", "kd")   # the firmware asks for exactly these
 INPUT_NAMES = ("ex", "ey", "eth")
-_LABEL_RE = re.compile(r"^[A-Za-z0-9_+\-]{1,15}$")
-_NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,7}$")
+MAX_INPUTS, MAX_OUTPUTS = 4, 8
+_LABEL_RE = re.compile(r"^[A-Za-z0-9_+\-.]([A-Za-z0-9_+\-. ]{0,30}[A-Za-z0-9_+\-.])?$")
+_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,31}$")
+NOT = "not "            # rules.table: "not LABEL" is NOT (MATLAB's negative index)
+DONT_CARE = "-"         # rules.table: the input (output) takes no part (MATLAB's 0)
 
 
 @dataclasses.dataclass(frozen=True)
 class MF:
     label: str
-    kind: str                    # "trimf" | "trapmf"
+    kind: str                    # a key of MF_ARITY
     params: tuple[float, ...]
 
     def vertices(self) -> tuple[float, ...]:
-        return self.params
+        return mf_knots(self)
+
+    @property
+    def degenerate(self) -> bool:
+        """A piecewise-linear set with a zero-width ramp or core (e.g. trimf [0 0 0])."""
+        p = self.params
+        return self.kind in PIECEWISE_LINEAR and p[0] == p[-1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,8 +78,9 @@ class Spec:
     name: str
     inputs: tuple[Variable, ...]
     outputs: tuple[Variable, ...]
-    rules: tuple[tuple[int, ...], ...]   # per rule: set index per input, then per output
-    classical: dict
+    # per rule: set index per input, then per output; None = don't care, ~k (= -k-1) = NOT k
+    rules: tuple[tuple, ...]
+    classical: dict              # {} when the spec has no [classical] (not a firmware spec)
     defuzzifier: str = "centroid"
     and_method: str = "min"
     implication: str = "min"
@@ -71,6 +90,30 @@ class Spec:
     path: str = "<memory>"
     sha256: bytes = b"\0" * 32
     warnings: tuple[str, ...] = ()
+    or_method: str = "max"
+    weights: tuple[float, ...] = ()        # per rule; () = all 1
+    connections: tuple[str, ...] = ()      # per rule "and" | "or"; () = all "and"
+
+    def weight(self, r: int) -> float:
+        return self.weights[r] if self.weights else 1.0
+
+    def connection(self, r: int) -> str:
+        return self.connections[r] if self.connections else "and"
+
+    @property
+    def plain(self) -> bool:
+        """min AND, min implication, max aggregation; every rule an AND of one set of every
+        input (no NOT, no don't-care), weight 1: the system the rules / exact kinds and
+        the evaluator's fast paths compute."""
+        return (self.and_method == "min" and self.implication == "min" and self.aggregation == "max"
+                and all(self.weight(r) == 1.0 and self.connection(r) == "and" for r in range(len(self.rules)))
+                and all(k is not None and k >= 0 for r in self.rules for k in r))
+
+    @property
+    def piecewise_linear(self) -> bool:
+        """Every set a non-degenerate trimf / trapmf."""
+        return all(s.kind in PIECEWISE_LINEAR and not s.degenerate
+                   for v in self.inputs + self.outputs for s in v.sets)
 
     def output(self, name: str) -> Variable:
         for o in self.outputs:
@@ -86,10 +129,60 @@ class Spec:
         return d
 
 
+def mf_knots(mf: MF) -> tuple[float, ...]:
+    """Where mf bends or peaks: the vertices of trimf / trapmf, the centres and shoulders of
+    the smooth types (the compiler puts breakpoints there)."""
+    p = mf.params
+    k = mf.kind
+    if k in PIECEWISE_LINEAR:
+        return p
+    if k == "gaussmf":
+        return (p[1] - 2 * abs(p[0]), p[1], p[1] + 2 * abs(p[0]))
+    if k == "gauss2mf":
+        return (p[1] - 2 * abs(p[0]), p[1], p[3], p[3] + 2 * abs(p[2]))
+    if k == "gbellmf":
+        return (p[2] - abs(p[0]), p[2], p[2] + abs(p[0]))
+    if k == "sigmf":
+        return (p[1] - 2 / abs(p[0]), p[1], p[1] + 2 / abs(p[0]))
+    if k in ("zmf", "smf"):
+        return (p[0], (p[0] + p[1]) / 2, p[1])
+    if k == "pimf":
+        return (p[0], (p[0] + p[1]) / 2, p[1], p[2], (p[2] + p[3]) / 2, p[3])
+    return ()
+
+
+def _smf(x, a, b):
+    import numpy as np
+    m = (a + b) / 2
+    return np.where(x <= a, 0.0, np.where(x >= b, 1.0, np.where(
+        x <= m, 2 * ((x - a) / (b - a)) ** 2, 1 - 2 * ((x - b) / (b - a)) ** 2)))
+
+
 def mf_value(mf: MF, x):
-    """Membership of x (float or numpy array) in mf, skfuzzy's trimf/trapmf semantics."""
+    """Membership of x (float or numpy array) in mf, with MATLAB's (and skfuzzy's) formulas
+    for each type; a degenerate trimf/trapmf (zero-width ramp) is 1 on its core only."""
     import numpy as np
     x = np.asarray(x, dtype=float)
+    p = mf.params
+    if mf.kind == "gaussmf":
+        return np.exp(-((x - p[1]) ** 2) / (2 * p[0] ** 2))
+    if mf.kind == "gauss2mf":
+        left = np.where(x <= p[1], np.exp(-((x - p[1]) ** 2) / (2 * p[0] ** 2)), 1.0)
+        right = np.where(x >= p[3], np.exp(-((x - p[3]) ** 2) / (2 * p[2] ** 2)), 1.0)
+        return left * right
+    if mf.kind == "gbellmf":
+        return 1.0 / (1.0 + np.abs((x - p[2]) / p[0]) ** (2 * p[1]))
+    if mf.kind == "sigmf":
+        with np.errstate(over="ignore"):
+            return 1.0 / (1.0 + np.exp(-p[0] * (x - p[1])))
+    if mf.kind == "smf":
+        return _smf(x, p[0], p[1])
+    if mf.kind == "zmf":
+        return 1.0 - _smf(x, p[0], p[1])
+    if mf.kind == "pimf":
+        return np.minimum(_smf(x, p[0], p[1]), 1.0 - _smf(x, p[2], p[3]))
+    if mf.kind == "constant":
+        return np.full_like(x, p[0])
     if mf.kind == "trimf":
         a, b, c, d = mf.params[0], mf.params[1], mf.params[1], mf.params[2]
     else:
@@ -119,7 +212,7 @@ def var_vertices(var: Variable) -> list[float]:
     """Every MF vertex inside var's range (wrapped ones folded in), plus the ends."""
     pts = {var.lo, var.hi}
     for s in var.sets:
-        for p in s.params:
+        for p in mf_knots(s):
             if var.wrap:
                 p = (p - var.lo) % var.span + var.lo
                 pts.add(p)
@@ -154,7 +247,7 @@ def spec_from_dict(doc: dict, path="<memory>", sha256: bytes = b"\0" * 32) -> Sp
     warnings: list[str] = []
     reject_unknown(doc, ("system", "classical", "inputs", "outputs", "rules"), path)
     sysd = table(doc, "system", path)
-    reject_unknown(sysd, ("name", "and_method", "implication", "aggregation", "defuzzifier",
+    reject_unknown(sysd, ("name", "and_method", "or_method", "implication", "aggregation", "defuzzifier",
                           "input_samples", "output_samples"), path, prefix="system.")
     name = _string(sysd, "name", path, "system.", default="fis")
     methods = {}
@@ -169,17 +262,38 @@ def spec_from_dict(doc: dict, path="<memory>", sha256: bytes = b"\0" * 32) -> Sp
     n_in = number(sysd, "input_samples", path, default=201, lo=11, hi=100001, integer=True, prefix="system.")
     n_out = number(sysd, "output_samples", path, default=201, lo=11, hi=100001, integer=True, prefix="system.")
 
-    inputs = _variables(doc, "inputs", path, INPUT_NAMES, warnings)
-    outputs = _variables(doc, "outputs", path, OUTPUT_NAMES, warnings)
-    rules = _rules(doc, path, inputs, outputs, warnings)
+    inputs = _variables(doc, "inputs", path, MAX_INPUTS, warnings)
+    outputs = _variables(doc, "outputs", path, MAX_OUTPUTS, warnings)
+    rules, weights, conns = _rules(doc, path, inputs, outputs, warnings)
 
-    cl = table(doc, "classical", path)
-    reject_unknown(cl, OUTPUT_NAMES, path, prefix="classical.")
-    classical = {k: number(cl, k, path, lo=0, hi=1e4, prefix="classical.") for k in OUTPUT_NAMES}
+    classical = {}
+    if "classical" in doc:
+        cl = table(doc, "classical", path)
+        reject_unknown(cl, OUTPUT_NAMES, path, prefix="classical.")
+        classical = {k: number(cl, k, path, lo=0, hi=1e4, prefix="classical.") for k in OUTPUT_NAMES}
 
     return Spec(name=name, inputs=inputs, outputs=outputs, rules=rules, classical=classical,
                 defuzzifier=defuzz, input_samples=n_in, output_samples=n_out,
-                path=str(path), sha256=sha256, warnings=tuple(warnings), **methods)
+                path=str(path), sha256=sha256, warnings=tuple(warnings), weights=weights,
+                connections=conns, **methods)
+
+
+def firmware_shape_problems(spec: Spec) -> list[str]:
+    """What the spec lacks to be the controller's fuzzy system (empty: it is one): inputs
+    ex, ey, eth and outputs kx, ky, kth, kd in that order, and the [classical] gains."""
+    out = []
+    for what, vs, names in (("inputs", spec.inputs, INPUT_NAMES), ("outputs", spec.outputs, OUTPUT_NAMES)):
+        have = tuple(v.name for v in vs)
+        if have != names:
+            missing = [n for n in names if n not in have]
+            extra = [n for n in have if n not in names]
+            detail = "; ".join(x for x in (f"missing {', '.join(missing)}" if missing else "",
+                                           f"not the firmware's: {', '.join(extra)}" if extra else "",
+                                           "" if missing or extra else "in another order") if x)
+            out.append(f"{what} must be {', '.join(names)} (has {', '.join(have)}: {detail})")
+    if not spec.classical:
+        out.append("no [classical] gains (kx, ky, kth, kd: the firmware's classical mode)")
+    return out
 
 
 def _string(d: dict, key: str, path, prefix: str, default=None) -> str:
@@ -200,14 +314,14 @@ def _bool(d: dict, key: str, path, prefix: str) -> bool:
     return v
 
 
-def _variables(doc, section, path, names, warnings) -> tuple[Variable, ...]:
+def _variables(doc, section, path, most, warnings) -> tuple[Variable, ...]:
     sec = table(doc, section, path)
-    missing = [n for n in names if n not in sec]
-    if missing:
-        raise SpecError(path, f"{section}.{missing[0]}", f"missing (the {section} must be exactly {', '.join(names)})")
-    reject_unknown(sec, names, path, prefix=section + ".")
+    if not 1 <= len(sec) <= most:
+        raise SpecError(path, section, f"{len(sec)} variables (a spec has 1 to {most} {section})")
     out = []
-    for n in names:
+    for n in sec:               # in the file's order: the order of the rule columns
+        if not _NAME_RE.match(n):
+            raise SpecError(path, f"{section}.{n}", "a name is 1-32 letters, digits and _, starting with a letter")
         pre = f"{section}.{n}."
         v = table(sec, n, path, prefix=section + ".")
         reject_unknown(v, ("description", "unit", "range", "magnitude", "wrap", "sets"), path, prefix=pre)
@@ -236,6 +350,9 @@ def _variables(doc, section, path, names, warnings) -> tuple[Variable, ...]:
             for other in sets:
                 if other.kind == mf.kind and other.params == mf.params:
                     raise SpecError(path, f, f"same shape as set {other.label!r}: two labels for one set")
+            if mf.degenerate:
+                warnings.append(f"{path}: {f}: zero-width {mf.kind} {list(mf.params)}: membership 1 at "
+                                f"{mf.params[1]:g} only, 0 elsewhere (as MATLAB evaluates it)")
             sets.append(mf)
         var = dataclasses.replace(var, sets=tuple(sets))
         if section == "inputs":
@@ -275,10 +392,24 @@ def _mf(mfd, path, f, label) -> MF:
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise SpecError(path, f + ".params", f"must be finite numbers, got {ps!r}")
         vals.append(float(x))
-    if any(b < a for a, b in zip(vals, vals[1:])):
+    p = vals
+    if kind in PIECEWISE_LINEAR + ("pimf", "zmf", "smf") and any(b < a for a, b in zip(p, p[1:])):
         raise SpecError(path, f + ".params", f"must be non-decreasing, got {ps!r}")
-    if vals[0] == vals[-1]:
-        raise SpecError(path, f + ".params", f"zero-width set {ps!r}")
+    why = None
+    if kind in ("zmf", "smf") and not p[0] < p[1]:
+        why = "needs a < b"
+    elif kind == "pimf" and not (p[0] < p[1] and p[2] < p[3]):
+        why = "needs a < b <= c < d"
+    elif kind == "gaussmf" and p[0] == 0 or kind == "gauss2mf" and 0 in (p[0], p[2]):
+        why = "needs sigma != 0"
+    elif kind == "gbellmf" and (p[0] == 0 or p[1] <= 0):
+        why = "needs a != 0 and b > 0"
+    elif kind == "sigmf" and p[0] == 0:
+        why = "needs a != 0 (a = 0 is the constant 0.5: use constant [0.5])"
+    elif kind == "constant" and not 0 < p[0] <= 1:
+        why = "needs 0 < c <= 1 (the membership everywhere)"
+    if why:
+        raise SpecError(path, f + ".params", f"{kind} {why}, got {ps!r}")
     return MF(label=label, kind=kind, params=tuple(vals))
 
 
@@ -297,7 +428,7 @@ def _check_cover(var: Variable, path, pre, warnings) -> None:
 
 def _rules(doc, path, inputs, outputs, warnings):
     rd = table(doc, "rules", path)
-    reject_unknown(rd, ("columns", "table"), path, prefix="rules.")
+    reject_unknown(rd, ("columns", "table", "weights", "connections"), path, prefix="rules.")
     natural = [v.name for v in inputs] + [v.name for v in outputs]
     cols = rd.get("columns", natural)
     if not isinstance(cols, list) or sorted(map(str, cols)) != sorted(natural):
@@ -307,30 +438,78 @@ def _rules(doc, path, inputs, outputs, warnings):
     if not isinstance(rows, list) or not rows:
         raise SpecError(path, "rules.table", "missing or empty (a list of rows of set labels)")
     variables = list(inputs) + list(outputs)
+    n = len(inputs)
     out = []
     for i, row in enumerate(rows):
         f = f"rules.table[{i}] (rule {i + 1})"
         if not isinstance(row, list) or len(row) != len(natural):
             raise SpecError(path, f, f"needs {len(natural)} labels ({', '.join(map(str, cols))}), got {row!r}")
         idx = []
-        for var, col in zip(variables, order):
+        for k, (var, col) in enumerate(zip(variables, order)):
             lab = row[col]
-            if lab not in var.labels:
-                raise SpecError(path, f, f"unknown set {lab!r} for {var.name} (its sets: {', '.join(var.labels)})")
-            idx.append(var.labels.index(lab))
+            if not isinstance(lab, str):
+                raise SpecError(path, f, f"{lab!r} for {var.name} is not a set label")
+            if lab in var.labels:
+                idx.append(var.labels.index(lab))
+            elif lab == DONT_CARE:
+                idx.append(None)
+            elif lab.startswith(NOT) and lab[len(NOT):].strip() in var.labels:
+                if k >= n:
+                    raise SpecError(path, f, f"{lab!r} for output {var.name}: NOT of an output set is not "
+                                             "supported (its complement is not a unimodal set)")
+                idx.append(~var.labels.index(lab[len(NOT):].strip()))
+            else:
+                raise SpecError(path, f, f"unknown set {lab!r} for {var.name} (its sets: {', '.join(var.labels)};"
+                                         f" '{DONT_CARE}' = don't care, '{NOT}LABEL' = NOT)")
+        if all(k is None for k in idx[:n]):
+            raise SpecError(path, f, "every input is don't-care ('-'): a rule needs an antecedent")
+        if all(k is None for k in idx[n:]):
+            raise SpecError(path, f, "every output is don't-care ('-'): the rule concludes nothing")
         out.append(tuple(idx))
-    n = len(inputs)
+    weights = _per_rule(rd, "weights", path, len(out), 1.0)
+    conns = _per_rule(rd, "connections", path, len(out), "and")
     seen = {}
+    plain = all(w == 1.0 for w in weights) and all(c == "and" for c in conns) and \
+        all(k is not None and k >= 0 for r in out for k in r)
     for i, r in enumerate(out):
-        if r[:n] in seen:
-            warnings.append(f"{path}: rules.table[{i}]: same antecedent as rule {seen[r[:n]] + 1}")
-        seen.setdefault(r[:n], i)
-    missing = [c for c in itertools.product(*[range(len(v.sets)) for v in inputs]) if c not in seen]
-    if missing:
-        names = ", ".join(f"{v.name}={v.labels[k]}" for v, k in zip(inputs, missing[0]))
-        warnings.append(f"{path}: rules.table: no rule for {names}"
-                        + (f" (and {len(missing) - 1} more combinations)" if len(missing) > 1 else ""))
-    return tuple(out)
+        key = (r[:n], weights[i], conns[i])
+        if key in seen:
+            warnings.append(f"{path}: rules.table[{i}]: same antecedent as rule {seen[key] + 1}")
+        seen.setdefault(key, i)
+    if plain:       # coverage of the AND grid (with NOT, OR or don't-care rules it is not a grid)
+        ante = {r[:n] for r in out}
+        missing = [c for c in itertools.product(*[range(len(v.sets)) for v in inputs]) if c not in ante]
+        if missing:
+            names = ", ".join(f"{v.name}={v.labels[k]}" for v, k in zip(inputs, missing[0]))
+            warnings.append(f"{path}: rules.table: no rule for {names}"
+                            + (f" (and {len(missing) - 1} more combinations)" if len(missing) > 1 else ""))
+    if all(w == 1.0 for w in weights):
+        weights = ()
+    if all(c == "and" for c in conns):
+        conns = ()
+    return tuple(out), tuple(weights), tuple(conns)
+
+
+def _per_rule(rd, key, path, n_rules, default):
+    """rules.weights / rules.connections: one value for all rules, or a list of one per rule."""
+    if key not in rd:
+        return [default] * n_rules
+    v = rd[key]
+    vals = v if isinstance(v, list) else [v] * n_rules
+    if len(vals) != n_rules:
+        raise SpecError(path, f"rules.{key}", f"{len(vals)} values for {n_rules} rules")
+    out = []
+    for i, x in enumerate(vals):
+        f = f"rules.{key}[{i}] (rule {i + 1})"
+        if key == "weights":
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x <= 1:
+                raise SpecError(path, f, f"a weight is a number in [0, 1], got {x!r}")
+            out.append(float(x))
+        else:
+            if x not in ("and", "or"):
+                raise SpecError(path, f, f'"and" or "or", got {x!r}')
+            out.append(x)
+    return out
 
 
 # ---------------------------------------------------------------- writing
@@ -346,9 +525,11 @@ def spec_to_toml(spec: Spec) -> str:
     lines = ["# Written by lut-gen.", "", "[system]", f"name = {q(spec.name)}"]
     for k in ("and_method", "implication", "aggregation", "defuzzifier"):
         lines.append(f"{k} = {q(getattr(spec, k))}")
-    lines += [f"input_samples = {spec.input_samples}", f"output_samples = {spec.output_samples}", "",
-              "[classical]"]
-    lines += [f"{k} = {num(spec.classical[k])}" for k in OUTPUT_NAMES]
+    if spec.or_method != "max":
+        lines.append(f"or_method = {q(spec.or_method)}")
+    lines += [f"input_samples = {spec.input_samples}", f"output_samples = {spec.output_samples}"]
+    if spec.classical:
+        lines += ["", "[classical]"] + [f"{k} = {num(spec.classical[k])}" for k in OUTPUT_NAMES]
     for section, vs in (("inputs", spec.inputs), ("outputs", spec.outputs)):
         for v in vs:
             lines += ["", f"[{section}.{v.name}]"]
@@ -365,7 +546,13 @@ def spec_to_toml(spec: Spec) -> str:
                 lines.append(f"sets.{q(s.label)} = {{ type = {q(s.kind)}, params = [{', '.join(map(num, s.params))}] }}")
     variables = list(spec.inputs) + list(spec.outputs)
     lines += ["", "[rules]", f"columns = [{', '.join(q(v.name) for v in variables)}]", "table = ["]
+    def lab(v, k):
+        return DONT_CARE if k is None else NOT + v.labels[~k] if k < 0 else v.labels[k]
     for r in spec.rules:
-        lines.append("  [" + ", ".join(q(v.labels[k]) for v, k in zip(variables, r)) + "],")
+        lines.append("  [" + ", ".join(q(lab(v, k)) for v, k in zip(variables, r)) + "],")
     lines.append("]")
+    if spec.weights:
+        lines.append(f"weights = [{', '.join(num(w) for w in spec.weights)}]")
+    if spec.connections:
+        lines.append(f"connections = [{', '.join(q(c) for c in spec.connections)}]")
     return "\n".join(lines) + "\n"

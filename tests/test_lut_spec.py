@@ -24,10 +24,11 @@ CASES = [
      'sets.M = { type = "trimf", params = [10.0, 20.0, 30.0] }', "outputs.kx.sets.M", "same shape"),
     ("unknown type", 'sets.OPP = { type = "trapmf"', 'sets.OPP = { type = "gauss"', "inputs.eth.sets.OPP.type", "gauss"),
     ("unsorted params", '[0.0, 0.01, 0.035, 0.07]', '[0.0, 0.035, 0.01, 0.07]', "inputs.ex.sets.M.params", "non-decreasing"),
-    ("unsupported method", 'and_method = "min"', 'and_method = "prod"', "system.and_method", "not supported"),
+    ("unsupported method", 'and_method = "min"', 'and_method = "product"', "system.and_method", "not supported"),
     ("bad defuzzifier", 'defuzzifier = "centroid"', 'defuzzifier = "median"', "system.defuzzifier", "median"),
     ("typo field", 'input_samples = 201', 'input_sample = 201', "system.input_sample", "unknown field"),
-    ("missing output", '[outputs.kd]', '[outputs.kdd]', "outputs.kd", "missing"),
+    # any names: a renamed output is a general system, whose rule columns then do not match
+    ("renamed output", '[outputs.kd]', '[outputs.kdd]', "rules.columns", "kdd"),
 ]
 
 
