@@ -147,11 +147,15 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("-o", "--output", required=True, help="e.g. paper.fis")
 
     m = sub.add_parser("import-fis", help="read a MATLAB .fis file into a spec TOML",
-                       description="Read a MATLAB .fis into a spec TOML. What MATLAB has no field "
+                       description="Read a MATLAB .fis (v2.0, Mamdani) into a spec TOML, as MATLAB "
+                                   "writes it: any names, 1-4 inputs, 1-8 outputs, the MF types and "
+                                   "operators of docs/fis-support.md; a NumRules that disagrees with "
+                                   "[Rules] is a warning (the rules win). What MATLAB has no field "
                                    "for travels in '% lut_gen:' comment lines of our export; MATLAB "
                                    "drops them when it saves, so --classical and --magnitude give "
-                                   "it instead (and override those lines). A wrapped input is "
-                                   "recognised by its LABEL~wrap sets without them.")
+                                   "it instead (and override those lines): only the firmware needs "
+                                   "them. A wrapped input is recognised by its LABEL~wrap sets "
+                                   "without them.")
     m.add_argument("fis", metavar="F.fis")
     m.add_argument("-o", "--output", required=True, help="e.g. spec.toml")
     m.add_argument("--classical", type=_gains, default=None, metavar="kx=..,ky=..,kth=..,kd=..",
@@ -384,7 +388,11 @@ def cmd_export_c(a) -> int:
 
 def cmd_export_fis(a) -> int:
     from .fis_io import to_fis
-    _write(a.output, to_fis(_load_spec(a.spec)), ".fis")
+    try:
+        text = to_fis(_load_spec(a.spec))
+    except ValueError as exc:
+        raise UserError(f"{a.spec}: cannot write as .fis: {exc}") from None
+    _write(a.output, text, ".fis")
     print(a.output)
     return 0
 

@@ -4,7 +4,12 @@
               AndMethod, OrMethod, ImpMethod, AggMethod, DefuzzMethod
     [InputN] / [OutputN]  Name, Range=[lo hi], NumMFs, MFk='label':'trimf',[a b c]
     [Rules]   one line per rule: input MF indices, output MF indices (weight) : connection
-              e.g. "1 1 2, 1 1 1 1 (1) : 1"   (1-based; 0 = not used; connection 1 = AND)
+              e.g. "1 1 2, 1 1 1 1 (1) : 1"   (1-based; 0 = not used (don't care), -k = NOT
+              MF k; connection 1 = AND, 2 = OR)
+
+The reader takes the files as MATLAB writes them: `%` and `#` comment lines, blank lines,
+Windows line ends, a byte-order mark; a NumRules that disagrees with [Rules] is a warning
+(the rules win); the lut_gen comment lines below are optional.
 
 Two things MATLAB has no field for travel in `%` comment lines (which readfis skips) and
 in names: the spec's [classical] gains, sample counts and magnitude flags
@@ -17,7 +22,8 @@ importer folds such pairs back, so spec -> .fis -> spec is lossless.
 MATLAB drops the `%` lines when it saves a .fis. The LABEL~wrap names survive (MF names are
 kept), and a LABEL~wrap MF that is LABEL shifted by one period marks its input as wrapped
 by itself, so such a file still imports; the classical gains, sample counts and magnitude
-flags are then given to the importer (`lut-gen import-fis --classical ... --magnitude ...`).
+flags are then given to the importer (`lut-gen import-fis --classical ... --magnitude ...`)
+where the firmware needs them (a spec with the controller's inputs and outputs).
 """
 from __future__ import annotations
 
@@ -26,7 +32,7 @@ from pathlib import Path
 
 from specfmt.specfile import SpecError
 
-from specfmt.fis_spec import MF, Spec, Variable, spec_from_dict
+from specfmt.fis_spec import DONT_CARE, INPUT_NAMES, MF, NOT, OUTPUT_NAMES, Spec, Variable, spec_from_dict
 
 WRAP = "~wrap"
 
@@ -52,23 +58,45 @@ def _split_wrapped(v: Variable):
 
 
 def to_fis(spec: Spec) -> str:
+    """The .fis text; ValueError where MATLAB could not mean the same system (a wrapped set
+    split in two under NOT or with sum / probor aggregation)."""
     ins = [_split_wrapped(v) for v in spec.inputs]
     outs = [_split_wrapped(v) for v in spec.outputs]
     rule_lines = []
     import itertools
-    for r in spec.rules:
-        n = len(spec.inputs)
-        choices = [ins[i][1][r[i]] for i in range(n)]
-        for combo in itertools.product(*choices):
-            o = [outs[j][1][r[n + j]][0] for j in range(len(spec.outputs))]
-            rule_lines.append(" ".join(map(str, combo)) + ", " + " ".join(map(str, o)) + " (1) : 1")
-    lines = ["% Written by lut-gen from " + Path(spec.path).name,
-             "% lut_gen: classical " + " ".join(f"{k}={_num(v)}" for k, v in spec.classical.items()),
-             f"% lut_gen: samples input={spec.input_samples} output={spec.output_samples}",
-             "[System]", f"Name='{spec.name}'", "Type='mamdani'", "Version=2.0",
-             f"NumInputs={len(spec.inputs)}", f"NumOutputs={len(spec.outputs)}", f"NumRules={len(rule_lines)}",
-             f"AndMethod='{spec.and_method}'", "OrMethod='max'", f"ImpMethod='{spec.implication}'",
-             f"AggMethod='{spec.aggregation}'", f"DefuzzMethod='{spec.defuzzifier}'", ""]
+    n = len(spec.inputs)
+    for ri, r in enumerate(spec.rules):
+        choices = []
+        for i in range(n):
+            k = r[i]
+            if k is None:
+                choices.append([0])
+            elif k < 0:
+                if len(ins[i][1][~k]) > 1:
+                    raise ValueError(f"rule {ri + 1}: NOT of the wrapped set {spec.inputs[i].labels[~k]} of "
+                                     f"{spec.inputs[i].name}: MATLAB has no wrap, and NOT of a set split in "
+                                     "two is not a rule per part")
+                choices.append([-ins[i][1][~k][0]])
+            else:
+                choices.append(ins[i][1][k])
+        combos = list(itertools.product(*choices))
+        if len(combos) > 1 and spec.aggregation != "max":
+            raise ValueError(f"rule {ri + 1} uses a wrapped set: MATLAB has no wrap, and one rule per part "
+                             f"of the set means the same only under max aggregation (not {spec.aggregation})")
+        w = spec.weight(ri)
+        wt = "1" if w == 1.0 else _num(w)
+        conn = 1 if spec.connection(ri) == "and" else 2
+        for combo in combos:
+            o = [0 if r[n + j] is None else outs[j][1][r[n + j]][0] for j in range(len(spec.outputs))]
+            rule_lines.append(" ".join(map(str, combo)) + ", " + " ".join(map(str, o)) + f" ({wt}) : {conn}")
+    lines = ["% Written by lut-gen from " + Path(spec.path).name]
+    if spec.classical:
+        lines.append("% lut_gen: classical " + " ".join(f"{k}={_num(v)}" for k, v in spec.classical.items()))
+    lines += [f"% lut_gen: samples input={spec.input_samples} output={spec.output_samples}",
+              "[System]", f"Name='{spec.name}'", "Type='mamdani'", "Version=2.0",
+              f"NumInputs={len(spec.inputs)}", f"NumOutputs={len(spec.outputs)}", f"NumRules={len(rule_lines)}",
+              f"AndMethod='{spec.and_method}'", f"OrMethod='{spec.or_method}'", f"ImpMethod='{spec.implication}'",
+              f"AggMethod='{spec.aggregation}'", f"DefuzzMethod='{spec.defuzzifier}'", ""]
     for kind, vs, packs in (("Input", spec.inputs, ins), ("Output", spec.outputs, outs)):
         for k, (v, (mfs, _)) in enumerate(zip(vs, packs), 1):
             flags = [f for f, on in (("magnitude", v.magnitude), ("wrap", v.wrap)) if on]
@@ -86,6 +114,7 @@ def to_fis(spec: Spec) -> str:
 _KV = re.compile(r"^(\w+)\s*=\s*(.*)$")
 _MF = re.compile(r"^'([^']*)'\s*:\s*'(\w+)'\s*,\s*\[([^\]]*)\]$")
 _RULE = re.compile(r"^([\d\s\-]+),([\d\s\-]+)\((\s*[\d.eE+\-]+\s*)\)\s*:\s*(\d+)$")
+_COMMENT = ("%", "#")
 
 
 def _is_twin(ps, base, span: float) -> bool:
@@ -102,7 +131,7 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
     and take precedence over, the `% lut_gen:` lines; `warnings` collects what was assumed."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise SpecError(p, None, "file not found") from None
     except IsADirectoryError:
@@ -119,7 +148,7 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
         line = raw.strip()
         if not line:
             continue
-        if line.startswith("%"):
+        if line.startswith(_COMMENT):
             m = re.match(r"%\s*lut_gen:\s*(\w+)\s+(.*)$", line)
             if m and m.group(1) in ("classical", "samples"):
                 for kv in m.group(2).split():
@@ -165,10 +194,12 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
         return [float(x) for x in v[1:-1].replace(",", " ").split()]
 
     if get("System", "Type", s).lower() != "mamdani":
-        raise SpecError(p, "[System] Type", "only 'mamdani' systems are supported")
+        raise SpecError(p, "[System] Type", f"{get('System', 'Type', s)!r}: only 'mamdani' systems are "
+                        "supported (a Sugeno system's outputs are functions, not fuzzy sets)")
     n_in, n_out, n_rules = get("System", "NumInputs", int), get("System", "NumOutputs", int), get("System", "NumRules", int)
     doc = {"system": {"name": get("System", "Name", s),
                       "and_method": get("System", "AndMethod", s), "implication": get("System", "ImpMethod", s),
+                      "or_method": get("System", "OrMethod", s) if "OrMethod" in sections.get("System", {}) else "max",
                       "aggregation": get("System", "AggMethod", s), "defuzzifier": get("System", "DefuzzMethod", s)},
            "inputs": {}, "outputs": {}, "rules": {}}
     for k, key in (("input", "input_samples"), ("output", "output_samples")):
@@ -180,13 +211,17 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
         raise SpecError(p, "% lut_gen: classical", "not numbers") from None
     if classical:
         doc["classical"] = dict(classical)
+    in_names = tuple(get(f"Input{k}", "Name", s) for k in range(1, n_in + 1))
+    out_names = tuple(get(f"Output{k}", "Name", s) for k in range(1, n_out + 1))
+    controller = in_names == INPUT_NAMES and out_names == OUTPUT_NAMES
     if not doc["classical"]:
-        raise SpecError(p, "% lut_gen: classical", "missing (MATLAB drops the '% lut_gen:' lines "
-                        "when it saves): a spec needs the classical gains, give them with "
-                        "`--classical kx=20,ky=20,kth=5,kd=30` (or add a line like "
-                        "'% lut_gen: classical kx=20 ky=20 kth=5 kd=30')")
+        del doc["classical"]        # optional: only the firmware needs the classical gains
+        if controller and warnings is not None:
+            warnings.append(f"{p}: no classical gains (MATLAB drops the '% lut_gen:' lines when it "
+                            "saves): the spec has the controller's inputs and outputs, and a firmware "
+                            "build needs them: give `--classical kx=20,ky=20,kth=5,kd=30`")
     no_meta = not meta["vars"] and not meta["samples"]
-    if no_meta and magnitude is None and warnings is not None:
+    if no_meta and magnitude is None and warnings is not None and controller:
         warnings.append(f"{p}: no '% lut_gen:' lines (MATLAB drops them when it saves): every "
                         "input is taken as signed; name the magnitude inputs with --magnitude "
                         "(the paper's: ex,ey)")
@@ -196,6 +231,7 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
             if name not in known:
                 raise SpecError(p, "--magnitude", f"no input {name!r} (inputs: {', '.join(known)})")
     fold = {}            # (kind, var index) -> list mapping .fis MF index -> spec set index
+    twins = {}           # (kind, var index) -> the .fis MF indices (0-based) folded into a wrapped set
     names = {}
     for kind, n, dest in (("Input", n_in, "inputs"), ("Output", n_out, "outputs")):
         for k in range(1, n + 1):
@@ -233,14 +269,16 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
                                           _is_twin(ps, v["sets"][base]["params"], hi - lo))):
                     v["wrap"] = True
                     mapping.append(labels.index(base))
+                    twins.setdefault((kind, k - 1), set()).add(m - 1)
                     continue
                 mapping.append(len(labels))
                 labels.append(lab)
                 v["sets"][lab] = {"type": typ, "params": ps}
             doc[dest][name] = v
             fold[(kind, k - 1)] = mapping
+            twins.setdefault((kind, k - 1), set())
             names[(kind, k - 1)] = (name, labels)
-    rows, seen = [], set()
+    rows, weights, conns, seen = [], [], [], set()
     for ln, line in sections.get("Rules", []):
         m = _RULE.match(line)
         if not m:
@@ -253,24 +291,36 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
             raise SpecError(p, f"[Rules] line {ln}", f"bad numbers in {line!r}") from None
         if len(a) != n_in or len(c) != n_out:
             raise SpecError(p, f"[Rules] line {ln}", f"needs {n_in} input and {n_out} output indices")
-        if w != 1.0 or m.group(4) != "1":
-            raise SpecError(p, f"[Rules] line {ln}", "only weight 1 and AND (connection 1) are supported")
-        if any(x <= 0 for x in a + c):
-            raise SpecError(p, f"[Rules] line {ln}", "index 0 / negative (unused or NOT) is not supported")
-        row = []
+        if m.group(4) not in ("1", "2"):
+            raise SpecError(p, f"[Rules] line {ln}", f"connection {m.group(4)}: 1 (AND) or 2 (OR)")
+        row, twin = [], False
         for kind, idx in [("Input", a), ("Output", c)]:
             for i, x in enumerate(idx):
                 mp = fold[(kind, i)]
-                if x > len(mp):
-                    raise SpecError(p, f"[Rules] line {ln}", f"{kind} {i + 1} has no MF {x}")
-                row.append(names[(kind, i)][1][mp[x - 1]])
-        if tuple(row) in seen:        # the twin of a rule through a ~wrap MF
+                if abs(x) > len(mp):
+                    raise SpecError(p, f"[Rules] line {ln}", f"{kind} {i + 1} has no MF {abs(x)}")
+                if x == 0:
+                    row.append(DONT_CARE)
+                    continue
+                lab = names[(kind, i)][1][mp[abs(x) - 1]]
+                twin = twin or abs(x) - 1 in twins[(kind, i)]
+                row.append(lab if x > 0 else NOT + lab)
+        key = (tuple(row), w, m.group(4))
+        if twin and key in seen:        # the twin of a rule through a ~wrap MF
             continue
-        seen.add(tuple(row))
+        seen.add(key)
         rows.append(row)
-    if len(sections.get("Rules", [])) != n_rules:
-        raise SpecError(p, "[System] NumRules", f"says {n_rules}, [Rules] has {len(sections.get('Rules', []))}")
+        weights.append(w)
+        conns.append("and" if m.group(4) == "1" else "or")
+    n_found = len(sections.get("Rules", []))
+    if n_found != n_rules and warnings is not None:
+        warnings.append(f"{p}: [System] NumRules={n_rules}, but [Rules] has {n_found} rules: "
+                        "the rules are taken")
     cols = [names[("Input", i)][0] for i in range(n_in)] + [names[("Output", i)][0] for i in range(n_out)]
     doc["rules"] = {"columns": cols, "table": rows}
+    if any(x != 1.0 for x in weights):
+        doc["rules"]["weights"] = weights
+    if any(x != "and" for x in conns):
+        doc["rules"]["connections"] = conns
     spec = spec_from_dict(doc, p)
     return spec

@@ -423,7 +423,8 @@ def _check_cover(var: Variable, path, pre, warnings) -> None:
     gap = mus.max(axis=0) <= 0
     if gap.any():
         warnings.append(f"{path}: {pre}sets: no set covers {var.name} = {u[gap][0]:g}"
-                        f" (..{u[gap][-1]:g}); no rule fires there")
+                        f" (..{u[gap][-1]:g}); only a rule that leaves {var.name} out (don't-care) "
+                        "or joins it by OR fires there")
 
 
 def _rules(doc, path, inputs, outputs, warnings):

@@ -231,7 +231,10 @@ def test_fis_saved_by_matlab_without_our_comments_imports(tmp_path):
     p.write_text("".join(l for l in to_fis(spec).splitlines(True) if not l.startswith("%")))
     out = tmp_path / "back.toml"
     r = run("import-fis", p, "-o", out)
-    assert r.returncode == 2 and "--classical" in r.stderr and "Traceback" not in r.stderr
+    # the controller's inputs and outputs: imported, and told that a firmware build needs
+    # the classical gains
+    assert r.returncode == 0 and "--classical" in r.stderr and "Traceback" not in r.stderr
+    assert load_spec(out).classical == {}
     r = run("import-fis", p, "-o", out, "--classical", "kx=20,ky=20,kth=5,kd=30")
     assert r.returncode == 0, r.stderr
     assert "--magnitude" in r.stderr            # signed inputs assumed, and said so
