@@ -6,6 +6,11 @@
 Integer only, stdlib only (struct, zlib). Every check of the bytes happens in
 load_artifact, so gains() never fails on a loaded artifact. lut_gen verifies the tables it
 builds through this very code.
+
+load_artifact reads the controller's artifacts (format versions 1 and 2: inputs ex, ey,
+eth, outputs kx, ky, kth, kd) and refuses anything else; load_any also reads a general
+fuzzy system's surface tables (format version 3: 1-4 inputs, 1-8 outputs, any names),
+which lut-gen builds, evaluates and exports but the firmware never runs.
 """
 from __future__ import annotations
 
@@ -16,6 +21,8 @@ from bisect import bisect_right
 MAGIC = b"FLUT"
 FORMAT_VERSION = 1              # surface tables (this module)
 RULES_FORMAT_VERSION = 2        # rule-level inference, kinds rules / exact (fuzzy_rules.py)
+GENERAL_FORMAT_VERSION = 3      # surface tables of any fuzzy system (not the controller's)
+INPUT_NAMES = ("ex", "ey", "eth")
 BAD_TABLE = 2                   # fault code for every table problem
 GAIN_NAMES = ("kx", "ky", "kth", "kd")
 
@@ -24,6 +31,10 @@ INPUT = struct.Struct("<8sB7x")                    # 16 bytes
 CALIB = struct.Struct("<24sB7xq")                  # 40 bytes
 TABLE = struct.Struct("<8sBB3BB3H4x")              # 24 bytes
 CRC = struct.Struct("<I")
+# version 3: longer names, the input's range (Q16), up to 4 axes per table
+INPUT3 = struct.Struct("<32sB3xii4x")              # 48 bytes
+TABLE3 = struct.Struct("<32sBB4B4H2x")             # 48 bytes
+MAX_INPUTS, MAX_OUTPUTS = 4, 8
 NO_AXIS = 0xFF
 IN_MAGNITUDE = 1                # the input's absolute value is used
 IN_WRAP = 2                     # periodic input (the caller wraps it; informational)
@@ -121,7 +132,9 @@ class Artifact:
         self.calibration = calibration            # name -> raw integer
         self.calibration_frac_bits = frac_bits    # name -> fractional bits of that integer
         self.tables = tables                      # output name -> Table
-        self._gain_tables = tuple(tables[n] for n in GAIN_NAMES)
+        self.outputs = tuple(tables)              # output names, in file order
+        self.input_ranges = ()                    # version 3: per input (lo, hi) in Q16
+        self._gain_tables = tuple(tables[n] for n in GAIN_NAMES) if all(n in tables for n in GAIN_NAMES) else ()
         self._mag = tuple(bool(f & IN_MAGNITUDE) for f in input_flags)
 
     def inputs_q16(self, *x: int) -> tuple:
@@ -140,9 +153,40 @@ class Artifact:
         """One output's Q16 value (any output the artifact holds)."""
         return self.tables[name].lookup(self.inputs_q16(*x_q16))
 
+    def fold(self, *x_q16: int) -> tuple:
+        """The inputs as the tables take them: |x| where flagged; a wrapped input of a
+        version-3 artifact folded into its range (the controller wraps e_theta itself)."""
+        x = list(self.inputs_q16(*x_q16))
+        for i, (lo, hi) in enumerate(self.input_ranges):
+            if self.input_flags[i] & IN_WRAP and not lo <= x[i] <= hi:
+                x[i] = (x[i] - lo) % (hi - lo) + lo
+        return tuple(x)
+
+    def values(self, *x_q16: int) -> tuple:
+        """Every output's Q16 value, in the artifact's output order."""
+        x = self.fold(*x_q16)
+        return tuple(t.lookup(x) for t in self.tables.values())
+
+
+def not_controller(art: Artifact) -> str:
+    """Why a loaded version-3 artifact is not one the controller can run."""
+    return (f"a general fuzzy system's tables (format version {GENERAL_FORMAT_VERSION}: inputs "
+            f"{', '.join(art.inputs)}; outputs {', '.join(art.outputs)}), not the controller's: the "
+            f"firmware needs inputs {', '.join(INPUT_NAMES)} and outputs {', '.join(GAIN_NAMES)} "
+            "(`lut-gen build --for firmware`)")
+
 
 def load_artifact(data: bytes) -> Artifact:
-    """Parse and verify a .flut image; TableError (code BAD_TABLE) says what is wrong."""
+    """Parse and verify a .flut image of the controller's fuzzy system; TableError (code
+    BAD_TABLE) says what is wrong, also when it is a general system's (load_any reads those)."""
+    art = load_any(data)
+    if art.version == GENERAL_FORMAT_VERSION:
+        raise TableError(not_controller(art))
+    return art
+
+
+def load_any(data: bytes) -> Artifact:
+    """Parse and verify a .flut image of any format version; TableError says what is wrong."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise TableError(f"artifact must be bytes, got {type(data).__name__}")
     data = bytes(data)
@@ -152,9 +196,12 @@ def load_artifact(data: bytes) -> Artifact:
      sha) = HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         raise TableError(f"not a .flut file (magic {magic!r}, expected {MAGIC!r})")
-    if version not in (FORMAT_VERSION, RULES_FORMAT_VERSION):
+    if version not in (FORMAT_VERSION, RULES_FORMAT_VERSION, GENERAL_FORMAT_VERSION):
         raise TableError(f"unsupported format version {version} (this firmware reads "
-                         f"{FORMAT_VERSION}: surface tables, {RULES_FORMAT_VERSION}: rules/exact)")
+                         f"{FORMAT_VERSION}: surface tables, {RULES_FORMAT_VERSION}: rules/exact; "
+                         f"lut-gen also {GENERAL_FORMAT_VERSION}: a general system's tables)")
+    general = version == GENERAL_FORMAT_VERSION
+    input_rec, table_rec = (INPUT3, TABLE3) if general else (INPUT, TABLE)
     if hsize != HEADER.size:
         raise TableError(f"header size {hsize}, expected {HEADER.size}")
     if total != len(data):
@@ -164,22 +211,29 @@ def load_artifact(data: bytes) -> Artifact:
         raise TableError("CRC32 mismatch: the file is corrupted")
     if in_frac != 16 or out_frac != 16:
         raise TableError(f"inputs/outputs must be Q16, file says Q{in_frac}/Q{out_frac}")
-    if n_in != 3:
+    if general and not (1 <= n_in <= MAX_INPUTS and 1 <= n_out <= MAX_OUTPUTS):
+        raise TableError(f"{n_in} inputs, {n_out} outputs (a general system has 1-{MAX_INPUTS} "
+                         f"inputs, 1-{MAX_OUTPUTS} outputs)")
+    if not general and n_in != 3:
         raise TableError(f"{n_in} inputs; the controller needs 3 (ex, ey, eth)")
     if version == RULES_FORMAT_VERSION and n_out != len(GAIN_NAMES):
         raise TableError(f"{n_out} outputs; the controller needs {len(GAIN_NAMES)} ({', '.join(GAIN_NAMES)})")
     off = HEADER.size
-    need = off + n_in * INPUT.size + n_cal * CALIB.size + CRC.size
-    if version == FORMAT_VERSION:
-        need += n_out * TABLE.size
+    need = off + n_in * input_rec.size + n_cal * CALIB.size + CRC.size
+    if version != RULES_FORMAT_VERSION:
+        need += n_out * table_rec.size
     if need > total:
         raise TableError(f"truncated: directories need {need} bytes, file has {total}")
-    inputs, flags = [], []
+    inputs, flags, ranges = [], [], []
     for k in range(n_in):
-        raw, fl = INPUT.unpack_from(data, off)
+        raw, fl, *rng = input_rec.unpack_from(data, off)
         inputs.append(_name(raw, f"input {k}"))
         flags.append(fl)
-        off += INPUT.size
+        if general:
+            if not rng[0] < rng[1]:
+                raise TableError(f"input {inputs[-1]}: empty range [{rng[0]}, {rng[1]}]")
+            ranges.append(tuple(rng))
+        off += input_rec.size
     calib, cfrac = {}, {}
     for k in range(n_cal):
         raw, fb, val = CALIB.unpack_from(data, off)
@@ -195,18 +249,23 @@ def load_artifact(data: bytes) -> Artifact:
         from .fuzzy_rules import load_body
         return load_body(data, off, total - CRC.size, _flags, sha, inputs, flags, calib, cfrac)
     descs = []
+    most = MAX_INPUTS if general else 3
     for k in range(n_out):
-        raw, fb, n_axes, a0, a1, a2, _p, c0, c1, c2 = TABLE.unpack_from(data, off)
+        if general:
+            raw, fb, n_axes, *rest = TABLE3.unpack_from(data, off)
+            axes, counts = tuple(rest[:4])[:n_axes], tuple(rest[4:])[:n_axes]
+        else:
+            raw, fb, n_axes, a0, a1, a2, _p, c0, c1, c2 = TABLE.unpack_from(data, off)
+            axes, counts = (a0, a1, a2)[:n_axes], (c0, c1, c2)[:n_axes]
         nm = _name(raw, f"table {k}")
-        axes, counts = (a0, a1, a2)[:n_axes], (c0, c1, c2)[:n_axes]
-        if n_axes > 3 or fb > 16:
-            raise TableError(f"table {nm!r}: {n_axes} axes, Q{fb} (at most 3 axes, Q16)")
+        if n_axes > most or fb > 16:
+            raise TableError(f"table {nm!r}: {n_axes} axes, Q{fb} (at most {most} axes, Q16)")
         if len(set(axes)) != n_axes or any(a >= n_in for a in axes):
             raise TableError(f"table {nm!r}: bad axis list {axes}")
         if any(c < 2 or c > MAX_AXIS_POINTS for c in counts):
             raise TableError(f"table {nm!r}: axis sizes {counts} (each 2..{MAX_AXIS_POINTS})")
         descs.append((nm, fb, axes, counts))
-        off += TABLE.size
+        off += table_rec.size
     tables = {}
     for nm, fb, axes, counts in descs:
         bps = []
@@ -236,6 +295,11 @@ def load_artifact(data: bytes) -> Artifact:
         tables[nm] = Table(nm, fb, tuple(axes), tuple(bps), tuple(v << sh for v in raw_vals))
     if off != total - CRC.size:
         raise TableError(f"size mismatch: tables end at byte {off}, CRC at {total - CRC.size}")
+    if general:
+        art = Artifact(version, sha, tuple(inputs), tuple(flags), calib, cfrac, tables)
+        art.kind = "surface"
+        art.input_ranges = tuple(ranges)
+        return art
     missing = [g for g in GAIN_NAMES if g not in tables]
     if missing:
         raise TableError(f"no table for {', '.join(missing)}")

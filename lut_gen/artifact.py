@@ -59,3 +59,27 @@ def pack(spec, tables: list, calib: list) -> bytes:
                           len(tables), len(calib), 16, 16, 0, spec.sha256)
     data = head + bytes(body)
     return data + fw.CRC.pack(zlib.crc32(data))
+
+
+def pack_general(spec, tables: list) -> bytes:
+    """A general system's artifact (format version 3, docs/flut-format.md): the surface
+    tables of any spec, input ranges in the input records, no calibration."""
+    body = bytearray()
+    for v in spec.inputs:
+        flags = (fw.IN_MAGNITUDE if v.magnitude else 0) | (fw.IN_WRAP if v.wrap else 0)
+        body += fw.INPUT3.pack(_name(v.name, 32), flags, to_fixed(v.lo, 16), to_fixed(v.hi, 16))
+    for t in tables:
+        n = len(t.axes)
+        body += fw.TABLE3.pack(_name(t.name, 32), t.frac_bits, n, *(list(t.axes) + [fw.NO_AXIS] * (4 - n)),
+                               *([len(b) for b in t.bps] + [0] * (4 - n)))
+    for t in tables:
+        for b in t.bps:
+            body += struct.pack(f"<{len(b)}i", *[int(x) for x in b])
+        vals = [int(v) for v in t.values.ravel(order="C")]
+        body += struct.pack(f"<{len(vals)}h", *vals)
+        body += b"\0" * ((-len(body)) % 4)
+    total = fw.HEADER.size + len(body) + fw.CRC.size
+    head = fw.HEADER.pack(fw.MAGIC, fw.GENERAL_FORMAT_VERSION, fw.HEADER.size, total, len(spec.inputs),
+                          len(tables), 0, 16, 16, 0, spec.sha256)
+    data = head + bytes(body)
+    return data + fw.CRC.pack(zlib.crc32(data))

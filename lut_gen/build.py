@@ -5,11 +5,11 @@ import time
 
 import numpy as np
 
-from firmware_py.lut import GAIN_NAMES, load_artifact
+from firmware_py.lut import GAIN_NAMES, load_any, load_artifact
 
 from . import artifact
 from .mamdani import FIS
-from specfmt.fis_spec import Spec
+from specfmt.fis_spec import INPUT_NAMES, OUTPUT_NAMES, Spec, firmware_shape_problems
 from .tables import ONE, Compiler, q16
 
 DISCONTINUITY = (
@@ -23,9 +23,13 @@ DISCONTINUITY = (
 def firmware_values(art, pts_q16: np.ndarray, names) -> np.ndarray:
     """Outputs (engineering units) through firmware_py.lut at Q16 points (N, n_inputs)."""
     out = np.empty((len(pts_q16), len(names)))
-    if tuple(names) == GAIN_NAMES:          # the firmware's own entry point, all four at once
+    if tuple(names) == GAIN_NAMES and art.version != 3:   # the firmware's own entry point
         for i, p in enumerate(pts_q16.tolist()):
             out[i] = art.gains(*p)
+        return out / ONE
+    if getattr(art, "outputs", None) and tuple(art.outputs) == tuple(names) and hasattr(art, "values"):
+        for i, p in enumerate(pts_q16.tolist()):
+            out[i] = art.values(*p)
         return out / ONE
     for i, p in enumerate(pts_q16.tolist()):
         for k, n in enumerate(names):
@@ -87,11 +91,35 @@ def theorem_checks(art, fis: FIS, tables) -> dict:
     return res
 
 
+def target_of(spec: Spec) -> str:
+    """The default `--for`: the firmware when the spec has the controller's shape."""
+    names = (tuple(v.name for v in spec.inputs), tuple(v.name for v in spec.outputs))
+    return "firmware" if names == (INPUT_NAMES, OUTPUT_NAMES) else "general"
+
+
+def default_kind(target: str) -> str:
+    """The default --kind: rules for the firmware (it meets the targets, bench/results/lut.json),
+    surface for a general system (the only kind that represents any system)."""
+    return "rules" if target == "firmware" else "surface"
+
+
 def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
           control_rate_hz: float = 1000.0, verify_points: int = 2000, progress=None,
-          grid_sub: int = 8, grid_even: int = 21, kind: str = "surface"):
+          grid_sub: int = 8, grid_even: int = 21, kind: str = "surface", target: str = "firmware"):
     """(artifact bytes, report dict, compiler, tables) for spec; for kind rules or exact
-    (rule-level inference, lut_gen/rules_compile.py) compiler and tables are None."""
+    (rule-level inference, lut_gen/rules_compile.py) compiler and tables are None.
+    target "firmware": the controller's artifact (the spec must have its shape); "general":
+    any system's surface tables (format version 3), which the firmware refuses."""
+    if target == "general":
+        if kind != "surface":
+            raise ValueError(f"the {kind} kind is the firmware's rule-level inference of the controller's "
+                             "system (ex, ey, eth -> kx, ky, kth, kd); a general system builds as "
+                             "--kind surface")
+        return _build_general(spec, tol, max_bytes, verify_points, progress, grid_sub, grid_even)
+    shape = firmware_shape_problems(spec)
+    if shape:
+        raise ValueError("--for firmware: " + "; ".join(shape)
+                         + " (any other system builds with --for general)")
     if kind != "surface":
         return _build_rule_kind(spec, vehicle, kind, tol, max_bytes, control_rate_hz,
                                 verify_points, progress)
@@ -145,6 +173,52 @@ def build(spec: Spec, vehicle, tol: float = 0.005, max_bytes: int | None = None,
             "q_format": f"Q{t.frac_bits} int16", "range": [o.lo, o.hi], "bytes": t.nbytes,
             "max_err": t.max_err, "rms_err": t.rms_err,
         }
+    return data, report, comp, tables
+
+
+def _build_general(spec, tol, max_bytes, verify_points, progress, grid_sub, grid_even):
+    for v in spec.inputs + spec.outputs:
+        if max(abs(v.lo), abs(v.hi)) >= 32768:
+            raise ValueError(f"{v.name}: range [{v.lo:g}, {v.hi:g}] does not fit the tables' Q16 int32 "
+                             "(|value| < 32768): rescale it")
+    jumps = [f"{v.name} = {s.params[1]:g} ({s.label}, a zero-width {s.kind})"
+             for v in spec.inputs for s in v.sets if s.degenerate]
+    if jumps and progress:
+        progress("warning: the outputs jump at " + ", ".join(jumps) + ": a table interpolates across "
+                 "a jump, so the error next to it is large (firmware_check below measures it)")
+    t0 = time.perf_counter()
+    fis = FIS.from_spec(spec)
+    comp = Compiler(fis, sub=grid_sub, even=grid_even, progress=progress)
+    tables = comp.build(tol=tol, max_bytes=max_bytes)
+    data = artifact.pack_general(spec, tables)
+    t_build = time.perf_counter() - t0
+    art = load_any(data)
+    if progress:
+        progress(f"verifying through firmware_py.lut at {verify_points} random points")
+    ver = verify(art, fis, verify_points)
+    names = [v.name for v in fis.inputs]
+    report = {
+        "kind": "surface", "for": "general", "format_version": art.version,
+        "spec": spec.path, "spec_sha256": spec.sha256.hex(), "defuzzifier": spec.defuzzifier,
+        "tol": tol, "max_bytes": max_bytes, "file_bytes": len(data),
+        "tol_met": None if max_bytes is not None else {
+            "validation_grid": bool(all(t.max_err <= tol for t in tables)),
+            "random_points": bool(max(ver["max"].values()) <= tol),
+            "random_points_max": max(ver["max"].values()), "random_points_n": ver["points"]},
+        "jumps": jumps,
+        "table_bytes": sum(t.nbytes for t in tables),
+        "build_seconds": round(t_build, 3),
+        "grid": {"sub": comp.grid_sub, "even": comp.grid_even},
+        "validation_grid": {n: len(g) for n, g in zip(names, comp.grid)},
+        "validation_points": int(np.prod([len(g) for g in comp.grid])),
+        "outputs": {t.name: {"axes": [names[a] for a in t.axes],
+                             "dropped_axes": [n for a, n in enumerate(names) if a not in t.axes],
+                             "breakpoints": {names[a]: len(b) for a, b in zip(t.axes, t.bps)},
+                             "q_format": f"Q{t.frac_bits} int16",
+                             "range": [fis.outputs[fis.names.index(t.name)].lo, fis.outputs[fis.names.index(t.name)].hi],
+                             "bytes": t.nbytes, "max_err": t.max_err, "rms_err": t.rms_err} for t in tables},
+        "firmware_check": ver,
+    }
     return data, report, comp, tables
 
 

@@ -12,6 +12,9 @@ examples:
   lut-gen build specs/paper_fis.toml -o build/paper_exact.flut --kind exact
   lut-gen inspect build/paper.flut
   lut-gen eval build/paper.flut --ex 0.02 --ey -0.01 --eth 0.3 --spec specs/paper_fis.toml
+  lut-gen import-fis tipper.fis -o build/tipper.toml
+  lut-gen build build/tipper.toml -o build/tipper.flut
+  lut-gen eval build/tipper.flut --input service=3 --input food=8 --json
   lut-gen verify build/paper.flut --spec specs/paper_fis.toml --points 5000
   lut-gen export-c build/paper.flut -o build/paper_lut.h
   lut-gen export-fis specs/paper_fis.toml -o build/paper.fis
@@ -58,6 +61,13 @@ def _finite(s: str) -> float:
     return v
 
 
+def _named_value(s: str) -> tuple:
+    k, eq, v = s.partition("=")
+    if not eq or not k.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {s!r}")
+    return k.strip(), _finite(v)
+
+
 def _gains(s: str) -> dict:
     out = {}
     for kv in s.split(","):
@@ -73,7 +83,9 @@ def _parser() -> argparse.ArgumentParser:
         prog="lut-gen", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Compile the paper's Mamdani fuzzy gain scheduler (a FIS spec in TOML) into "
                     "fixed-point lookup tables for the integer firmware (a .flut artifact), and "
-                    "inspect, evaluate, verify and export them.",
+                    "inspect, evaluate, verify and export them. Any other Mamdani system (e.g. a "
+                    "MATLAB .fis through import-fis) builds into a general artifact of integer "
+                    "tables that the same commands handle (docs/fis-support.md).",
         epilog=EXAMPLES)
     sub = p.add_subparsers(dest="cmd", metavar="COMMAND")
     sub.required = True
@@ -87,8 +99,16 @@ def _parser() -> argparse.ArgumentParser:
                                    "the .flut with the vehicle calibration; verify it through the "
                                    "firmware's own reader.")
     b.add_argument("spec", metavar="SPEC", help="FIS spec (TOML), e.g. specs/paper_fis.toml")
-    b.add_argument("--kind", choices=("surface", "rules", "exact"), default="rules",
-                   help="what the firmware gets (default: %(default)s): rules = integer "
+    b.add_argument("--for", dest="target", choices=("firmware", "general"), default=None,
+                   help="firmware: the controller's artifact (the spec must have inputs ex, ey, eth "
+                        "and outputs kx, ky, kth, kd and the [classical] gains; the build says what "
+                        "is missing); general: integer surface tables of any system (1-4 inputs, 1-8 "
+                        "outputs, format version 3), which lut-gen evaluates, verifies and exports "
+                        "but the firmware refuses (default: firmware when the spec has the "
+                        "controller's inputs and outputs, else general)")
+    b.add_argument("--kind", choices=("surface", "rules", "exact"), default=None,
+                   help="what the firmware gets (default: rules for --for firmware, surface for "
+                        "--for general, the only kind of a general system): rules = integer "
                         "memberships and rule firing, then a table of the centroid over the clip "
                         "levels (a few KiB; --tol and --max-bytes apply; centroid or bisector); "
                         "exact = the same with the centroid in closed form (< 1 KiB, centroid "
@@ -124,11 +144,17 @@ def _parser() -> argparse.ArgumentParser:
                    help="also check that the table was built from this spec file (its SHA-256); "
                         "exit 1 if not")
 
-    e = sub.add_parser("eval", help="the four gains from the table at one error (firmware integer path)")
+    e = sub.add_parser("eval", help="the outputs from the table at one point (firmware integer path)",
+                       description="The outputs of FILE at one point, through the integer reader. "
+                                   "Give each input by name (--input NAME=VALUE); --ex/--ey/--eth are "
+                                   "the paper's shorthands.")
     e.add_argument("file", metavar="FILE")
-    e.add_argument("--ex", type=_finite, required=True, help="e_x [m] (signed ok)")
-    e.add_argument("--ey", type=_finite, required=True, help="e_y [m] (signed ok)")
-    e.add_argument("--eth", type=_finite, required=True, help="e_theta [rad], wrapped to (-pi, pi]")
+    e.add_argument("--input", action="append", type=_named_value, default=[], metavar="NAME=VALUE",
+                   help="an input's value by name, once per input, e.g. --input service=3")
+    e.add_argument("--ex", type=_finite, default=None, help="e_x [m] (signed ok); = --input ex=VALUE")
+    e.add_argument("--ey", type=_finite, default=None, help="e_y [m] (signed ok); = --input ey=VALUE")
+    e.add_argument("--eth", type=_finite, default=None,
+                   help="e_theta [rad], wrapped to (-pi, pi]; = --input eth=VALUE")
     e.add_argument("--spec", default=None, help="also show the float FIS value of SPEC")
     e.add_argument("--json", action="store_true", help="machine-readable output")
 
@@ -178,12 +204,12 @@ def _load_spec(path):
 
 
 def _read_artifact(path):
-    from firmware_py.lut import load_artifact
+    from firmware_py.lut import load_any
     try:
         data = Path(path).read_bytes()
     except OSError as exc:
         raise UserError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    return data, load_artifact(data)
+    return data, load_any(data)
 
 
 def _write(path, data, what="file") -> None:
@@ -201,8 +227,11 @@ def _write(path, data, what="file") -> None:
 def cmd_build(a) -> int:
     from specfmt.vehicle import DEFAULT_VEHICLE, load_vehicle
     from .build import build
+    from .build import default_kind, target_of
     spec = _load_spec(a.spec)
-    vehicle = load_vehicle(a.vehicle or DEFAULT_VEHICLE)
+    target = a.target or target_of(spec)
+    a.kind = a.kind or default_kind(target)
+    vehicle = load_vehicle(a.vehicle or DEFAULT_VEHICLE) if target == "firmware" else None
     tol = a.tol if a.tol is not None else 0.005
     if a.kind == "exact" and (a.tol is not None or a.max_bytes is not None):
         raise UserError("--tol and --max-bytes do not apply to --kind exact (its centroid is computed, "
@@ -212,10 +241,28 @@ def cmd_build(a) -> int:
                                            control_rate_hz=a.control_rate_hz,
                                            verify_points=a.verify_points, progress=_progress,
                                            grid_sub=a.grid_sub, grid_even=a.grid_even,
-                                           kind=a.kind)
+                                           kind=a.kind, target=target)
     except ValueError as exc:
         raise UserError(f"{a.spec}: {exc}") from None
     _write(a.output, data, "artifact")
+    if target == "general":
+        worst = max(report["firmware_check"]["max"].values())
+        print(f"{a.output}: general system ({len(spec.inputs)} input(s), {len(spec.outputs)} output(s): "
+              f"{', '.join(o.name for o in spec.outputs)}), surface tables, {len(data)} bytes "
+              f"({report['table_bytes']} of tables), built in {report['build_seconds']:.1f} s; max error "
+              f"{max(o['max_err'] for o in report['outputs'].values()):.4f} of range on the "
+              f"{report['validation_points']}-point validation grid, {worst:.4f} at "
+              f"{report['firmware_check']['points']} random points through the integer reader "
+              "(not a firmware artifact: fw-node refuses it)")
+        if a.report:
+            from .plots import surfaces_png
+            _write(Path(a.report) / "report.json", json.dumps(report, indent=2, sort_keys=True) + "\n", "report")
+            try:
+                surfaces_png(comp.fis, Path(a.report) / "surfaces.png")
+            except OSError as exc:
+                raise UserError(f"{a.report}: cannot write surfaces.png: {exc}") from None
+            print(f"{a.report}/report.json, {a.report}/surfaces.png")
+        return 0
     if a.kind != "surface":
         worst = max(report["firmware_check"]["max"].values())
         print(f"{a.output}: kind {a.kind}, {len(data)} bytes ({report['table_bytes']} of fuzzy system), "
@@ -256,7 +303,7 @@ def cmd_inspect(a) -> int:
     except OSError as exc:
         raise UserError(f"{a.file}: cannot read: {exc.strerror or exc}") from None
     try:
-        art = fw.load_artifact(data)
+        art = fw.load_any(data)
     except fw.TableError as exc:
         crc_ok = len(data) >= 8 and zlib.crc32(data[:-4]) == int.from_bytes(data[-4:], "little")
         info = {"file": a.file, "valid": False, "error": str(exc), "bytes": len(data), "crc_ok": crc_ok}
@@ -272,6 +319,7 @@ def cmd_inspect(a) -> int:
         "crc32": f"{int.from_bytes(data[-4:], 'little'):08x}", "spec_sha256": art.spec_sha256.hex(),
         "inputs": [{"name": n, "q": "Q16", "magnitude": bool(f & fw.IN_MAGNITUDE), "wrap": bool(f & fw.IN_WRAP)}
                    for n, f in zip(art.inputs, art.input_flags)],
+        "firmware": art.version != fw.GENERAL_FORMAT_VERSION,
         "tables": [{"name": t.name, "q": f"Q{t.frac_bits} int16",
                     "axes": {art.inputs[ax]: {"points": len(b), "from": b[0] / 65536, "to": b[-1] / 65536}
                              for ax, b in zip(t.axes, t.bps)},
@@ -282,6 +330,8 @@ def cmd_inspect(a) -> int:
     }
     if art.kind != "surface":
         info["fuzzy"] = _rule_kind_info(art)
+    for d, (lo, hi) in zip(info["inputs"], getattr(art, "input_ranges", ())):
+        d["range"] = [lo / 65536, hi / 65536]
     rc = 0
     if a.spec is not None:
         import hashlib
@@ -298,8 +348,12 @@ def cmd_inspect(a) -> int:
         print(f"{a.file}: built from another spec (sha256 {info['spec_sha256'][:16]}..., "
               f"{a.spec} is {want[:16]}...): rebuild it with `lut-gen build {a.spec}`")
     print(f"{a.file}: valid .flut v{art.version} (kind {art.kind}), {len(data)} bytes, CRC32 {info['crc32']} ok")
+    if not info["firmware"]:
+        print(f"  a general system's tables, not the controller's (fw-node refuses it): "
+              f"{len(art.inputs)} inputs, outputs {', '.join(art.outputs)}")
     print(f"  spec sha256 {info['spec_sha256']}")
-    print("  inputs: " + ", ".join(f"{i['name']} (Q16{', |x|' if i['magnitude'] else ''}{', wrap' if i['wrap'] else ''})"
+    print("  inputs: " + ", ".join(f"{i['name']} (Q16{', |x|' if i['magnitude'] else ''}{', wrap' if i['wrap'] else ''}"
+                                   + (f", [{i['range'][0]:g}, {i['range'][1]:g}]" if "range" in i else "") + ")"
                                    for i in info["inputs"]))
     for t in info["tables"]:
         axes = "; ".join(f"{n} {d['points']} pts [{d['from']:g}, {d['to']:g}]" for n, d in t["axes"].items())
@@ -314,7 +368,8 @@ def cmd_inspect(a) -> int:
             what = (f"{sh['knots']} knots" if art.kind == "exact" else
                     f"table over clip levels of sets {sh['axes']}, points {sh['points']}")
             print(f"  shape {k}: {what}")
-    print("  calibration:")
+    if info["calibration"]:
+        print("  calibration:")
     for n, d in info["calibration"].items():
         print(f"    {n:18s} Q{d['frac_bits']:<2d} {d['raw']:>12d}  = {d['value']:g}")
     return rc
@@ -337,27 +392,48 @@ def _rule_kind_info(art) -> dict:
 
 def cmd_eval(a) -> int:
     import math
+    from firmware_py.lut import GAIN_NAMES, GENERAL_FORMAT_VERSION
     _, art = _read_artifact(a.file)
-    eth = math.remainder(a.eth, 2 * math.pi)
-    if eth <= -math.pi:
-        eth += 2 * math.pi
-    q = [int(math.floor(x * 65536 + 0.5)) for x in (a.ex, a.ey, eth)]
-    g = [k / 65536 for k in art.gains(*q)]
-    names = ("kx", "ky", "kth", "kd")
-    out = {"inputs": {"ex": a.ex, "ey": a.ey, "eth": eth}, "table": dict(zip(names, g))}
+    given = dict(a.input)
+    for n in ("ex", "ey", "eth"):
+        if getattr(a, n) is not None:
+            if n in given:
+                raise UserError(f"--{n} and --input {n}=... both given")
+            given[n] = getattr(a, n)
+    unknown = [n for n in given if n not in art.inputs]
+    missing = [n for n in art.inputs if n not in given]
+    if unknown or missing:
+        raise UserError(f"{a.file}: inputs are {', '.join(art.inputs)}"
+                        + (f"; no input {', '.join(map(repr, unknown))}" if unknown else "")
+                        + (f"; missing {', '.join(missing)} (--input NAME=VALUE)" if missing else ""))
+    vals = [given[n] for n in art.inputs]
+    controller = art.version != GENERAL_FORMAT_VERSION
+    if controller:       # the firmware wraps e_theta to (-pi, pi] before the lookup
+        eth = math.remainder(vals[2], 2 * math.pi)
+        vals[2] = eth + 2 * math.pi if eth <= -math.pi else eth
+    for n, v in zip(art.inputs, vals):
+        if abs(v) >= 32768:
+            raise UserError(f"{a.file}: input {n} = {v:g} does not fit the Q16 inputs (|x| < 32768)")
+    q = [int(math.floor(x * 65536 + 0.5)) for x in vals]
+    names = GAIN_NAMES if controller else art.outputs
+    g = [k / 65536 for k in (art.gains(*q) if controller else art.values(*q))]
+    out = {"inputs": dict(zip(art.inputs, vals)), "table": dict(zip(names, g))}
     if a.spec:
         from .mamdani import FIS
         spec = _load_spec(a.spec)
         if spec.sha256 != art.spec_sha256:
             print(f"lut-gen: warning: {a.file} was not built from {a.spec} (SHA-256 differs)", file=sys.stderr)
         fis = FIS.from_spec(spec)
+        if tuple(v.name for v in fis.inputs) != tuple(art.inputs) or any(n not in fis.names for n in names):
+            raise UserError(f"{a.spec}: not the system of {a.file} (other inputs or outputs)")
         f = fis.evaluate(*[x / 65536 for x in q])[0]
         out["fis"] = {n: float(f[fis.names.index(n)]) for n in names}
     if a.json:
         print(json.dumps(out, indent=2))
         return 0
+    w = max(4, *(len(n) for n in names))
     for n in names:
-        line = f"{n:4s} {out['table'][n]:10.5f}"
+        line = f"{n:{w}s} {out['table'][n]:10.5f}"
         if a.spec:
             line += f"   fis {out['fis'][n]:10.5f}   diff {out['table'][n] - out['fis'][n]:+.5f}"
         print(line)

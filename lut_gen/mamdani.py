@@ -529,9 +529,12 @@ def _bisector(x1, x2, dx, y1, y2, area):
     sub = half - before
     a, w, p, q = x1[rows, idx], dx[rows, idx], y1[rows, idx], y2[rows, idx]
     rect = sub / p + a
-    up = a + np.sqrt(2.0 * sub * w / q)
-    down = x2[rows, idx] - np.sqrt(w * w - 2.0 * sub * w / p)
+    # (skfuzzy takes the square roots as they come: where the half area ends exactly at a
+    # gap between two parts of the set, rounding makes an argument -1e-16 and skfuzzy
+    # gives NaN; any point of the gap bisects, this takes its left end)
+    up = a + np.sqrt(np.maximum(2.0 * sub * w / q, 0.0))
+    down = x2[rows, idx] - np.sqrt(np.maximum(w * w - 2.0 * sub * w / p, 0.0))
     m = (q - p) / w
-    gen = a - (p - np.sqrt(p * p + 2.0 * m * sub)) / m
+    gen = a - (p - np.sqrt(np.maximum(p * p + 2.0 * m * sub, 0.0))) / m
     r = np.where(p == q, rect, np.where(p == 0, up, np.where(q == 0, down, gen)))
     return np.where(total > 0, r, np.nan)

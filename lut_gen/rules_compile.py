@@ -51,6 +51,36 @@ def refuse_reason(kind: str, defuzzifier: str) -> str | None:
             f"(it supports {', '.join(SUPPORTED[kind])}; the surface kind supports all)")
 
 
+def spec_refusal(spec: Spec, kind: str) -> str | None:
+    """Why the rules / exact kind cannot represent spec exactly (None: it can). The firmware
+    computes trapezoid memberships from vertices, rule firing as the min over all three
+    inputs, and each output set's clip level as the max over its rules, all in integers."""
+    why = []
+    if spec.and_method != "min":
+        why.append(f"and_method {spec.and_method} (the firing is a min)")
+    if spec.implication != "min":
+        why.append(f"implication {spec.implication} (the output sets are clipped, not scaled)")
+    if spec.aggregation != "max":
+        why.append(f"aggregation {spec.aggregation} (one clip level per output set: the max over its rules)")
+    for what, bad in (("OR rules", [r for r in range(len(spec.rules)) if spec.connection(r) == "or"]),
+                      ("NOT", [r for r, ru in enumerate(spec.rules) if any(k is not None and k < 0 for k in ru)]),
+                      ("don't-care", [r for r, ru in enumerate(spec.rules) if any(k is None for k in ru)]),
+                      ("rule weights", [r for r in range(len(spec.rules)) if spec.weight(r) != 1.0])):
+        if bad:
+            why.append(f"{what} (rule {', '.join(str(r + 1) for r in bad[:5])}{', ...' if len(bad) > 5 else ''})")
+    for v in spec.inputs + spec.outputs:
+        for s_ in v.sets:
+            if s_.kind not in ("trimf", "trapmf"):
+                why.append(f"{v.name}.{s_.label} is {s_.kind} (not piecewise linear: memberships come from "
+                           "trapezoid vertices)")
+            elif s_.degenerate:
+                why.append(f"{v.name}.{s_.label} is a zero-width {s_.kind}")
+    if not why:
+        return None
+    return (f"the {kind} kind cannot represent this system exactly: " + "; ".join(why[:6])
+            + ("; ..." if len(why) > 6 else "") + " (use --kind surface, which tabulates any system)")
+
+
 def _trap(mf) -> tuple:
     p = mf.params
     return (p[0], p[1], p[1], p[2]) if mf.kind == "trimf" else tuple(p)
@@ -301,6 +331,19 @@ def pack(spec: Spec, kind: str, calib: list, shapes: list, shape_of: list) -> by
     return data + fw.CRC.pack(zlib.crc32(data))
 
 
+def _no_fire_reason(fis: FIS, name: str) -> str:
+    """Where and why no rule fires for output `name` (the firmware would have no centroid)."""
+    from .tables import no_output_reason
+    axes = [candidate_axis(v, 4, 21 if not v.wrap else 41) / 65536 for v in fis.inputs]
+    truth = fis.evaluate_grid(*axes, outputs=[name])[..., 0]
+    bad = np.argwhere(np.isnan(truth))
+    if len(bad):
+        return (f"no rule fires for {name} somewhere on the input ranges (the firmware would have no "
+                "centroid there): " + no_output_reason(fis, [float(a[k]) for a, k in zip(axes, bad[0])]))
+    return (f"no rule fires for {name} somewhere on the input ranges (the firmware would have no "
+            "centroid there): fix the sets or add rules")
+
+
 def fuzzy_bytes(data: bytes, n_inputs: int, n_cal: int) -> int:
     """Bytes of the fuzzy system in a version-2 file: everything but header, input and
     calibration records and the CRC."""
@@ -313,7 +356,7 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     tol * margin at the reachable clip vectors it was fitted to; fresh inputs give clip
     vectors between those, with up to ~1.5x the error (measured: bench/results/lut.json),
     hence the margin."""
-    why = refuse_reason(kind, spec.defuzzifier)
+    why = spec_refusal(spec, kind) or refuse_reason(kind, spec.defuzzifier)
     if why:
         raise ValueError(why)
     if kind == "rules" and any(len(o.sets) > 3 for o in spec.outputs):
@@ -327,8 +370,7 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     clips = reachable_clips(fis)
     for o, c in zip(spec.outputs, clips):
         if (c.max(axis=1) <= 0).any():
-            raise ValueError(f"no rule fires for {o.name} somewhere on the input ranges (the firmware "
-                             "would have no centroid there): fix the sets or add rules")
+            raise ValueError(_no_fire_reason(fis, o.name))
     if kind == "exact":
         shapes = [exact_knots(spec.outputs[j]) for j in first]
         info["knots"] = [len(k) for k, _ in shapes]

@@ -32,6 +32,9 @@ from specfmt.fis_spec import var_vertices
 
 Q_IN = 16
 ONE = 1 << Q_IN
+# the candidate / validation grid is evaluated whole: beyond this many points (four inputs
+# at the default density) --grid-sub, then --grid-even, are lowered until it fits
+MAX_GRID_POINTS = 1_500_000
 
 
 def q16(x) -> np.ndarray:
@@ -100,17 +103,24 @@ def apply_separable(values: np.ndarray, mats: list) -> np.ndarray:
 
 
 def _no_output_reason(fis: FIS, grid, truth) -> str:
-    """Why the FIS gives no output at the first such grid point: a combination of the sets
-    active there that no rule covers (fix the rules), or else sets that leave it uncovered."""
+    """Why the FIS gives no output at the first such grid point."""
+    at = tuple(int(k[0]) for k in np.nonzero(np.isnan(truth).any(axis=-1)))
+    return no_output_reason(fis, [float(g[k]) / ONE for g, k in zip(grid, at)])
+
+
+def no_output_reason(fis: FIS, xs) -> str:
+    """Why the FIS gives no output at the point xs: a combination of the sets active there
+    that no rule covers (fix the rules), or else sets that leave it uncovered."""
     import itertools
 
     from specfmt.fis_spec import membership
-    at = tuple(int(k[0]) for k in np.nonzero(np.isnan(truth).any(axis=-1)))
-    xs = [float(g[k]) / ONE for g, k in zip(grid, at)]
     where = ", ".join(f"{v.name}={x:g}" for v, x in zip(fis.inputs, xs))
     active = [[j for j, mf in enumerate(v.sets) if float(membership(v, mf, np.array([x]))[0]) > 0]
               for v, x in zip(fis.inputs, xs)]
     bare = [v.name for v, a in zip(fis.inputs, active) if not a]
+    if not fis.spec.plain:
+        return (f"the FIS gives no output at {where} (no rule fires there): fix the sets or the "
+                f"rules" + (f" (no set of {', '.join(bare)} covers it)" if bare else ""))
     if bare:
         return (f"the FIS gives no output at {where}: no set of {', '.join(bare)} covers it "
                 f"(no rule fires): fix the sets")
@@ -128,7 +138,18 @@ class Compiler:
 
     def __init__(self, fis: FIS, sub: int = 8, even: int = 21, progress=None):
         self.fis = fis
-        self.grid = [candidate_axis(v, sub, even if not v.wrap else 2 * even - 1) for v in fis.inputs]
+
+        def grid(sub, even):
+            return [candidate_axis(v, sub, even if not v.wrap else 2 * even - 1) for v in fis.inputs]
+        self.grid = grid(sub, even)
+        asked = (sub, even)
+        while int(np.prod([len(g) for g in self.grid])) > MAX_GRID_POINTS and (sub > 1 or even > 5):
+            sub, even = (sub - 1, even) if sub > 1 else (sub, even - 2)
+            self.grid = grid(sub, even)
+        self.grid_sub, self.grid_even = sub, even
+        if (sub, even) != asked and progress:
+            progress(f"--grid-sub {asked[0]} --grid-even {asked[1]} would make a grid of more than "
+                     f"{MAX_GRID_POINTS} points: using --grid-sub {sub} --grid-even {even}")
         self.verts = [np.unique(q16(var_vertices(v))) for v in fis.inputs]
         if progress:
             progress(f"evaluating the FIS on the {'x'.join(str(len(g)) for g in self.grid)} validation grid")

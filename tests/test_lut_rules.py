@@ -228,8 +228,11 @@ def test_rules_under_max_bytes_fits_and_is_more_accurate(built, fis, tmp_path, c
 
 def test_rules_is_the_default_kind():
     # the rules kind meets the targets (bench/results/lut.json), so a plain build gives it
+    # (--kind's default depends on --for: rules for the firmware, surface for a general system)
+    from lut_gen.build import default_kind, target_of
     from lut_gen.cli import _parser
-    assert _parser().parse_args(["build", str(SPEC)]).kind == "rules"
+    assert _parser().parse_args(["build", str(SPEC)]).kind is None
+    assert default_kind(target_of(load_spec(SPEC))) == "rules"
 
 
 @pytest.mark.parametrize("kind", ["rules", "exact"])
