@@ -3,6 +3,7 @@ quirks (Windows line ends, comments, blank lines, NumRules out of date, trimf [0
 float evaluator against skfuzzy / the independent reference, and the round trips."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -90,3 +91,23 @@ def test_sugeno_is_refused_with_the_reason(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "'sugeno'" in r.stderr and "only 'mamdani'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_support_table_names_what_the_spec_takes():
+    """docs/fis-support.md lists each MF type and operator the loader accepts as supported,
+    and the ones it refuses as refused: checked against specfmt's own lists."""
+    from specfmt.fis_spec import DEFUZZIFIERS, MF_ARITY, METHODS
+    doc = (ROOT / "docs" / "fis-support.md").read_text()
+    rows = {line.split("|")[1].strip(): line for line in doc.splitlines() if line.startswith("| ")}
+    listed = {t for key in rows for t in re.findall(r"`(\w+)`", key)}
+    for t in MF_ARITY:
+        assert t in listed, t
+    for vals in METHODS.values():
+        for v in vals:
+            assert v in listed, v
+    for d in DEFUZZIFIERS:
+        assert d in listed, d
+    refused = [k for k, line in rows.items() if line.split("|")[2].strip().startswith("refused")]
+    for row in refused:
+        for t in re.findall(r"`(\w+)`", row):
+            assert t not in MF_ARITY and all(t not in v for v in METHODS.values()), (row, t)
