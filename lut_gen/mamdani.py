@@ -62,7 +62,10 @@ class _Output:
         cnt = np.where(zero, np.searchsorted(fall, 0.0, "left"), np.searchsorted(fall, -y, "right"))
         k_hi = p + cnt - 1
         out = np.full((y.shape[0], 2), np.nan)
-        for col, idx, ok in ((0, k_lo - 1, k_lo > 0), (1, k_hi, k_hi < len(u) - 1)):
+        # a level above the set's peak (a set that never reaches 1: sigmf, constant, ...)
+        # meets it nowhere
+        under = y <= mt[p]
+        for col, idx, ok in ((0, k_lo - 1, (k_lo > 0) & under), (1, k_hi, (k_hi < len(u) - 1) & under)):
             i = np.clip(idx, 0, len(u) - 2)
             with np.errstate(divide="ignore", invalid="ignore"):
                 xc = u[i] + (y - mt[i]) * (u[i + 1] - u[i]) / (mt[i + 1] - mt[i])
@@ -429,7 +432,7 @@ def _crossings_one(out: _Output, t: int, y: float) -> list:
         cnt = bisect_right(falls[t], -y)
     res = []
     for i, ok in ((k_lo - 1, k_lo > 0), (p + cnt - 1, p + cnt - 1 < len(u) - 1)):
-        if ok:
+        if ok and y <= mt[p]:
             res.append(u[i] + (y - mt[i]) * (u[i + 1] - u[i]) / (mt[i + 1] - mt[i]))
     return res
 

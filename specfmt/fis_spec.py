@@ -19,10 +19,11 @@ from pathlib import Path
 from specfmt.specfile import SpecError, number, read_toml, reject_unknown, table
 
 # MATLAB's parameter order: gaussmf [sigma c], gauss2mf [sig1 c1 sig2 c2], gbellmf [a b c],
-# sigmf [a c], zmf / smf [a b], pimf [a b c d]; constant [c] is membership c everywhere
-# (fuzzylite's Constant term)
+# sigmf [a c], dsigmf / psigmf [a1 c1 a2 c2], zmf / smf / linzmf / linsmf [a b], pimf
+# [a b c d]; constant [c] is membership c everywhere (fuzzylite's Constant term)
 MF_ARITY = {"trimf": 3, "trapmf": 4, "gaussmf": 2, "gauss2mf": 4, "gbellmf": 3, "sigmf": 2,
-            "zmf": 2, "smf": 2, "pimf": 4, "constant": 1}
+            "dsigmf": 4, "psigmf": 4, "zmf": 2, "smf": 2, "linzmf": 2, "linsmf": 2, "pimf": 4,
+            "constant": 1}
 PIECEWISE_LINEAR = ("trimf", "trapmf")
 DEFUZZIFIERS = ("centroid", "bisector", "mom", "som", "lom")
 # the first of each is MATLAB's Mamdani default
@@ -144,6 +145,10 @@ def mf_knots(mf: MF) -> tuple[float, ...]:
         return (p[2] - abs(p[0]), p[2], p[2] + abs(p[0]))
     if k == "sigmf":
         return (p[1] - 2 / abs(p[0]), p[1], p[1] + 2 / abs(p[0]))
+    if k in ("dsigmf", "psigmf"):
+        return (p[1] - 2 / abs(p[0]), p[1], p[1] + 2 / abs(p[0]), p[3] - 2 / abs(p[2]), p[3], p[3] + 2 / abs(p[2]))
+    if k in ("linzmf", "linsmf"):
+        return (p[0], p[1])
     if k in ("zmf", "smf"):
         return (p[0], (p[0] + p[1]) / 2, p[1])
     if k == "pimf":
@@ -175,6 +180,15 @@ def mf_value(mf: MF, x):
     if mf.kind == "sigmf":
         with np.errstate(over="ignore"):
             return 1.0 / (1.0 + np.exp(-p[0] * (x - p[1])))
+    if mf.kind in ("dsigmf", "psigmf"):
+        with np.errstate(over="ignore"):
+            s1 = 1.0 / (1.0 + np.exp(-p[0] * (x - p[1])))
+            s2 = 1.0 / (1.0 + np.exp(-p[2] * (x - p[3])))
+        return np.abs(s1 - s2) if mf.kind == "dsigmf" else s1 * s2
+    if mf.kind == "linsmf":
+        return np.clip((x - p[0]) / (p[1] - p[0]), 0.0, 1.0)
+    if mf.kind == "linzmf":
+        return np.clip((p[1] - x) / (p[1] - p[0]), 0.0, 1.0)
     if mf.kind == "smf":
         return _smf(x, p[0], p[1])
     if mf.kind == "zmf":
@@ -396,8 +410,10 @@ def _mf(mfd, path, f, label) -> MF:
     if kind in PIECEWISE_LINEAR + ("pimf", "zmf", "smf") and any(b < a for a, b in zip(p, p[1:])):
         raise SpecError(path, f + ".params", f"must be non-decreasing, got {ps!r}")
     why = None
-    if kind in ("zmf", "smf") and not p[0] < p[1]:
+    if kind in ("zmf", "smf", "linzmf", "linsmf") and not p[0] < p[1]:
         why = "needs a < b"
+    elif kind in ("dsigmf", "psigmf") and 0 in (p[0], p[2]):
+        why = "needs a1 != 0 and a2 != 0"
     elif kind == "pimf" and not (p[0] < p[1] and p[2] < p[3]):
         why = "needs a < b <= c < d"
     elif kind == "gaussmf" and p[0] == 0 or kind == "gauss2mf" and 0 in (p[0], p[2]):

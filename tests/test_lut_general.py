@@ -41,7 +41,9 @@ ZOO = {
         "Temp": {"range": [-10, 40], "sets": {"cold": _mf("zmf", -5, 10), "mild": _mf("gbellmf", 8, 2, 15),
                                               "hot": _mf("smf", 20, 35)}},
         "hum": {"range": [0, 100], "sets": {"dry": _mf("sigmf", -0.15, 30), "ok": _mf("pimf", 20, 40, 60, 80),
-                                           "wet": _mf("gauss2mf", 10, 70, 5, 90)}},
+                                           "wet": _mf("gauss2mf", 10, 70, 5, 90), "mid": _mf("dsigmf", 0.3, 30, 0.3, 70),
+                                           "lo": _mf("linzmf", 10, 50), "hi": _mf("linsmf", 50, 90),
+                                           "band": _mf("psigmf", 0.2, 40, -0.2, 60)}},
         "wind_speed": {"range": [0, 20], "sets": {"calm": _mf("trimf", 0, 0, 8), "gusty": _mf("trapmf", 4, 10, 20, 20),
                                                   "any": _mf("constant", 0.3)}},
     },
@@ -53,9 +55,10 @@ ZOO = {
     },
     "rules": {"table": [["cold", "-", "calm", "low", "on"], ["not cold", "wet", "-", "high", "off"],
                         ["mild", "ok", "not gusty", "mid", "half"], ["hot", "dry", "gusty", "high", "-"],
-                        ["hot", "not wet", "any", "-", "off"], ["cold", "dry", "gusty", "mid", "on"]],
-              "weights": [1.0, 0.8, 1.0, 0.5, 0.9, 1.0],
-              "connections": ["and", "and", "or", "and", "or", "and"]},
+                        ["hot", "not wet", "any", "-", "off"], ["cold", "dry", "gusty", "mid", "on"],
+                        ["mild", "lo", "calm", "low", "half"], ["-", "band", "not calm", "high", "-"]],
+              "weights": [1.0, 0.8, 1.0, 0.5, 0.9, 1.0, 0.7, 1.0],
+              "connections": ["and", "and", "or", "and", "or", "and", "or", "and"]},
 }
 
 
@@ -171,6 +174,10 @@ def test_mf_formulas_match_skfuzzy():
              (MF("a", "smf", (10.0, 70.0)), fuzz.smf(x, 10.0, 70.0)),
              (MF("a", "zmf", (10.0, 70.0)), fuzz.zmf(x, 10.0, 70.0)),
              (MF("a", "pimf", (0.0, 30.0, 50.0, 90.0)), fuzz.pimf(x, 0.0, 30.0, 50.0, 90.0)),
+             (MF("a", "dsigmf", (0.3, 20.0, 0.2, 60.0)), np.abs(fuzz.dsigmf(x, 20.0, 0.3, 60.0, 0.2))),
+             (MF("a", "psigmf", (0.3, 20.0, -0.2, 60.0)), fuzz.psigmf(x, 20.0, 0.3, 60.0, -0.2)),
+             (MF("a", "linsmf", (10.0, 70.0)), np.interp(x, [10.0, 70.0], [0.0, 1.0])),
+             (MF("a", "linzmf", (10.0, 70.0)), np.interp(x, [10.0, 70.0], [1.0, 0.0])),
              (MF("a", "trimf", (0.0, 30.0, 90.0)), fuzz.trimf(x, [0.0, 30.0, 90.0])),
              (MF("a", "trapmf", (0.0, 30.0, 50.0, 90.0)), fuzz.trapmf(x, [0.0, 30.0, 50.0, 90.0]))]
     from specfmt.fis_spec import mf_value
