@@ -97,7 +97,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "breakpoints chosen to meet --tol at the least memory (or the least "
                                    "error under --max-bytes); write "
                                    "the .flut with the vehicle calibration; verify it through the "
-                                   "firmware's own reader.")
+                                   "firmware's own reader. A spec that is not the controller's "
+                                   "(other inputs or outputs) builds surface tables of a general "
+                                   "system instead (--for general, docs/fis-support.md).")
     b.add_argument("spec", metavar="SPEC", help="FIS spec (TOML), e.g. specs/paper_fis.toml")
     b.add_argument("--for", dest="target", choices=("firmware", "general"), default=None,
                    help="firmware: the controller's artifact (the spec must have inputs ex, ey, eth "
@@ -447,6 +449,11 @@ def cmd_verify(a) -> int:
     spec = _load_spec(a.spec)
     if spec.sha256 != art.spec_sha256:
         print(f"lut-gen: warning: {a.file} was not built from {a.spec} (SHA-256 differs)", file=sys.stderr)
+    outs = getattr(art, "outputs", ())
+    names = [o[0] if isinstance(o, tuple) else o for o in outs]
+    if tuple(v.name for v in spec.inputs) != tuple(art.inputs) or any(o.name not in names for o in spec.outputs):
+        raise UserError(f"{a.spec}: not the system of {a.file} (inputs {', '.join(art.inputs)}; outputs "
+                        f"{', '.join(names)})")
     res = verify(art, FIS.from_spec(spec), a.points, a.seed)
     res["file"], res["spec"] = a.file, a.spec
     res["spec_matches_artifact"] = spec.sha256 == art.spec_sha256
