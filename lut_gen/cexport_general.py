@@ -82,8 +82,8 @@ def general_c(art, p: str) -> list:
         val_off.append(len(vals))
         sh = 16 - t.frac_bits
         vals += [v >> sh for v in t.values]
-    lines = [f"/* A general fuzzy system ({len(art.inputs)} inputs, {len(tabs)} outputs): "
-             f"{p}_eval(x_q16, y_q16) evaluates it in integers. */",
+    lines = [(f"/* A general fuzzy system ({len(art.inputs)} inputs, {len(tabs)} outputs): "
+              f"{p}_eval(x_q16, y_q16) evaluates it in integers. */"),
              f"#define {P.upper()}_N_INPUTS {len(art.inputs)}", f"#define {P.upper()}_N_OUTPUTS {len(tabs)}",
              f"#define {P.upper()}_INPUT_NAMES " + ", ".join(f'"{n}"' for n in art.inputs),
              f"#define {P.upper()}_OUTPUT_NAMES " + ", ".join(f'"{t.name}"' for t in tabs)]

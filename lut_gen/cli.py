@@ -394,6 +394,7 @@ def _rule_kind_info(art) -> dict:
 
 def cmd_eval(a) -> int:
     import math
+
     from firmware_py.lut import GAIN_NAMES, GENERAL_FORMAT_VERSION
     _, art = _read_artifact(a.file)
     given = dict(a.input)

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_lut_general import points, reference, skfuzzy_outputs
 
 from lut_gen.fis_io import read_fis, to_fis
 from lut_gen.mamdani import FIS
 from specfmt.fis_spec import load_spec, spec_to_toml
-from test_lut_general import points, reference, skfuzzy_outputs
 
 ROOT = Path(__file__).resolve().parent.parent
 CORPUS = ROOT / "tests" / "data" / "fis"
@@ -74,12 +74,12 @@ def test_round_trips_are_lossless(path, tmp_path):
     assert load_spec(toml).semantic() == spec.semantic()
     # and through the CLI, with nothing but the file
     r = subprocess.run([sys.executable, "-m", "lut_gen", "import-fis", str(path), "-o", str(tmp_path / "c.toml")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+                       cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "--classical" not in r.stderr and "--magnitude" not in r.stderr   # not a controller
     assert load_spec(tmp_path / "c.toml").semantic() == spec.semantic()
     r = subprocess.run([sys.executable, "-m", "lut_gen", "export-fis", str(tmp_path / "c.toml"), "-o",
-                        str(tmp_path / "d.fis")], cwd=ROOT, capture_output=True, text=True, timeout=60)
+                        str(tmp_path / "d.fis")], cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert r.returncode == 0, r.stderr
     assert read_fis(tmp_path / "d.fis").semantic() == spec.semantic()
 
@@ -88,7 +88,7 @@ def test_sugeno_is_refused_with_the_reason(tmp_path):
     p = tmp_path / "s.fis"
     p.write_text((CORPUS / "hvac_4in.fis").read_text().replace("Type='mamdani'", "Type='sugeno'"))
     r = subprocess.run([sys.executable, "-m", "lut_gen", "import-fis", str(p), "-o", str(tmp_path / "s.toml")],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+                       cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert r.returncode == 2 and "'sugeno'" in r.stderr and "only 'mamdani'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
@@ -96,7 +96,7 @@ def test_sugeno_is_refused_with_the_reason(tmp_path):
 def test_support_table_names_what_the_spec_takes():
     """docs/fis-support.md lists each MF type and operator the loader accepts as supported,
     and the ones it refuses as refused: checked against specfmt's own lists."""
-    from specfmt.fis_spec import DEFUZZIFIERS, MF_ARITY, METHODS
+    from specfmt.fis_spec import DEFUZZIFIERS, METHODS, MF_ARITY
     doc = (ROOT / "docs" / "fis-support.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in doc.splitlines() if line.startswith("| ")}
     listed = {t for key in rows for t in re.findall(r"`(\w+)`", key)}

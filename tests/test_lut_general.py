@@ -99,7 +99,7 @@ def skfuzzy_outputs(fis: FIS, xs) -> np.ndarray:
             c[s.label] = m
         cons.append(c)
     n = len(ants)
-    prob = lambda a, b: a + b - a * b          # noqa: E731
+    prob = lambda a, b: a + b - a * b
     rules = []
     for r, ru in enumerate(spec.rules):
         terms = []
@@ -261,8 +261,9 @@ def test_general_spec_errors_name_the_field(change, field, problem):
 
 
 def test_paper_spec_stays_on_the_fast_path():
-    from specfmt.fis_spec import load_spec
     from pathlib import Path
+
+    from specfmt.fis_spec import load_spec
     spec = load_spec(Path(__file__).resolve().parent.parent / "specs" / "paper_fis.toml")
     fis = FIS.from_spec(spec)
     assert fis.fast and spec.plain and spec.piecewise_linear

@@ -24,7 +24,7 @@ FAST = ["--grid-sub", "2", "--grid-even", "9", "--verify-points", "300", "--tol"
 
 def run(*args):
     return subprocess.run([sys.executable, "-m", "lut_gen", *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, check=False, timeout=300)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_firmware_refuses_a_general_artifact(built):
     f = Firmware(data)
     assert f.artifact is None and f.fault == FAULT_BAD_TABLE and "not the controller's" in f.table_error
     r = subprocess.run([sys.executable, "-m", "firmware_py", "--channel", "vcan-none", "--table", str(flut)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+                       cwd=ROOT, capture_output=True, text=True, check=False, timeout=60)
     assert r.returncode == 2 and "not the controller's" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -92,6 +92,8 @@ def test_eval_by_name_and_json(built):
     assert r.returncode == 2 and "no input 'tips'" in r.stderr
     r = run("eval", flut, "--input", "service", "--input", "food=1")
     assert r.returncode == 2 and "NAME=VALUE" in r.stderr
+    r = run("verify", flut, "--spec", SPEC)          # another system's spec
+    assert r.returncode == 2 and "not the system of" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_eval_shorthands_still_work_on_the_paper_artifact(paper_flut):
@@ -140,7 +142,7 @@ def test_export_c_is_a_standalone_evaluator(built, tmp_path, name):
                  '        printf("\\n");\n    }\n}\n')
     exe = tmp_path / "run"
     r = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-Wno-unused-const-variable",
-                        "-o", str(exe), str(c)], capture_output=True, text=True, timeout=60)
+                        "-o", str(exe), str(c)], capture_output=True, text=True, check=False, timeout=60)
     assert r.returncode == 0, r.stderr
     rng = np.random.default_rng(8)
     pts = []
@@ -156,7 +158,7 @@ def test_export_c_is_a_standalone_evaluator(built, tmp_path, name):
                 p[a] = v + (k % 2)
                 pts.append(p)
     r = subprocess.run([str(exe)], input="\n".join(" ".join(map(str, p)) for p in pts) + "\n",
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, check=False, timeout=60)
     got = [tuple(map(int, line.split())) for line in r.stdout.splitlines()]
     assert len(got) == len(pts)
     assert [(p, g) for p, g in zip(pts, got) if g != art.values(*p)] == []
