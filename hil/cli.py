@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import cmd_run, cmd_sweep, gateway
+from . import cmd_run, cmd_sweep, cmd_tune, gateway
 from .sandbox import cli as sandbox
 from .errors import UserError
 
 # Each entry: module with add_parser(subparsers) that sets `func` on its parser.
-_SUBCOMMANDS = [sandbox, gateway, cmd_sweep, cmd_run]
+_SUBCOMMANDS = [sandbox, gateway, cmd_sweep, cmd_tune, cmd_run]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,223 @@
+"""What `hil tune` writes from its study: DIR/best.toml, trials.csv, front.png, summary.md,
+and the checks of the best spec (a real effort-matched classical run per tuned case, and
+the held-out scenarios)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from . import tune
+
+
+def pareto(points: list[tuple[float, float, int]]) -> list[tuple[float, float, int]]:
+    """The non-dominated (effort, error, trial) points, in effort order."""
+    out, best = [], math.inf
+    for e, r, n in sorted(points):
+        if r < best:
+            out.append((e, r, n))
+            best = r
+    return out
+
+
+def mean_front(fronts: list[list[dict]], scales) -> list[tuple[float, float, float]]:
+    """(scale, mean effort, mean rms_pos) over the cases, at the scales good in every case."""
+    out = []
+    for j, s in enumerate(scales):
+        pts = [f[j] for f in fronts]
+        if all(not p.get("error") for p in pts):
+            out.append((s, float(np.mean([p["effort"] for p in pts])),
+                        float(np.mean([p["rms_pos"] for p in pts]))))
+    return out
+
+
+def front_png(rows: list[dict], fronts, scales, best, path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import plots
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    cl = mean_front(fronts, scales)
+    ax.plot([c[1] for c in cl], [c[2] for c in cl], "-o", color="tab:blue",
+            label="classical, gains x s")
+    for s, e, r in cl:
+        ax.annotate(f"s={s:.3g}", (e, r), textcoords="offset points", xytext=(4, 4), fontsize=7,
+                    color="tab:blue")
+    ok = [r for r in rows if r["state"] == tune.STATE_COMPLETE]
+    ax.scatter([r["effort_mean"] for r in ok], [r["rms_pos_mean"] for r in ok], s=10,
+               color="0.6", label=f"fuzzy trials ({len(ok)})")
+    pf = pareto([(r["effort_mean"], r["rms_pos_mean"], r["trial"]) for r in ok])
+    ax.plot([p[0] for p in pf], [p[1] for p in pf], "-", color="tab:red", label="tuned fuzzy front")
+    base = [r for r in ok if r["trial"] == 0]
+    if base:
+        ax.scatter([base[0]["effort_mean"]], [base[0]["rms_pos_mean"]], marker="s", color="k",
+                   zorder=5, label="base spec (trial 0)")
+    if best is not None:
+        b = [r for r in ok if r["trial"] == best.number][0]
+        ax.scatter([b["effort_mean"]], [b["rms_pos_mean"]], marker="*", s=120, color="tab:red",
+                   zorder=6, label=f"best (trial {best.number})")
+    plots.readable_log_x(ax)
+    ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt, mean over the cases  [N^2 m^2 s]")
+    ax.set_ylabel("RMS position error over the run, mean over the cases  [m]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
+
+
+def front_verdict(rows, fronts, scales) -> list[dict]:
+    """Each tuned-front point against the mean classical front at its mean effort."""
+    cl = mean_front(fronts, scales)
+    if len(cl) < 2:
+        return []
+    e = np.log([c[1] for c in cl])
+    r = np.log([c[2] for c in cl])
+    ok = [x for x in rows if x["state"] == tune.STATE_COMPLETE]
+    out = []
+    for eff, rms, n in pareto([(x["effort_mean"], x["rms_pos_mean"], x["trial"]) for x in ok]):
+        inside = e[0] <= math.log(eff) <= e[-1]
+        c = float(np.exp(np.interp(math.log(eff), e, r)))
+        out.append({"trial": n, "effort": eff, "rms_pos": rms, "classical": c, "ratio": rms / c,
+                    "inside": bool(inside)})
+    return out
+
+
+def matched_check(settings, refs, text: str, scales, log=None) -> list[dict]:
+    """Fuzzy (spec `text`) against a real effort-matched classical run on each case
+    (hil.classical.match_effort, the integer firmware at every step)."""
+    from .classical import MatchError, gains_of, match_effort, scaled
+    spec = tune.load_text(text)
+    art = tune.build_artifact(spec, settings.kind, settings.vehicle)
+    base = gains_of(art)
+    out = []
+    for ref in refs:
+        if log:
+            log(f"matched-effort check: {ref.label}")
+        row = {"case": ref.label}
+        try:
+            f = tune.run_case(settings, ref, art)
+            row.update(fuzzy_rms=f["rms_pos_total"], fuzzy_effort=f["effort.effort_int_tau2"],
+                       fuzzy_fault=tune.run_failure(f))
+            if row["fuzzy_fault"]:
+                raise MatchError(f"fuzzy run failed: {row['fuzzy_fault']}")
+
+            def effort_at(s):
+                m = tune.run_case(settings, ref, art, scaled(base, s))
+                return (math.inf if tune.run_failure(m) else m["effort.effort_int_tau2"]), m
+
+            s, e, m, n = match_effort(effort_at, row["fuzzy_effort"], min(scales), max(scales))
+            row.update(scale=s, classical_rms=m["rms_pos_total"], effort_ratio=e / row["fuzzy_effort"],
+                       ratio=row["fuzzy_rms"] / m["rms_pos_total"], runs=n, error="")
+        except Exception as exc:               # noqa: BLE001 - reported as the row's error
+            row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        out.append(row)
+    return out
+
+
+def _fmt(v, spec=".4g") -> str:
+    return "" if v is None or v == "" else format(v, spec)
+
+
+def _check_table(rows: list[dict], title: str) -> list[str]:
+    lines = [f"| {title} | fuzzy RMS pos [mm] | fuzzy effort | classical scale | classical RMS pos [mm] "
+             "| effort ratio | RMS ratio fuzzy/classical |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("error"):
+            lines.append(f"| {r['case']} | {_fmt(r.get('fuzzy_rms', '') and r['fuzzy_rms'] * 1e3)} | "
+                         f"{_fmt(r.get('fuzzy_effort', ''))} | | | | not matched: {r['error']} |")
+        else:
+            lines.append(f"| {r['case']} | {r['fuzzy_rms'] * 1e3:.3f} | {r['fuzzy_effort']:.4g} | "
+                         f"{r['scale']:.3g} | {r['classical_rms'] * 1e3:.3f} | {r['effort_ratio']:.3f} | "
+                         f"**{r['ratio']:.3f}** |")
+    return lines
+
+
+def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, path: Path) -> None:
+    ok = [r for r in rows if r["state"] == tune.STATE_COMPLETE]
+    failed = [r for r in rows if r["state"] == tune.STATE_FAILED]
+    base = next((r for r in ok if r["trial"] == 0), None)
+    rec = search.settings_record()
+    L = ["# hil tune: summary", "",
+         f"Cases: {', '.join(rec['cases'])} (duration {rec['duration_s'] or 'as in the scenario'} s); "
+         f"table kind {rec['kind']}; seed {rec['seed']}; free variables {', '.join(rec['free'])} "
+         f"({sum(len(v.param_names()) for v in search.space)} parameters, gap factors within "
+         f"1/{search.spread:g}..{search.spread:g}); rules fixed.",
+         f"Trials: {len(rows)} ({len(ok)} complete, {len(failed)} failed).", "",
+         "Objective (minimised): geometric mean over the cases of RMS position error of the fuzzy "
+         "run / that of classical at the same effort (the classical front of each case, "
+         "interpolated in log-log). Below 1 = fuzzy beats classical at matched effort.", ""]
+    if best is None:
+        L += ["No trial completed: no verdict."]
+        path.write_text("\n".join(L) + "\n")
+        return
+    bres = best.user_attrs["result"]
+    L += ["## Verdict", ""]
+    if base is not None:
+        L.append(f"- Base spec (trial 0): objective {base['value']:.4f}.")
+    L.append(f"- Best (trial {best.number}, best.toml): objective {best.value:.4f}"
+             + ("" if bres.get("in_front_range") else " (its effort lies outside the classical "
+                "front in some case: the ratio there is against the front's end)") + ".")
+    real = [c for c in checks.get("tuned", []) if not c.get("error")]
+    if real:
+        g = float(np.exp(np.mean(np.log([c["ratio"] for c in real]))))
+        L.append(f"- Checked against real effort-matched classical runs on the tuned cases: "
+                 f"geometric mean ratio {g:.4f} "
+                 f"({sum(c['ratio'] < 1 for c in real)} of {len(real)} cases below 1).")
+    fv = front_verdict(rows, fronts, search.scales)
+    below = [p for p in fv if p["ratio"] < 1 and p["inside"]]
+    if below:
+        lo = min(below, key=lambda p: p["ratio"])
+        L.append(f"- The tuned fuzzy front (mean over cases) lies below the classical front at "
+                 f"{len(below)} of its {len(fv)} points, effort {min(p['effort'] for p in below):.4g}.."
+                 f"{max(p['effort'] for p in below):.4g}; most at trial {lo['trial']}: "
+                 f"{(1 - lo['ratio']) * 100:.1f} % less error than classical at that effort.")
+    else:
+        L.append("- The tuned fuzzy front (mean over cases) lies nowhere below the classical front "
+                 "within the classical front's effort range"
+                 + (f" (closest: ratio {min(p['ratio'] for p in fv):.4f})" if fv else "") + ".")
+    L += ["", "## The best trial, per case (interpolated front)", "",
+          "| case | fuzzy effort | fuzzy RMS pos [mm] | classical RMS pos at that effort [mm] | ratio |",
+          "|---|---|---|---|---|"]
+    for ref, c in zip(search.settings.cases, bres["cases"]):
+        L.append(f"| {ref.label} | {c['effort']:.4g} | {c['rms_pos'] * 1e3:.3f} | "
+                 f"{c['classical_rms_pos'] * 1e3:.3f} | {c['ratio']:.4f} |")
+    if checks.get("tuned"):
+        L += ["", "## Check: the best spec against real effort-matched classical runs", "",
+              "Each classical run found by hil.classical.match_effort (within 1 % of the fuzzy "
+              "run's effort), every run the integer firmware against the plant.", ""]
+        L += _check_table(checks["tuned"], "case")
+    if heldout is not None:
+        L += ["", "## Held-out scenarios (not tuned on)", "",
+              f"Duration {heldout['duration_s'] or 'as in each scenario'} s. Best spec, then the "
+              "base spec for comparison.", ""]
+        L += _check_table(heldout["best"], "best spec")
+        L += [""]
+        L += _check_table(heldout["base"], "base spec")
+    L += ["", "## Failed trials", ""]
+    if failed:
+        for r in failed[:20]:
+            L.append(f"- trial {r['trial']}: {r['error']}")
+        if len(failed) > 20:
+            L.append(f"- ... and {len(failed) - 20} more (trials.csv)")
+    else:
+        L.append("None.")
+    path.write_text("\n".join(L) + "\n")
+
+
+def write_outputs(search, study, checks=None, heldout=None, log=None) -> dict:
+    import json
+    out = search.out
+    rows = tune.trial_rows(study, search)
+    tune.write_trials_csv(rows, out / "trials.csv")
+    fronts = json.loads((out / "classical.json").read_text())["fronts"]
+    best = tune.best_trial(study)
+    if best is not None:
+        (out / "best.toml").write_text(tune.spec_text(tune.spec_of_trial(search, best)))
+    front_png(rows, fronts, search.scales, best, out / "front.png",
+              f"hil tune: {len(rows)} trials over {len(search.settings.cases)} cases")
+    summary_md(search, rows, fronts, best, checks or {}, heldout, out / "summary.md")
+    return {"rows": rows, "best": best}
