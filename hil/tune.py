@@ -32,7 +32,7 @@ whose run stops short, or whose build raises, is a failed trial: a row of trials
 its reason, and the search goes on.
 
 Optimizer: optuna's TPE, asked and told in batches of --batch trials evaluated on Dask (or
-in a loop); the sampler is re-seeded from (seed, first trial of the batch), so a search is
+in a loop); the sampler is re-seeded from (seed, trials finished before the batch), so a search is
 the same for a seed whatever the worker count, and a resumed one continues as if never
 stopped. Storage: optuna's journal file DIR/study.log; DIR/tune.json holds the settings a
 resume must match.
@@ -427,7 +427,7 @@ def search_run(search: Search, budget: int, client=None, progress=True, log=None
     try:
         while len(finished()) < budget:
             n = min(search.batch, budget - len(finished()))
-            study.sampler = _sampler(search.seed, len(study.trials))
+            study.sampler = _sampler(search.seed, len(finished()))
             trials = [study.ask() for _ in range(n)]
             texts = []
             for tr in trials:

@@ -1,0 +1,154 @@
+"""`hil tune`: the parameterisation keeps every spec valid, a tiny search is deterministic
+for a seed, a stopped search resumes, a failing trial is a row, user errors are one line."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import cli, tune
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = str(ROOT / "scenarios" / "short_smoke.toml")
+SPEC = str(ROOT / "specs" / "paper_fis.toml")
+TINY = ["--scenario", SMOKE, "--duration", "0.3", "--classical-scale", "0.5:2:3", "--workers", "0",
+        "--no-check", "--quiet", "--spec", SPEC, "--batch", "2"]
+
+
+def _rows(out: Path) -> list[dict]:
+    with (out / "trials.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def _search(out: Path, budget: int, *extra) -> int:
+    return cli.main(["tune", *TINY, "--budget", str(budget), "--out", str(out), *extra])
+
+
+def _same(a: list[dict], b: list[dict]) -> None:
+    """Same trials: every column but the timings."""
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b):
+        assert {k: v for k, v in ra.items() if not k.endswith("_s") and k != "trial"} == \
+               {k: v for k, v in rb.items() if not k.endswith("_s") and k != "trial"}
+
+
+def test_parameters_keep_every_spec_valid_and_zero_is_the_base():
+    from specfmt.fis_spec import load_spec
+    spec = load_spec(SPEC)
+    space = tune.space_of(spec)
+    assert {vs.name for vs in space} == {"ex", "ey", "eth", "kx", "ky", "kth", "kd"}
+    same = tune.load_text(tune.spec_text(tune.apply_params(spec, space, {})))
+    for a, b in zip((*spec.inputs, *spec.outputs), (*same.inputs, *same.outputs)):
+        for sa, sb in zip(a.sets, b.sets):
+            assert np.allclose(sa.params, sb.params, rtol=0, atol=1e-12)
+    rng = np.random.default_rng(3)
+    names = [n for vs in space for n in vs.param_names()]
+    for i in range(25):
+        b = math.log(4) if i % 2 else math.log(100)     # also far beyond the default spread
+        params = {n: float(rng.uniform(-b, b)) for n in names}
+        new = tune.load_text(tune.spec_text(tune.apply_params(spec, space, params)))
+        assert new.warnings == ()                          # covered as the base spec is
+        assert new.rules == spec.rules
+        for v0, v in zip((*spec.inputs, *spec.outputs), (*new.inputs, *new.outputs)):
+            assert (v.lo, v.hi, v.labels) == (v0.lo, v0.hi, v0.labels)
+            # the vertex order of the whole variable is the base spec's
+            old_all = [p for s in v0.sets for p in s.params]
+            new_all = [p for s in v.sets for p in s.params]
+            assert np.array_equal(np.argsort(old_all, kind="stable"), np.argsort(new_all, kind="stable"))
+        eth = new.inputs[2]
+        sp, sm = eth.sets[eth.labels.index("S+")], eth.sets[eth.labels.index("S-")]
+        assert np.allclose(sp.params, [-x for x in reversed(sm.params)], atol=1e-12)   # mirror pair
+        if i < 2:
+            art = tune.build_artifact(new)
+            assert art.gains(0, 0, 0)[1] > 0
+
+
+def test_tiny_search_is_deterministic_and_resumes(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _search(a, 4) == 0
+    rows = _rows(a)
+    assert [r["trial"] for r in rows] == ["0", "1", "2", "3"]
+    assert all(r["state"] == "complete" for r in rows)
+    assert all(float(v) == 0.0 for c, v in rows[0].items() if c.startswith("p."))   # trial 0: the base
+    assert len({r["value"] for r in rows}) > 1                                  # trials differ
+    # every trial's spec: loads with specfmt and builds
+    from specfmt.fis_spec import load_spec
+    search_space = tune.space_of(load_spec(SPEC))
+    for r in rows:
+        params = {c[2:]: float(v) for c, v in r.items() if c.startswith("p.")}
+        spec = tune.load_text(tune.spec_text(tune.apply_params(load_spec(SPEC), search_space, params)))
+        assert spec.warnings == ()
+    tune.build_artifact(tune.load_text((a / "best.toml").read_text()))
+    assert (a / "front.png").stat().st_size > 0 and "## Verdict" in (a / "summary.md").read_text()
+
+    # b: stopped after 2, resumed to 4: the same search as never stopped
+    assert _search(b, 2) == 0
+    _same(_rows(b), rows[:2])
+    assert _search(b, 4) == 0
+    _same(_rows(b), rows)
+    # then a trial left RUNNING by a killed search: no row, its point is run again on resume
+    import optuna
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune._storage(b))
+    stale = study.ask()
+    point = tune._suggest(stale, search_space, 4.0)
+    assert _search(b, 5) == 0
+    after = _rows(b)
+    _same(after[:4], rows)
+    assert len(after) == 5 and str(stale.number) not in [r["trial"] for r in after]
+    assert {c[2:]: float(v) for c, v in after[4].items() if c.startswith("p.")} == point
+
+
+def test_failing_trials_are_rows_and_the_search_goes_on(tmp_path, monkeypatch):
+    from hil import runner
+    import lut_gen.rules_compile as rc
+    calls = {"build": 0}
+    real_compile, real_sim = rc.compile_kind, runner.simulate_trace
+
+    def compile_kind(spec, *a, **k):
+        calls["build"] += 1
+        if calls["build"] == 2:
+            raise ValueError("no rule fires for kx somewhere")
+        return real_compile(spec, *a, **k)
+
+    def simulate_trace(sc, gains=None, **k):
+        tr = real_sim(sc, gains, **k)
+        if gains is None and calls["build"] == 3:          # the firmware faults, the trace goes on
+            tr["fault"] = np.where(np.arange(len(tr["t"])) > 100, 7.0, 0.0)
+        return tr
+
+    monkeypatch.setattr(rc, "compile_kind", compile_kind)
+    monkeypatch.setattr(runner, "simulate_trace", simulate_trace)
+    assert _search(tmp_path, 4) == 0
+    rows = _rows(tmp_path)
+    assert [r["state"] for r in rows] == ["complete", "failed", "failed", "complete"]
+    assert "no rule fires" in rows[1]["error"]
+    assert "firmware fault" in rows[2]["error"] and rows[2]["value"] == ""
+    assert "trial 2: short_smoke#0: firmware fault" in (tmp_path / "summary.md").read_text()
+    assert (tmp_path / "best.toml").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--budget", "0"], "--budget: need at least 1 trial"),
+    (["--budget", "2", "--free", "ex,zz"], "--free: expected names"),
+    (["--budget", "2", "--spread", "1"], "--spread: need 1 < F"),
+    (["--budget", "2", "--mc", "0"], "--mc: need at least 1 case"),
+    (["--budget", "2", "--scenario", "no/such.toml"], "no/such.toml"),
+    (["--budget", "2", "--holdout", "no/such.toml"], "--holdout"),
+    (["--budget", "2", "--classical-scale", "2:1:3"], "need 0 < LO < HI"),
+    (["--budget", "2", "--spec", "no/such_spec.toml"], "no/such_spec.toml"),
+])
+def test_user_errors_are_one_line(extra, message, capsys, tmp_path):
+    rc = cli.main(["tune", *TINY, "--out", str(tmp_path / "o"), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and message in err and "Traceback" not in err
+    assert not (tmp_path / "o" / "trials.csv").exists()
+
+
+def test_resume_with_other_settings_is_refused(tmp_path, capsys):
+    (tmp_path / "tune.json").write_text('{"seed": 99}\n')
+    rc = _search(tmp_path, 1)
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "holds a search with other settings" in err
