@@ -241,12 +241,13 @@ def evaluate(settings: Settings, text: str) -> dict:
     """One trial: load the spec text, build its table in memory, run every case. Never
     raises: a failure is {"error": text} with what was measured so far."""
     out = {"cases": [], "error": ""}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         spec = load_text(text)
         art = build_artifact(spec, settings.kind, settings.vehicle)
         out["build_s"] = time.perf_counter() - t0
-        t1 = time.perf_counter()
+        out["build_cpu_s"] = time.process_time() - c0
+        t1, c1 = time.perf_counter(), time.process_time()
         for ref in settings.cases:
             m = run_case(settings, ref, art)
             out["cases"].append({"effort": m["effort.effort_int_tau2"], "rms_pos": m["rms_pos_total"],
@@ -256,6 +257,7 @@ def evaluate(settings: Settings, text: str) -> dict:
                 out["error"] = f"{ref.label}: {why}"
                 break
         out["run_s"] = time.perf_counter() - t1
+        out["run_cpu_s"] = time.process_time() - c1     # CPU time: less sensitive to a loaded machine
     except Exception as exc:                   # noqa: BLE001 - a failing trial is a row
         out["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:500]
     return out

@@ -108,7 +108,7 @@ def test_failing_trials_are_rows_and_the_search_goes_on(tmp_path, monkeypatch):
     real_compile, real_sim = rc.compile_kind, runner.simulate_trace
 
     def compile_kind(spec, *a, **k):
-        calls["build"] += 1
+        calls["build"] += spec.name.endswith("_tuned")     # trials only, not the classical front's
         if calls["build"] == 2:
             raise ValueError("no rule fires for kx somewhere")
         return real_compile(spec, *a, **k)
