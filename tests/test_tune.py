@@ -152,3 +152,10 @@ def test_resume_with_other_settings_is_refused(tmp_path, capsys):
     rc = _search(tmp_path, 1)
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "holds a search with other settings" in err
+
+
+def test_dask_workers_give_the_loops_trials(tmp_path):
+    loop, dask = tmp_path / "loop", tmp_path / "dask"
+    assert _search(loop, 2) == 0
+    assert cli.main(["tune", *TINY, "--budget", "2", "--out", str(dask), "--workers", "2"]) == 0
+    _same(_rows(dask), _rows(loop))
