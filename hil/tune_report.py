@@ -167,6 +167,9 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
         L.append(f"- Checked against real effort-matched classical runs on the tuned cases: "
                  f"geometric mean ratio {g:.4f} "
                  f"({sum(c['ratio'] < 1 for c in real)} of {len(real)} cases below 1).")
+        L.append("  (the search's ratios come from the classical front interpolated at the fuzzy "
+                 "run's effort; the check matches effort within 1 %: a ratio within about 1 % of "
+                 "1 is a tie either way)")
     fv = front_verdict(rows, fronts, search.scales)
     below = [p for p in fv if p["ratio"] < 1 and p["inside"]]
     if below:
