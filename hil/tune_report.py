@@ -33,37 +33,50 @@ def mean_front(fronts: list[list[dict]], scales) -> list[tuple[float, float, flo
 
 
 def front_png(rows: list[dict], fronts, scales, best, path: Path, title: str) -> None:
+    """Left: the whole classical front with the fuzzy trials; right: the same, zoomed onto
+    the trials' effort range (where the verdict is read)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from . import plots
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
     cl = mean_front(fronts, scales)
-    ax.plot([c[1] for c in cl], [c[2] for c in cl], "-o", color="tab:blue",
-            label="classical, gains x s")
-    for s, e, r in cl:
-        ax.annotate(f"s={s:.3g}", (e, r), textcoords="offset points", xytext=(4, 4), fontsize=7,
-                    color="tab:blue")
     ok = [r for r in rows if r["state"] == tune.STATE_COMPLETE]
-    ax.scatter([r["effort_mean"] for r in ok], [r["rms_pos_mean"] for r in ok], s=10,
-               color="0.6", label=f"fuzzy trials ({len(ok)})")
     pf = pareto([(r["effort_mean"], r["rms_pos_mean"], r["trial"]) for r in ok])
-    ax.plot([p[0] for p in pf], [p[1] for p in pf], "-", color="tab:red", label="tuned fuzzy front")
     base = [r for r in ok if r["trial"] == 0]
-    if base:
-        ax.scatter([base[0]["effort_mean"]], [base[0]["rms_pos_mean"]], marker="s", color="k",
-                   zorder=5, label="base spec (trial 0)")
-    if best is not None:
-        b = [r for r in ok if r["trial"] == best.number][0]
-        ax.scatter([b["effort_mean"]], [b["rms_pos_mean"]], marker="*", s=120, color="tab:red",
-                   zorder=6, label=f"best (trial {best.number})")
-    plots.readable_log_x(ax)
-    ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt, mean over the cases  [N^2 m^2 s]")
-    ax.set_ylabel("RMS position error over the run, mean over the cases  [m]")
-    ax.set_title(title, fontsize=9)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    b = [r for r in ok if best is not None and r["trial"] == best.number]
+    for k, ax in enumerate(axes):
+        ax.plot([c[1] for c in cl], [c[2] for c in cl], "-o", color="tab:blue",
+                label="classical, gains x s")
+        for s, e, r in cl:
+            ax.annotate(f"s={s:.3g}", (e, r), textcoords="offset points", xytext=(4, 4),
+                        fontsize=7, color="tab:blue", clip_on=True)
+        ax.scatter([r["effort_mean"] for r in ok], [r["rms_pos_mean"] for r in ok], s=10,
+                   color="0.6", label=f"fuzzy trials ({len(ok)})")
+        ax.plot([p[0] for p in pf], [p[1] for p in pf], "-", color="tab:red",
+                label="tuned fuzzy front")
+        if base:
+            ax.scatter([base[0]["effort_mean"]], [base[0]["rms_pos_mean"]], marker="s",
+                       color="k", zorder=5, label="base spec (trial 0)")
+        if b:
+            ax.scatter([b[0]["effort_mean"]], [b[0]["rms_pos_mean"]], marker="*", s=120,
+                       color="tab:red", zorder=6, label=f"best (trial {best.number})")
+        if k == 1 and ok:
+            e = [r["effort_mean"] for r in ok]
+            lo, hi = min(e) / 1.25, max(e) * 1.25
+            ys = [r["rms_pos_mean"] for r in ok] + [c[2] for c in cl if lo <= c[1] <= hi]
+            ax.set_xlim(lo, hi)
+            pad = 0.1 * (max(ys) - min(ys) or max(ys))
+            ax.set_ylim(min(ys) - pad, max(ys) + pad)
+            ax.set_title("zoomed onto the trials' effort range", fontsize=9)
+        else:
+            ax.set_title(title, fontsize=9)
+        plots.readable_log_x(ax)
+        ax.set_xlabel("control effort  int (tau_r^2 + tau_l^2) dt, mean over the cases  [N^2 m^2 s]")
+        ax.set_ylabel("RMS position error over the run, mean over the cases  [m]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100, metadata={"Software": None})
     plt.close(fig)
