@@ -27,8 +27,8 @@ whose build fails is a failed row and the search goes on. Trials run as Dask tas
 Resumable: DIR/study.log is optuna's journal; run the same command again (a larger
 --budget continues the search). Writes DIR/trials.csv, DIR/best.toml (a spec for lut-gen
 build), DIR/front.png (tuned fuzzy trials and front beside the classical front), and
-DIR/summary.md (verdict, the best spec against real effort-matched classical runs, and the
---holdout scenarios)."""
+DIR/summary.md (verdict, the best spec against real effort-matched classical runs, at the
+paper's gain proportions and at the best spec's own K(0), and the --holdout scenarios)."""
 
 
 def add_parser(sub) -> None:
@@ -180,6 +180,8 @@ def _cmd(args) -> int:
         if not args.no_check:
             checks["tuned"] = tune_report.matched_check(search.settings, search.settings.cases, text,
                                                         search.scales, log)
+            checks["tuned_k0"] = tune_report.matched_check(search.settings, search.settings.cases,
+                                                           text, search.scales, log, own_k0=True)
         if holdout:
             from .sweep_cases import Case
             hs = dataclasses.replace(search.settings, duration_s=args.holdout_duration)

@@ -99,18 +99,21 @@ def front_verdict(rows, fronts, scales) -> list[dict]:
     return out
 
 
-def matched_check(settings, refs, text: str, scales, log=None) -> list[dict]:
+def matched_check(settings, refs, text: str, scales, log=None, own_k0: bool = False) -> list[dict]:
     """Fuzzy (spec `text`) against a real effort-matched classical run on each case
-    (hil.classical.match_effort, the integer firmware at every step)."""
+    (hil.classical.match_effort, the integer firmware at every step). The classical gains
+    are scaled from the spec's [classical] (the paper's), or with own_k0 from the fuzzy
+    system's own gains at e = 0, K(0): a classical controller with the tuned proportions
+    between k_x, k_y, k_theta, k_d, so a win is the scheduling's and not the proportions'."""
     from .classical import MatchError, gains_of, match_effort, scaled
     spec = tune.load_text(text)
     art = tune.build_artifact(spec, settings.kind, settings.vehicle)
-    base = gains_of(art)
+    base = tuple(g / 65536 for g in art.gains(0, 0, 0)) if own_k0 else gains_of(art)
     out = []
     for ref in refs:
         if log:
             log(f"matched-effort check: {ref.label}")
-        row = {"case": ref.label}
+        row = {"case": ref.label, "base_gains": list(base)}
         try:
             f = tune.run_case(settings, ref, art)
             row.update(fuzzy_rms=f["rms_pos_total"], fuzzy_effort=f["effort.effort_int_tau2"],
@@ -183,6 +186,15 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
         L.append("  (the search's ratios come from the classical front interpolated at the fuzzy "
                  "run's effort; the check matches effort within 1 %: a ratio within about 1 % of "
                  "1 is a tie either way)")
+    k0 = [c for c in checks.get("tuned_k0", []) if not c.get("error")]
+    if k0:
+        g = float(np.exp(np.mean(np.log([c["ratio"] for c in k0]))))
+        kk = ", ".join(f"{x:.3g}" for x in k0[0]["base_gains"])
+        L.append(f"- Against classical with the best spec's own gains at e = 0 (K(0) = [{kk}], "
+                 f"k_x, k_y, k_theta, k_d) scaled to the same effort: geometric mean ratio {g:.4f} "
+                 f"({sum(c['ratio'] < 1 for c in k0)} of {len(k0)} cases below 1). Below 1 here "
+                 "is a win of the scheduling itself; above 1 means the gain proportions the "
+                 "search found, held fixed, do as well or better.")
     fv = front_verdict(rows, fronts, search.scales)
     below = [p for p in fv if p["ratio"] < 1 and p["inside"]]
     if below:
@@ -206,6 +218,9 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
               "Each classical run found by hil.classical.match_effort (within 1 % of the fuzzy "
               "run's effort), every run the integer firmware against the plant.", ""]
         L += _check_table(checks["tuned"], "case")
+    if checks.get("tuned_k0"):
+        L += ["", "## Check: classical with the best spec's K(0) proportions, matched effort", ""]
+        L += _check_table(checks["tuned_k0"], "case")
     if heldout is not None:
         L += ["", "## Held-out scenarios (not tuned on)", "",
               f"Duration {heldout['duration_s'] or 'as in each scenario'} s. Best spec, then the "

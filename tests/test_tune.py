@@ -159,3 +159,14 @@ def test_dask_workers_give_the_loops_trials(tmp_path):
     assert _search(loop, 2) == 0
     assert cli.main(["tune", *TINY, "--budget", "2", "--out", str(dask), "--workers", "2"]) == 0
     _same(_rows(dask), _rows(loop))
+
+
+def test_best_spec_is_checked_against_real_matched_runs(tmp_path):
+    argv = [a for a in TINY if a != "--no-check"]
+    assert cli.main(["tune", *argv, "--budget", "1", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "summary.md").read_text()
+    assert "## Check: the best spec against real effort-matched classical runs" in text
+    assert "## Check: classical with the best spec's K(0) proportions, matched effort" in text
+    # trial 0 is the base spec, whose K(0) is the paper's [classical]: both checks agree
+    rows = [ln for ln in text.splitlines() if ln.startswith("| short_smoke#0 |") and "**" in ln]
+    assert len(rows) == 2 and rows[0].split("|")[-2] == rows[1].split("|")[-2]
