@@ -2,18 +2,13 @@
 from __future__ import annotations
 
 import re
+from .cgen import array as _array
 
 
 def _ident(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", s)
 
 
-def _array(ctype: str, name: str, vals, per_line: int = 12) -> list:
-    out = [f"static const {ctype} {name}[{len(vals)}] = {{"]
-    for i in range(0, len(vals), per_line):
-        out.append("    " + ", ".join(str(v) for v in vals[i:i + per_line]) + ",")
-    out.append("};")
-    return out
 
 
 def c_header(data: bytes, art, stem: str) -> str:

@@ -8,15 +8,9 @@ from __future__ import annotations
 import re
 
 from firmware_py import lut as fw
+from .cgen import array as _array
 
 
-def _array(ctype: str, name: str, vals, per_line: int = 12) -> list:
-    vals = list(vals) or [0]
-    out = [f"static const {ctype} {name}[{len(vals)}] = {{"]
-    for i in range(0, len(vals), per_line):
-        out.append("    " + ", ".join(str(v) for v in vals[i:i + per_line]) + ",")
-    out.append("};")
-    return out
 
 
 _CODE = r"""

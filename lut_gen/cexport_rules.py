@@ -6,15 +6,9 @@ Python's //); right shifts of negative values assume an arithmetic shift (gcc, c
 from __future__ import annotations
 
 from firmware_py import fuzzy_rules as fr
+from .cgen import array as _array
 
 
-def _array(ctype: str, name: str, vals, per_line: int = 12) -> list:
-    vals = list(vals) or [0]
-    out = [f"static const {ctype} {name}[{len(vals)}] = {{"]
-    for i in range(0, len(vals), per_line):
-        out.append("    " + ", ".join(str(v) for v in vals[i:i + per_line]) + ",")
-    out.append("};")
-    return out
 
 
 _CODE = r"""
