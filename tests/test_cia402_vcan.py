@@ -140,7 +140,10 @@ def test_emcy_over_vcan_faults_the_firmware_with_zero_torque():
 
 
 def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
-    with Rig() as rig:
+    # the drives' SYNC watchdog at 1 s: on an emulated guest the nodes' threads can leave a
+    # gap of tens of ms between SYNCs anyway, which the 20 ms default would take for a loss
+    with Rig(plant_kw={"sync_timeout_ms": 1000}, tpdo_timeout_us=2000000,
+             core_config=ctl.FirmwareConfig(stale_ticks=5000)) as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= 100, 240)
         rig.fw_bus.send = lambda *a, **k: None     # its cable is cut: no SYNC any more
         assert rig.record_until(lambda: rig.frames(0x82) and rig.frames(0x83), 30)
