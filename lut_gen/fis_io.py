@@ -30,7 +30,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from specfmt.specfile import SpecError
+from specfmt.specfile import SpecError, read_text
 
 from specfmt.fis_spec import DONT_CARE, INPUT_NAMES, MF, NOT, OUTPUT_NAMES, Spec, Variable, spec_from_dict
 
@@ -130,17 +130,7 @@ def read_fis(path, classical: dict | None = None, magnitude=None, warnings: list
     """classical ({kx: .., ky: .., kth: .., kd: ..}) and magnitude (input names) stand in for,
     and take precedence over, the `% lut_gen:` lines; `warnings` collects what was assumed."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise SpecError(p, None, "file not found") from None
-    except IsADirectoryError:
-        raise SpecError(p, None, "is a directory, not a .fis file") from None
-    except UnicodeDecodeError as exc:
-        raise SpecError(p, None, f"not a text file (not UTF-8 at byte {exc.start}): "
-                                 "not a .fis") from None
-    except OSError as exc:
-        raise SpecError(p, None, f"cannot read: {exc.strerror or exc}") from None
+    text = read_text(p, "a .fis file", "not a .fis", encoding="utf-8-sig")
     sections: dict = {}
     meta = {"classical": {}, "samples": {}, "vars": {}}
     cur = None

@@ -17,19 +17,24 @@ class SpecError(Exception):
         super().__init__(f"{where}: {problem}")
 
 
-def read_toml(path) -> dict:
-    p = Path(path)
+def read_text(p: Path, kind: str, invalid: str, encoding: str = "utf-8") -> str:
+    """A user's text file, or one SpecError line saying why it cannot be read."""
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding=encoding)
     except FileNotFoundError:
         raise SpecError(p, None, "file not found") from None
     except IsADirectoryError:
-        raise SpecError(p, None, "is a directory, not a TOML file") from None
+        raise SpecError(p, None, f"is a directory, not {kind}") from None
     except UnicodeDecodeError as exc:
         raise SpecError(p, None, f"not a text file (not UTF-8 at byte {exc.start}): "
-                                 "not valid TOML") from None
+                                 f"{invalid}") from None
     except OSError as exc:
         raise SpecError(p, None, f"cannot read: {exc.strerror or exc}") from None
+
+
+def read_toml(path) -> dict:
+    p = Path(path)
+    text = read_text(p, "a TOML file", "not valid TOML")
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
