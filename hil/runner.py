@@ -278,7 +278,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                     sess.stop()
                 except can.CanError:
                     pass
-            time.sleep(0.2)   # let the last frames reach the recorder
+            if record:
+                sess.drain(echoed=own_echo)
     finally:
         bar.close()
         notifier.stop()     # also stops (flushes and closes) the log writers

@@ -77,6 +77,7 @@ class Session:
         self.plant_tick = 0
         self.faults_seen: list[int] = []
         self.t_armed = self.t_finished = None
+        self._stop_frame = None    # the DISARM stop() sent, whose echo ends drain()
 
     # -- frames in --------------------------------------------------------------------------
     def _handle(self, msg) -> None:
@@ -167,17 +168,17 @@ class Session:
         """Keep the queue topped up until PLANT_STATUS(FINISHED); error on a stalled run."""
         self.t_armed = time.monotonic()
         last_tick, last_change = self.plant_tick, time.monotonic()
-        done_since = None
+        last_rx = time.monotonic()
         while self.plant_state != wire.PLANT_FINISHED:
             # plant-sim exits right after FINISHED; the frames before it may still be queued
-            # for us (a loaded machine): read on until FINISHED arrives, for up to 2 s
-            if done_since is None and self.plant_done():
-                done_since = time.monotonic()
-            if done_since is not None and time.monotonic() - done_since > 2.0:
+            # for us, seconds of them on a loaded one-CPU guest: read on while they come, and
+            # take the plant's exit for FINISHED only after 2 s without a frame
+            if self.plant_done() and time.monotonic() - last_rx > 2.0:
                 self.plant_state = wire.PLANT_FINISHED
                 break
             msg = self.recv(0.1)
             if msg is not None:
+                last_rx = time.monotonic()
                 self._handle(msg)
                 self.top_up()
             if self.plant_tick != last_tick:
@@ -188,7 +189,29 @@ class Session:
         self.t_finished = time.monotonic()
 
     def stop(self) -> None:
-        self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
+        frame = self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode)
+        self.send(frame)
+        self._stop_frame = frame
+
+    def drain(self, *, echoed: bool, quiet_s: float = 0.5, timeout_s: float = 30.0) -> None:
+        """After stop(): read what is still queued for us, so that a recorder fed by the same
+        reader has every frame before it is closed. echoed: our own frames come back (socketcan
+        with receive_own_messages), and the stop frame's echo, queued behind every frame
+        before it, ends the wait. Otherwise: quiet_s without a frame."""
+        stop = self._stop_frame
+        deadline = time.monotonic() + timeout_s
+        last_rx = time.monotonic()
+        while time.monotonic() < deadline:
+            msg = self.recv(0.05)
+            if msg is None:
+                if (not echoed or stop is None) and time.monotonic() - last_rx > quiet_s:
+                    return
+                continue
+            last_rx = time.monotonic()
+            if (echoed and stop is not None and msg.arbitration_id == stop.arbitration_id
+                    and bytes(msg.data) == bytes(stop.data)):
+                return
+            self._handle(msg)
 
 
 def queue_recv(q: "queue.Queue") -> callable:

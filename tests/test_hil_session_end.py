@@ -1,0 +1,81 @@
+"""The end of a run over a bus: frames still queued for a lagging recorder are read, not lost.
+
+A recorder fed from the harness's socket can be seconds behind the plant on a loaded
+one-CPU guest; plant-sim has exited by then. These tests feed the session a slow queue."""
+import time
+
+from hil import session, wire
+
+
+def _plant_frames(enc, n_ticks):
+    frames = []
+    for tick in range(1, n_ticks + 1):
+        frames.append(enc.encode(wire.WHEEL_ENC, ENC_R=tick, ENC_L=tick))
+    frames.append(enc.encode(wire.PLANT_STATUS, STATE=wire.PLANT_FINISHED, TICK=n_ticks))
+    return frames
+
+
+class SlowQueue:
+    """recv() hands out one queued frame every `gap_s` (a recorder that lags), and the echo
+    of what was sent after everything queued before it (SocketCAN's order)."""
+
+    def __init__(self, frames, gap_s, echo):
+        self.frames, self.gap_s, self.echo = list(frames), gap_s, echo
+        self.read = []
+
+    def send(self, msg):
+        if self.echo:
+            self.frames.append(msg)
+
+    def recv(self, timeout):
+        if not self.frames:
+            time.sleep(timeout)
+            return None
+        time.sleep(self.gap_s)
+        msg = self.frames.pop(0)
+        self.read.append(msg)
+        return msg
+
+
+def _session(q, n_ticks):
+    return session.Session(q.send, q.recv, [], (0.0, 0.0, 0.0), "fuzzy", n_ticks=n_ticks,
+                           plant_done=lambda: True)      # plant-sim has already exited
+
+
+def _enc_count(frames):
+    return sum(1 for m in frames if wire.frame_name(m.arbitration_id) == wire.WHEEL_ENC)
+
+
+def test_frames_queued_after_the_plant_exited_are_read_while_they_come():
+    # 60 ticks at 50 ms each: 3 s behind, longer than the 2 s of silence that ends the wait
+    q = SlowQueue(_plant_frames(wire.Encoder(), 60), gap_s=0.05, echo=True)
+    s = _session(q, 60)
+    s.wait_finished()
+    assert s.plant_state == wire.PLANT_FINISHED
+    assert _enc_count(q.read) == 60
+
+
+def test_drain_reads_up_to_the_stop_frames_echo():
+    q = SlowQueue(_plant_frames(wire.Encoder(), 5), gap_s=0.0, echo=True)
+    s = _session(q, 5)
+    s.wait_finished()
+    # what the recorder has not seen yet when the run is stopped
+    q.frames.extend(_plant_frames(wire.Encoder(), 40)[:-1])
+    q.gap_s = 0.02
+    s.stop()
+    s.drain(echoed=True, quiet_s=0.01)    # a quiet spell does not end it: the echo does
+    assert _enc_count(q.read) == 45
+    assert q.read[-1].arbitration_id == wire.frame_id(wire.FW_CMD)
+    assert q.frames == []
+
+
+def test_drain_without_echo_ends_after_a_quiet_spell():
+    q = SlowQueue(_plant_frames(wire.Encoder(), 5), gap_s=0.0, echo=False)
+    s = _session(q, 5)
+    s.wait_finished()
+    q.frames.extend(_plant_frames(wire.Encoder(), 10)[:-1])
+    s.stop()
+    t0 = time.monotonic()
+    s.drain(echoed=False, quiet_s=0.3)
+    assert _enc_count(q.read) == 15
+    assert 0.3 <= time.monotonic() - t0 < 5
