@@ -28,15 +28,19 @@ MODE_FUZZY, MODE_CLASSICAL = 0, 1
 MODE_NAMES = ("fuzzy", "classical")
 FAULT_NONE, FAULT_STALE_ENCODER, FAULT_BAD_TABLE, FAULT_REF_UNDERRUN, FAULT_OVERFLOW, \
     FAULT_STOPPED, FAULT_POSE_LOST, FAULT_DRIVE, FAULT_ENCODER_JUMP, FAULT_TRACKING_LOST, \
-    FAULT_OVERSPEED = range(11)
+    FAULT_OVERSPEED, FAULT_ENCODER_LAG = range(12)
 FAULT_NAMES = ("NONE", "STALE_ENCODER", "BAD_TABLE", "REF_UNDERRUN", "OVERFLOW", "STOPPED",
-               "POSE_LOST", "DRIVE", "ENCODER_JUMP", "TRACKING_LOST", "OVERSPEED")
+               "POSE_LOST", "DRIVE", "ENCODER_JUMP", "TRACKING_LOST", "OVERSPEED",
+               "ENCODER_LAG")
 CMD_DISARM, CMD_ARM, CMD_REARM, CMD_RESET_REF = range(4)
 REF_END_POLICIES = ("fault", "hold", "stop")
 
 TRACE_COLUMNS = ("tick", "state", "mode", "fault", "x", "y", "th", "xr", "yr", "thr",
                  "ex", "ey", "eth", "kx", "ky", "kth", "kd", "vc", "wc", "v", "w",
-                 "tau_r", "tau_l")
+                 "tau_r", "tau_l", "drops", "foreign", "lag_us")
+# the last three are the node's bus counters when the row was made: frames dropped so far
+# (FW_STATUS.DROPS, unsaturated), frames of ids outside the protocol, the encoder lag (us)
+_ROW_COLUMNS = len(TRACE_COLUMNS) - 3
 
 MASK48 = (1 << 48) - 1
 _HALF48 = 1 << 47
@@ -63,6 +67,10 @@ class FirmwareConfig:
     """What a user may tune at the node (fw-node flags); the vehicle comes from the table."""
     mode: int = MODE_FUZZY            # reported before the first ARM; FW_CMD ARM's MODE wins
     stale_ticks: int = 50             # ARMED and no WHEEL_ENC for this many periods -> FAULT
+    lag_ticks: int = 50               # ARMED and the WHEEL_ENC frames this many periods behind
+                                      # the node's clock -> FAULT ENCODER_LAG (0 = off)
+    lag_tolerance_pct: int = 1        # a period may take this much longer without lag (the
+                                      # two nodes' clocks differ)
     telemetry_every: int = 10         # FW_STATUS + FW_TELEM_E + FW_TELEM_K + REF_ACK period
     pose_gain_q16: int = 16384        # x/y complementary gain per POSE_FIX (0.25)
     pose_gain_theta_q16: int = 4096   # heading gain per POSE_FIX (0.0625)
@@ -105,6 +113,8 @@ class FirmwareConfig:
 # FirmwareConfig.problems() and fw-node's flags check these same numbers.
 CONFIG_BOUNDS = {
     "stale_ticks": (1, 1000000, ""),
+    "lag_ticks": (0, 1000000, "0 = off"),
+    "lag_tolerance_pct": (0, 100, ""),
     "telemetry_every": (1, 1000000, ""),
     "pose_gain_q16": (0, fx.ONE_Q16, "a gain 0..1"),
     "pose_gain_theta_q16": (0, fx.ONE_Q16, "a gain 0..1"),
@@ -247,6 +257,11 @@ class Firmware:
             self.artifact = None
             self.cal = None
             self.sup = None
+        # the encoder-lag guard in whole microseconds (docs/safety.md): what one period may
+        # take, and the lag that is a fault
+        p = self.cal.period_us if self.cal is not None else 0
+        self._lag_due_us = p + p * self.config.lag_tolerance_pct // 100
+        self._lag_limit_us = self.config.lag_ticks * p
         self.state = STATE_DISARMED
         self.fault = FAULT_BAD_TABLE if self.cal is None else FAULT_NONE
         self.mode = self.config.mode
@@ -254,11 +269,15 @@ class Firmware:
         # counters
         self.ticks = 0                # control ticks run while ARMED, over the node's life
         self.drops = 0                # frames dropped: length, CRC, repeated counter, content
-        self.drop_reasons = {"length": 0, "crc": 0, "counter": 0, "content": 0}
+        # duplicate: the counter of the last accepted frame of that id again (the same frame
+        # twice); counter: a step beyond max_counter_jump (out of order)
+        self.drop_reasons = {"length": 0, "crc": 0, "duplicate": 0, "counter": 0, "content": 0}
         self.lost = 0                 # frames missing according to counter jumps
         self.pose_rejected = 0        # pose fixes outside the gate
         self._pose_outliers = 0       # ... of them in a row
-        self.ignored = 0              # frames of ids the firmware does not receive
+        self.ignored = 0              # frames of the protocol's ids the firmware does not receive
+        self.foreign = 0              # ... and of ids outside the protocol (another node's)
+        self.max_lag_us = 0           # the largest encoder lag of the node's life (lag_us)
         self.faults = 0               # entries into FAULT
         self.fault_history: list[int] = []
         self.stopping = False         # FAULT with a controlled stop under way
@@ -269,6 +288,7 @@ class Firmware:
         self._tx_cnt = [0] * 2048
         # inputs kept while disarmed
         self.origin = (0, 0, 0)       # REF_ORIGIN raw X, Y, TH
+        self.origin_set = True        # the world origin until a RESET_REF asks for a new one
         self.last_fix = None          # last POSE_FIX raw (X, Y, TH)
         self.queue: deque = deque()
         self.next_seq = 0
@@ -298,7 +318,10 @@ class Firmware:
         else:
             handler = _HANDLERS.get(arb_id)
             if handler is None:
-                self.ignored += 1
+                if arb_id in wire.FRAMES:
+                    self.ignored += 1       # the protocol's, for another node
+                else:
+                    self.foreign += 1       # no node of the protocol sends it (a babbler)
                 return []
             try:
                 cnt, sig = wire.unpack(arb_id, data)
@@ -310,7 +333,7 @@ class Firmware:
         if last is not None and now_us - last[1] <= self.config.counter_timeout_us:
             step = (cnt - last[0]) & 0xF
             if step == 0:
-                self._drop("counter")
+                self._drop("duplicate")
                 return []
             if step > self.config.max_counter_jump:
                 # behind us (a reordered or replayed frame) or too far ahead to trust:
@@ -337,9 +360,10 @@ class Firmware:
         if self.stopping and now_us - self._last_enc_us > stale_us:
             self._end_stop("stale encoder")     # no speed to brake on: let go
             out.append(self._torque_frame(self._last_echo, 0, 0))
-        if self.state == STATE_ARMED and self.run_tick > 0:
-            # armed and waiting for tick 0 is not stale: nothing has been commanded yet
-            if now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us:
+        if self.state == STATE_ARMED:
+            # from arming on: a run whose tick 0 never comes (a bus starved from the start)
+            # is stale too, not armed for ever
+            if now_us - self._last_enc_us > stale_us:
                 self._enter_fault(FAULT_STALE_ENCODER)
                 out.append(self._torque_frame(self._last_echo, 0, 0))
                 out.extend(self._status_frames())
@@ -366,14 +390,16 @@ class Firmware:
 
     def trace_row(self):
         """The trace row (TRACE_COLUMNS, all ints, Q16 of SI units, angles wrapped to
-        (-pi, pi]) of the control tick the last on_frame call ran, or None if that call ran
-        no control tick (only ARMED ticks, and the tick that faulted, have rows)."""
+        (-pi, pi]; the three bus counters at the end are counts and microseconds) of the
+        control tick the last on_frame call ran, or None if that call ran no control tick
+        (only ARMED ticks, and the tick that faulted, have rows)."""
         if not self._row:
             return None
         r = self.last
         r16, rad = fx.rshift_round, fx.bam_to_rad_q16
         return (r[0], r[1], r[2], r[3], r16(r[4], 16), r16(r[5], 16), rad(r[6] >> 16),
-                r16(r[7], 16), r16(r[8], 16), rad(r[9] >> 16)) + r[10:]
+                r16(r[7], 16), r16(r[8], 16), rad(r[9] >> 16)) + r[10:] + (
+                    self.drops, self.foreign, self.lag_us)
 
     @property
     def overflows(self) -> int:
@@ -398,7 +424,9 @@ class Firmware:
 
     def summary(self) -> str:
         hist = ",".join(FAULT_NAMES[f] for f in self.fault_history[-5:]) or "none"
-        return (f"ticks={self.ticks} drops={self.drops} lost={self.lost} "
+        return (f"ticks={self.ticks} drops={self.drops} "
+                f"(duplicates={self.drop_reasons['duplicate']}) lost={self.lost} "
+                f"foreign={self.foreign} max_lag_us={self.max_lag_us} "
                 f"pose_rejected={self.pose_rejected} faults={self.faults} "
                 f"({hist}) overflows={self.sat.count} state={STATE_NAMES[self.state]}"
                 + (f" fault={FAULT_NAMES[self.fault]}" if self.fault != FAULT_NONE else "")
@@ -435,18 +463,25 @@ class Firmware:
                 self.queue.clear()
                 self.next_seq = 0
                 self._pending_a = None
+                self.origin_set = False     # a new reference: its REF_ORIGIN before ARM
                 out.append(self._ack_frame())
         else:
             self._drop("content")
             return []
-        if (self.state, self.fault, self.mode) != before:
+        # a state change, or an ARM not acted on (the sender learns it at once, and may try
+        # again once what was missing arrived)
+        if (self.state, self.fault, self.mode) != before or (
+                cmd in (CMD_ARM, CMD_REARM) and self.state != STATE_ARMED):
             out.extend(self._status_frames())
             self._last_status_us = now_us
         return out
 
     def _try_arm(self, now_us: int) -> None:
-        if self.cal is None or not self.queue:
-            return            # stays DISARMED; FAULT field says BAD_TABLE when that is why
+        if self.cal is None or not self.queue or not self.origin_set:
+            # stays DISARMED (FAULT says BAD_TABLE when that is why): without a segment, or
+            # an ARM that overtook the REF_ORIGIN of a reset reference (a controller that
+            # sends the lowest id first puts FW_CMD 0x010 ahead of REF_ORIGIN 0x220)
+            return
         self.state = STATE_ARMED
         self._reset_run()
         self._last_enc_us = now_us
@@ -459,12 +494,23 @@ class Firmware:
             return self._stop_tick(cnt, enc_r, enc_l, now_us, periods)
         if self.state != STATE_ARMED:
             return [self._torque_frame(cnt, 0, 0)]
-        late = (self.run_tick > 0
-                and now_us - self._last_enc_us > self.config.stale_ticks * self.cal.period_us)
+        since = now_us - self._last_enc_us
         self._last_enc_us = now_us
-        if late:
+        if since > self.config.stale_ticks * self.cal.period_us:   # tick 0 included
             self._enter_fault(FAULT_STALE_ENCODER)
             return [self._torque_frame(cnt, 0, 0)] + self._status_frames()
+        if self._lag_limit_us and self.run_tick > 0:
+            # the encoder lag: how much later than the periods they stand for the frames
+            # have come since tick 0, never below zero (a constant delay is no lag; a frame
+            # early after a late one makes up for it). A bus that cannot carry the loop
+            # delivers them ever later, in order, with no frame lost: no other check sees it
+            lag = self.lag_us + since - periods * self._lag_due_us
+            self.lag_us = lag if lag > 0 else 0
+            if lag > self.max_lag_us:
+                self.max_lag_us = lag
+            if lag > self._lag_limit_us:
+                self.run_period += periods        # the fault's trace row is this frame's
+                return self._fault_tick(cnt, FAULT_ENCODER_LAG)
         return self._tick(cnt, enc_r, enc_l, periods)
 
     def _on_pose(self, cnt, sig, now_us):
@@ -496,6 +542,7 @@ class Firmware:
             self._drop("content")     # the reference origin only changes between runs
             return []
         self.origin = (sig["X"], sig["Y"], sig["TH"])
+        self.origin_set = True
         return []
 
     def _on_seg_a(self, cnt, sig, now_us):
@@ -537,7 +584,8 @@ class Firmware:
         self._sum_s = self._sum_d = 0
         self.vc_prev = self.wc_prev = 0
         self._track_us = 0            # time the position error has been outside the window
-        self.last = (0,) * len(TRACE_COLUMNS)   # the last tick's row, pose in Q32 / 48-bit
+        self.lag_us = 0               # how far the WHEEL_ENC stream is behind the node's clock
+        self.last = (0,) * _ROW_COLUMNS   # the last tick's row, pose in Q32 / 48-bit
 
     def _start_run(self, enc_r: int, enc_l: int) -> None:
         self.enc = (enc_r, enc_l)

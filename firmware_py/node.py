@@ -106,6 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
                       help="ARMED and no WHEEL_ENC for this many control periods -> fault "
                            "STALE_ENCODER (default: %(default)s; raise it for lockstep runs on "
                            "a slow or loaded machine)")
+    ctrl.add_argument("--lag-ticks", type=_bounded("lag_ticks"), default=d.lag_ticks,
+                      help="ARMED and the WHEEL_ENC frames this many control periods behind "
+                           "the node's own clock (each frame later than the periods it stands "
+                           "for, added up since tick 0; a constant delay is no lag) -> fault "
+                           "ENCODER_LAG, zero torque: a bus that cannot carry the loop delivers "
+                           "them ever later (0 = off, as in lockstep runs, where the plant is "
+                           "the clock; default: %(default)s)")
+    ctrl.add_argument("--lag-tolerance-pct", type=_bounded("lag_tolerance_pct"),
+                      default=d.lag_tolerance_pct,
+                      help="a control period may take this much longer than the table's "
+                           "without adding lag: the tolerance between the sender's clock and "
+                           "the node's (default: %(default)s)")
     ctrl.add_argument("--telemetry-every", type=_bounded("telemetry_every"), default=d.telemetry_every,
                       help="send FW_STATUS, FW_TELEM_E, FW_TELEM_K, REF_ACK every N ticks "
                            "while ARMED (default: %(default)s)")
@@ -194,6 +206,7 @@ def config_from_args(args) -> ctl.FirmwareConfig:
     d = _DEFAULTS
     return ctl.FirmwareConfig(
         mode=ctl.MODE_NAMES.index(args.mode), stale_ticks=args.stale_ticks,
+        lag_ticks=args.lag_ticks, lag_tolerance_pct=args.lag_tolerance_pct,
         telemetry_every=args.telemetry_every,
         pose_gain_q16=d.pose_gain_q16 if args.pose_gain_q16 is None else args.pose_gain_q16,
         pose_gain_theta_q16=(d.pose_gain_theta_q16 if args.pose_gain_theta_q16 is None

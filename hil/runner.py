@@ -63,6 +63,10 @@ def firmware_flags(sc, clock: str = "lockstep",
     if clock == "lockstep" and "stale_ticks" not in fw:
         period_ms = sc.control_period_s * 1e3
         flags += ["--stale-ticks", str(int(math.ceil(2 * lockstep_timeout_ms / period_ms)))]
+    if clock == "lockstep" and "lag_ticks" not in fw:
+        # the plant is the clock: the firmware's own clock says nothing about its ticks (a
+        # lockstep loop may run at a tenth of real time)
+        flags += ["--lag-ticks", "0"]
     for key, val in sorted(fw.items()):
         v = int(val) if float(val).is_integer() else val
         flags += [f"--{key.replace('_', '-')}", str(v)]
@@ -474,7 +478,8 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
              "firmware_faults_seen": list(r.fw.fault_history),
              "firmware_counters": {"drops": r.fw.drops, "drop_reasons": dict(r.fw.drop_reasons),
-                                   "lost": r.fw.lost, "pose_rejected": r.fw.pose_rejected},
+                                   "lost": r.fw.lost, "pose_rejected": r.fw.pose_rejected,
+                                   "foreign": r.fw.foreign, "max_lag_us": r.fw.max_lag_us},
              "plant_summary": r.plant.summary()}
     if hasattr(r.link, "counters"):
         extra["bus_faults"] = r.link.counters()

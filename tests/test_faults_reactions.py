@@ -40,7 +40,7 @@ def clean(setup):
     return _run(setup, {})
 
 
-@pytest.mark.parametrize("fault,reason", [("corrupt", "crc"), ("dup", "counter"),
+@pytest.mark.parametrize("fault,reason", [("corrupt", "crc"), ("dup", "duplicate"),
                                           ("reorder", "counter")])
 def test_bad_frames_are_rejected_counted_and_control_continues(setup, clean, fault, reason):
     r, fw = _run(setup, {fault: "0.05"})
@@ -52,6 +52,22 @@ def test_bad_frames_are_rejected_counted_and_control_continues(setup, clean, fau
     assert fw.faults == 0 and fw.fault_history == []
     # still tracking: the end error is that of the clean run, within a few millimetres
     assert _final_error(r) < _final_error(clean[0]) + 0.005
+
+
+def test_a_duplicate_is_dropped_and_counted_by_both_nodes_and_changes_nothing(setup, clean):
+    # the same frame twice has the same rolling counter: each receiver drops the second copy
+    # and counts it (the firmware in FW_STATUS.DROPS and its trace's drops column, the
+    # drive in its rejected counter), so the loop runs as if nothing had happened
+    # on the control frames (the drive takes nothing else; PLANT_STATUS is not the firmware's)
+    r, fw = _run(setup, {"dup": "0.05", "ids": "0x100,0x110,0x120"})
+    c = r.link.counters()
+    assert c["plant_to_fw"]["duplicated"] > 50 and c["fw_to_plant"]["duplicated"] > 50
+    assert fw.drop_reasons["duplicate"] == c["plant_to_fw"]["duplicated"] == fw.drops
+    assert r.plant.rx.bad_counter == c["fw_to_plant"]["duplicated"]
+    assert r.torque_frames() == clean[0].torque_frames()
+    from firmware_py.controller import TRACE_COLUMNS
+    i = TRACE_COLUMNS.index("drops")
+    assert r.fw_rows[-1][i] == fw.drops > r.fw_rows[0][i]
 
 
 def test_silence_is_a_stale_fault_with_zero_torque_in_time(setup):
@@ -75,7 +91,10 @@ def test_babbling_node_on_a_foreign_id_changes_nothing(setup, clean):
     r, fw = _run(setup, {"babble": "0x7ff:2000"})
     assert sum(f.count.babbled for f in r.link.faults.values()) > 1000
     assert r.torque_frames() == clean[0].torque_frames()
-    assert fw.ignored > 1000
+    # counted as frames of an id outside the protocol, apart from the protocol's frames for
+    # other nodes (PLANT_STATUS)
+    babbled = sum(f.count.babbled for f in r.link.faults.values())
+    assert fw.foreign == babbled and fw.ignored == clean[1].ignored
 
 
 def test_same_seed_same_faulty_run(setup):

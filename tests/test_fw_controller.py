@@ -120,20 +120,125 @@ def test_stale_encoder_fault_needs_rearm():
     assert fw.state == ctl.STATE_FAULT
     cmd(fw, s, ctl.CMD_RESET_REF, now=9500)                 # a new run needs a reference
     feed(fw, segment_frames(s, 0, 1000, 0.5, 0.0), 9500)
+    fw.on_frame(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN), 9500)
     out = cmd(fw, s, ctl.CMD_REARM, now=10000)
     assert status(out)["STATE"] == ctl.STATE_ARMED and status(out)["FAULT"] == 0
     assert fw.faults == 1
 
 
-def test_waiting_for_tick_0_is_not_stale():
+def test_an_armed_run_whose_tick_0_never_comes_is_stale():
+    # the stale guard runs from arming: a bus starved from the moment of arming is a FAULT
+    # after stale_ticks periods, not a node armed for ever
     fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
-    arm(fw, s)
-    st = status(fw.on_timer(10 ** 6))
-    assert (st["STATE"], st["FAULT"]) == (ctl.STATE_ARMED, ctl.FAULT_NONE)
-    enc(fw, s, 0, 0, 10 ** 6)
-    assert fw.state == ctl.STATE_ARMED
-    fw.on_timer(10 ** 6 + 6 * DT_US)
-    assert fw.fault == ctl.FAULT_STALE_ENCODER
+    arm(fw, s, now_us=1000)
+    assert fw.on_timer(1000 + 5 * DT_US) == [] and fw.state == ctl.STATE_ARMED   # at the limit
+    out = fw.on_timer(1000 + 5 * DT_US + 1)
+    assert (status(out)["STATE"], status(out)["FAULT"]) == (ctl.STATE_FAULT,
+                                                           ctl.FAULT_STALE_ENCODER)
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+    # the encoder frame that finally comes runs no tick
+    out = enc(fw, s, 0, 0, 10 ** 6)
+    assert fw.run_tick == 0 and fw.trace_row() is None
+    assert [decode_torque(d)[1:] for i, d in out if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+
+
+def test_a_tick_0_later_than_stale_ticks_after_arming_is_stale():
+    fw, s = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
+    arm(fw, s, now_us=0)
+    out = enc(fw, s, 0, 0, 5 * DT_US + 1)      # the timer never ran (a blocked node)
+    assert status(out)["FAULT"] == ctl.FAULT_STALE_ENCODER and fw.run_tick == 0
+    fw2, s2 = make(ctl.FirmwareConfig(stale_ticks=5)), Sender()
+    arm(fw2, s2, now_us=0)
+    enc(fw2, s2, 0, 0, 5 * DT_US)              # at the limit: tick 0 runs
+    assert fw2.state == ctl.STATE_ARMED and fw2.run_tick == 1
+    fw2.on_timer(10 * DT_US)
+    assert fw2.fault == ctl.FAULT_NONE
+    fw2.on_timer(10 * DT_US + 1)
+    assert fw2.fault == ctl.FAULT_STALE_ENCODER
+
+
+def _lag_run(times_us, counters=None, **cfg):
+    """Arm at 0 and feed WHEEL_ENC frames at these times (counter +1 each unless given);
+    returns the firmware and the outputs."""
+    fw, s = make(ctl.FirmwareConfig(**cfg)), Sender()
+    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    outs = []
+    for k, t in enumerate(times_us):
+        c = k & 0xF if counters is None else counters[k]
+        outs.append(fw.on_frame(wire.WHEEL_ENC, wire.pack(wire.WHEEL_ENC, c), t))
+    return fw, outs
+
+
+def test_encoder_frames_falling_behind_the_clock_are_an_encoder_lag_fault():
+    # an overloaded bus: every frame in order, none lost, one every 2 ms for 1 ms periods.
+    # Each adds 2000 - 1010 us of lag (1 % tolerance); over 10 periods (10 ms) is a fault:
+    # the 11th frame after tick 0 (10890 us)
+    fw, outs = _lag_run([2000 * k for k in range(20)], lag_ticks=10)
+    assert fw.fault_history == [ctl.FAULT_ENCODER_LAG]
+    k = next(i for i, o in enumerate(outs) if frames_of(o, wire.FW_STATUS)
+             and status(o)["STATE"] == ctl.STATE_FAULT)
+    assert k == 11 and fw.max_lag_us == 11 * 990
+    assert status(outs[k])["FAULT"] == ctl.FAULT_ENCODER_LAG
+    assert [decode_torque(d)[1:] for i, d in outs[k] if i == wire.TORQUE_CMD] == [(0.0, 0.0)]
+    # the fault's trace row: the frame's period, FAULT, zero torque, the lag it saw
+    fw2, _ = _lag_run([2000 * i for i in range(12)], lag_ticks=10)
+    row = dict(zip(ctl.TRACE_COLUMNS, fw2.trace_row()))
+    assert (row["tick"], row["state"], row["fault"]) == (11, ctl.STATE_FAULT,
+                                                         ctl.FAULT_ENCODER_LAG)
+    assert (row["tau_r"], row["tau_l"], row["lag_us"]) == (0, 0, 11 * 990)
+    # every later frame is answered with zero torque; no second fault
+    assert all(decode_torque(d)[1:] == (0.0, 0.0) for o in outs[k:] for i, d in o
+               if i == wire.TORQUE_CMD)
+
+
+def test_a_constant_delay_jitter_and_lost_frames_are_no_lag():
+    # all frames 30 ms late (tick 0 too): a delay, not a lag
+    fw, _ = _lag_run([30000 + 1000 * k for k in range(200)], lag_ticks=10)
+    assert fw.fault_history == [] and fw.max_lag_us == 0
+    # +-400 us of jitter: the lag never exceeds the jitter
+    jit = [0, 400, -400, 300, 0, -200, 400, -400]
+    fw, _ = _lag_run([1000 * k + jit[k % 8] for k in range(400)], lag_ticks=1)
+    assert fw.fault_history == [] and 0 < fw.max_lag_us <= 800
+    # lost frames: the counter jumps by the periods that passed
+    times = [0, 1000, 4000, 5000, 9000]
+    fw, _ = _lag_run(times, counters=[0, 1, 4, 5, 9], lag_ticks=1)
+    assert fw.fault_history == [] and fw.max_lag_us == 0 and fw.lost == 5
+    # a sender 0.5 % slow stays inside the 1 % tolerance
+    fw, _ = _lag_run([1005 * k for k in range(2000)], lag_ticks=1)
+    assert fw.fault_history == [] and fw.max_lag_us == 0
+
+
+def test_the_lag_guard_off_and_its_tolerance():
+    fw, _ = _lag_run([2000 * k for k in range(100)], lag_ticks=0)      # off (lockstep)
+    assert fw.fault_history == [] and fw.max_lag_us == 0
+    # 2 % slow: 10 us per period above the 1 % tolerance, 1000 us after 100 periods ...
+    fw, _ = _lag_run([1020 * k for k in range(102)], lag_ticks=1)
+    assert fw.fault_history == [ctl.FAULT_ENCODER_LAG]
+    # ... and nothing with a 2 % tolerance
+    fw, _ = _lag_run([1020 * k for k in range(200)], lag_ticks=1, lag_tolerance_pct=2)
+    assert fw.fault_history == [] and fw.max_lag_us == 0
+
+
+def test_a_reset_reference_arms_only_with_its_origin():
+    fw, s = make(), Sender()
+    cmd(fw, s, ctl.CMD_RESET_REF)
+    feed(fw, segment_frames(s, 0, 1000, 0.5, 0.0))
+    # an ARM that overtook the REF_ORIGIN: refused, and answered at once
+    out = cmd(fw, s, ctl.CMD_ARM, now=100)
+    assert fw.state == ctl.STATE_DISARMED and status(out)["STATE"] == ctl.STATE_DISARMED
+    assert status(out)["FAULT"] == ctl.FAULT_NONE
+    fw.on_frame(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=q(1.5, 12), Y=q(-0.5, 12)), 200)
+    out = cmd(fw, s, ctl.CMD_ARM, now=300)              # the sender tries again: armed
+    assert status(out)["STATE"] == ctl.STATE_ARMED
+    enc(fw, s, 0, 0, 400)
+    assert (fw.xr, fw.yr) == (3 << 31, -(1 << 31))      # tick 0 starts at that origin
+    # another ARM once armed changes nothing and is not answered
+    assert cmd(fw, s, ctl.CMD_ARM, now=500) == []
+    # a node that never had a RESET_REF arms at the world origin (the default)
+    fw, s = make(), Sender()
+    feed(fw, segment_frames(s, 0, 1000, 0.5, 0.0))
+    cmd(fw, s, ctl.CMD_ARM)
+    assert fw.state == ctl.STATE_ARMED and fw.origin == (0, 0, 0)
 
 
 def test_a_new_run_starts_at_the_latest_pose_fix():
@@ -230,7 +335,7 @@ def test_counter_rules():
     a = wire.pack(wire.REF_ORIGIN, 4, X=1)
     fw.on_frame(wire.REF_ORIGIN, a, 0)
     fw.on_frame(wire.REF_ORIGIN, a, 10)                                  # repeat: dropped
-    assert fw.drops == 1 and fw.drop_reasons["counter"] == 1
+    assert fw.drops == 1 and fw.drop_reasons["duplicate"] == 1
     fw.on_frame(wire.REF_ORIGIN, wire.pack(wire.REF_ORIGIN, 7, X=2), 20)  # jump: accepted
     assert fw.origin[0] == 2 and fw.lost == 2
     fw.on_frame(wire.REF_ORIGIN, wire.pack(wire.REF_ORIGIN, 7, X=3), 2000000)  # after silence
@@ -242,11 +347,15 @@ def test_bad_length_and_crc_are_dropped_and_counted():
     good = wire.pack(wire.REF_ORIGIN, 0, X=5)
     fw.on_frame(wire.REF_ORIGIN, good[:5], 0)
     fw.on_frame(wire.REF_ORIGIN, bytes([good[0] ^ 1]) + good[1:], 0)
-    assert fw.drop_reasons == {"length": 1, "crc": 1, "counter": 0, "content": 0}
+    assert fw.drop_reasons == {"length": 1, "crc": 1, "duplicate": 0, "counter": 0,
+                               "content": 0}
     assert fw.origin == (0, 0, 0)
     assert status(fw.on_timer(0))["DROPS"] == 2
     fw.on_frame(wire.PLANT_STATUS, b"\x00" * 8, 0)        # not for the firmware: ignored
-    assert fw.ignored == 1 and fw.drops == 2
+    assert fw.ignored == 1 and fw.drops == 2 and fw.foreign == 0
+    for arb_id in (0x7FF, 0x001, 0x111):                  # no node of the protocol's: foreign
+        fw.on_frame(arb_id, b"\x00" * 8, 0)
+    assert fw.foreign == 3 and fw.ignored == 1 and fw.drops == 2
 
 
 def test_garbage_never_raises():
@@ -469,7 +578,7 @@ def test_spreading_the_fix_removes_torque_spikes():
 
 
 def test_armed_status_repeats_until_tick_0():
-    fw, s = make(), Sender()
+    fw, s = make(ctl.FirmwareConfig(stale_ticks=200)), Sender()
     arm(fw, s, now_us=0)
     again = fw.on_timer(100000)
     assert status(again)["STATE"] == ctl.STATE_ARMED           # a peer that missed it

@@ -187,7 +187,8 @@ def test_a_backlog_of_encoder_frames_runs_one_tick():
     fw = ctl.Firmware(None, artifact=FakeArtifact())
     s = Sender()
     from test_fw_support import arm
-    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    # armed on the loop's own clock: the stale guard runs from arming
+    arm(fw, s, segments=((60000, 0.5, 0.0),), now_us=node.monotonic_us())
     frames = [can.Message(arbitration_id=wire.WHEEL_ENC, is_extended_id=False,
                           data=s.frame(wire.WHEEL_ENC, ENC_R=10 * k, ENC_L=10 * k))
               for k in range(5)]
