@@ -73,6 +73,7 @@ class Session:
         self.acked_seq = None      # REF_ACK.NEXT_SEQ last seen
         self.fw_state = None
         self.fw_fault = 0
+        self.fw_statuses = 0       # FW_STATUS frames seen
         self.plant_state = None
         self.plant_tick = 0
         self.faults_seen: list[int] = []
@@ -97,6 +98,7 @@ class Session:
             self.free, self.acked_seq = int(sig["FREE"]), int(sig["NEXT_SEQ"])
         elif name == wire.FW_STATUS:
             self.fw_state, self.fw_fault = int(sig["STATE"]), int(sig["FAULT"])
+            self.fw_statuses += 1
             # after FINISHED the encoders stop, and a still-armed firmware soon reports a
             # stale-encoder fault: that is the end of the run, not a fault in it
             running = self.plant_state != wire.PLANT_FINISHED
@@ -151,11 +153,34 @@ class Session:
         self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))
         self.send(origin_frame(self.enc, self.origin))
         self.top_up()
-        self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_ARM, MODE=self.mode))
-        self._pump(lambda: self.fw_state in (wire.FW_ARMED, wire.FW_FAULT), self.node_timeout_s,
-                   "the firmware to arm")
+        self._arm()
         if self.fw_state == wire.FW_FAULT:
             raise UserError(f"the firmware refused to arm (fault code {self.fw_fault})")
+
+    ARM_ATTEMPTS = 5
+
+    def _arm(self) -> None:
+        """ARM, and ARM again while the firmware answers DISARMED (at most ARM_ATTEMPTS in
+        all): the segments are acknowledged, REF_ORIGIN is not, and a CAN controller that
+        sends the lowest pending id first lets the ARM (0x010) overtake the origin (0x220)
+        still queued behind the segments and their acks. The firmware refuses an ARM
+        before the origin of a reset reference and says so at once; by then the origin,
+        which outranks that answer (0x300), is through."""
+        sent = {"arms": 0, "statuses": 0}   # ARMs sent; FW_STATUS frames seen at the last
+
+        def arm() -> None:
+            self.send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_ARM, MODE=self.mode))
+            sent["arms"] += 1
+            sent["statuses"] = self.fw_statuses
+
+        def arm_again() -> None:
+            if (self.fw_state == wire.FW_DISARMED and self.fw_statuses > sent["statuses"]
+                    and sent["arms"] < self.ARM_ATTEMPTS):
+                arm()
+
+        arm()
+        self._pump(lambda: self.fw_state in (wire.FW_ARMED, wire.FW_FAULT), self.node_timeout_s,
+                   "the firmware to arm", arm_again)
 
     def loop_wall_s(self):
         """Wall seconds from ARMED to FINISHED as the harness saw them (None if unknown)."""
