@@ -1,6 +1,8 @@
 """Each fault against the clean run, in process (deterministic): detection latency in
-control ticks, the tracking-error penalty, and whether the case left a trace (a detected
-fault, or tracking changed by more than MEASURABLE); then the supervision
+control ticks, the tracking-error penalty, and whether the case left a trace: a detected
+fault, tracking changed by more than MEASURABLE, or frames that the nodes' own checks
+caught and counted (the firmware's drops by reason, lost and foreign-id frames; the
+drive's rejected commands and deadline misses), each figure named; then the supervision
 (docs/safety.md): which fault each supervision case ends in, at which tick, and the
 controlled stop's time and distance. Writes bench/results/faults.json.
 
@@ -15,6 +17,9 @@ Three groups:
               is against delay 0 on the same bus
   starvation  a babbling node on an id below every control frame at a rate that fills a
               1 Mbit/s bus, from 1 s on: ticks until the firmware enters FAULT
+  slow bus    the loop on a bus it overloads (125 kbit/s: the encoder frames come ever
+              later) and on one it just fills (250 kbit/s: the low ids starve, the loop
+              keeps pace a period late)
 """
 from __future__ import annotations
 
@@ -50,7 +55,12 @@ CASES = {
     "babble 0x7FF at 2 kHz, 1 Mbit/s bus": ({"babble": "0x7ff:2000"}, None, 1e6),
     "starvation: babble 0x001 at 10 kHz from 1 s, 1 Mbit/s bus":
         ({"babble": "0x001:10000:1.0"}, 1.0, 1e6),
+    "overloaded bus: 125 kbit/s": ({}, 0.0, 125e3),
+    "full bus: 250 kbit/s": ({}, None, 250e3),
 }
+# the firmware's drop reasons and the drive's rejections, as the verdict names them
+_REASONS = {"duplicate": "duplicates", "counter": "out of order", "crc": "bad CRC",
+            "length": "bad length", "content": "unusable content"}
 DELAYS_MS = ("0", "0.5", "1", "2", "5")
 
 
@@ -98,14 +108,33 @@ def summarise(r, fw, err, on_clock, clean_rms):
         rep = r.bus_report()
         res["bus"] = {k: rep[k] for k in ("busy_fraction", "offered_load", "still_queued",
                                           "max_queue", "overloaded")}
+    res["counted"] = counted(r, fw)
+    res["firmware_foreign"] = fw.foreign
+    res["firmware_max_lag_us"] = fw.max_lag_us
+    changed = bool(clean_rms) and abs(rms / clean_rms - 1) > MEASURABLE
     if fw.fault_history:
         res["rms_penalty_vs_clean"] = None   # the run stopped: error after FAULT is not tracking
         res["trace"] = "detected: " + ",".join(res["faults"])
-    elif clean_rms and abs(rms / clean_rms - 1) > MEASURABLE:
-        res["trace"] = f"tracking changed {100 * (rms / clean_rms - 1):+.2f} %"
     else:
-        res["trace"] = "none" + (" (frames rejected and counted)" if fw.drops else "")
+        parts = ([f"tracking changed {100 * (rms / clean_rms - 1):+.2f} %"] if changed else [])
+        parts += [f"{who} counted {', '.join(what)}" for who, what in res["counted"].items() if what]
+        res["trace"] = "; ".join(parts) if parts else "none"
     return res
+
+
+def counted(r, fw) -> dict:
+    """What each node's own checks caught, as figures: the firmware's drops by reason, the
+    frames its counters say were lost, frames of ids outside the protocol; the drive's
+    rejected commands, its deadline misses (a tick whose own command had not arrived) and
+    watchdog trips. Every figure is zero on the clean run."""
+    s = r.plant.summary()
+    firmware = [f"{n} {_REASONS[k]}" for k, n in fw.drop_reasons.items() if n]
+    firmware += [f"{n} {what}" for n, what in ((fw.lost, "lost (counter gaps)"),
+                                               (fw.foreign, "foreign-id frames")) if n]
+    drive = [f"{n} rejected ({k})" for k, n in s["rejected"].items() if n]
+    drive += [f"{n} {what}" for n, what in ((s["misses"], "deadline misses"),
+                                            (s["watchdog_trips"], "watchdog trips")) if n]
+    return {"firmware": firmware, "drive": drive}
 
 
 def supervision_cases(art) -> dict:
@@ -167,12 +196,14 @@ def main(argv=None) -> int:
     period = sc.control_period_s
     results = {}
     clean_rms = {}          # per bus bitrate: the cases on a timed bus against its clean run
+                            # ("clean" cases: no fault, the reference of their bitrate)
     for name, (items, start_s, bitrate) in CASES.items():
         t0 = time.perf_counter()
         r, fw, err, fault_t, on_clock = run_case(sc, art, items, args.stale_ticks,
                                                  bitrate=bitrate)
-        res = summarise(r, fw, err, on_clock, clean_rms.get(bitrate))
-        if not items:
+        # a bitrate without a clean run of its own: against the loop on the 1 Mbit/s bus
+        res = summarise(r, fw, err, on_clock, clean_rms.get(bitrate, clean_rms.get(1e6)))
+        if name.startswith("clean"):
             clean_rms[bitrate] = res["rms_position_error_m"]
             res["rms_penalty_vs_clean"] = 1.0
             res["trace"] = "-"
@@ -185,7 +216,7 @@ def main(argv=None) -> int:
               f"detection={res.get('detection_latency_ticks')} trace: {res['trace']}", flush=True)
     out = {"scenario": sc.name, "stale_ticks": args.stale_ticks,
            "measurable_rms_change": MEASURABLE, "cases": results,
-           "no_trace": [n for n, r in results.items() if r["trace"].startswith("none")],
+           "no_trace": [n for n, r in results.items() if r["trace"] == "none"],
            "supervision": supervision_cases(art)}
     if not args.skip_delays:
         dsc = runner.load_scenario(args.delay_scenario)
@@ -208,11 +239,15 @@ def main(argv=None) -> int:
                     res["wall_s"] = time.perf_counter() - t0
                     key = f"{mode}, {bus_name}, delay {d} ms"
                     delays[key] = res
+                    if d == "0":
+                        res["trace"] = "-"
                     print(f"{key:40s} misses={res['plant_misses']} trips={res['watchdog_trips']} "
                           f"rms={res['rms_position_error_m'] * 1e3:.3f} mm "
-                          f"penalty={res['rms_penalty_vs_clean']} faults={res['faults']}",
-                          flush=True)
+                          f"penalty={res['rms_penalty_vs_clean']} faults={res['faults']} "
+                          f"trace: {res['trace']}", flush=True)
         out["delays"] = {"scenario": dsc.name, "ticks": dsc.n_ticks, "runs": delays}
+        out["no_trace"] += [k for k, r in delays.items()
+                            if r["trace"] == "none" and not k.endswith("delay 0 ms")]
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(json.dumps(out, indent=2) + "\n")
     return 0

@@ -505,9 +505,8 @@ class Firmware:
             # early after a late one makes up for it). A bus that cannot carry the loop
             # delivers them ever later, in order, with no frame lost: no other check sees it
             lag = self.lag_us + since - periods * self._lag_due_us
-            self.lag_us = lag if lag > 0 else 0
-            if lag > self.max_lag_us:
-                self.max_lag_us = lag
+            self.lag_us = max(lag, 0)
+            self.max_lag_us = max(self.max_lag_us, lag)
             if lag > self._lag_limit_us:
                 self.run_period += periods        # the fault's trace row is this frame's
                 return self._fault_tick(cnt, FAULT_ENCODER_LAG)

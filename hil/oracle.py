@@ -9,7 +9,10 @@ backward difference, computed torque (17) in the P frame, saturation at the driv
 It follows the firmware's supervision too (firmware_py.supervision): the wheel-speed
 torque shaping, FAULT OVERSPEED and TRACKING_LOST, and the controlled stop after them; like
 the firmware's trace, its trace ends at the faulting tick (the plant runs on).
-What it leaves out is only what fixed point adds: Q formats, rounding, tables."""
+What it leaves out is only what fixed point adds: Q formats, rounding, tables. The
+firmware's bus guards (stale and lagging encoders, frame counters, the origin an ARM waits
+for) have nothing to act on here: the oracle's loop has no bus, every encoder reading comes
+at its tick."""
 from __future__ import annotations
 
 import collections

@@ -1,13 +1,19 @@
 """Late frames are late (hil.clocked): with a delay fault the plant ticks on its own clock,
-a torque not arrived by the tick is a miss and the drive applies the last one it got; and a
+a torque not arrived by the tick is a miss and the drive applies the last one it got; a
 babbling node with an id below every control frame starves a 1 Mbit/s bus, which the
-firmware detects as stale encoders (docs/safety.md)."""
+firmware detects as stale encoders; a bus too slow for the loop delivers the encoder
+frames ever later, which it detects as encoder lag (docs/safety.md)."""
 import dataclasses
 
 import numpy as np
 import pytest
 
-from firmware_py.controller import FAULT_STALE_ENCODER, STATE_FAULT, Firmware
+from firmware_py.controller import (
+    FAULT_ENCODER_LAG,
+    FAULT_STALE_ENCODER,
+    STATE_FAULT,
+    Firmware,
+)
 from hil import buslog, clocked, faults, inprocess, runner
 from specfmt.reference import Reference
 
@@ -112,3 +118,26 @@ def test_a_babbler_below_the_control_ids_at_a_rate_the_bus_carries_only_delays(s
     # 0x001 at 1 kHz takes ~13 % of a 1 Mbit/s bus: the loop goes on, nothing is missed
     r = _run(sc, {"babble": "0x001:1000"}, bitrate=1e6)
     assert r.fw.fault_history == [] and r.plant.summary()["misses"] == 0
+
+
+def test_a_bus_too_slow_for_the_loop_is_an_encoder_lag_fault_and_the_drive_gets_zero(sc):
+    # 125 kbit/s: WHEEL_ENC alone (135 bits = 1.08 ms) needs more than a period. Every
+    # frame arrives, in order, ever later: no frame is lost and none is stale
+    r = _run(sc, {}, bitrate=125_000)
+    fw = r.fw
+    assert fw.fault_history == [FAULT_ENCODER_LAG] and fw.lost == 0
+    assert r.bus_report()["overloaded"]
+    # the frame it faulted on was sent at the plant's tick run_period and arrived more than
+    # lag_ticks (50) periods (+ the 1 % tolerance) later than that
+    period_ms = sc.control_period_s * 1e3
+    t_ms = (r.fault_events[0][0] - r.run_start_ns) / 1e6
+    late_ms = t_ms - fw.run_period * period_ms
+    assert 50 * 1.01 < late_ms <= 50 * 1.01 + 3 * period_ms
+    assert fw.max_lag_us > fw.config.lag_ticks * 1000
+    # from then on its TORQUE_CMD (the highest control id) are zero, and get through
+    k = int(t_ms / period_ms) + 2
+    assert k < sc.n_ticks // 2
+    assert all(p.tau_r == 0 and p.tau_l == 0 for p in r.plant_rows[k:])
+    # on a 1 Mbit/s bus the same loop's lag is the arbitration's jitter
+    fast = _run(sc, {}, bitrate=1e6).fw
+    assert fast.fault_history == [] and 0 < fast.max_lag_us < 200

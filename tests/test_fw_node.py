@@ -81,7 +81,8 @@ def test_node_loop_over_a_virtual_bus(tmp_path):
     channel = f"fwtest{os.getpid()}"
     node_bus = can.Bus(interface="virtual", channel=channel)
     peer = can.Bus(interface="virtual", channel=channel)
-    fw = ctl.Firmware(None, artifact=FakeArtifact())
+    # the peer paces the ticks (lockstep), not the clock: no encoder-lag guard
+    fw = ctl.Firmware(None, ctl.FirmwareConfig(lag_ticks=0), artifact=FakeArtifact())
     trace = node.TraceWriter(tmp_path / "t.csv")
     stop = threading.Event()
     t = threading.Thread(target=node.run_node, args=(node_bus, fw, stop.is_set, trace))

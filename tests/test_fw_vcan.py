@@ -22,8 +22,11 @@ def test_fw_node_over_vcan0(tmp_path, paper_flut):
     table = paper_flut
     trace = tmp_path / "fw.csv"
     peer = can.Bus(interface="socketcan", channel="vcan0")
+    # the peer paces the ticks (an answer, then the next frame), as a lockstep plant does:
+    # not the clock, so no encoder-lag guard (in an emulated guest a round trip is ~2.4 ms)
     p = subprocess.Popen([sys.executable, "-m", "firmware_py", "--channel", "vcan0",
-                          "--table", str(table), "--trace", str(trace)], cwd=ROOT,
+                          "--table", str(table), "--trace", str(trace), "--lag-ticks", "0"],
+                         cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     s = Sender()
 

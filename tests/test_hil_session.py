@@ -11,13 +11,13 @@ import math
 
 import can
 import pytest
+from test_fw_support import FakeArtifact
 
 from firmware_py import controller as ctl
 from firmware_py import wire as fw_wire
 from hil import bus_timing, session, wire
 from hil.errors import UserError
 from specfmt.reference import Segment
-from test_fw_support import FakeArtifact
 
 TIMER_NS = 2_000_000               # fw-node's timer work (firmware_py.busio.POLL_MS)
 PLANT_STATUS_NS = 100_000_000      # an idle plant's PLANT_STATUS (10 Hz)
