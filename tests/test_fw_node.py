@@ -81,7 +81,8 @@ def test_node_loop_over_a_virtual_bus(tmp_path):
     channel = f"fwtest{os.getpid()}"
     node_bus = can.Bus(interface="virtual", channel=channel)
     peer = can.Bus(interface="virtual", channel=channel)
-    fw = ctl.Firmware(None, artifact=FakeArtifact())
+    # the peer paces the ticks (lockstep), not the clock: no encoder-lag guard
+    fw = ctl.Firmware(None, ctl.FirmwareConfig(lag_ticks=0), artifact=FakeArtifact())
     trace = node.TraceWriter(tmp_path / "t.csv")
     stop = threading.Event()
     t = threading.Thread(target=node.run_node, args=(node_bus, fw, stop.is_set, trace))
@@ -187,7 +188,8 @@ def test_a_backlog_of_encoder_frames_runs_one_tick():
     fw = ctl.Firmware(None, artifact=FakeArtifact())
     s = Sender()
     from test_fw_support import arm
-    arm(fw, s, segments=((60000, 0.5, 0.0),))
+    # armed on the loop's own clock: the stale guard runs from arming
+    arm(fw, s, segments=((60000, 0.5, 0.0),), now_us=node.monotonic_us())
     frames = [can.Message(arbitration_id=wire.WHEEL_ENC, is_extended_id=False,
                           data=s.frame(wire.WHEEL_ENC, ENC_R=10 * k, ENC_L=10 * k))
               for k in range(5)]
