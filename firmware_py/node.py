@@ -258,6 +258,10 @@ def open_bus(args):
 
 
 class TraceWriter:
+    """One CSV row per control tick, flushed as it is written: a node killed mid-run
+    (SIGKILL, a crash) leaves every tick it ran on disk, so the harness can still merge
+    the run up to there."""
+
     def __init__(self, path):
         try:
             self.f = open(path, "w", newline="", encoding="ascii")
@@ -268,6 +272,7 @@ class TraceWriter:
 
     def write(self, row) -> None:
         self.w.writerow(row)
+        self.f.flush()
 
     def close(self) -> None:
         self.f.close()

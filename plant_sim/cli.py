@@ -96,6 +96,9 @@ def _cia402_options(args):
 
 
 class TraceWriter:
+    """One CSV row per tick, flushed as it is written: killed mid-run, the plant leaves
+    every tick it ran on disk for the harness to merge."""
+
     def __init__(self, path: Path):
         from .model import TickRecord
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -105,6 +108,7 @@ class TraceWriter:
     def __call__(self, rec) -> None:
         self.f.write(",".join(repr(v) if isinstance(v, float) else str(v)
                               for v in (getattr(rec, c) for c in rec.COLUMNS)) + "\n")
+        self.f.flush()
 
     def close(self) -> None:
         self.f.close()
