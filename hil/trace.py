@@ -36,10 +36,14 @@ PLANT_COLUMNS = TickRecord.COLUMNS
 
 
 def read_csv(path, columns=None) -> dict[str, np.ndarray]:
-    """A header-first numeric CSV as column -> float64 array."""
+    """A header-first numeric CSV as column -> float64 array. A last row cut off by a node
+    that died while writing it (no line end) is left out; any other bad row is an error."""
     path = Path(path)
     with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+        text = f.read()
+    if text and not text.endswith("\n") and "\n" in text:
+        text = text[:text.rindex("\n") + 1]
+    rows = list(csv.reader(text.splitlines()))
     if not rows:
         raise ValueError(f"{path}: empty trace")
     head = rows[0]

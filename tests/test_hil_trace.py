@@ -61,6 +61,18 @@ def test_csv_round_trip_is_exact_and_deterministic(tmp_path):
         np.testing.assert_array_equal(back[c], tr[c])
 
 
+def test_a_row_cut_off_by_a_dying_node_is_left_out_and_other_bad_rows_are_errors(tmp_path):
+    f = tmp_path / "node.csv"
+    f.write_text("tick,t\r\n0,0.0\r\n1,0.001\r\n2,0.0")       # killed while writing row 2
+    back = trace.read_csv(f)
+    np.testing.assert_array_equal(back["tick"], [0, 1])
+    f.write_text("tick,t\n0,0.0\n1\n2,0.002\n")                 # a short row in the middle
+    with pytest.raises(ValueError):
+        trace.read_csv(f)
+    f.write_text("tick,t\n")                                       # died before its first tick
+    assert trace.read_csv(f)["tick"].size == 0
+
+
 def test_run_metrics_effort_and_estimator():
     ref = Reference([Segment(2.0, 0.5, 0.0)])
     fw, plant = _node_traces(1000, offset_y=0.0)
