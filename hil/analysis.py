@@ -75,11 +75,15 @@ def first_fault(trace: dict) -> tuple[int, int | None]:
     return (int(codes[nz[0]]), int(nz[0])) if nz.size else (0, None)
 
 
-def run_end(trace: dict, n_ticks: int, dt: float, *, interrupted: bool = False, plant=None,
+def run_end(trace: dict, n_ticks: int, dt: float, *, cut: dict | None = None, plant=None,
             converge_m: float = CONVERGE_M, converge_rad: float = CONVERGE_RAD) -> dict:
     """How a run ended and whether it converged. `ended` is "completed" (all n_ticks),
     "fault" (the firmware faulted: `fault` names the code, `at_tick` / `at_s` where; the
-    trace ends there) or "interrupted" (stopped short without a fault, e.g. Ctrl-C).
+    trace ends there) or "interrupted" (stopped short without a fault).
+    `cut` (None for a run that was not stopped from outside) says why the run was cut
+    short, as the runner saw it: {"reason": "interrupted" (Ctrl-C, SIGTERM) | "node died"
+    | "run failed", "why": one line for the summary, and for a dead node "node",
+    "exit_status", "last_output"}; it is kept as `cut`, and a cut run is never completed.
     `plant` (the plant's own trace, which runs on after a fault) adds `stop`: how far and
     how long the robot moved after the fault before standing still (|v| < 1 mm/s and
     |omega| < 0.005 rad/s to the end of the run), and whether it stands still at the end."""
@@ -90,7 +94,7 @@ def run_end(trace: dict, n_ticks: int, dt: float, *, interrupted: bool = False, 
     if code:
         ended = "fault"
         at = int(ticks[i])
-    elif interrupted or ticks.size < n_ticks:
+    elif cut is not None or ticks.size < n_ticks:
         ended, at = "interrupted", last
     else:
         ended, at = "completed", last
@@ -99,7 +103,8 @@ def run_end(trace: dict, n_ticks: int, dt: float, *, interrupted: bool = False, 
     out = {"ended": ended, "fault": name, "at_tick": at, "at_s": float((at + 1) * dt),
            "ticks": int(ticks.size), "scenario_ticks": int(n_ticks), "final": final,
            "converged": converged(final, ticks.size >= n_ticks, bool(code), converge_m, converge_rad),
-           "converge_band": {"position_m": converge_m, "heading_rad": converge_rad}}
+           "converge_band": {"position_m": converge_m, "heading_rad": converge_rad},
+           "cut": dict(cut) if cut is not None else None}
     out["summary"] = describe_end(out)
     if code and plant is not None:
         out["stop"] = stop_after(plant, at, dt)
@@ -128,13 +133,18 @@ def stop_after(plant: dict, tick: int, dt: float, v_still: float = 1e-3,
 
 
 def describe_end(end: dict) -> str:
-    """One line: "FAULT TRACKING_LOST at tick 3458 (3.459 s), did not converge"."""
+    """One line: "FAULT TRACKING_LOST at tick 3458 (3.459 s), did not converge", or
+    "interrupted after tick 501 of 2000 (fw-node died, killed by SIGKILL), did not converge"
+    (in brackets: why the run was cut short, analysis.run_end's `cut`)."""
     if end["ended"] == "fault":
         how = f"FAULT {end['fault']} at tick {end['at_tick']} ({end['at_s']:.4g} s)"
     elif end["ended"] == "interrupted":
         how = f"interrupted after tick {end['at_tick']} of {end['scenario_ticks']}"
     else:
         how = f"completed ({end['ticks']} ticks)"
+    cut = end.get("cut")
+    if cut is not None and cut.get("why"):
+        how += f" ({cut['why']})" if end["ended"] == "interrupted" else f", then cut short ({cut['why']})"
     return how + (", converged" if end["converged"] else ", did not converge")
 
 

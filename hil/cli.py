@@ -1,5 +1,6 @@
 """`hil`: the harness command line. Each subcommand lives in its own module; this file only
-wires them together and turns user errors into one clean line and exit status 2."""
+wires them together and turns user errors into one clean line and exit status 2 (3 for a run
+cut short by a failing node, 130 for Ctrl-C)."""
 from __future__ import annotations
 
 import argparse
@@ -36,7 +37,7 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return 130

@@ -15,6 +15,13 @@ sends REF_ORIGIN and the reference segments (flow-controlled by REF_ACK), arms t
 disarms and stops both processes. Outputs in --out: trace.csv, bus.log (candump),
 bus.blf, metrics.json (docs/metrics.md), the two node traces and their console output.
 
+A run cut short still writes trace.csv and metrics.json for the ticks both nodes ran, with
+the `end` record marked interrupted and saying why (docs/safety.md). Exit status: 0 the run
+ended by itself (completed, or with a firmware fault it reported); 2 a mistake to fix
+before a run (flags, files, channel, a node that fails to start); 3 the run was cut short
+by a node that died mid-run (the message names it, its exit status and last line of
+output) or by a stall; 130 interrupted by Ctrl-C (SIGINT) or SIGTERM.
+
 Where the kernel has no CAN (containers), run inside the sandbox:
   hil sandbox -- hil run --scenario scenarios/short_smoke.toml
 or use --interface virtual (the same lockstep run in one process, on python-can's
@@ -77,7 +84,8 @@ def add_parser(sub) -> None:
                         "faults drop=P delay_ms=D dup=P reorder=P corrupt=P silence=T0:DT "
                         "babble=ID:HZ ids=ID,.. seed=N between firmware and plant (over "
                         "socketcan the plant moves to --plant-channel behind a `hil gateway`); "
-                        "kill_fw_at_s=T kills fw-node at T (socketcan only). See docs/safety.md")
+                        "kill_fw_at_s=T / kill_plant_at_s=T kill fw-node / plant-sim at T "
+                        "(processes only). See docs/safety.md")
     p.add_argument("--lockstep-timeout-ms", type=float, default=None, metavar="MS",
                    help="socketcan lockstep: how long the plant waits for a tick's torque "
                         "before it counts a miss (default 2000, or 50 with bus faults)")
@@ -131,15 +139,17 @@ def _run(args) -> int:
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     kw["spec"] = args.spec
-    items, kill_at = _fault_items(sc, args.fault)
+    items, kills = _fault_items(sc, args.fault)
     if interface == "virtual" and args.profile != "native":
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil run ...`)")
     if interface == "virtual":
         if args.clock != "lockstep":
             raise UserError("--clock realtime needs socketcan (the in-process loop is lockstep)")
-        if kill_at is not None:
-            raise UserError("kill_fw_at_s needs --interface socketcan (a process to kill)")
+        for key, at in kills.items():
+            if at is not None:
+                raise UserError(f"{key} needs nodes as processes (--interface socketcan or "
+                                "udp_multicast): in process there is no process to kill")
         spec = faults.parse_bus_faults(items, seed=int(items.get("seed", 0) or 0))
         res = runner.run_inprocess(args.scenario, args.mode, table=args.table, out=out,
                                    link="virtual", faults=spec if spec.active else None,
@@ -153,7 +163,8 @@ def _run(args) -> int:
                                    interface=interface, table=args.table, out=out,
                                    progress=not args.no_progress, record=not args.no_record,
                                    faults=items or None, plant_channel=args.plant_channel,
-                                   kill_fw_at_s=kill_at,
+                                   kill_fw_at_s=kills["kill_fw_at_s"],
+                                   kill_plant_at_s=kills["kill_plant_at_s"],
                                    lockstep_timeout_ms=args.lockstep_timeout_ms,
                                    profile=args.profile, **kw)
     print(runner.summary_line(res["metrics"], out))
@@ -172,8 +183,12 @@ def _bitrate(value):
     return value
 
 
-def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:
-    """The scenario's bus faults, then the command line's on top; kill_fw_at_s apart."""
+KILLS = ("kill_fw_at_s", "kill_plant_at_s")
+
+
+def _fault_items(sc, cli_faults) -> tuple[dict, dict]:
+    """The scenario's bus faults, then the command line's on top; the kills apart
+    ({kill_fw_at_s: seconds or None, kill_plant_at_s: ...})."""
     items = dict(getattr(sc, "bus_faults", None) or {})
     for key, val in items.items():      # a bad scenario value names the file and the field
         try:
@@ -182,21 +197,27 @@ def _fault_items(sc, cli_faults) -> tuple[dict, float | None]:
             problem = str(exc).removeprefix(f"fault {key}: ")
             raise UserError(f"{getattr(sc, 'path', 'scenario')}: faults.{key}: {problem}") from None
     items.update(faults.parse_fault_args(cli_faults))
-    kill = items.pop("kill_fw_at_s", None)
-    if kill is None:
-        kill = getattr(sc, "kill_fw_at_s", None)
-    if kill is not None:
-        try:
-            kill = float(kill)
-        except (TypeError, ValueError):
-            raise UserError(f"kill_fw_at_s: {kill!r} is not a number") from None
+    kills = {}
+    for key in KILLS:
+        kill = items.pop(key, None)
+        if kill is None:
+            kill = getattr(sc, key, None)
+        if kill is not None:
+            try:
+                kill = float(kill)
+            except (TypeError, ValueError):
+                raise UserError(f"{key}: {kill!r} is not a number") from None
+            if not 0 <= kill <= sc.run.duration_s:
+                raise UserError(f"{key}: {kill:g} s is not within the run "
+                                f"(0 to {sc.run.duration_s:g} s)")
+        kills[key] = kill
     unknown = set(items) - set(faults.BUS_FAULTS) - {"seed"}
     if unknown:
         raise UserError(f"unknown fault {sorted(unknown)[0]!r} (bus faults: "
-                        f"{', '.join(faults.BUS_FAULTS)}, seed; kill_fw_at_s; plant faults go "
-                        "in the scenario's [faults], see docs/safety.md)")
+                        f"{', '.join(faults.BUS_FAULTS)}, seed; {', '.join(KILLS)}; plant faults "
+                        "go in the scenario's [faults], see docs/safety.md)")
     return {k: v for k, v in items.items() if k != "seed"} | (
-        {"seed": items["seed"]} if "seed" in items else {}), kill
+        {"seed": items["seed"]} if "seed" in items else {}), kills
 
 
 def _compare(args) -> int:

@@ -16,7 +16,7 @@ Faults handled here (scenario `[faults]` fields, or `hil run --fault NAME=VALUE`
                     takes bus time and wins arbitration against every higher id)
   ids=ID,ID,...     restrict drop/delay/dup/reorder/corrupt to these ids (default: all)
 Faults that belong to a node (encoder jump, pose outliers, torque-limit drop, a killed
-firmware) are scenario fields of the plant and the runner; see docs/safety.md.
+fw-node or plant-sim) are scenario fields of the plant and the runner; see docs/safety.md.
 """
 from __future__ import annotations
 

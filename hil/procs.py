@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 _PR_SET_PDEATHSIG = 1
@@ -48,12 +49,22 @@ class Children:
         self.procs[name] = p
         return p
 
-    def check_alive(self) -> None:
-        """RuntimeError naming a child that exited early, with the tail of its output."""
+    def check_alive(self, normal_exit=()) -> None:
+        """ChildDied naming a child that exited early, with the tail of its output; the
+        children named in normal_exit may exit with status 0 (they end on their own)."""
         for name, p in self.procs.items():
             rc = p.poll()
-            if rc is not None:
+            if rc is not None and not (rc == 0 and name in normal_exit):
                 raise ChildDied(name, rc, self.tail(name))
+
+    def wait_exit(self, name: str, timeout_s: float, give_up=lambda: False) -> int | None:
+        """Wait up to timeout_s for one child to end on its own (or give_up() to be true);
+        its exit status, or None if it still runs."""
+        p = self.procs[name]
+        deadline = time.monotonic() + timeout_s
+        while p.poll() is None and time.monotonic() < deadline and not give_up():
+            time.sleep(0.05)
+        return p.poll()
 
     def tail(self, name: str, n: int = 15) -> str:
         log, path = self.logs[name]
@@ -92,10 +103,72 @@ class Children:
         return False
 
 
+def exit_text(rc: int) -> str:
+    """A child's exit status in words: "exit status 5", "killed by SIGKILL"."""
+    if rc < 0:
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    return f"exit status {rc}"
+
+
 class ChildDied(RuntimeError):
     def __init__(self, name, rc, tail):
         self.name, self.rc, self.tail = name, rc, tail
         super().__init__(f"{name} exited early with status {rc}" + (f":\n{tail}" if tail else ""))
+
+    @property
+    def last_line(self) -> str:
+        """The child's last line of output (a crash's exception, an error message), or ""."""
+        lines = [ln.strip() for ln in self.tail.splitlines() if ln.strip()]
+        return lines[-1] if lines else ""
+
+    def one_line(self) -> str:
+        """ "fw-node died, killed by SIGKILL" ("... exited early, exit status 0" for a node
+        stopped from outside), with its last line of output when it said any."""
+        return (f"{self.name} {'exited early' if self.rc == 0 else 'died'}, {exit_text(self.rc)}"
+                + (f": {self.last_line}" if self.last_line else ""))
+
+
+class StopRequest:
+    """Ctrl-C (SIGINT) and SIGTERM inside the block ask the run to stop instead of raising
+    wherever the main thread happens to be (half-way through a log record, say): `requested`
+    names the first signal, and check() raises KeyboardInterrupt where the caller can stop
+    cleanly (between frames). A second signal raises at once. Outside the main thread the
+    signals stay as they were."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __init__(self):
+        self.requested = None
+        self._old = {}
+
+    def __enter__(self):
+        self.requested = None
+        for name in self.SIGNALS:
+            sig = getattr(signal, name, None)
+            if sig is None:
+                continue
+            try:
+                self._old[sig] = signal.signal(sig, self._on_signal)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _on_signal(self, signum, frame):
+        if self.requested is not None:
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+
+    def check(self) -> None:
+        if self.requested is not None:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
 
 
 class TerminateAsInterrupt:

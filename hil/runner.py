@@ -24,7 +24,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from . import analysis, buslog, lyapunov, metrics, procs, session, trace as trace_mod, wire
+from . import analysis, buslog, lyapunov, metrics, partial, procs, session, trace as trace_mod, wire
 from .errors import UserError
 
 DEFAULT_TABLE = Path("build/paper.flut")
@@ -91,8 +91,9 @@ def gain_bounds(spec_path=DEFAULT_SPEC) -> lyapunov.GainBounds:
 
 
 def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEFAULT_SPEC,
-           transient_s: float = analysis.TRANSIENT_S) -> dict:
-    """Merge the traces, compute the metrics, write trace.csv and metrics.json."""
+           transient_s: float = analysis.TRANSIENT_S, cut: dict | None = None) -> dict:
+    """Merge the traces, compute the metrics, write trace.csv and metrics.json. cut: why
+    the run was cut short (hil.partial), None for a run that ended by itself."""
     dt = sc.control_period_s
     if len(fw.get("tick", ())) == 0 or len(plant.get("tick", ())) == 0:
         raise UserError(f"the run produced no ticks (see {out}/fw-node.out and {out}/plant-sim.out)")
@@ -106,10 +107,12 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
     m["timing"]["deadline_misses"] = int(np.nansum(plant["missed"]))
     m["plant_ticks"] = int(len(plant["tick"]))
     m["firmware_ticks"] = int(len(fw["tick"]))
-    m["end"] = analysis.run_end(tr, sc.n_ticks, dt, plant=plant,
-                                interrupted="interrupted_at_tick" in extra)
+    m["end"] = analysis.run_end(tr, sc.n_ticks, dt, plant=plant, cut=cut)
     if messages is not None:
-        m["bus_log"] = log_completeness(messages, m["plant_ticks"])
+        # cut short, the plant may have ticked on without its peer (and, the firmware
+        # gone, run its drive watchdog's ticks off the bus): the merged ticks must be there
+        m["bus_log"] = log_completeness(messages, m["plant_ticks"],
+                                        at_least=m["ticks"] if cut is not None else None)
         if not m["bus_log"]["complete"]:
             print(f"hil: warning: the bus log misses frames ({m['bus_log']['wheel_enc_recorded']} "
                   f"of {m['plant_ticks']} WHEEL_ENC recorded): bus load and latencies are from "
@@ -118,6 +121,24 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
     (out / "metrics.json").write_text(json.dumps(metrics.clean_json(m), indent=2, sort_keys=True,
                                                  allow_nan=False) + "\n")
     return {"trace": tr, "metrics": m}
+
+
+def finish_cut(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, cut: dict,
+               spec=DEFAULT_SPEC, transient_s: float = analysis.TRANSIENT_S):
+    """A run cut short (hil.partial): write what ran as finish() does, marked with `cut`,
+    then raise what ends it (KeyboardInterrupt, RunCut, or UserError when nothing ran)."""
+    try:
+        res = finish(out, sc, fw, plant, messages, extra, spec, transient_s, cut=cut)
+    except Exception as exc:    # noqa: BLE001 - too little ran to merge: the raw files stay
+        partial.conclude(cut, None, out, str(exc))
+    partial.conclude(cut, res["metrics"], out)
+
+
+def _clear_results(out: Path) -> None:
+    """A run's results from an earlier run in the same folder go before this one starts:
+    a run that fails must not leave them looking like its own."""
+    for name in ("trace.csv", "metrics.json", "fw_trace.csv", "plant_trace.csv"):
+        (out / name).unlink(missing_ok=True)
 
 
 class _Progress:
@@ -160,16 +181,21 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                   lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
                   plant_channel: str = "vcan1", kill_fw_at_s: float | None = None,
-                  profile: str = "native") -> dict:
+                  kill_plant_at_s: float | None = None, profile: str = "native") -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
     (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
     metrics then lack bus load and latencies.
 
     faults ({name: value}, hil/faults.py): the plant goes on `plant_channel` and a
     `hil gateway` forwards between the two buses through the faults; the recorder stays on
-    the firmware's side. kill_fw_at_s: SIGKILL fw-node when the plant's clock passes it.
+    the firmware's side. kill_fw_at_s / kill_plant_at_s: SIGKILL fw-node / plant-sim when
+    the plant's clock passes it.
     lockstep_timeout_ms: how long the plant waits for a tick's torque (default 2000 ms, a
-    loaded machine is no fault; 50 ms with bus faults, where frames are lost on purpose)."""
+    loaded machine is no fault; 50 ms with bus faults, where frames are lost on purpose).
+
+    A run cut short (Ctrl-C or SIGTERM, a node that dies, a stall) still writes trace.csv
+    and metrics.json for the ticks both nodes traced, marked interrupted with the cause
+    (hil.partial), then raises: KeyboardInterrupt, RunCut, or UserError if nothing ran."""
     if lockstep_timeout_ms is None:
         lockstep_timeout_ms = FAULTY_LOCKSTEP_TIMEOUT_MS if faults else LOCKSTEP_TIMEOUT_MS
     from .bus import open_bus
@@ -182,8 +208,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     fw_trace, plant_trace = out / "fw_trace.csv", out / "plant_trace.csv"
-    for p in (fw_trace, plant_trace):
-        p.unlink(missing_ok=True)
+    _clear_results(out)
 
     # udp_multicast cannot hand a sender its own frames: the harness logs what it sends
     # itself (through the same lock as the notifier's thread)
@@ -206,7 +231,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     plant_ch = plant_channel if faults else channel
     plant_argv = [py, "-P", "-m", "plant_sim", "--channel", plant_ch, "--interface", interface,
                   "--scenario", str(scenario_path), "--mode", clock, "--trace", str(plant_trace),
-                  "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}"]
+                  "--lockstep-timeout-ms", f"{lockstep_timeout_ms:g}",
+                  "--give-up-s", f"{PLANT_GIVE_UP_S:g}"]
     if profile == "cia402":
         # the firmware is the SYNC producer; in lockstep the drives' answers pace it, and a
         # wall-clock gap is no plant time, so the drives' SYNC watchdog gets the lockstep
@@ -232,10 +258,17 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         p = ch.procs.get("plant-sim") if ch else None
         return p is not None and p.poll() == 0
 
+    stop = procs.StopRequest()
+    polled = [0.0]
+
     def alive() -> None:
-        ch = children_box.get("c")
-        if ch is not None:
-            ch.check_alive()
+        """Between frames: a stop asked for, or a node that died (plant-sim exits 0 when
+        it has finished). The children are polled every 50 ms, not at every frame."""
+        stop.check()
+        ch, now = children_box.get("c"), time.monotonic()
+        if ch is not None and now - polled[0] >= 0.05:
+            polled[0] = now
+            ch.check_alive(normal_exit=("plant-sim",))
 
     send = bus.send
     if record and not own_echo:
@@ -250,48 +283,73 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                            plant_done=plant_done, alive=alive,
                            startup_timeout_s=startup_timeout() if startup_timeout_s is None
                            else startup_timeout_s)
-    t_wall = time.monotonic()
+
+    def start_children(children):
+        if faults:
+            children.start("gateway", [py, "-P", "-m", "hil", "gateway", "--left", channel,
+                                       "--right", plant_ch, "--interface", interface,
+                                       *[f"--fault={k}={v}" for k, v in faults.items()]],
+                           out / "gateway.out")
+            _wait_ready(children, "gateway", out / "gateway.out", check=alive)
+        children.start("fw-node", fw_argv, out / "fw-node.out")
+        children.start("plant-sim", plant_argv, out / "plant-sim.out")
+
+    # a stop asked for while the results are written waits for them (a second one does not)
+    with stop:
+        t_wall = time.monotonic()
+        try:
+            with procs.Children() as children:
+                children_box["c"] = children
+                kills = {"fw-node": kill_fw_at_s, "plant-sim": kill_plant_at_s}
+                bar.on_tick = _killer(children, {name: int(at / sc.control_period_s)
+                                                 for name, at in kills.items() if at is not None})
+                cut = _run_session(sess, lambda: start_children(children), stop)
+                if cut is not None and cut.get("node") == "fw-node" and "plant-sim" in children.procs:
+                    # the plant's own reaction to a lost controller belongs to the record:
+                    # its drive watchdog zeroes the torque, then it gives up (PLANT_GIVE_UP_S)
+                    children.wait_exit("plant-sim",
+                                       PLANT_GIVE_UP_S + lockstep_timeout_ms / 1e3 + 2.0,
+                                       give_up=lambda: stop.requested is not None)
+                time.sleep(0.2)   # let the last frames reach the recorder
+        finally:
+            bar.close()
+            notifier.stop()     # also stops (flushes and closes) the log writers
+            bus.shutdown()
+        wall = time.monotonic() - t_wall
+        fw, plant = _node_trace(fw_trace), _node_trace(plant_trace)
+        messages = buslog.read_log(out / "bus.log") if record else None
+        extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
+                 "profile": profile,
+                 "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
+                 "loop_wall_s": sess.loop_wall_s()}
+        if cut is not None:
+            finish_cut(out, sc, fw, plant, messages, extra, cut, spec, transient_s)
+        res = finish(out, sc, fw, plant, messages, extra, spec, transient_s)
+    if stop.requested is not None:
+        raise KeyboardInterrupt         # asked to stop as the run ended: written, complete
+    return res
+
+
+def _run_session(sess, start_children, stop) -> dict | None:
+    """Start the nodes and run the session to FINISHED, then DISARM whatever happened (with
+    the plant gone, the firmware stops at once). None when the run finished, else why it
+    was cut short (hil.partial)."""
     try:
-        with procs.TerminateAsInterrupt(), procs.Children() as children:
-            children_box["c"] = children
-            if faults:
-                children.start("gateway", [py, "-P", "-m", "hil", "gateway", "--left", channel,
-                                           "--right", plant_ch, "--interface", interface,
-                                           *[f"--fault={k}={v}" for k, v in faults.items()]],
-                               out / "gateway.out")
-                _wait_ready(children, "gateway", out / "gateway.out")
-            if kill_fw_at_s is not None:
-                bar.on_tick = _killer(children, "fw-node", int(kill_fw_at_s / sc.control_period_s))
-            children.start("fw-node", fw_argv, out / "fw-node.out")
-            children.start("plant-sim", plant_argv, out / "plant-sim.out")
-            try:
-                sess.start()
-                sess.wait_finished()
-            except UserError as exc:
-                try:
-                    children.check_alive()
-                except procs.ChildDied as died:
-                    raise UserError(f"{exc}; {died}") from None
-                raise
-            finally:
-                try:
-                    sess.stop()
-                except can.CanError:
-                    pass
-            time.sleep(0.2)   # let the last frames reach the recorder
+        start_children()
+        sess.start()
+        sess.wait_finished()
+        return None
+    except KeyboardInterrupt:
+        return partial.interrupted(stop.requested)
+    except procs.ChildDied as exc:
+        return partial.died(exc)
+    except UserError as exc:
+        return partial.failed(exc)
     finally:
-        bar.close()
-        notifier.stop()     # also stops (flushes and closes) the log writers
-        bus.shutdown()
-    wall = time.monotonic() - t_wall
-    fw = trace_mod.read_csv(fw_trace) if fw_trace.exists() else {}
-    plant = trace_mod.read_csv(plant_trace) if plant_trace.exists() else {}
-    messages = buslog.read_log(out / "bus.log") if record else None
-    extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
-             "profile": profile,
-             "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
-             "loop_wall_s": sess.loop_wall_s()}
-    return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
+        try:
+            sess.stop()
+        except can.CanError:
+            pass
 
 
 class _Serialized(can.Listener):
@@ -321,37 +379,57 @@ def startup_timeout() -> float:
 
 
 STARTUP_TIMEOUT_S = 120.0
+# plant-sim's --give-up-s under the harness: after this long without a TORQUE_CMD it lets
+# its drive watchdog zero the torque and exits (5). The harness waits that long (and a
+# lockstep timeout more) for it when fw-node has died mid-run.
+PLANT_GIVE_UP_S = 5.0
 
 
-def _wait_ready(children, name, log_path, timeout_s: float | None = None) -> None:
+def _node_trace(path: Path) -> dict:
+    """A node's trace as far as it got ({} if it wrote none or not even its header)."""
+    try:
+        return trace_mod.read_csv(path)
+    except (OSError, ValueError):
+        return {}
+
+
+def _wait_ready(children, name, log_path, timeout_s: float | None = None, check=None) -> None:
     timeout_s = startup_timeout() if timeout_s is None else timeout_s
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         children.check_alive()
+        if check is not None:
+            check()
         if b"READY" in Path(log_path).read_bytes():
             return
         time.sleep(0.05)
     raise UserError(f"{name} did not start within {timeout_s:g} s")
 
 
-def _killer(children, name, at_tick: int):
-    """A progress hook that kills a child (SIGKILL: no clean exit) once the tick passes."""
+def _killer(children, at_ticks: dict):
+    """A progress hook that kills children (SIGKILL: no clean exit) once the plant's tick
+    passes each one's tick ({name: tick}); None when there is nothing to kill."""
+    if not at_ticks:
+        return None
+
     def hook(tick: int) -> None:
-        p = children.procs.get(name)
-        if tick >= at_tick and p is not None and p.poll() is None:
-            p.kill()
+        for name, at_tick in at_ticks.items():
+            p = children.procs.get(name)
+            if tick >= at_tick and p is not None and p.poll() is None:
+                p.kill()
     return hook
 
 
-def log_completeness(messages, plant_ticks: int) -> dict:
+def log_completeness(messages, plant_ticks: int, at_least: int | None = None) -> dict:
     """Did the recorder see every tick? (WHEEL_ENC frames in the log vs the plant's ticks;
-    with the cia402 profile, the SYNCs the plant integrated on.)"""
+    with the cia402 profile, the SYNCs the plant integrated on.) at_least: for a run cut
+    short, the ticks that must be in the log (the merged ones), not every plant tick."""
     eid = wire.frame_id(wire.WHEEL_ENC)
     seen = sum(1 for m in messages if m.arbitration_id == eid)
     if seen == 0:
         seen = len(buslog.cia402_loop_syncs(messages))
     return {"wheel_enc_recorded": seen, "plant_ticks": plant_ticks,
-            "complete": seen == plant_ticks}
+            "complete": seen == plant_ticks if at_least is None else seen >= at_least}
 
 
 def summary_line(m: dict, out) -> str:
@@ -457,6 +535,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
     gain_bounds(spec)                       # is written to `out`
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    _clear_results(out)
     writers = [can.Logger(str(out / "bus.log")), can.Logger(str(out / "bus.blf"))]
     t_wall = time.monotonic()
     try:
@@ -494,11 +573,8 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
         # Ctrl-C: the log and both node traces up to here are written; the merged trace and
         # metrics too where the partial run allows, marked as interrupted
         extra["interrupted_at_tick"] = r.plant.plant.tick
-        try:
-            finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
-        except Exception:   # noqa: BLE001 - a too-short partial run: the raw traces stay
-            pass
-        raise KeyboardInterrupt
+        finish_cut(out, sc, fw, plant, r.messages, extra, partial.interrupted("SIGINT"), spec,
+                   transient_s)
     return finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
 
 

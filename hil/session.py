@@ -53,7 +53,9 @@ class Session:
         """startup_timeout_s: how long to wait for each node's first status (default
         node_timeout_s). A node's start-up (imports, table check, bus) takes ~0.5 s on a
         host and many seconds in an emulated guest, so this wait is long; alive() raises
-        when a node has died, so a dead one is reported at once, not after the wait."""
+        when a node has died, so a dead one is reported at once, not after the wait; it is
+        also called between frames while the run goes (a node dying mid-run, a stop asked
+        for), so whatever it raises ends the run within one receive timeout (0.1 s)."""
         if mode not in wire.MODES:
             raise UserError(f"unknown mode {mode!r} (use fuzzy or classical)")
         self.send, self.recv = send, recv
@@ -132,7 +134,7 @@ class Session:
         self.next_seg += 1
         want = self.next_seg & 0xF
         self._pump(lambda: self.acked_seq == want, self.node_timeout_s,
-                   f"REF_ACK of reference segment {self.next_seg - 1}")
+                   f"REF_ACK of reference segment {self.next_seg - 1}", self.alive)
 
     def top_up(self) -> None:
         """Send segments while the firmware has room (each one waits for its ack)."""
@@ -176,6 +178,7 @@ class Session:
             if done_since is not None and time.monotonic() - done_since > 2.0:
                 self.plant_state = wire.PLANT_FINISHED
                 break
+            self.alive()
             msg = self.recv(0.1)
             if msg is not None:
                 self._handle(msg)

@@ -10,6 +10,7 @@
     sc.faults                 # PlantFaults: encoder jumps, pose outliers, torque-limit drop
     sc.bus_faults             # dict: the [faults] fields the bus layer acts on (not the plant)
     sc.kill_fw_at_s           # float | None: for the runner
+    sc.kill_plant_at_s        # float | None: for the runner
 
 Everything is a frozen dataclass; the file is read once and nothing refers back to it.
 """
@@ -164,6 +165,8 @@ class PlantFaults:
 BUS_FAULTS = ("drop", "delay_ms", "dup", "reorder", "corrupt", "silence", "babble", "ids")
 _BUS_FAULTS = BUS_FAULTS + ("seed",)
 _PLANT_FAULTS = ("encoder_jump", "pose_outlier", "torque_limit_drop")
+# the runner's: SIGKILL of fw-node / plant-sim at that plant time (the order _faults returns)
+_KILLS = ("kill_fw_at_s", "kill_plant_at_s")
 _WHEELS = ("right", "left", "both")
 
 
@@ -187,6 +190,7 @@ class Scenario:
     faults: PlantFaults = PlantFaults()
     bus_faults: dict = dataclasses.field(default_factory=dict)  # [faults] fields for the bus layer
     kill_fw_at_s: float | None = None
+    kill_plant_at_s: float | None = None
 
     @property
     def control_period_s(self) -> float:
@@ -319,7 +323,7 @@ def load_scenario(path) -> Scenario:
         number(fw, key, path, prefix="firmware.")    # validates: finite number
     firmware = types.MappingProxyType(dict(fw))
 
-    faults, bus_faults, kill_at = _faults(table(doc, "faults", path, required=False), path,
+    faults, bus_faults, (kill_at, kill_plant_at) = _faults(table(doc, "faults", path, required=False), path,
                                           run, vehicle, pose)
 
     return Scenario(path=str(path), name=name, description=description,
@@ -327,14 +331,14 @@ def load_scenario(path) -> Scenario:
                     segments=tuple(segments), reference_shape=shape, noise=noise,
                     torque=torque, friction=friction, mismatch=mismatch, pose_sensor=pose,
                     firmware=firmware, faults=faults, bus_faults=bus_faults,
-                    kill_fw_at_s=kill_at)
+                    kill_fw_at_s=kill_at, kill_plant_at_s=kill_plant_at)
 
 
 def _faults(doc: dict, path, run: Run, vehicle: Vehicle, pose: PoseSensor):
-    """[faults]: the plant-side faults parsed here; the bus-level fields and kill_fw_at_s
-    are only checked for type and handed on (the bus layer and the runner act on them)."""
+    """[faults]: the plant-side faults parsed here; the bus-level fields are only checked
+    for type and handed on, the kills for range (the bus layer and the runner act on them)."""
     p = "faults."
-    reject_unknown(doc, _PLANT_FAULTS + _BUS_FAULTS + ("kill_fw_at_s",), path, prefix=p)
+    reject_unknown(doc, _PLANT_FAULTS + _BUS_FAULTS + _KILLS, path, prefix=p)
     n_ticks = int(round(run.duration_s * run.control_rate_hz))
 
     def fault_time(d, prefix):
@@ -406,11 +410,10 @@ def _faults(doc: dict, path, run: Run, vehicle: Vehicle, pose: PoseSensor):
                 raise SpecError(path, p + key, f"must be finite, got {val!r}")
         bus[key] = list(val) if isinstance(val, list) else val
 
-    kill_at = None
-    if "kill_fw_at_s" in doc:
-        kill_at = number(doc, "kill_fw_at_s", path, lo=0, hi=run.duration_s, prefix=p)
+    kills = tuple(number(doc, key, path, lo=0, hi=run.duration_s, prefix=p) if key in doc
+                  else None for key in _KILLS)
 
-    return PlantFaults(tuple(jumps), outlier, drop), bus, kill_at
+    return PlantFaults(tuple(jumps), outlier, drop), bus, kills
 
 
 def _drive_overrides(vehicle: Vehicle, drive: dict, path) -> Vehicle:

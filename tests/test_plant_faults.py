@@ -155,11 +155,13 @@ def test_no_faults_same_trace(tmp_path):
                    "torque_limit_drop = { at_s = 0.0, limit_nm = 15.0 }"):
         sc = scenario(tmp_path, faults)
         assert repr(drive(Plant(None, sc))) == repr(ref)
-    sc = scenario(tmp_path, "drop = 0.1\nsilence = [0.5, 0.2]\nkill_fw_at_s = 0.5\nseed = 4")
+    sc = scenario(tmp_path, "drop = 0.1\nsilence = [0.5, 0.2]\nkill_fw_at_s = 0.5\nseed = 4\n"
+                            "kill_plant_at_s = 0.25")
     assert sc.bus_faults == {"drop": 0.1, "silence": [0.5, 0.2], "seed": 4}
-    assert sc.kill_fw_at_s == 0.5 and sc.faults.encoder_jumps == ()
+    assert sc.kill_fw_at_s == 0.5 and sc.kill_plant_at_s == 0.25 and sc.faults.encoder_jumps == ()
     plain = scenario(tmp_path)
     assert plain.bus_faults == {} and plain.kill_fw_at_s is None and plain.faults.pose_outlier is None
+    assert plain.kill_plant_at_s is None
 
 
 @pytest.mark.parametrize("faults,field", [
@@ -191,6 +193,7 @@ def test_no_faults_same_trace(tmp_path):
     ("delay_ms = nan", "faults.delay_ms"),
     ('kill_fw_at_s = "soon"', "faults.kill_fw_at_s"),
     ("kill_fw_at_s = 9.0", "faults.kill_fw_at_s"),
+    ("kill_plant_at_s = -1", "faults.kill_plant_at_s"),
 ])
 def test_bad_faults_fields_name_the_field(tmp_path, faults, field):
     with pytest.raises(SpecError) as info:
