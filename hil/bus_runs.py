@@ -8,6 +8,11 @@ them side by side while the host does the in-process work; else, where no guest 
 processes on python-can's udp_multicast bus, each run in a private network namespace of
 its own (two runs on one multicast port would hear each other). Each run writes its usual
 folder (trace.csv, metrics.json, bus log); the comparison reads them back.
+
+A run cut short (a node died, a stall) still leaves its folder with what ran, marked in its
+metrics' `end` record (hil.partial): the comparison goes on with it over the common span and
+the failure is named (cut_short); a run that left no results is an error naming that run,
+and the other run's folder stays as it is.
 """
 from __future__ import annotations
 
@@ -37,6 +42,7 @@ class Plan:
     results: dict = field(default_factory=dict)
     error: BaseException | None = None
     thread: threading.Thread | None = None
+    statuses: dict = field(default_factory=dict)   # mode -> exit status, where known
 
 
 def plan(backend: str = "auto", *, use_cache: bool = True, log=None) -> Plan:
@@ -76,19 +82,25 @@ def start(p: Plan, args, out: Path, log) -> None:
     """Start both runs in the background (a thread that waits on the guest or the two
     network namespaces); results() waits for them."""
     out = Path(out)
+    for m in MODES:     # results left from an earlier compare must not pass for this one's
+        (out / m / "metrics.json").unlink(missing_ok=True)
 
     def in_guest():
         a, b = (shlex.join(_run_argv(m, args, out, GUEST_CHANNELS[m], "socketcan"))
                 for m in MODES)
-        # both at once; the guest's status is the first failing run's
+        # both at once; each failing run says so, the guest's status is the first one's
+        fa, fb = MODES
         script = (f"{a} & pa=$!; {b} & pb=$!; wait $pa; ra=$?; wait $pb; rb=$?; "
+                  f"[ $ra -ne 0 ] && echo \"hil compare: the {fa} run exited $ra\" >&2; "
+                  f"[ $rb -ne 0 ] && echo \"hil compare: the {fb} run exited $rb\" >&2; "
                   "[ $ra -ne 0 ] && exit $ra; exit $rb")
         out.mkdir(parents=True, exist_ok=True)
         rc = sandbox.run_in_sandbox(["sh", "-c", script], chosen=p.backend, log=log,
                                     rwdirs=[str(out.resolve())])
-        if rc != 0:
-            raise UserError(f"the bus runs in the {p.where} guest failed (exit {rc}); see "
-                            f"{out}/fuzzy and {out}/classical")
+        if rc == 0:
+            p.statuses.update({m: 0 for m in MODES})
+        p.error = None if rc == 0 else UserError(f"the bus runs in the {p.where} guest "
+                                                 f"ended with exit {rc}")
 
     def over_udp():
         env = dict(os.environ, **netns.env(p.line))
@@ -98,15 +110,11 @@ def start(p: Plan, args, out: Path, log) -> None:
                  for m in MODES}
         guest._LIVE.update(procs.values())       # ended at exit if the harness is stopped
         try:
-            rcs = {m: pr.wait() for m, pr in procs.items()}
+            p.statuses.update({m: pr.wait() for m, pr in procs.items()})
         finally:
             for pr in procs.values():
                 guest.kill_group(pr)
                 guest._LIVE.discard(pr)
-        bad = [m for m, rc in rcs.items() if rc != 0]
-        if bad:
-            raise UserError(f"the {' and '.join(bad)} run over udp_multicast failed "
-                            f"(exit {rcs[bad[0]]}); see {out}/{bad[0]}")
 
     work = in_guest if p.backend is not None and p.where != "host" else over_udp
 
@@ -121,14 +129,29 @@ def start(p: Plan, args, out: Path, log) -> None:
 
 
 def result(p: Plan, mode: str, out: Path) -> dict:
-    """The finished run of `mode`, read back from its folder (each run prints its own
-    progress lines meanwhile)."""
+    """The run of `mode`, read back from its folder (each run prints its own progress lines
+    meanwhile): finished, or cut short with what ran (cut_short() names it). A run that
+    left no results is a UserError naming it and where the other run's results are."""
     p.thread.join()
-    if p.error is not None:
-        raise p.error
-    if mode not in p.results:
-        p.results[mode] = load_run(Path(out) / mode)
+    if mode in p.results:
+        return p.results[mode]
+    folder = Path(out) / mode
+    if not (folder / "metrics.json").is_file():
+        rc = p.statuses.get(mode)
+        how = (f"exit {rc}" if rc is not None else str(p.error) if p.error is not None
+               else "no exit status")
+        others = [m for m in MODES if m != mode and (Path(out) / m / "metrics.json").is_file()]
+        raise UserError(f"the {mode} run over {p.where} left no results ({how}); its output "
+                        f"is in {folder}" + "".join(f"; the {m} run's results are in "
+                                                    f"{Path(out) / m}" for m in others))
+    p.results[mode] = load_run(folder)
     return p.results[mode]
+
+
+def cut_short(res: dict) -> str | None:
+    """Why a run's metrics say it was cut short (analysis.run_end's `cut`), or None."""
+    end = res["metrics"].get("end") or {}
+    return end["summary"] if end.get("cut") else None
 
 
 def load_run(folder: Path) -> dict:

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from . import faults
-from .errors import UserError
+from .errors import RunCut, UserError
 
 RUN_EPILOG = """\
 The run: fw-node and plant-sim start as separate processes on the CAN channel; the harness
@@ -221,7 +221,7 @@ def _fault_items(sc, cli_faults) -> tuple[dict, dict]:
 
 
 def _compare(args) -> int:
-    from . import bus, compare, runner
+    from . import bus, bus_runs, compare, runner
     _check_transient(args)
     sc = runner.load_scenario(args.scenario)
     out = args.out or Path("out") / sc.name
@@ -237,7 +237,6 @@ def _compare(args) -> int:
     if args.sandbox:
         if args.interface == "virtual":
             raise UserError("--sandbox chooses the bus itself: leave out --interface virtual")
-        from . import bus_runs
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         plan = bus_runs.plan(args.backend, log=log)
         if plan.where == "virtual":
@@ -249,16 +248,29 @@ def _compare(args) -> int:
         else:
             bus_runs.start(plan, args, out, log)
 
+    cut = {}        # mode -> how a run cut short ended: the comparison goes on with what ran
+
     def run_fn(mode):
         sub = out / mode
         if plan is not None and plan.thread is not None:
-            return bus_runs.result(plan, mode, out)
-        if interface == "virtual":
+            res = bus_runs.result(plan, mode, out)
+        elif interface == "virtual":
             return runner.run_inprocess(args.scenario, mode, table=args.table, out=sub,
                                         link="virtual", spec=args.spec, **kw)
-        return runner.run_processes(args.scenario, mode, channel=channel, interface=interface,
-                                    table=args.table, out=sub, progress=not args.no_progress,
-                                    spec=args.spec, profile=args.profile, **kw)
+        else:
+            try:
+                res = runner.run_processes(args.scenario, mode, channel=channel,
+                                           interface=interface, table=args.table, out=sub,
+                                           progress=not args.no_progress, spec=args.spec,
+                                           profile=args.profile, **kw)
+            except RunCut as exc:
+                print(f"hil compare: the {mode} run: {exc}", file=sys.stderr, flush=True)
+                res = bus_runs.load_run(sub)
+            except UserError as exc:
+                raise UserError(f"the {mode} run: {exc}") from None
+        if bus_runs.cut_short(res):
+            cut[mode] = bus_runs.cut_short(res)
+        return res
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
     if plan is not None:
@@ -275,4 +287,7 @@ def _compare(args) -> int:
           f"({', '.join(p.name for p in res['figures'])})")
     if plan is not None:
         print(f"hil compare: {plan.line}")
+    if cut:
+        raise RunCut("; ".join(f"the {mode} run was cut short: {how}" for mode, how in cut.items())
+                     + f"; {out}/compare.md compares what ran (the common span)")
     return 0

@@ -178,7 +178,7 @@ def checks(deviation: dict | None, runs: dict) -> list[dict]:
                     "value_m": d, "bound_m": ORACLE_POSE_BOUND_M,
                     "passed": bool(d <= ORACLE_POSE_BOUND_M), "over_ticks": deviation["ticks"]})
         ef, eo = runs["fuzzy"]["metrics"].get("end"), runs.get("oracle", {}).get("metrics", {}).get("end")
-        if ef and eo:
+        if ef and eo and not ef.get("cut"):     # a run cut from outside ends as it was cut
             same = (ef["ended"], ef["fault"]) == (eo["ended"], eo["fault"])
             out.append({"check": "fixed point and float oracle end the same way",
                         "fixed": ef["summary"], "oracle": eo["summary"], "passed": bool(same)})
@@ -199,6 +199,11 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
               "definition):"), ""]
     head += [f"- {k}: {_end_of(v['metrics'])}" + _stop_note(v["metrics"]) for k, v in runs.items()]
     head.append("")
+    for k, v in runs.items():
+        cut = (v["metrics"].get("end") or {}).get("cut")
+        if cut:
+            head += [(f"**The {k} run was cut short** ({cut['why']}): this comparison has "
+                      "what it ran, its folder the traces, bus log and metrics up to there."), ""]
     if span is not None and span["differ"]:
         head += ["**The runs end at different ticks** ("
                  + ", ".join(f"{k} {n}" for k, n in span["ticks"].items())
