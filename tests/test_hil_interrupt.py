@@ -1,5 +1,7 @@
-"""Ctrl-C in the middle of `hil run` leaves a readable bus log and the traces up to there."""
+"""Ctrl-C in the middle of `hil run` leaves a readable bus log and the traces up to there.
+(In process; over processes: tests/test_partial_runs.py.)"""
 import csv
+import json
 import signal
 import subprocess
 import sys
@@ -34,3 +36,8 @@ def test_ctrl_c_leaves_log_and_traces(tmp_path, paper_flut):
     assert len(frames) > len(rows)                     # every tick's frames and more
     fw_rows = list(csv.DictReader(open(out / "fw_trace.csv")))
     assert abs(len(fw_rows) - len(rows)) <= 1
+    # the merged trace and metrics of what ran, marked interrupted, as over processes
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["end"]["ended"] == "interrupted" and m["end"]["cut"]["reason"] == "interrupted"
+    assert m["ticks"] == len(list(csv.DictReader(open(out / "trace.csv")))) > 0
+    assert f"hil run: {m['end']['summary']}" in err
