@@ -169,26 +169,3 @@ class StopRequest:
         for sig, old in self._old.items():
             signal.signal(sig, old)
         return False
-
-
-class TerminateAsInterrupt:
-    """SIGTERM raises KeyboardInterrupt inside the block, so finally clauses run (a killed
-    harness must still stop its children)."""
-
-    def __enter__(self):
-        self._old = None
-        if os.name == "posix":
-            try:
-                self._old = signal.signal(signal.SIGTERM, self._raise)
-            except ValueError:  # not the main thread
-                self._old = None
-        return self
-
-    @staticmethod
-    def _raise(signum, frame):
-        raise KeyboardInterrupt
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
-        return False

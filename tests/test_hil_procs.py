@@ -65,10 +65,13 @@ def test_children_die_with_a_killed_harness(tmp_path, how):
         import sys, time
         sys.path.insert(0, {os.getcwd()!r})
         from hil import procs
-        with procs.TerminateAsInterrupt(), procs.Children() as ch:
+        # as hil run does: the signal asks to stop, the loop stops between its steps
+        with procs.StopRequest() as stop, procs.Children() as ch:
             p = ch.start("child", {SLEEPER!r}, {str(tmp_path / 'c.out')!r})
             print(p.pid, flush=True)
-            time.sleep(60)
+            for _ in range(1200):
+                stop.check()
+                time.sleep(0.05)
     """)
     harness = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     child = int(harness.stdout.readline())

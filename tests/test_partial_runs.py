@@ -231,3 +231,30 @@ def test_compare_over_udp_names_the_cut_run_and_compares_what_ran(tmp_path, pape
     assert cl["end"]["cut"]["node"] == "fw-node" and 0 < cl["ticks"] < 2000
     summary = json.loads((out / "metrics.json").read_text())
     assert summary["table_span"]["common_ticks"] == cl["ticks"]
+
+
+def test_a_sandbox_run_that_left_no_results_is_named_with_where_the_other_ones_are(tmp_path):
+    """bus_runs.result: the fuzzy run died before its first tick (no metrics.json), the
+    classical one ran: the error names the fuzzy run and its status, and points at the
+    classical results, which are read as they are."""
+    import threading
+
+    from hil import bus_runs
+    from hil.errors import UserError
+    out = tmp_path / "cmp"
+    (out / "fuzzy").mkdir(parents=True)
+    (out / "classical").mkdir()
+    cols = bus_runs.trace_mod.COLUMNS
+    (out / "classical" / "trace.csv").write_text(",".join(cols) + "\n" + ",".join("0" for _ in cols) + "\n")
+    (out / "classical" / "metrics.json").write_text(json.dumps({"end": {"cut": None}}))
+    p = bus_runs.Plan("udp_multicast", "bus: udp")
+    p.statuses = {"fuzzy": 2, "classical": 0}
+    p.thread = threading.Thread(target=lambda: None)
+    p.thread.start()
+    with pytest.raises(UserError) as info:
+        bus_runs.result(p, "fuzzy", out)
+    msg = str(info.value)
+    assert msg.startswith("the fuzzy run over udp_multicast left no results (exit 2)")
+    assert f"the classical run's results are in {out / 'classical'}" in msg
+    res = bus_runs.result(p, "classical", out)
+    assert bus_runs.cut_short(res) is None and len(res["trace"]["tick"]) == 1
