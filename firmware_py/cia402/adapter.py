@@ -1,12 +1,11 @@
 """The firmware node with the CiA 402 profile: the adapter between the controller core
-and the two drives (one control tick per complete SYNC cycle)."""
+and the drives (one control tick per complete SYNC cycle)."""
 from __future__ import annotations
 
 from .. import controller as ctl
 from .. import wire
 from .codec import (
-    EMCY_NO_ERROR, FAULT, FAULT_DRIVE, NMT_ID, NMT_PRE_OPERATIONAL, STATE_NAMES, SYNC_ID,
-    _signed, nmt_frame
+    EMCY_NO_ERROR, FAULT, FAULT_DRIVE, NMT_ID, NMT_PRE_OPERATIONAL, SYNC_ID, nmt_frame
 )
 from .config import Cia402Config
 from .master import Cia402Master
@@ -24,7 +23,7 @@ class Cia402Firmware:
     """
 
     # fw-node's loop (busio.run): every frame that is there is read before the node answers,
-    # and every one is handled (a cycle needs both axes' TPDOs)
+    # and every one is handled (a cycle needs every drive's position PDO)
     max_batch = None
     latest_only = None
 
@@ -43,7 +42,7 @@ class Cia402Firmware:
         self.cycle_started_us = 0
         self.next_sync_us = 0
         self.cycles = 0
-        self.missed = 0               # cycles whose TPDO1s did not all arrive in time
+        self.missed = 0               # cycles whose position PDOs did not all arrive in time
         self.drive_faults = 0
         self.emcy_seen = 0
         self.torque_permille = (0, 0)
@@ -122,17 +121,14 @@ class Cia402Firmware:
             return []
         out = m.rpdo_frames("stopped")
         out.append(m.begin_cycle())
-        out += [nmt_frame(NMT_PRE_OPERATIONAL, a.node_id) for a in m.axes]
+        out += [nmt_frame(NMT_PRE_OPERATIONAL, d.node_id) for d in m.drives]
         return out
 
     def summary(self) -> str:
         m = self.master
-        axes = " ".join(f"[{a.name}: {STATE_NAMES[a.state]}, tpdo1={a.tpdo1_count}, "
-                        f"tpdo2={a.tpdo2_count}, emcy={a.emcy_count}"
-                        + (f" last 0x{a.emcy_code:04X}" if a.emcy_count else "")
-                        + f", sdo retries={a.sdo_retries}, boots={a.boots}]" for a in m.axes)
+        drives = " ".join(m.drive_summary(d) for d in m.drives)
         return (f"cia402: {m.phase}, syncs={m.syncs} cycles={self.cycles} missed={self.missed} "
-                f"drive faults={self.drive_faults} {axes}")
+                f"drive faults={self.drive_faults} {drives}")
 
     # --- the cycle --------------------------------------------------------------------------
 
@@ -158,7 +154,7 @@ class Cia402Firmware:
         target = "enabled" if self.want else (
             "stopped" if core.state == ctl.STATE_FAULT else "idle")
         rpdos = m.rpdo_frames(target, torques)
-        self.torque_permille = tuple(_signed(d[2] | (d[3] << 8), 16) for _, d in rpdos)
+        self.torque_permille = m.torque_permille
         out = rpdos + frames + self._deliver_held(now_us)
         if self.lockstep:
             # answers pace the SYNCs (an emulation slower than real time is never flooded);

@@ -14,6 +14,7 @@ EMCY_BASE = 0x080
 TPDO1_BASE = 0x180
 RPDO1_BASE = 0x200
 TPDO2_BASE = 0x280
+RPDO2_BASE = 0x300           # the dual-axis drive's controlword PDO
 SDO_TX_BASE = 0x580          # server (drive) -> client (firmware)
 SDO_RX_BASE = 0x600          # client -> server
 HEARTBEAT_BASE = 0x700       # also the boot-up message (one byte 0x00)
@@ -38,10 +39,27 @@ ENCODER_RESOLUTION = 0x608F  # sub 1: encoder increments, sub 2: motor revolutio
 
 MODE_CST = 10
 
+# CiA 402 multi-axis devices: the objects of the second axis are those of the first plus
+# 0x800 (0x6840 controlword, 0x6841 statusword, 0x6864 position actual, 0x6871 target
+# torque, ...), the ones the whole node shares (0x1000..0x1FFF, 0x2000..) are not repeated
+AXIS_OFFSET = 0x800
+AXIS_NAMES = ("A", "B")
+
 # (index, sub-index, bits) in PDO order: what the firmware packs and unpacks.
+# One axis per node (protocol/wheel_drive.eds), each node:
 RPDO1_MAPPING = ((CONTROLWORD, 0, 16), (TARGET_TORQUE, 0, 16))
 TPDO1_MAPPING = ((STATUSWORD, 0, 16), (POSITION_ACTUAL, 0, 32))
 TPDO2_MAPPING = ((VELOCITY_ACTUAL, 0, 32),)
+# Two axes on one node (protocol/dual_wheel_drive.eds): the cycle in one PDO each way
+# (RPDO1 both torques, TPDO2 both positions: every SYNC), device control in the other
+# pair, sent only when a word changes (RPDO2 both controlwords, TPDO1 both statuswords,
+# transmission type 0: at the SYNC after a change). The statusword PDO has the lower
+# COB-ID, so that on an arbitrating bus a state change is never behind the positions
+# that close the cycle. docs/protocol.md has the bus load of each.
+DUAL_RPDO1_MAPPING = ((TARGET_TORQUE, 0, 16), (TARGET_TORQUE + AXIS_OFFSET, 0, 16))
+DUAL_RPDO2_MAPPING = ((CONTROLWORD, 0, 16), (CONTROLWORD + AXIS_OFFSET, 0, 16))
+DUAL_TPDO1_MAPPING = ((STATUSWORD, 0, 16), (STATUSWORD + AXIS_OFFSET, 0, 16))
+DUAL_TPDO2_MAPPING = ((POSITION_ACTUAL, 0, 32), (POSITION_ACTUAL + AXIS_OFFSET, 0, 32))
 
 # --- controlword commands and statusword states (CiA 402 device control) ---------------------
 
@@ -123,19 +141,22 @@ def controlword(state: int, target: str, fault_reset: bool = False) -> int:
     return CW_DISABLE_VOLTAGE
 
 
-def cob_ids(node_id: int) -> dict[str, int]:
-    return {"EMCY": EMCY_BASE + node_id, "TPDO1": TPDO1_BASE + node_id,
-            "RPDO1": RPDO1_BASE + node_id, "TPDO2": TPDO2_BASE + node_id,
-            "SDO tx": SDO_TX_BASE + node_id, "SDO rx": SDO_RX_BASE + node_id,
-            "heartbeat": HEARTBEAT_BASE + node_id}
+def cob_ids(node_id: int, axes_per_node: int = 1) -> dict[str, int]:
+    ids = {"EMCY": EMCY_BASE + node_id, "TPDO1": TPDO1_BASE + node_id,
+           "RPDO1": RPDO1_BASE + node_id, "TPDO2": TPDO2_BASE + node_id,
+           "SDO tx": SDO_TX_BASE + node_id, "SDO rx": SDO_RX_BASE + node_id,
+           "heartbeat": HEARTBEAT_BASE + node_id}
+    if axes_per_node == 2:
+        ids["RPDO2"] = RPDO2_BASE + node_id
+    return ids
 
 
-def id_collisions(node_ids) -> list[str]:
+def id_collisions(node_ids, axes_per_node: int = 1) -> list[str]:
     """COB-IDs of these nodes that protocol/robot.dbc already uses (REF_SEG_B is 0x201, the
     RPDO1 of node 1, so node 1 cannot be on a bus that carries the harness frames)."""
     out = []
     for n in node_ids:
-        for name, cob in cob_ids(n).items():
+        for name, cob in cob_ids(n, axes_per_node).items():
             if cob in wire.FRAMES:
                 out.append(f"node id {n}: its {name} COB-ID 0x{cob:03X} is {wire.FRAMES[cob][0]} "
                            f"of protocol/robot.dbc")
@@ -204,6 +225,31 @@ def parse_tpdo1(data) -> tuple[int, int] | None:
     if len(data) != 6:
         return None
     return data[0] | (data[1] << 8), _signed(int.from_bytes(bytes(data[2:6]), "little"), 32)
+
+
+def dual_rpdo1_frame(node_id: int, torque_a: int, torque_b: int) -> tuple[int, bytes]:
+    """The dual-axis drive's target torques 0x6071, 0x6871 (per mille)."""
+    return RPDO1_BASE + node_id, _le(torque_a, 2) + _le(torque_b, 2)
+
+
+def dual_rpdo2_frame(node_id: int, cw_a: int, cw_b: int) -> tuple[int, bytes]:
+    """The dual-axis drive's controlwords 0x6040, 0x6840."""
+    return RPDO2_BASE + node_id, _le(cw_a, 2) + _le(cw_b, 2)
+
+
+def parse_dual_tpdo1(data) -> tuple[int, int] | None:
+    """(statusword A, statusword B) or None if the length is wrong."""
+    if len(data) != 4:
+        return None
+    return data[0] | (data[1] << 8), data[2] | (data[3] << 8)
+
+
+def parse_dual_tpdo2(data) -> tuple[int, int] | None:
+    """(position actual A, position actual B) or None if the length is wrong."""
+    if len(data) != 8:
+        return None
+    return (_signed(int.from_bytes(bytes(data[0:4]), "little"), 32),
+            _signed(int.from_bytes(bytes(data[4:8]), "little"), 32))
 
 
 def parse_tpdo2(data) -> int | None:

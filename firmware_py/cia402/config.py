@@ -10,14 +10,19 @@ from .codec import id_collisions
 class Cia402Config:
     """The profile's parameters, all integers (fw-node flags; defaults from the calibration).
 
-    node_ids             (right, left) CANopen node ids
+    axes_per_node        1: two single-axis drives (protocol/wheel_drive.eds); 2: one
+                         dual-axis drive, axis A right, axis B left at +0x800
+                         (protocol/dual_wheel_drive.eds)
+    node_ids             (right, left) CANopen node ids; with two axes per node the one
+                         node's id, (node,) (default: (2, 3), or (2,))
     polarity             (right, left): +1, or -1 for a motor mounted mirrored
     rated_torque_mnm     0x6076 of the drives (mN*m): the unit of 0x6071 is 1/1000 of it
     max_torque_permille  0x6072 written to the drives and the saturation of every RPDO
     counts_per_rev       position units per wheel revolution, checked against 0x608F:01
     counter_bits         width the core's encoder difference wraps at (the calibration's)
     period_us            SYNC period = control period (the calibration's)
-    velocity_every       TPDO2 (velocity actual) every n-th SYNC, 0x1801:02 (1..240)
+    velocity_every       TPDO2 (velocity actual) every n-th SYNC, 0x1801:02 (1..240); the
+                         dual-axis mapping has no velocity PDO
     sdo_timeout_us       an unanswered SDO request is sent again after this long
     tpdo_timeout_us      lockstep: a cycle whose TPDO1s are not all in after this long is
                          missed (on the clock a cycle ends at the next SYNC anyway). Long:
@@ -26,14 +31,17 @@ class Cia402Config:
     enable_timeout_us    ARM waits this long for OPERATION ENABLED, then FAULT
     """
 
-    FIELDS = ("node_ids", "polarity", "rated_torque_mnm", "max_torque_permille",
+    FIELDS = ("axes_per_node", "node_ids", "polarity", "rated_torque_mnm", "max_torque_permille",
               "counts_per_rev", "counter_bits", "period_us", "velocity_every",
               "sdo_timeout_us", "tpdo_timeout_us", "enable_timeout_us")
 
-    def __init__(self, *, node_ids=(2, 3), polarity=(1, 1), rated_torque_mnm=10000,
-                 max_torque_permille=1500, counts_per_rev=65536, counter_bits=24,
-                 period_us=1000, velocity_every=10, sdo_timeout_us=100000,
+    def __init__(self, *, axes_per_node=1, node_ids=None, polarity=(1, 1),
+                 rated_torque_mnm=10000, max_torque_permille=1500, counts_per_rev=65536,
+                 counter_bits=24, period_us=1000, velocity_every=10, sdo_timeout_us=100000,
                  tpdo_timeout_us=1000000, enable_timeout_us=500000):
+        self.axes_per_node = axes_per_node
+        if node_ids is None:
+            node_ids = (2,) if axes_per_node == 2 else (2, 3)
         self.node_ids = tuple(node_ids)
         self.polarity = tuple(polarity)
         self.rated_torque_mnm = rated_torque_mnm
@@ -61,7 +69,15 @@ class Cia402Config:
     def problems(self) -> list[str]:
         p = []
         ids, pol = self.node_ids, self.polarity
-        if len(ids) != 2 or any(not isinstance(n, int) or not 1 <= n <= 127 for n in ids):
+        if self.axes_per_node not in (1, 2):
+            p.append(f"axes per node must be 1 or 2, got {self.axes_per_node}")
+        elif self.axes_per_node == 2:
+            if len(ids) != 1 or not isinstance(ids[0], int) or not 1 <= ids[0] <= 127:
+                p.append(f"with two axes per node both wheels are on one drive: one node id "
+                         f"1..127, got {','.join(map(str, ids))}")
+            else:
+                p.extend(id_collisions(ids, 2))
+        elif len(ids) != 2 or any(not isinstance(n, int) or not 1 <= n <= 127 for n in ids):
             p.append(f"node ids must be two integers 1..127 (right,left), got {ids}")
         elif ids[0] == ids[1]:
             p.append(f"node ids must differ, got {ids[0]} twice")
