@@ -59,11 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up (exit 4) if no armed firmware is seen within this time; 0 = wait forever")
     g = p.add_argument_group("drive profile")
     g.add_argument("--profile", default="native", choices=("native", "cia402"),
-                   help="native: WHEEL_ENC/TORQUE_CMD frames (default); cia402: two emulated "
+                   help="native: WHEEL_ENC/TORQUE_CMD frames (default); cia402: emulated "
                         "CiA 402 drives in cyclic synchronous torque, clocked by the firmware's SYNC "
                         "(plant_sim/cia402_drive.py; --mode is ignored)")
-    g.add_argument("--node-ids", default="2,3", metavar="RIGHT,LEFT",
-                   help="cia402: CANopen node ids of the right and left drive (default: 2,3)")
+    g.add_argument("--axes-per-node", type=int, choices=(1, 2), default=1,
+                   help="cia402: 1 = one single-axis drive per wheel (protocol/wheel_drive.eds, "
+                        "default); 2 = one dual-axis drive for both wheels, axis A right, B left "
+                        "(protocol/dual_wheel_drive.eds, plant_sim/cia402_dual.py)")
+    g.add_argument("--node-ids", default=None, metavar="RIGHT,LEFT",
+                   help="cia402: CANopen node ids of the right and left drive, or with "
+                        "--axes-per-node 2 the one drive's id (default: 2,3, or 2)")
     g.add_argument("--sync-timeout-ms", type=float,
                    help="cia402: SYNC watchdog of the drives (default: the vehicle's drive.watchdog_ms)")
     g.add_argument("--drive-fault", action="append", default=[], metavar="TICK:AXIS:CODE",
@@ -74,12 +79,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cia402_options(args):
     """(node_ids, faults) from the cia402 flags; ValueError with a user message."""
+    dual = args.axes_per_node == 2
+    text = args.node_ids or ("2" if dual else "2,3")
     try:
-        ids = tuple(int(x, 0) for x in args.node_ids.split(","))
+        ids = tuple(int(x, 0) for x in text.split(","))
     except ValueError:
-        raise ValueError(f"--node-ids must be two integers like 2,3, got {args.node_ids!r}") from None
-    if len(ids) != 2 or not all(1 <= i <= 127 for i in ids) or ids[0] == ids[1]:
-        raise ValueError(f"--node-ids must be two different node ids in 1..127, got {args.node_ids!r}")
+        ids = ()
+    if dual:
+        if len(ids) != 1 or not 1 <= ids[0] <= 127:
+            raise ValueError(f"--node-ids: with --axes-per-node 2 both wheels are on one drive, "
+                             f"give its one node id in 1..127 (e.g. 2), got {text!r}")
+    elif len(ids) != 2 or not all(1 <= i <= 127 for i in ids) or ids[0] == ids[1]:
+        raise ValueError(f"--node-ids must be two different node ids in 1..127 like 2,3, "
+                         f"got {text!r}")
     faults = {}
     for spec in args.drive_fault:
         try:
@@ -167,8 +179,9 @@ def _main(args, stop) -> int:
     from .node import PlantNode, run
     if args.profile == "cia402":
         from .cia402_drive import Cia402PlantNode
-        node = Cia402PlantNode(sc, node_ids=node_ids, sync_timeout_ms=args.sync_timeout_ms,
-                               faults=faults, linger=args.linger)
+        node = Cia402PlantNode(sc, node_ids=node_ids, axes_per_node=args.axes_per_node,
+                               sync_timeout_ms=args.sync_timeout_ms, faults=faults,
+                               linger=args.linger)
         rx_ids = node.rx_ids()
     else:
         node = PlantNode(sc, mode=args.mode, lockstep_timeout_s=args.lockstep_timeout_ms / 1000,

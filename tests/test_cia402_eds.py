@@ -67,7 +67,7 @@ def test_data_types_signedness_and_access(od):
 
 def test_every_object_the_firmware_configures_exists_with_its_size(od):
     m = p.Cia402Master(p.Cia402Config(node_ids=(2, 3)))
-    for kind, index, sub, value, size in m.axes[0].steps:
+    for kind, index, sub, value, size in m.drives[0].steps:
         obj = od[index] if sub == 0 and not hasattr(od[index], "subindices") else od[index][sub]
         assert len(obj) == 8 * size, f"0x{index:04X}:{sub}"
         if kind == "write":

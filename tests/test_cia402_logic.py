@@ -168,9 +168,9 @@ def test_the_emulated_drive_answers_the_firmware_sdo_sequence():
         out = []
         for cid, data in replies:
             out += m.on_frame(cid, data, 0)
-        if m.axes[0].configured:
+        if m.drives[0].configured:
             break
-    assert m.axes[0].configured and m.error is None
+    assert m.drives[0].configured and m.error is None
     assert d.mode == p.MODE_CST and d._u(p.MAX_TORQUE) == 1500 and d._u(p.TPDO2_COMM, 2) == 10
 
 
@@ -318,7 +318,7 @@ def test_a_drive_reset_is_configured_and_started_again():
     run.run(100_000)
     boot = run.frames(p.HEARTBEAT_BASE + 3, "pl", since=mark)
     assert boot and boot[0][0] == b"\x00"
-    assert run.fw.master.axes[1].boots >= 1 and run.fw.master.axes[1].configured
+    assert run.fw.master.drives[1].boots >= 1 and run.fw.master.drives[1].configured
     assert run.frames(p.NMT_ID, "fw", since=mark) == [(bytes((1, 3)), run.frames(
         p.NMT_ID, "fw", since=mark)[0][1])]
     assert run.plant.drives[1].mode == p.MODE_CST and run.plant.drives[1].operational
@@ -359,7 +359,7 @@ def test_an_arm_before_the_drives_boot_waits_for_them():
     run.start()
     run.run(2_000_000)                            # 2 s: four times enable_timeout_us
     assert run.fw.master.phase == "config" and run.core.state == ctl.STATE_DISARMED
-    assert run.fw.master.axes[0].sdo_retries > 50
+    assert run.fw.master.drives[0].sdo_retries > 50
     run.plant_alive = True                        # now they boot
     run.put("pl", run.plant.start(run.now / 1e6))
     assert run.run_until(lambda: len(run.rows) >= 10, 1_000_000)

@@ -20,7 +20,8 @@ STEP_US = 50                  # simulated time that passes while the bus is quie
 
 class Pump:
     """One run: firmware (profile "cia402" or "native") + plant, frames delivered in the order
-    sent, every node seeing every frame but its own (as on CAN)."""
+    sent, every node seeing every frame but its own (as on CAN). Keywords beyond these are
+    Cia402Config fields (axes_per_node=2: one dual-axis drive)."""
 
     def __init__(self, profile="cia402", scenario=SMOKE, *, faults=None, plant_kw=None,
                  mode=ctl.MODE_CLASSICAL, core_config=None, artifact=None, lockstep=True,
@@ -35,7 +36,8 @@ class Pump:
             self.fw = p402.Cia402Firmware(self.core, cfg, lockstep=lockstep,
                                           trace=self.fw_rows.append)
             self.plant = Cia402PlantNode(self.sc, trace=self.rows.append, faults=faults,
-                                         node_ids=cfg.node_ids, **(plant_kw or {}))
+                                         node_ids=cfg.node_ids, axes_per_node=cfg.axes_per_node,
+                                         **(plant_kw or {}))
         else:
             self.fw = None
             self.plant = PlantNode(self.sc, trace=self.rows.append)
