@@ -103,16 +103,25 @@ def exact_bits(messages) -> int:
     return sum(message_bits(m) for m in messages if not m.is_error_frame)
 
 
+def _is_torque_rpdo(m) -> bool:
+    """An RPDO1 (0x201..0x27F, 4 bytes: the target torque(s) of a drive in both layouts),
+    not a harness frame of protocol/robot.dbc in that range (REF_ACK 0x210)."""
+    return (0x201 <= m.arbitration_id <= 0x27F and len(m.data) == 4
+            and wire.frame_name(m.arbitration_id) is None)
+
+
 def cia402_round_trips(messages) -> np.ndarray:
-    """cia402 profile: seconds from each SYNC to the second RPDO1 (0x201..0x27F) after it,
-    i.e. until both drives have their torque for that cycle."""
+    """cia402 profile: seconds from each SYNC until every drive has its torque RPDO1 of
+    that cycle (the last of them after the SYNC: two single-axis drives, or the one of a
+    dual-axis drive; the drives are those whose RPDO1 the log holds)."""
+    drives = len({m.arbitration_id for m in messages if _is_torque_rpdo(m)})
     lat, t0, n = [], None, 0
     for m in messages:
         if m.arbitration_id == CIA402_SYNC:
             t0, n = m.timestamp, 0
-        elif t0 is not None and 0x201 <= m.arbitration_id <= 0x27F and len(m.data) == 4:
+        elif t0 is not None and _is_torque_rpdo(m):
             n += 1
-            if n == 2:
+            if n == drives:
                 lat.append(m.timestamp - t0)
                 t0 = None
     return np.array(lat, dtype=float)

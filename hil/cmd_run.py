@@ -56,8 +56,12 @@ def _common(p, default_interface=None):
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--profile", default="native", choices=("native", "cia402"),
                    help="drive profile of fw-node and plant-sim: native (WHEEL_ENC/TORQUE_CMD) "
-                        "or cia402 (two emulated CiA 402 drives in cyclic synchronous torque, "
+                        "or cia402 (emulated CiA 402 drives in cyclic synchronous torque, "
                         "docs/deploy.md); cia402 needs socketcan processes (default: native)")
+    p.add_argument("--axes-per-node", type=int, choices=(1, 2), default=1,
+                   help="cia402: 1 = a single-axis drive per wheel (default); 2 = one dual-axis "
+                        "drive for both wheels: SYNC + 1 RPDO + 1 TPDO a cycle, the bus load "
+                        "within 35 %% at 1 kHz (docs/protocol.md)")
 
 
 def add_parser(sub) -> None:
@@ -132,6 +136,7 @@ def _run(args) -> int:
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     kw["spec"] = args.spec
     items, kill_at = _fault_items(sc, args.fault)
+    _check_axes(args)
     if interface == "virtual" and args.profile != "native":
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil run ...`)")
@@ -155,9 +160,18 @@ def _run(args) -> int:
                                    faults=items or None, plant_channel=args.plant_channel,
                                    kill_fw_at_s=kill_at,
                                    lockstep_timeout_ms=args.lockstep_timeout_ms,
-                                   profile=args.profile, **kw)
+                                   profile=args.profile, axes_per_node=args.axes_per_node, **kw)
     print(runner.summary_line(res["metrics"], out))
     return 0
+
+
+def _check_axes(args):
+    if args.axes_per_node != 1 and args.profile != "cia402":
+        raise UserError("--axes-per-node is a setting of the cia402 profile: add --profile cia402")
+
+
+def _profile_name(args) -> str:
+    return "cia402" + (f" ({args.axes_per_node} axes per node)" if args.axes_per_node != 1 else "")
 
 
 def _bitrate(value):
@@ -207,6 +221,7 @@ def _compare(args) -> int:
     channel, interface = bus.resolve(args.channel, args.interface)
     kw = {} if args.transient_s is None else {"transient_s": args.transient_s}
     runner.gain_bounds(args.spec)       # the spec checked before any run (the oracle reads it too)
+    _check_axes(args)
     if interface == "virtual" and args.profile != "native":
         raise UserError("--profile cia402 runs fw-node and plant-sim as processes: it needs "
                         "socketcan (e.g. inside `hil sandbox -- hil compare ...`)")
@@ -237,14 +252,15 @@ def _compare(args) -> int:
                                         link="virtual", spec=args.spec, **kw)
         return runner.run_processes(args.scenario, mode, channel=channel, interface=interface,
                                     table=args.table, out=sub, progress=not args.no_progress,
-                                    spec=args.spec, profile=args.profile, **kw)
+                                    spec=args.spec, profile=args.profile,
+                                    axes_per_node=args.axes_per_node, **kw)
 
     where = "in-process virtual bus" if interface == "virtual" else f"{interface} {channel}"
     if plan is not None:
         where = plan.line
     print(f"hil compare: {sc.name} over {where}"
-          + (", drive profile cia402 (the float oracle and the matched-effort classical run "
-             "in-process, native)" if args.profile == "cia402" else ""))
+          + (f", drive profile {_profile_name(args)} (the float oracle and the matched-effort "
+             "classical run in-process, native)" if args.profile == "cia402" else ""))
     res = compare.compare(sc, run_fn, out, with_oracle=not args.no_oracle,
                           progress=not args.no_progress, artifact=artifact,
                           with_matched=not args.no_matched, fis_spec=str(args.spec),

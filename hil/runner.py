@@ -160,7 +160,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                   lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
                   plant_channel: str = "vcan1", kill_fw_at_s: float | None = None,
-                  profile: str = "native") -> dict:
+                  profile: str = "native", axes_per_node: int = 1) -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
     (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
     metrics then lack bus load and latencies.
@@ -169,7 +169,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     `hil gateway` forwards between the two buses through the faults; the recorder stays on
     the firmware's side. kill_fw_at_s: SIGKILL fw-node when the plant's clock passes it.
     lockstep_timeout_ms: how long the plant waits for a tick's torque (default 2000 ms, a
-    loaded machine is no fault; 50 ms with bus faults, where frames are lost on purpose)."""
+    loaded machine is no fault; 50 ms with bus faults, where frames are lost on purpose).
+    axes_per_node (cia402): 2 = one dual-axis drive for both wheels."""
     if lockstep_timeout_ms is None:
         lockstep_timeout_ms = FAULTY_LOCKSTEP_TIMEOUT_MS if faults else LOCKSTEP_TIMEOUT_MS
     from .bus import open_bus
@@ -213,6 +214,9 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         # timeout's slack (docs/deploy.md)
         fw_argv += ["--profile", "cia402", "--sync", "lockstep" if clock == "lockstep" else "clock"]
         plant_argv += ["--profile", "cia402"]
+        if axes_per_node != 1:
+            fw_argv += ["--axes-per-node", str(axes_per_node)]
+            plant_argv += ["--axes-per-node", str(axes_per_node)]
         if clock == "lockstep":
             # a firmware-side miss costs the lockstep one period (TPDOs carry no SYNC
             # number): wait long for the drives, and let the stale check wait longer
@@ -224,6 +228,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                             str(int(math.ceil(2 * slack_ms / (sc.control_period_s * 1e3))))]
     elif profile != "native":
         raise UserError(f"unknown drive profile {profile!r} (use native or cia402)")
+    elif axes_per_node != 1:
+        raise UserError("axes per node is a cia402 setting: it needs --profile cia402")
     children_box = {}
 
     def plant_done() -> bool:
@@ -288,7 +294,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     plant = trace_mod.read_csv(plant_trace) if plant_trace.exists() else {}
     messages = buslog.read_log(out / "bus.log") if record else None
     extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
-             "profile": profile,
+             "profile": profile, **({"axes_per_node": axes_per_node} if profile == "cia402" else {}),
              "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
              "loop_wall_s": sess.loop_wall_s()}
     return finish(out, sc, fw, plant, messages, extra, spec, transient_s)
