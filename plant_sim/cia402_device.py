@@ -114,6 +114,7 @@ class DriveNode:
         network.add_node(self.node)
         self.node_id = node_id
         self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
         self.axes = [DriveAxis(self, k) for k in range(n_axes)]
         self.counts_per_rev = counts_per_rev
         self._set_resolution()
@@ -140,6 +141,13 @@ class DriveNode:
                     raise SdoAbortedError(0x06090030)     # value range: only CST is supported
                 self.node.data_store.setdefault(p402.MODES_DISPLAY + ax.offset, {})[0] = bytes(data)
         self._check_write(index, subindex, data)
+
+    def _on_read(self, index, subindex, od):
+        """An SDO read of a statusword: the axis' state now (the dictionary holds none)."""
+        for ax in self.axes:
+            if index == p402.STATUSWORD + ax.offset:
+                return ax.statusword
+        return None
 
     def _check_write(self, index, subindex, data) -> None:
         """A subclass refuses (SdoAbortedError) what its PDOs cannot do."""
