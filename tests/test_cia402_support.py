@@ -1,13 +1,20 @@
 """Shared helpers of the tests/test_cia402_*.py files (no tests here): the CiA 402 firmware
-node and the emulated drive pair joined by an in-process, in-order bus on a simulated clock,
-with the harness frames (origin, segments, ARM) sent the way hil does."""
+node and the emulated drives joined by an in-process, in-order bus on a simulated clock,
+with the harness frames (origin, segments, ARM) sent the way hil does (Pump); and the same
+two nodes each on its real I/O loop and its own python-can bus (NodeRig)."""
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
+
+import can
 
 from firmware_py import cia402 as p402
 from firmware_py import controller as ctl
 from firmware_py import wire
+from firmware_py.node import monotonic_us
+from plant_sim import node as plant_node
 from plant_sim.cia402_drive import Cia402PlantNode
 from plant_sim.node import PlantNode
 from specfmt.scenario import load_scenario
@@ -127,3 +134,74 @@ class Pump:
 
     def frames(self, cid, src=None, since=0):
         return [(d, t) for s, c, d, t in self.bus[since:] if c == cid and (src is None or s == src)]
+
+
+def node_bus(interface: str, channel: str):
+    b = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+    if interface == "socketcan":
+        import socket
+        # a loaded machine may leave a socket unread for a while: room for ~100k frames
+        b.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 16 << 20)
+    return b
+
+
+class NodeRig:
+    """Pump's two nodes, each driven by its real I/O loop on its own bus of `interface`
+    (socketcan vcan0, or python-can's virtual bus on the host), with a harness and a
+    recorder on two more."""
+
+    def __init__(self, interface: str, channel: str, **kw):
+        self.p = Pump("cia402", **kw)
+        self.rec = node_bus(interface, channel)
+        self.hil = node_bus(interface, channel)
+        self.fw_bus, self.pl_bus = node_bus(interface, channel), node_bus(interface, channel)
+        self.fw_stop = threading.Event()
+        self.pl_stop = threading.Event()
+        self.threads = [
+            threading.Thread(target=p402.run, args=(self.fw_bus, self.p.fw, self.fw_stop.is_set,
+                                                    monotonic_us), daemon=True),
+            threading.Thread(target=plant_node.run, args=(self.p.plant, self.pl_bus,
+                                                          time.monotonic, self.pl_stop.is_set),
+                             daemon=True)]
+        self.log = []
+        self.threads.append(threading.Thread(target=self._record, daemon=True))
+
+    def _record(self):
+        # a thread of its own: a socket left unread overflows while the nodes run
+        while not self.pl_stop.is_set():
+            m = self.rec.recv(timeout=0.05)
+            if m is not None:
+                self.log.append((m.arbitration_id, bytes(m.data)))
+
+    def __enter__(self):
+        for t in self.threads:
+            t.start()
+        time.sleep(0.2)
+        s = self.p.s
+        frames = [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))]
+        for seq, seg in enumerate(self.p.sc.segments):
+            frames += segment_frames(s, seq, round(seg.duration_s * 1000), seg.v_r,
+                                     seg.omega_r, seg.a_r, seg.alpha_r)
+        frames.append((wire.FW_CMD, s.frame(wire.FW_CMD, CMD=ctl.CMD_ARM, MODE=ctl.MODE_CLASSICAL)))
+        for cid, data in frames:
+            self.hil.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+        return self
+
+    def record_until(self, cond, timeout_s=60.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if cond():
+                return True
+            time.sleep(0.01)
+        return False
+
+    def __exit__(self, *exc):
+        self.fw_stop.set()
+        self.pl_stop.set()
+        for t in self.threads:
+            t.join(timeout=5)
+        for b in (self.rec, self.hil, self.fw_bus, self.pl_bus):
+            b.shutdown()
+
+    def frames(self, cid):
+        return [d for c, d in self.log if c == cid]

@@ -3,19 +3,15 @@ node loop and the emulated drives each on their own socket, the harness on a thi
 recorder on a fourth. Same plant trajectory as the in-process run, byte for byte."""
 from __future__ import annotations
 
-import threading
 import time
 
-import can
 import pytest
 
 from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
-from firmware_py.node import monotonic_us
 from plant_sim import cia402_profile as dp
-from plant_sim import node as plant_node
-from test_cia402_support import Pump
+from test_cia402_support import NodeRig, Pump, node_bus
 
 pytestmark = pytest.mark.vcan
 
@@ -27,72 +23,12 @@ N = 500              # ticks compared: the machine may be loaded, keep the runs 
 
 
 def bus():
-    import socket
-    b = can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=False)
-    # a loaded machine may leave a socket unread for a while: room for ~100k frames
-    b.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 16 << 20)
-    return b
+    return node_bus("socketcan", "vcan0")
 
 
-class Rig:
-    """Pump's two nodes, each driven by its real I/O loop on its own vcan0 socket."""
-
-    def __init__(self, **kw):
-        self.p = Pump("cia402", **kw)
-        self.rec = bus()
-        self.hil = bus()
-        self.fw_bus, self.pl_bus = bus(), bus()
-        self.fw_stop = threading.Event()
-        self.pl_stop = threading.Event()
-        self.threads = [
-            threading.Thread(target=p.run, args=(self.fw_bus, self.p.fw, self.fw_stop.is_set,
-                                                 monotonic_us), daemon=True),
-            threading.Thread(target=plant_node.run, args=(self.p.plant, self.pl_bus,
-                                                          time.monotonic, self.pl_stop.is_set),
-                             daemon=True)]
-        self.log = []
-        self.threads.append(threading.Thread(target=self._record, daemon=True))
-
-    def _record(self):
-        # a thread of its own: a socket left unread overflows while the nodes run
-        while not self.pl_stop.is_set():
-            m = self.rec.recv(timeout=0.05)
-            if m is not None:
-                self.log.append((m.arbitration_id, bytes(m.data)))
-
-    def __enter__(self):
-        for t in self.threads:
-            t.start()
-        time.sleep(0.2)
-        s = self.p.s
-        frames = [(wire.REF_ORIGIN, s.frame(wire.REF_ORIGIN, X=0, Y=0, TH=0))]
-        from test_fw_support import segment_frames
-        for seq, seg in enumerate(self.p.sc.segments):
-            frames += segment_frames(s, seq, round(seg.duration_s * 1000), seg.v_r,
-                                     seg.omega_r, seg.a_r, seg.alpha_r)
-        frames.append((wire.FW_CMD, s.frame(wire.FW_CMD, CMD=ctl.CMD_ARM, MODE=ctl.MODE_CLASSICAL)))
-        for cid, data in frames:
-            self.hil.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
-        return self
-
-    def record_until(self, cond, timeout_s=60.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            if cond():
-                return True
-            time.sleep(0.01)
-        return False
-
-    def __exit__(self, *exc):
-        self.fw_stop.set()
-        self.pl_stop.set()
-        for t in self.threads:
-            t.join(timeout=5)
-        for b in (self.rec, self.hil, self.fw_bus, self.pl_bus):
-            b.shutdown()
-
-    def frames(self, cid):
-        return [d for c, d in self.log if c == cid]
+def Rig(**kw):
+    """Pump's two nodes on vcan0, each on its real I/O loop and socket."""
+    return NodeRig("socketcan", "vcan0", **kw)
 
 
 def test_run_over_vcan_enables_the_drives_commands_every_sync_and_matches_in_process():
