@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     bus = p.add_argument_group("bus")
     bus.add_argument("--profile", choices=("native", "cia402"), default="native",
                      help="drive profile: native = WHEEL_ENC in, TORQUE_CMD out "
-                          "(protocol/robot.dbc); cia402 = CANopen master of two CiA 402 drives "
-                          "in cyclic synchronous torque (docs/deploy.md; default: %(default)s)")
+                          "(protocol/robot.dbc); cia402 = CANopen master of CiA 402 drives in "
+                          "cyclic synchronous torque, two single-axis drives or one dual-axis "
+                          "drive (--axes-per-node 2; docs/deploy.md; default: %(default)s)")
     bus.add_argument("--channel", default="vcan0",
                      help="CAN channel, e.g. vcan0 or can0 (default: %(default)s)")
     bus.add_argument("--interface", default="socketcan",
