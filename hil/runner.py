@@ -185,7 +185,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                   lockstep_timeout_ms: float | None = None, spec=DEFAULT_SPEC,
                   record: bool = True, faults: dict | None = None,
                   plant_channel: str = "vcan1", kill_fw_at_s: float | None = None,
-                  kill_plant_at_s: float | None = None, profile: str = "native") -> dict:
+                  kill_plant_at_s: float | None = None, profile: str = "native",
+                  axes_per_node: int = 1) -> dict:
     """record=False: no bus log, and the harness's socket takes only the frames it acts on
     (a kernel filter), so the harness costs the loop nothing: for rate measurements. The
     metrics then lack bus load and latencies.
@@ -199,7 +200,9 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
 
     A run cut short (Ctrl-C or SIGTERM, a node that dies, a stall) still writes trace.csv
     and metrics.json for the ticks both nodes traced, marked interrupted with the cause
-    (hil.partial), then raises: KeyboardInterrupt, RunCut, or UserError if nothing ran."""
+    (hil.partial), then raises: KeyboardInterrupt, RunCut, or UserError if nothing ran.
+
+    axes_per_node (cia402): 2 = one dual-axis drive for both wheels."""
     if lockstep_timeout_ms is None:
         lockstep_timeout_ms = FAULTY_LOCKSTEP_TIMEOUT_MS if faults else LOCKSTEP_TIMEOUT_MS
     from .bus import open_bus
@@ -243,6 +246,9 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         # timeout's slack (docs/deploy.md)
         fw_argv += ["--profile", "cia402", "--sync", "lockstep" if clock == "lockstep" else "clock"]
         plant_argv += ["--profile", "cia402"]
+        if axes_per_node != 1:
+            fw_argv += ["--axes-per-node", str(axes_per_node)]
+            plant_argv += ["--axes-per-node", str(axes_per_node)]
         if clock == "lockstep":
             # a firmware-side miss costs the lockstep one period (TPDOs carry no SYNC
             # number): wait long for the drives, and let the stale check wait longer
@@ -254,6 +260,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                             str(int(math.ceil(2 * slack_ms / (sc.control_period_s * 1e3))))]
     elif profile != "native":
         raise UserError(f"unknown drive profile {profile!r} (use native or cia402)")
+    elif axes_per_node != 1:
+        raise UserError("axes per node is a cia402 setting: it needs --profile cia402")
     children_box = {}
 
     def plant_done() -> bool:
@@ -325,6 +333,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         messages = buslog.read_log(out / "bus.log") if record else None
         extra = {"mode": mode, "clock": clock, "can_bus": f"{interface} {channel}", "runner": "processes",
                  "profile": profile,
+                 **({"axes_per_node": axes_per_node} if profile == "cia402" else {}),
                  "wall_time_s": wall, "firmware_faults_seen": sess.faults_seen,
                  "loop_wall_s": sess.loop_wall_s()}
         if cut is not None:
