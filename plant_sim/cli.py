@@ -118,8 +118,8 @@ class TraceWriter:
         self.f.write(",".join(TickRecord.COLUMNS) + "\n")
 
     def __call__(self, rec) -> None:
-        self.f.write(",".join(repr(v) if isinstance(v, float) else str(v)
-                              for v in (getattr(rec, c) for c in rec.COLUMNS)) + "\n")
+        # rec is a TickRecord (a named tuple in COLUMNS order); repr of an int is its str
+        self.f.write(",".join(map(repr, rec)) + "\n")
         self.f.flush()
 
     def close(self) -> None:

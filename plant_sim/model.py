@@ -38,8 +38,8 @@ step(). The sensor values at tick k are those of time k*dt, before the step.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
+import typing
 
 from .drive import Drive
 from specfmt.scenario import Scenario
@@ -47,10 +47,10 @@ from .sensors import PoseSensorModel, encoder_count
 from specfmt.vehicle import Vehicle
 
 
-@dataclasses.dataclass(frozen=True)
-class TickRecord:
+class TickRecord(typing.NamedTuple):
     """One row of the plant trace (docs/contracts.md): the state at t = tick*dt and the
-    torques applied over [t, t + dt)."""
+    torques applied over [t, t + dt). (A named tuple: one is made every tick, and a frozen
+    dataclass took ~5 us of the plant's lockstep tick to build.)"""
     tick: int
     t: float
     x: float
@@ -143,6 +143,9 @@ class Dynamics:
         h2, h6 = h / 2, h / 6
         slip = self.slip.value if self.slip else None
         x, y, th, v, w, pr, pl = s
+        # float constants (2.0, not 2) keep CPython on its float-float fast path; same bits.
+        # The slip at the end of a step is the one at the start of the next (the same t + h)
+        s_a = slip(t) if slip else 0.0
         for _ in range(n):
             # stage derivatives of (x, y, th, v, w); wheel angles are linear in v, w
             dx1, dy1, dv1, dw1 = v * cos(th), v * sin(th), acc + d * w * w, rot - mdJ * w * v
@@ -152,18 +155,20 @@ class Dynamics:
             dx3, dy3, dv3, dw3 = v3 * cos(th3), v3 * sin(th3), acc + d * w3 * w3, rot - mdJ * w3 * v3
             th4, v4, w4 = th + h * w3, v + h * dv3, w + h * dw3
             dx4, dy4, dv4, dw4 = v4 * cos(th4), v4 * sin(th4), acc + d * w4 * w4, rot - mdJ * w4 * v4
-            vs = v + 2 * v2 + 2 * v3 + v4
-            ws = w + 2 * w2 + 2 * w3 + w4
-            x += h6 * (dx1 + 2 * dx2 + 2 * dx3 + dx4)
+            vs = v + 2.0 * v2 + 2.0 * v3 + v4
+            ws = w + 2.0 * w2 + 2.0 * w3 + w4
+            x += h6 * (dx1 + 2.0 * dx2 + 2.0 * dx3 + dx4)
             if slip:
-                x += h6 * (slip(t) + 4 * slip(t + h2) + slip(t + h))
-                t += h
-            y += h6 * (dy1 + 2 * dy2 + 2 * dy3 + dy4)
+                t_end = t + h
+                s_b = slip(t_end)
+                x += h6 * (s_a + 4.0 * slip(t + h2) + s_b)
+                t, s_a = t_end, s_b
+            y += h6 * (dy1 + 2.0 * dy2 + 2.0 * dy3 + dy4)
             th += h6 * ws
             pr += h6 * (vs + R * ws) / r
             pl += h6 * (vs - R * ws) / r
-            v += h6 * (dv1 + 2 * dv2 + 2 * dv3 + dv4)
-            w += h6 * (dw1 + 2 * dw2 + 2 * dw3 + dw4)
+            v += h6 * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
+            w += h6 * (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4)
         return (x, y, th, v, w, pr, pl)
 
 

@@ -16,7 +16,7 @@ are a 4-bit counter stepping by 1 per frame of that id (the DBC's CM_ comment).
 """
 from __future__ import annotations
 
-import dataclasses
+import typing
 
 from specfmt import dbc
 from specfmt.dbc import DBC_PATH, database  # noqa: F401 (the one loader, used here and by tests)
@@ -52,8 +52,26 @@ def crc8_j1850(data: bytes) -> int:
     return c ^ 0xFF
 
 
+def _id_state(can_id: int) -> int:
+    """The CRC register after the id's two bytes (the same for every frame of that id)."""
+    c = 0xFF
+    for b in (can_id & 0xFF, (can_id >> 8) & 0xFF):
+        c = _CRC_TABLE[c ^ b]
+    return c
+
+
+_ID_STATE: dict[int, int] = {}
+
+
 def frame_crc(can_id: int, data: bytes) -> int:
-    return crc8_j1850(bytes((can_id & 0xFF, (can_id >> 8) & 0xFF)) + bytes(data[1:]))
+    """crc8_j1850 of the id as two little-endian bytes, then data[1:]."""
+    c = _ID_STATE.get(can_id)
+    if c is None:
+        c = _ID_STATE[can_id] = _id_state(can_id)
+    t = _CRC_TABLE
+    for b in data[1:]:
+        c = t[c ^ b]
+    return c ^ 0xFF
 
 
 def seal(can_id: int, data: bytes) -> bytes:
@@ -62,8 +80,7 @@ def seal(can_id: int, data: bytes) -> bytes:
 
 
 
-@dataclasses.dataclass(frozen=True)
-class TorqueCmd:
+class TorqueCmd(typing.NamedTuple):     # one a tick: a named tuple builds ~10x faster
     cnt: int
     echo: int
     tau_r: float     # N*m
@@ -77,17 +94,21 @@ class Packer:
         msg = database().get_message_by_frame_id(can_id)
         self.length = msg.length
         self.layout = {}
+        self._range = {}
         for sig in msg.signals:
             if sig.byte_order != "little_endian":
                 raise ValueError(f"{msg.name}.{sig.name}: only little-endian signals are supported")
-            self.layout[sig.name] = (sig.start, (1 << sig.length) - 1, sig.is_signed,
-                                     sig.length)
+            mask = (1 << sig.length) - 1
+            self.layout[sig.name] = (sig.start, mask, sig.is_signed, sig.length)
+            lo, hi = ((-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed
+                      else (0, mask))
+            self._range[sig.name] = (sig.start, mask, lo, hi)
 
     def pack(self, signals: dict) -> bytes:
         word = 0
+        rng = self._range
         for name, val in signals.items():
-            start, mask, signed, length = self.layout[name]
-            lo, hi = (-(1 << (length - 1)), (1 << (length - 1)) - 1) if signed else (0, mask)
+            start, mask, lo, hi = rng[name]
             if not lo <= val <= hi:
                 raise ValueError(f"{name} = {val} outside [{lo}, {hi}]")
             word |= (val & mask) << start
@@ -112,10 +133,11 @@ class Transmitter:
         self._cnt = {i: 0 for i in self._packers}
 
     def _pack(self, can_id: int, signals: dict) -> bytes:
+        """signals: a dict of the caller's own, to which CNT is added."""
         cnt = self._cnt[can_id]
         self._cnt[can_id] = (cnt + 1) & 0xF
-        raw = self._packers[can_id].pack({"CNT": cnt, **signals})
-        return seal(can_id, raw)
+        signals["CNT"] = cnt
+        return seal(can_id, self._packers[can_id].pack(signals))
 
     def wheel_enc(self, enc_r: int, enc_l: int, flags: int = 0) -> bytes:
         return self._pack(WHEEL_ENC, {"FLAGS": flags, "ENC_R": enc_r, "ENC_L": enc_l})
