@@ -59,8 +59,15 @@ def stuffed_region(arb_id: int, data: bytes, extended: bool = False,
 
 
 def stuff_bits(bits) -> int:
-    """How many stuff bits a transmitter inserts into `bits`."""
-    n, run, last = 0, 0, None
+    """How many stuff bits a transmitter inserts into `bits` (the stuff bit starts the
+    next run)."""
+    return _stuff_state(bits)[0]
+
+
+def _stuff_state(bits, last=None, run=0) -> tuple[int, int | None, int]:
+    """stuff_bits from a given state (the last bit and the length of its run): (stuff bits,
+    last, run) after `bits`."""
+    n = 0
     for b in bits:
         if b == last:
             run += 1
@@ -68,15 +75,60 @@ def stuff_bits(bits) -> int:
             run, last = 1, b
         if run == 5:
             n += 1
-            run, last = 1, 1 - b      # the stuff bit starts the next run
-    return n
+            run, last = 1, 1 - b
+    return n, last, run
+
+
+def _tables():
+    """CRC-15 a byte at a time, and stuffing a byte at a time from each of the 9 states
+    (none yet, or bit 0/1 in a run of 1..4): index 1 + 4 * last + run - 1."""
+    crc = tuple(_crc15(_field(byte, 8)) for byte in range(256))
+    states = [(None, 0)] + [(last, run) for last in (0, 1) for run in (1, 2, 3, 4)]
+    index = {st: i for i, st in enumerate(states)}
+    stuff = []
+    for last, run in states:
+        row = []
+        for byte in range(256):
+            n, l2, r2 = _stuff_state(_field(byte, 8), last, run)
+            row.append((n, index[(l2, r2)]))
+        stuff.append(tuple(row))
+    return crc, tuple(stuff), index
+
+
+_CRC15_TABLE, _STUFF_TABLE, _STUFF_INDEX = _tables()
 
 
 def frame_bits(arb_id: int, data: bytes = b"", extended: bool = False,
                remote: bool = False, dlc: int | None = None) -> int:
-    """Bits on the wire of one classic CAN frame, intermission included, exact stuffing."""
-    region = stuffed_region(arb_id, data, extended, remote, dlc)
-    return len(region) + stuff_bits(region) + 3 + 7 + IFS_BITS
+    """Bits on the wire of one classic CAN frame, intermission included, exact stuffing:
+    len(stuffed_region) + stuff_bits(stuffed_region) + 13, a byte at a time (a log of a
+    30 s run has ~75000 frames): the CRC-15 over the region padded in front with zeros
+    (which leave a zero register as it is), the stuff bits by a table of (stuff bits, next
+    state) per run state and byte, after the region's first width % 8 bits one by one."""
+    n = len(data) if dlc is None else dlc
+    if not 0 <= n <= 8:
+        raise ValueError(f"classic CAN DLC must be 0..8, got {n}")
+    rtr = 1 if remote else 0
+    if extended:
+        bits = ((((arb_id >> 18) << 2 | 3) << 18 | (arb_id & 0x3FFFF)) << 3 | rtr << 2) << 4 | n
+        width = 39
+    else:
+        bits = (arb_id << 3 | rtr << 2) << 4 | n
+        width = 19
+    if not remote:
+        bits = bits << 8 * n | int.from_bytes(bytes(data)[:n], "big")
+        width += 8 * n
+    crc, t = 0, _CRC15_TABLE
+    for byte in bits.to_bytes((width + 7) // 8, "big"):
+        crc = ((crc << 8) & 0x7FFF) ^ t[((crc >> 7) ^ byte) & 0xFF]
+    bits, width = bits << 15 | crc, width + 15
+    lead = width % 8
+    stuff, last, run = _stuff_state([(bits >> (width - 1 - i)) & 1 for i in range(lead)])
+    state, table = _STUFF_INDEX[(last, run)], _STUFF_TABLE
+    for byte in (bits & ((1 << (width - lead)) - 1)).to_bytes((width - lead) // 8, "big"):
+        k, state = table[state][byte]
+        stuff += k
+    return width + stuff + 3 + 7 + IFS_BITS
 
 
 def message_bits(msg) -> int:

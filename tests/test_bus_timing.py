@@ -66,6 +66,20 @@ def test_a_random_log_adds_up_to_can_utils_total():
     assert all(frame_bits(a, d) <= metrics.can_frame_bits_worst(len(d)) for a, d in frames)
 
 
+def test_the_byte_wise_count_is_the_bit_by_bit_one():
+    """frame_bits counts a byte at a time; stuffed_region + stuff_bits walk the bits as the
+    docstring says. Frames rich in long runs (0x00, 0xFF, nibbles) and random ones, both id
+    lengths, remote frames."""
+    r = random.Random(7)
+    for _ in range(4000):
+        ext, remote = r.random() < 0.3, r.random() < 0.1
+        arb, n = r.getrandbits(29 if ext else 11), r.randrange(9)
+        pool = (0x00, 0xFF, 0x0F, 0xF0, 0x1F, 0xF8, r.randrange(256))
+        data = bytes(r.choice(pool) if r.random() < 0.6 else r.randrange(256) for _ in range(n))
+        region = stuffed_region(arb, data, ext, remote, n)
+        assert frame_bits(arb, data, ext, remote, n) == len(region) + stuff_bits(region) + 13
+
+
 def _msg(arb, n=8):
     return can.Message(arbitration_id=arb, data=bytes(n), is_extended_id=False)
 
