@@ -1,11 +1,13 @@
-"""CPython cost of the firmware's side of one control cycle, native vs cia402 profile ->
-bench/results/cia402_cycle.json.
+"""CPython cost of the firmware's side of one control cycle, native vs the cia402 profiles
+-> bench/results/cia402_cycle.json.
 
 native: Firmware.on_frame(WHEEL_ENC) (decode, tick, TORQUE_CMD). cia402: the two TPDO1
 frames into Cia402Firmware.on_frame, the second of which runs the same control tick and
-builds both RPDOs (plus, in the adapter, the WHEEL_ENC frame it hands the core). Runs the
-first --ticks of the scenario closed loop on the in-order bus of tests/test_cia402_support.py
-with the real table; only the firmware calls are timed.
+builds both RPDOs (plus, in the adapter, the WHEEL_ENC frame it hands the core).
+cia402_dual_axis (--axes-per-node 2): the one TPDO2 with both positions (and the statusword
+TPDO1 of the cycles that have one), one RPDO1. Runs the first --ticks of the scenario closed
+loop on the in-order bus of tests/test_cia402_support.py with the real table; only the
+firmware calls are timed.
 
     .venv/bin/python bench/cia402_cycle.py [--ticks 5000] [--table build/paper.flut]
 """
@@ -64,17 +66,20 @@ def main():
     args = ap.parse_args()
     art = load_artifact(Path(args.table).read_bytes())
     res = {"scenario": Path(args.scenario).name, "ticks": args.ticks, "python": sys.version.split()[0]}
-    for profile, ids in (("native", (wire.WHEEL_ENC,)),
-                         ("cia402", (p402.TPDO1_BASE + 2, p402.TPDO1_BASE + 3))):
-        run = Pump(profile, args.scenario, mode=ctl.MODE_FUZZY, artifact=art)
+    for name, profile, ids, cfg in (
+            ("native", "native", (wire.WHEEL_ENC,), {}),
+            ("cia402", "cia402", (p402.TPDO1_BASE + 2, p402.TPDO1_BASE + 3), {}),
+            ("cia402_dual_axis", "cia402", (p402.TPDO1_BASE + 2, p402.TPDO2_BASE + 2),
+             {"axes_per_node": 2})):
+        run = Pump(profile, args.scenario, mode=ctl.MODE_FUZZY, artifact=art, **cfg)
         samples = timed(run, ids)
         run.start()
         run.run_until(lambda: len(run.rows) >= args.ticks, 10 ** 9)
         us = sorted(s * 1e6 for s in samples[10:])
-        res[profile] = {"cycles": len(us), "median_us": round(statistics.median(us), 1),
-                        "p90_us": round(us[int(0.9 * len(us))], 1),
-                        "p99_us": round(us[int(0.99 * len(us))], 1)}
-        print(profile, res[profile])
+        res[name] = {"cycles": len(us), "median_us": round(statistics.median(us), 1),
+                     "p90_us": round(us[int(0.9 * len(us))], 1),
+                     "p99_us": round(us[int(0.99 * len(us))], 1)}
+        print(name, res[name])
     Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
     print(f"wrote {args.out}")
 

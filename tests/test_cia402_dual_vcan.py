@@ -84,8 +84,9 @@ def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
 def test_hil_run_with_a_dual_axis_drive(tmp_path, paper_flut):
     """fw-node and plant-sim with --profile cia402 --axes-per-node 2 as processes under hil
     run: the whole run, no fault, no miss, a complete log, one RPDO and one TPDO a tick."""
-    from hil import buslog, runner
     from test_cia402_support import SMOKE
+
+    from hil import buslog, runner
     res = runner.run_processes(SMOKE, "classical", profile="cia402", axes_per_node=2,
                                out=tmp_path, table=paper_flut, progress=False)
     m = res["metrics"]
