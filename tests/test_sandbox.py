@@ -189,11 +189,24 @@ def guests():
     return names
 
 
-def _guest_pids():
-    """Processes of any sandbox boot: UML, vng, virtme-run and QEMU all carry the boot's
-    work dir (/tmp/hil-sandbox-*) in their arguments."""
-    out = subprocess.run(["pgrep", "-f", "hil-sandbox-"], capture_output=True, text=True).stdout
+def _guest_pids(tmpdir):
+    """Processes of the sandbox boots started with TMPDIR=tmpdir: UML, vng, virtme-run and
+    QEMU all carry the boot's work dir (TMPDIR/hil-sandbox-*) in their arguments, so other
+    boots on the machine (another checkout's tests) are not counted."""
+    out = subprocess.run(["pgrep", "-f", f"{tmpdir}/hil-sandbox-"], capture_output=True,
+                         text=True).stdout
     return set(out.split())
+
+
+@pytest.fixture
+def boot_tmpdir(monkeypatch):
+    """A short TMPDIR of this test's own for the boots' work dirs."""
+    import shutil
+    import tempfile
+    d = tempfile.mkdtemp(prefix="sbx")
+    monkeypatch.setenv("TMPDIR", d)
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
 
 
 def _alive(pids) -> set:
@@ -209,10 +222,11 @@ def _alive(pids) -> set:
     return alive
 
 
-def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path, monkeypatch):
+def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path, monkeypatch,
+                                                              boot_tmpdir):
     monkeypatch.delenv("HIL_SANDBOX_CACHE")
     for name in guests:
-        before = _guest_pids()
+        before = _guest_pids(boot_tmpdir)
         marker = tmp_path / f"seen-{name}"
         r = subprocess.run(
             HIL + ["sandbox", "--backend", name, "--", "sh", "-c",
@@ -224,13 +238,13 @@ def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path,
         assert f"out-{name}" in r.stdout and "shm-ok" in r.stdout
         assert "err" in r.stderr and f"backend {name}" in r.stderr
         assert marker.read_text().strip() == str(tmp_path)
-        assert not _alive(_guest_pids() - before), f"a {name} process outlived the command"
+        assert not _alive(_guest_pids(boot_tmpdir) - before), f"a {name} process outlived the command"
 
 
-def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
+def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch, boot_tmpdir):
     monkeypatch.delenv("HIL_SANDBOX_CACHE")
     name = guests[0]
-    before = _guest_pids()
+    before = _guest_pids(boot_tmpdir)
     started = tmp_path / "started"
     p = subprocess.Popen(HIL + ["sandbox", "--backend", name, "--", "sh", "-c",
                                 f"touch {started}; sleep 300"],
@@ -240,7 +254,7 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch):
         while not started.exists():
             assert time.monotonic() < deadline, "guest never started the command"
             time.sleep(0.2)
-        ours = _guest_pids() - before
+        ours = _guest_pids(boot_tmpdir) - before
         assert ours, "no guest process while the command runs"
         p.send_signal(signal.SIGINT)
         p.wait(timeout=60)
