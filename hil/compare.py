@@ -20,6 +20,12 @@ from .metrics import clean_json
 _LOWER_IS_BETTER = ("peak |", "delay time", "settling time", "RMS", "ripple", "start-up peak")
 _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
 ORACLE_POSE_BOUND_M = 1e-3   # the fixed point's pose deviation from the float oracle
+# The faults by which the supervision says the loop lost its path. Where the float loop
+# itself ends in one, the pose bound is not applied: such a loop amplifies any difference
+# (heading_opp's fuzzy run: gains x (1 + 1e-9) move the float robot itself by 1.1 mm before
+# its TRACKING_LOST, docs/metrics.md), so no arithmetic can be held to a millimetre there;
+# that both end the same way is still checked.
+LOST_PATH_FAULTS = ("TRACKING_LOST", "OVERSPEED")
 NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 
@@ -183,15 +189,41 @@ def checks(deviation: dict | None, runs: dict) -> list[dict]:
     out = []
     if deviation is not None:
         d = deviation["pose_deviation_max_m"]
-        out.append({"check": "fixed point vs float oracle, pose deviation max",
-                    "value_m": d, "bound_m": ORACLE_POSE_BOUND_M,
-                    "passed": bool(d <= ORACLE_POSE_BOUND_M), "over_ticks": deviation["ticks"]})
         ef, eo = runs["fuzzy"]["metrics"].get("end"), runs.get("oracle", {}).get("metrics", {}).get("end")
+        c = {"check": "fixed point vs float oracle, pose deviation max",
+             "value_m": d, "bound_m": ORACLE_POSE_BOUND_M,
+             "passed": bool(d <= ORACLE_POSE_BOUND_M), "over_ticks": deviation["ticks"]}
+        if eo and eo.get("ended") == "fault" and eo.get("fault") in LOST_PATH_FAULTS:
+            c["passed"] = None
+            c["not_applied"] = f"the float loop itself lost its path ({eo['summary']})"
+        out.append(c)
         if ef and eo and not ef.get("cut"):     # a run cut from outside ends as it was cut
             same = (ef["ended"], ef["fault"]) == (eo["ended"], eo["fault"])
             out.append({"check": "fixed point and float oracle end the same way",
                         "fixed": ef["summary"], "oracle": eo["summary"], "passed": bool(same)})
     return out
+
+
+def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
+                 engine: str = "fast") -> dict:
+    """The oracle checks of `hil compare` alone: the fuzzy firmware in process on the table
+    `artifact` against the float oracle with `gains_fn` (hil.oracle.fuzzy_gains of the
+    table's spec), over the first n_ticks (None: the whole scenario). Returns the deviation,
+    the checks, how each run ended and the two merged traces (bench/oracle_check.py, the
+    host tests)."""
+    from . import runner
+    from . import trace as trace_mod
+    dt = sc.control_period_s
+    n = sc.n_ticks if n_ticks is None else min(n_ticks, sc.n_ticks)
+    _, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
+    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt), n)
+    flt = oracle_mod.run(sc, gains_fn, n_ticks=n)
+    ends = {"fuzzy": analysis.run_end(fixed, n, dt), "oracle": analysis.run_end(flt, n, dt)}
+    deviation = oracle_mod.deviation(fixed, flt)
+    runs = {k: {"metrics": {"end": e}} for k, e in ends.items()}
+    return {"ticks": n, "deviation": deviation, "checks": checks(deviation, runs),
+            "ends": {k: e["summary"] for k, e in ends.items()},
+            "traces": {"fixed": fixed, "oracle": flt}}
 
 
 def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str],
@@ -219,7 +251,7 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
                  + f" ticks of {dt_ms:g} ms): every figure and ratio in the tables below is "
                  f"over the common span, the first {span['common_ticks']} ticks "
                  f"(0 to {span['common_end_s'] + sc.control_period_s:.4g} s).", ""]
-    failed = [c for c in (checks_ or []) if not c["passed"]]
+    failed = [c for c in (checks_ or []) if c["passed"] is False]
     for c in failed:
         if "bound_m" in c:
             head.append(f"**Failed check**: {c['check']} {c['value_m'] * 1e3:.4g} mm, bound "
@@ -291,10 +323,13 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
             "is about the fuzzy controller.", ""]
     if deviation is not None:
         d = deviation
+        bound = next((c for c in checks_ or () if "bound_m" in c), None)
+        target = ("not applied, " + bound["not_applied"] if bound and bound["passed"] is None
+                  else "met" if d["pose_deviation_max_m"] <= ORACLE_POSE_BOUND_M else "**missed**")
         out += ["## Fixed point vs float oracle (fuzzy)", "",
                 f"- pose deviation: max {d['pose_deviation_max_m'] * 1e3:.4f} mm, "
-                f"RMS {d['pose_deviation_rms_m'] * 1e3:.4f} mm (target <= 1 mm: "
-                f"{'met' if d['pose_deviation_max_m'] <= 1e-3 else '**missed**'})",
+                f"RMS {d['pose_deviation_rms_m'] * 1e3:.4f} mm (target <= "
+                f"{ORACLE_POSE_BOUND_M * 1e3:g} mm: {target})",
                 f"- heading deviation max {d['heading_deviation_max_rad']:.3g} rad",
                 f"- torque deviation: max {d['torque_deviation_max_nm']:.4g} N m, "
                 f"RMS {d['torque_deviation_rms_nm']:.4g} N m",
@@ -305,7 +340,10 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
         for c in checks_:
             what = (f"{c['value_m'] * 1e3:.4g} mm (bound {c['bound_m'] * 1e3:g} mm)" if "bound_m" in c
                     else f"fixed point {c['fixed']}; oracle {c['oracle']}")
-            out.append(f"| {c['check']} | {'passed' if c['passed'] else '**FAILED**'}: {what} |")
+            verdict = ("not applied" if c["passed"] is None else "passed" if c["passed"]
+                       else "**FAILED**")
+            why = f"; {c['not_applied']}" if c["passed"] is None else ""
+            out.append(f"| {c['check']} | {verdict}: {what}{why} |")
         out.append("")
     out += ["## Bus and timing", "", "| | fuzzy | classical |", "|---|---|---|"]
     for key, label in (("bus_load", "bus load (worst-case stuffing, 1 Mbit/s)"),
@@ -441,7 +479,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         "ends": {k: v["metrics"]["end"]["summary"] for k, v in runs.items()},
         "table_span": span,
         "checks": checks_,
-        "checks_passed": all(c["passed"] for c in checks_),
+        "checks_passed": all(c["passed"] is not False for c in checks_),
         "ratios": {r[0]: r[4] for r in rows},
         "effort_ratio": eff,
         "common_bands": bands,

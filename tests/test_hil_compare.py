@@ -4,6 +4,7 @@ the report must say the wins were bought with effort."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -142,3 +143,29 @@ def test_compare_md_states_its_tie_threshold_and_every_figure(report):
                 "timing": {"latency_p50_s": 0.0}}
     assert compare._latency(lockstep, "latency_p50_s").startswith("n/a")
     assert compare._describe("fuzzy", lockstep) == "fuzzy (in-process virtual)"
+
+
+ORACLE_CHECK_TICKS = 1000    # the first second of each; bench/oracle_check.py runs them whole
+
+
+@pytest.fixture(scope="module")
+def paper_fis():
+    from lut_gen.mamdani import FIS
+    from specfmt.fis_spec import load_spec
+    return FIS.from_spec(load_spec("specs/paper_fis.toml"))
+
+
+@pytest.mark.parametrize("path", sorted(str(p) for p in (Path(__file__).resolve().parent.parent
+                                                         / "scenarios").glob("*.toml")),
+                         ids=lambda p: Path(p).stem)
+def test_the_oracle_checks_hold_on_every_scenario(path, paper_flut, paper_fis):
+    from hil import oracle
+    sc = load_scenario(path)
+    res = compare.oracle_check(sc, runner.load_artifact(paper_flut), oracle.fuzzy_gains(paper_fis),
+                               n_ticks=ORACLE_CHECK_TICKS)
+    assert res["deviation"]["ticks"] == min(ORACLE_CHECK_TICKS, sc.n_ticks)
+    pose = res["checks"][0]
+    assert pose["passed"], (pose, res["ends"])
+    assert all(c["passed"] for c in res["checks"]), res["checks"]
+    # the deviation is the fixed point's, not nothing: the two runs do differ
+    assert 0 < pose["value_m"] <= compare.ORACLE_POSE_BOUND_M

@@ -110,3 +110,46 @@ def test_the_origin_as_sent_is_the_frames():
     x, y, th = session.origin_as_sent(origin)
     assert (sig["X"], sig["Y"]) == (x, y) and abs(sig["TH"] - th) < 1e-12
     assert abs(th - 2.967) <= math.pi / 4096 and th != 2.967
+
+
+def _table_gains(artifact, scale=1.0):
+    """The firmware's table read in float: a gain function as cheap as the FIS is slow."""
+    q = 65536.0
+
+    def gains(ex, ey, eth):
+        k = artifact.gains(abs(round(ex * q)), abs(round(ey * q)), round(eth * q))
+        return tuple(scale * v / q for v in k)
+    return gains
+
+
+@pytest.mark.parametrize("name, ticks, lo, hi", [("heading_opp", 3600, 3e-4, math.inf),
+                                                 ("short_smoke", 2000, 0.0, 1e-5)])
+def test_where_the_float_loop_lost_its_path_a_billionth_moves_it(paper_artifact, name, ticks,
+                                                                 lo, hi):
+    """Why hil compare does not hold a run whose float loop ends in TRACKING_LOST to the 1 mm
+    bound: heading_opp's fuzzy loop (the robot spinning with its torques saturated until
+    TRACKING_LOST at ~3.5 s) moves its own robot by a third of the bound and more (1.1 mm
+    measured) when every gain is multiplied by 1 + 1e-9, where a tracking run moves by
+    micrometres. No arithmetic is that close to the float one."""
+    sc = load_scenario(f"scenarios/{name}.toml")
+    base = oracle.run(sc, _table_gains(paper_artifact), n_ticks=ticks)
+    bent = oracle.run(sc, _table_gains(paper_artifact, 1 + 1e-9), n_ticks=ticks)
+    moved = oracle.deviation(base, bent)["pose_deviation_max_m"]
+    assert lo < moved < hi
+    lost = name == "heading_opp"
+    assert (base["fault"][-1] == oracle.FAULT_TRACKING_LOST) == lost
+
+
+def test_the_float_oracle_runs_without_the_runner():
+    """The oracle stands beside the runs, not above them: running it (as hil compare's worker
+    does) loads neither the runner nor the in-process loop (test_fw_config_scenario checks
+    that it reads the firmware's defaults and codes)."""
+    import subprocess
+    import sys
+    code = ("import sys; "
+            f"from {oracle.__name__} import controller_for, classical_gains; "
+            "from specfmt.scenario import load_scenario; "
+            f"controller_for(load_scenario({SMOKE!r}), classical_gains(20, 20, 5, 30)); "
+            "sys.exit(sorted(m for m in sys.modules if m in ('hil.runner', 'hil.inprocess')) or 0)")
+    done = subprocess.run([sys.executable, "-c", code], timeout=120, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

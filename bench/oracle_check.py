@@ -1,0 +1,81 @@
+"""The oracle checks of `hil compare` on every scenario in scenarios/, whole: the fuzzy
+firmware in process (the fast engine where it can carry the run) against the float oracle
+(the FIS every tick, the slow part: ~2-3 min of CPU for the eight scenarios), and for each
+the float loop's own sensitivity: the oracle again with every gain times (1 + 1e-9), and how
+far that moves its robot -> bench/results/oracle_check.json.
+
+    .venv/bin/python bench/oracle_check.py [--table build/paper.flut] [--spec specs/paper_fis.toml]
+                                           [--only figure8,heading_opp] [--out F.json]
+
+Exit status 1 when a check fails (a pose deviation above the bound where it applies, or
+the two ending differently).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hil import compare, oracle, runner  # noqa: E402
+from hil.metrics import clean_json  # noqa: E402
+
+SENSITIVITY_EPS = 1e-9
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--table", default=str(ROOT / "build" / "paper.flut"))
+    ap.add_argument("--spec", default=str(ROOT / "specs" / "paper_fis.toml"))
+    ap.add_argument("--only", default=None, help="comma-separated scenario names")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "oracle_check.json"))
+    args = ap.parse_args()
+    from lut_gen.mamdani import FIS
+    from specfmt.fis_spec import load_spec
+    artifact = runner.load_artifact(args.table)
+    fis = FIS.from_spec(load_spec(args.spec))
+    only = set(args.only.split(",")) if args.only else None
+    results, ok = {}, True
+    for path in sorted((ROOT / "scenarios").glob("*.toml")):
+        if only and path.stem not in only:
+            continue
+        sc = runner.load_scenario(path)
+        t0 = time.process_time()
+        gains = oracle.fuzzy_gains(fis)
+        res = compare.oracle_check(sc, artifact, gains)
+        flt = res.pop("traces")["oracle"]
+        bent = oracle.run(sc, lambda ex, ey, eth: tuple(k * (1 + SENSITIVITY_EPS)
+                                                        for k in gains(ex, ey, eth)))
+        own = oracle.deviation(flt, bent)
+        res["sensitivity"] = {"gain_scale": 1 + SENSITIVITY_EPS,
+                              "pose_deviation_max_m": own["pose_deviation_max_m"],
+                              "ticks": own["ticks"]}
+        res["cpu_s"] = round(time.process_time() - t0, 1)
+        results[sc.name] = res
+        failed = [c["check"] for c in res["checks"] if c["passed"] is False]
+        ok = ok and not failed
+        pose = res["checks"][0]
+        verdict = ("not applied" if pose["passed"] is None else "passed" if pose["passed"]
+                   else "FAILED")
+        d = res["deviation"]
+        print(f"{sc.name}: pose deviation max {d['pose_deviation_max_m'] * 1e3:.4f} mm, RMS "
+              f"{d['pose_deviation_rms_m'] * 1e3:.4f} mm over {d['ticks']} ticks ({verdict}); "
+              f"gains x (1 + {SENSITIVITY_EPS:g}) move the float robot "
+              f"{own['pose_deviation_max_m'] * 1e3:.4f} mm; fixed {res['ends']['fuzzy']}, "
+              f"float {res['ends']['oracle']}" + (f"; FAILED: {', '.join(failed)}" if failed else ""),
+              flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(clean_json({
+        "table": Path(args.table).name, "spec": Path(args.spec).name,
+        "bound_m": compare.ORACLE_POSE_BOUND_M, "all_passed": ok, "scenarios": results}),
+        indent=2, sort_keys=True) + "\n")
+    print(f"-> {args.out}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
