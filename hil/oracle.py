@@ -7,7 +7,8 @@ heading), the pose fix blended in with the same gains, the reference integrated 
 from the segments and origin as the frames carry them (the firmware's input, in 1/4096
 steps), body-frame error, gains, laws (14) and (19)-(20) with dv_c/dt by backward
 difference, computed torque (17) in the P frame, saturation at the drive limit.
-It follows the firmware's supervision too (firmware_py.supervision): the wheel-speed
+It follows the firmware's pose gate (firmware_py.pose: an outlier fix is rejected, a run of
+them is POSE_LOST) and its supervision (firmware_py.supervision): the wheel-speed
 torque shaping, FAULT OVERSPEED and TRACKING_LOST, and the controlled stop after them; like
 the firmware's trace, its trace ends at the faulting tick (the plant runs on).
 What it leaves out is only what fixed point adds: Q formats, rounding, tables. The
@@ -39,12 +40,16 @@ _FW = FirmwareConfig()    # the firmware's defaults, the float side's too
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorConfig:
-    """The firmware's estimator settings (firmware_py.controller.FirmwareConfig defaults):
-    on each POSE_FIX, q += gain * (fix - q); measured v, omega are the mean over the last
-    `speed_window` ticks of the encoder increments."""
+    """The firmware's estimator settings (firmware_py.config.FirmwareConfig defaults):
+    on each POSE_FIX, q += gain * (fix - q), unless the fix is farther than gate_m from the
+    estimate in x or y (an outlier, rejected; gate_limit of them in a row: POSE_LOST; gate_m
+    0 = no gate); measured v, omega are the mean over the last `speed_window` ticks of the
+    encoder increments."""
     pose_gain: float = _FW.pose_gain_q16 / 65536
     theta_gain: float = _FW.pose_gain_theta_q16 / 65536
     speed_window: int = _FW.speed_window
+    gate_m: float = _FW.pose_gate_mm / 1000
+    gate_limit: int = _FW.pose_gate_limit
     # each fix's correction in equal parts over this many ticks; 1 here (at once), while
     # run() and from_firmware_config take the firmware's (FirmwareConfig: 10)
     pose_spread_ticks: int = 1
@@ -53,7 +58,8 @@ class EstimatorConfig:
     def from_firmware_config(cls, cfg) -> "EstimatorConfig":
         """From a firmware_py FirmwareConfig (hil.fw_config.firmware_config(scenario, mode))."""
         return cls(pose_gain=cfg.pose_gain_q16 / 65536, theta_gain=cfg.pose_gain_theta_q16 / 65536,
-                   speed_window=cfg.speed_window, pose_spread_ticks=cfg.pose_spread_ticks)
+                   speed_window=cfg.speed_window, pose_spread_ticks=cfg.pose_spread_ticks,
+                   gate_m=cfg.pose_gate_mm / 1000, gate_limit=cfg.pose_gate_limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,8 +84,8 @@ class SupervisionConfig:
 
 
 _FAULT = dbc.choices("FW_STATUS", "FAULT")
-FAULT_TRACKING_LOST, FAULT_OVERSPEED, FAULT_ENCODER_JUMP = (
-    _FAULT["TRACKING_LOST"], _FAULT["OVERSPEED"], _FAULT["ENCODER_JUMP"])
+FAULT_TRACKING_LOST, FAULT_OVERSPEED, FAULT_ENCODER_JUMP, FAULT_POSE_LOST = (
+    _FAULT["TRACKING_LOST"], _FAULT["OVERSPEED"], _FAULT["ENCODER_JUMP"], _FAULT["POSE_LOST"])
 
 
 class FloatController:
@@ -110,6 +116,8 @@ class FloatController:
         self.sup = sup
         self.max_wheel = getattr(vehicle, "max_wheel_speed_rad_s", 0.0)
         self.fault = 0
+        self.outliers = 0           # pose fixes rejected in a row
+        self.rejected = 0           # pose fixes rejected over the run
         self.stopping = False
         self.stop_result = None
         self._track_t = 0.0
@@ -120,10 +128,23 @@ class FloatController:
 
     def pose_fix(self, x: float, y: float, th: float) -> None:
         """A fix is blended in on arrival (before the odometry of the tick it precedes),
-        except before tick 0, where it becomes the start pose."""
+        except before tick 0, where it becomes the start pose, and an outlier (firmware_py's
+        pose gate: farther than gate_m from the estimate in x or y), which is rejected;
+        gate_limit of them in a row are FAULT POSE_LOST (zero torque from then on)."""
         if self.k == 0:
             self.last_fix = (x, y, th)
             return
+        if self.fault:
+            return
+        px, py, pth = self.pose
+        gate = self.est.gate_m
+        if gate > 0 and (abs(x - px) > gate or abs(y - py) > gate):
+            self.rejected += 1
+            self.outliers += 1
+            if self.outliers >= self.est.gate_limit:
+                self.fault = FAULT_POSE_LOST
+            return
+        self.outliers = 0
         while self.pend is not None:          # the previous fix's correction first
             self._apply_share()
         gp, gt = self.est.pose_gain, self.est.theta_gain

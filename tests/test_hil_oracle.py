@@ -51,6 +51,29 @@ def test_pose_fix_blending_and_encoder_wrap():
     assert ctl.pose[0] == pytest.approx(0.1 + step + 0.25 * (0.2 - 0.1 - step))
 
 
+def test_the_pose_gate_rejects_outliers_and_a_run_of_them_is_pose_lost():
+    """As firmware_py.pose: a fix farther than pose_gate_mm from the estimate in x or y is
+    not fused (faults_demo's 0.3 m outliers moved the float robot by 31 mm before); the
+    pose_gate_limit-th in a row is POSE_LOST, zero torque from then on."""
+    from firmware_py.config import FirmwareConfig
+    cfg = FirmwareConfig()
+    sc = load_scenario(SMOKE)
+    ctl = oracle.FloatController(sc.vehicle, 1e-3, sc.segments, (0.0, 0.0, 0.0),
+                                 oracle.classical_gains(20, 20, 5, 30))
+    assert ctl.est.gate_m == cfg.pose_gate_mm / 1000 and ctl.est.gate_limit == cfg.pose_gate_limit
+    ctl.tick(0, 0)
+    off = ctl.est.gate_m + 1e-3
+    ctl.pose_fix(off, 0.0, 0.0)
+    assert ctl.pose == (0.0, 0.0, 0.0) and ctl.rejected == 1 and ctl.pend is None
+    ctl.pose_fix(off - 2e-3, 0.0, 0.0)            # inside the gate: fused, the run of outliers ends
+    assert ctl.pose[0] == pytest.approx(0.25 * (off - 2e-3)) and ctl.outliers == 0
+    for _ in range(ctl.est.gate_limit):
+        assert not ctl.fault
+        ctl.pose_fix(0.0, -off, 0.0)
+    assert ctl.fault == oracle.FAULT_POSE_LOST and ctl.rejected == 1 + ctl.est.gate_limit
+    assert ctl.tick(0, 0) == (0.0, 0.0)
+
+
 def test_deviation_of_identical_runs_is_zero(classical_run):
     _, tr = classical_run
     d = oracle.deviation(tr, tr)
