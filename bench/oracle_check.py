@@ -5,7 +5,8 @@ the float loop's own sensitivity: the oracle again with every gain times (1 + 1e
 far that moves its robot -> bench/results/oracle_check.json.
 
     .venv/bin/python bench/oracle_check.py [--table build/paper.flut] [--spec specs/paper_fis.toml]
-                                           [--only figure8,heading_opp] [--out F.json]
+                                           [--only figure8,heading_opp] [--sensitivity all|none|NAMES]
+                                           [--out F.json]
 
 Exit status 1 when a check fails (a pose deviation above the bound where it applies, or
 the two ending differently).
@@ -27,11 +28,30 @@ from hil.metrics import clean_json  # noqa: E402
 SENSITIVITY_EPS = 1e-9
 
 
+def _report(sc, res) -> bool:
+    """One line for the scenario; False when a check failed."""
+    failed = [c["check"] for c in res["checks"] if c["passed"] is False]
+    pose = res["checks"][0]
+    verdict = ("not applied" if pose["passed"] is None else "passed" if pose["passed"]
+               else "FAILED")
+    d, own = res["deviation"], res.get("sensitivity")
+    print(f"{sc.name}: pose deviation max {d['pose_deviation_max_m'] * 1e3:.4f} mm, RMS "
+          f"{d['pose_deviation_rms_m'] * 1e3:.4f} mm over {d['ticks']} ticks ({verdict})"
+          + (f"; gains x (1 + {SENSITIVITY_EPS:g}) move the float robot "
+             f"{own['pose_deviation_max_m'] * 1e3:.4f} mm" if own else "")
+          + f"; fixed {res['ends']['fuzzy']}, float {res['ends']['oracle']}"
+          + (f"; FAILED: {', '.join(failed)}" if failed else ""), flush=True)
+    return not failed
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", default=str(ROOT / "build" / "paper.flut"))
     ap.add_argument("--spec", default=str(ROOT / "specs" / "paper_fis.toml"))
     ap.add_argument("--only", default=None, help="comma-separated scenario names")
+    ap.add_argument("--sensitivity", default="all",
+                    help="the scenarios to measure the float loop's own sensitivity on (a second "
+                         "oracle run each): all (default), none, or comma-separated names")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "oracle_check.json"))
     args = ap.parse_args()
     from lut_gen.mamdani import FIS
@@ -48,26 +68,21 @@ def main() -> int:
         gains = oracle.fuzzy_gains(fis)
         res = compare.oracle_check(sc, artifact, gains)
         flt = res.pop("traces")["oracle"]
-        bent = oracle.run(sc, lambda ex, ey, eth: tuple(k * (1 + SENSITIVITY_EPS)
-                                                        for k in gains(ex, ey, eth)))
+        if args.sensitivity == "none" or (args.sensitivity != "all"
+                                          and sc.name not in args.sensitivity.split(",")):
+            res["cpu_s"] = round(time.process_time() - t0, 1)
+            results[sc.name] = res
+            ok = _report(sc, res) and ok
+            continue
+        bent = oracle.run(sc, lambda ex, ey, eth, g=gains: tuple(k * (1 + SENSITIVITY_EPS)
+                                                                 for k in g(ex, ey, eth)))
         own = oracle.deviation(flt, bent)
         res["sensitivity"] = {"gain_scale": 1 + SENSITIVITY_EPS,
                               "pose_deviation_max_m": own["pose_deviation_max_m"],
                               "ticks": own["ticks"]}
         res["cpu_s"] = round(time.process_time() - t0, 1)
         results[sc.name] = res
-        failed = [c["check"] for c in res["checks"] if c["passed"] is False]
-        ok = ok and not failed
-        pose = res["checks"][0]
-        verdict = ("not applied" if pose["passed"] is None else "passed" if pose["passed"]
-                   else "FAILED")
-        d = res["deviation"]
-        print(f"{sc.name}: pose deviation max {d['pose_deviation_max_m'] * 1e3:.4f} mm, RMS "
-              f"{d['pose_deviation_rms_m'] * 1e3:.4f} mm over {d['ticks']} ticks ({verdict}); "
-              f"gains x (1 + {SENSITIVITY_EPS:g}) move the float robot "
-              f"{own['pose_deviation_max_m'] * 1e3:.4f} mm; fixed {res['ends']['fuzzy']}, "
-              f"float {res['ends']['oracle']}" + (f"; FAILED: {', '.join(failed)}" if failed else ""),
-              flush=True)
+        ok = _report(sc, res) and ok
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(clean_json({
         "table": Path(args.table).name, "spec": Path(args.spec).name,
