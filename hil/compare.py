@@ -22,7 +22,7 @@ _TIE = 0.02   # ratios within 2 % of 1 are reported as a tie
 ORACLE_POSE_BOUND_M = 1e-3   # the fixed point's pose deviation from the float oracle
 # The faults by which the supervision says the loop lost its path. Where the float loop
 # itself ends in one, the pose bound is not applied: such a loop amplifies any difference
-# (heading_opp's fuzzy run: gains x (1 + 1e-9) move the float robot itself by 1.1 mm before
+# (heading_opp's fuzzy run: gains x (1 + 1e-9) move the float robot itself by 0.86 mm before
 # its TRACKING_LOST, docs/metrics.md), so no arithmetic can be held to a millimetre there;
 # that both end the same way is still checked.
 LOST_PATH_FAULTS = ("TRACKING_LOST", "OVERSPEED")

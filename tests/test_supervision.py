@@ -230,7 +230,7 @@ def test_an_oracle_deviation_above_its_bound_is_a_failed_check():
 
 def test_the_pose_bound_is_not_applied_where_the_float_loop_lost_its_path():
     """heading_opp's fuzzy float loop ends in TRACKING_LOST and is there so sensitive that a
-    gain change of 1e-9 moves it by a millimetre (test_hil_oracle): the deviation is reported,
+    gain change of 1e-9 moves it by 0.86 mm (test_hil_oracle): the deviation is reported,
     the bound not applied, and the two must still end the same way."""
     def end(fault):
         e = {"ended": "fault" if fault else "completed", "fault": fault, "cut": None}
