@@ -48,7 +48,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", default=str(ROOT / "build" / "paper.flut"))
     ap.add_argument("--spec", default=str(ROOT / "specs" / "paper_fis.toml"))
-    ap.add_argument("--only", default=None, help="comma-separated scenario names")
+    ap.add_argument("--only", default=None,
+                    help="comma-separated scenario names (replaced in an existing --out, the "
+                         "others kept)")
     ap.add_argument("--sensitivity", default="all",
                     help="the scenarios to measure the float loop's own sensitivity on (a second "
                          "oracle run each): all (default), none, or comma-separated names")
@@ -83,8 +85,13 @@ def main() -> int:
         res["cpu_s"] = round(time.process_time() - t0, 1)
         results[sc.name] = res
         ok = _report(sc, res) and ok
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(clean_json({
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if only and out.is_file():       # --only: those scenarios replaced, the others kept
+        kept = json.loads(out.read_text())["scenarios"]
+        results = {**{k: v for k, v in kept.items() if k not in results}, **results}
+        ok = all(c["passed"] is not False for r in results.values() for c in r["checks"])
+    out.write_text(json.dumps(clean_json({
         "table": Path(args.table).name, "spec": Path(args.spec).name,
         "bound_m": compare.ORACLE_POSE_BOUND_M, "all_passed": ok, "scenarios": results}),
         indent=2, sort_keys=True) + "\n")
