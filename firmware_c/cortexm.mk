@@ -16,14 +16,18 @@ LUT_GEN ?= .venv/bin/lut-gen
 # profile); reference.c and pose.c at -Os save 1.3 KiB for about 100 instructions a tick.
 # OPT=-O2 HOT_OPT=-O2 (or -Os both) builds everything alike.
 OPT     ?= -Os
+# LTO=-flto: link-time optimisation (1.8 KiB smaller on the M4, 80 instructions a fuzzy
+# tick more: docs/deploy.md)
+LTO     ?=
 HOT_OPT ?= -O2
 HOT     ?= fuzzy_rules lut_table tick fx laws wire
 CROSS   ?= arm-none-eabi-
-# the MCU's capacities (fw_node.h): twice the reference queue and speed window of
-# FirmwareConfig's defaults, the paper's table's 3 shapes with room to spare and its 5 sets
-# (the rules inference keeps FW_MAX_SETS int32 per input and output on the stack; the
-# host build has the largest FirmwareConfig allows; fw_node_init refuses what does not fit)
-FW_CAPS ?= -DFW_QUEUE_MAX=16 -DFW_WINDOW_MAX=8 -DFW_MAX_SHAPES=4 -DFW_MAX_SETS=5
+# the MCU's capacities (fw_node.h): FirmwareConfig's defaults and no more (a reference
+# queue of 8 segments, a speed window of 4 ticks), the paper's table's 3 shapes and its 5
+# sets (the rules inference keeps FW_MAX_SETS int32 per input and output on the stack).
+# Within 2 KiB of RAM with authentication; fw_node_init refuses a config or a table beyond
+# them (docs/deploy.md); the host build has the largest FirmwareConfig allows.
+FW_CAPS ?= -DFW_QUEUE_MAX=8 -DFW_WINDOW_MAX=4 -DFW_MAX_SHAPES=3 -DFW_MAX_SETS=5
 # the table kinds whose reader is linked (fw_node.h FW_KINDS): the table is const data of
 # one known kind, the others are refused at init (cross.py passes the table's own kind)
 KINDS   ?= surface rules exact
@@ -49,11 +53,11 @@ OUT      := build/firmware_c/$(CORE)
 CORE_SRC := $(filter-out $(SRC_DIR)/fw_hal_%.c,$(wildcard $(SRC_DIR)/*.c))
 PORT_SRC := $(PORT_DIR)/startup.c $(PORT_DIR)/semihost.c $(PORT_DIR)/fw_table.c $(PORT_DIR)/pil_main.c
 OBJS     := $(patsubst %.c,$(OUT)/obj/%.o,$(notdir $(CORE_SRC) $(PORT_SRC)))
-CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(FW_CAPS) \
+CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) \
             -ffunction-sections -fdata-sections -fno-common -fstack-usage -fcallgraph-info=su \
             -fno-tree-loop-distribute-patterns \
             -I$(INC_DIR) -I$(SRC_DIR) -I$(PORT_DIR) -I$(OUT)
-LDFLAGS  := $(CPU) -nostartfiles --specs=nano.specs -Wl,--gc-sections \
+LDFLAGS  := $(CPU) $(LTO) -nostartfiles --specs=nano.specs -Wl,--gc-sections \
             -L$(PORT_DIR) -T$(LDS) -Wl,-Map=$(OUT)/pil.map
 
 vpath %.c $(SRC_DIR) $(PORT_DIR)

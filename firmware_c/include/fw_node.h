@@ -131,8 +131,6 @@ typedef struct {
     uint8_t kind;                 /* FW_KIND_* */
     uint8_t spec_sha256[32];
     uint8_t mag[3];               /* |input| (IN_MAGNITUDE) */
-    /* surface (format version 1) */
-    fw_table_t gain[4];           /* kx, ky, kth, kd */
     /* rules / exact (format version 2) */
     int32_t in_lo[3], in_hi[3];
     uint8_t in_sh[3], n_sets[3];
@@ -145,8 +143,12 @@ typedef struct {
     int32_t out_lo[4], out_span[4];
     uint8_t out_sets[4], out_shape[4];
     uint8_t n_shapes;
-    fw_table_t rshape[FW_MAX_SHAPES];
-    fw_exact_shape_t xshape[FW_MAX_SHAPES];
+    /* a table is of one kind: its tables share the room (168 B of an MCU's RAM) */
+    union {
+        fw_table_t gain[4];                   /* surface (format version 1): kx, ky, kth, kd */
+        fw_table_t rshape[FW_MAX_SHAPES];     /* rules */
+        fw_exact_shape_t xshape[FW_MAX_SHAPES];  /* exact */
+    } u;
     /* calibration records */
     uint32_t cal_off;
     uint16_t n_cal;

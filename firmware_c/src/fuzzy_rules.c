@@ -164,7 +164,7 @@ int fuzzy_rules_load_body(fw_artifact_t *art, const uint8_t *data, uint32_t off,
     art->n_shapes = (uint8_t)n_shapes;
     for (k = 0; k < n_shapes; k++) {
         if ((FW_KINDS & FW_KINDS_EXACT) && kind == KIND_EXACT) {
-            fw_exact_shape_t *sh = &art->xshape[k];
+            fw_exact_shape_t *sh = &art->u.xshape[k];
             uint32_t nk, ns;
             if (off + 4u > end)
                 return TE_SHAPES;
@@ -193,7 +193,7 @@ int fuzzy_rules_load_body(fw_artifact_t *art, const uint8_t *data, uint32_t off,
             sh->n_knots = (uint16_t)nk;
             sh->n_sets = (uint8_t)ns;
         } else {
-            fw_table_t *t = &art->rshape[k];
+            fw_table_t *t = &art->u.rshape[k];
             uint32_t na, mask, a, n_bits = 0, nv = 1, s = 1;
             if (off + 8u > end)
                 return TE_SHAPES;
@@ -244,9 +244,9 @@ int fuzzy_rules_load_body(fw_artifact_t *art, const uint8_t *data, uint32_t off,
         return TE_SIZE;
     for (k = 0; k < 4; k++) {
         uint32_t ns = art->out_sets[k], sh = art->out_shape[k];
-        if (kind == KIND_EXACT && art->xshape[sh].n_sets != ns)
+        if (kind == KIND_EXACT && art->u.xshape[sh].n_sets != ns)
             return TE_SHAPES;
-        if (kind == KIND_RULES && 1u + art->rshape[sh].axes[art->rshape[sh].n_axes - 1] > ns)
+        if (kind == KIND_RULES && 1u + art->u.rshape[sh].axes[art->u.rshape[sh].n_axes - 1] > ns)
             return TE_SHAPES;
     }
     for (k = 0; k < 3; k++)
@@ -429,8 +429,8 @@ void fuzzy_rules_gains(const fw_artifact_t *art, const int64_t x[3], int64_t g[4
     for (k = 0; k < 4; k++) {
         uint32_t sh = art->out_shape[k];
         int64_t z = (FW_KINDS & FW_KINDS_EXACT) && art->kind == FW_KIND_EXACT
-            ? exact_centroid(art, &art->xshape[sh], clip[k])
-            : lut_table_lookup_u16(&art->rshape[sh], d, clip[k]) << (X_BITS - 16);
+            ? exact_centroid(art, &art->u.xshape[sh], clip[k])
+            : lut_table_lookup_u16(&art->u.rshape[sh], d, clip[k]) << (X_BITS - 16);
         g[k] = art->out_lo[k] + fx_asr(z * art->out_span[k] + (INT64_C(1) << (X_BITS - 1)),
                                        X_BITS);
     }

@@ -98,7 +98,7 @@ static int load_surface(fw_artifact_t *art, const uint8_t *data, uint32_t off, u
         }
         for (g = 0; g < 4; g++)
             if (memcmp(d, GAIN_NAMES[g], 8) == 0) {
-                art->gain[g] = t;
+                art->u.gain[g] = t;
                 found[g] = 1;
             }
     }
@@ -194,5 +194,5 @@ void lut_gains(const fw_artifact_t *art, int64_t ex, int64_t ey, int64_t eth, in
         return;
     }
     for (k = 0; k < 4; k++)
-        g[k] = lut_table_lookup(&art->gain[k], art->data, x);
+        g[k] = lut_table_lookup(&art->u.gain[k], art->data, x);
 }
