@@ -14,7 +14,8 @@
    exact), median and max, fuzzy (rules-kind table) and classical. The PIL answers must
    equal firmware_py's; a run that differs is reported and the bench exits 1.
 4. --realtime: the 1 kHz real-time run (`hil run --clock realtime`) with fw-node-c and
-   with fw-node, inside `hil sandbox`: the plant's deadline misses for each.
+   with fw-node, one after the other on the host over python-can's udp_multicast in a
+   private network namespace: the plant's deadline misses for each, the load beside them.
 5. --fuzz N: hil.fuzz's N frames into firmware_py and the C core side by side (fuzz_twins):
    the differences in answers, counters and fault codes (none expected).
 
@@ -130,29 +131,47 @@ def core_figures(core: str, recs) -> dict:
 
 
 def realtime(scenario: str) -> dict:
-    """hil run --clock realtime with each firmware in one sandbox boot."""
+    """hil run --clock realtime with each firmware, one after the other, on the host over
+    python-can's udp_multicast, each run in a private network namespace of its own
+    (hil/sandbox/netns.py): native speed and the host's timers, where User-Mode Linux's
+    faulted every run. The 1-minute load average before and after each run beside it."""
+    from hil.sandbox import netns
+    ok, why = netns.usable()
+    if not ok:
+        return {"scenario": scenario, "error": f"no network namespace here: {why}"}
     out = ROOT / "out" / "bench_firmware_c_rt"
     shutil.rmtree(out, ignore_errors=True)      # no metrics of an earlier run pass for these
-    script = "; ".join(
-        f"{sys.executable} -m hil run --scenario {scenario} --mode fuzzy --clock realtime "
-        f"--firmware {fw} --interface socketcan --channel vcan0 --table {TABLE} "
-        f"--no-progress --out {out / fw} >/dev/null" for fw in ("c", "py"))
-    p = subprocess.run([sys.executable, "-m", "hil", "sandbox", "--", "sh", "-c", script],
-                       cwd=ROOT, capture_output=True, text=True)
-    res = {"scenario": scenario, "where": (p.stderr.splitlines() or [""])[0]}
+    res = {"scenario": scenario, "clock": "realtime", "mode": "fuzzy",
+           "where": "host, python-can udp_multicast in a private network namespace per run "
+                    "(loopback only)", "cpus": os.cpu_count()}
     for fw in ("c", "py"):
+        argv = [sys.executable, "-m", "hil", "run", "--scenario", scenario, "--mode", "fuzzy",
+                "--clock", "realtime", "--firmware", fw, "--interface", netns.INTERFACE,
+                "--channel", netns.GROUP, "--table", str(TABLE), "--no-progress",
+                "--out", str(out / fw)]
+        load0, t0 = os.getloadavg()[0], time.monotonic()
+        p = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True)
+        wall, load1 = time.monotonic() - t0, os.getloadavg()[0]
         f = out / fw / "metrics.json"
+        row = {"load_average_1min_before": round(load0, 2),
+               "load_average_1min_after": round(load1, 2), "wall_s": round(wall, 1),
+               "exit": p.returncode}
         if f.exists():
             m = json.loads(f.read_text())
-            res[fw] = {"deadline_misses": m["timing"]["deadline_misses"],
-                       "plant_ticks": m["plant_ticks"], "firmware_ticks": m["firmware_ticks"],
-                       "latency_p50_s": m["timing"].get("latency_p50_s"),
-                       "latency_p99_s": m["timing"].get("latency_p99_s")}
+            row.update({"deadline_misses": m["timing"]["deadline_misses"],
+                        "plant_ticks": m["plant_ticks"], "firmware_ticks": m["firmware_ticks"],
+                        "deadline_miss_fraction": round(m["timing"]["deadline_misses"]
+                                                        / max(1, m["plant_ticks"]), 5),
+                        "latency_p50_s": m["timing"].get("latency_p50_s"),
+                        "latency_p99_s": m["timing"].get("latency_p99_s"),
+                        "faults_seen": m.get("firmware_faults_seen"),
+                        "end": m.get("end")})
         else:
-            plant = out / fw / "plant-sim.out"
-            res[fw] = {"error": f"no metrics (exit {p.returncode})",
-                       "plant_sim_said": plant.read_text().strip().splitlines()[-2:]
-                       if plant.exists() else None}
+            row["error"] = f"no metrics: {(p.stderr.strip().splitlines() or [''])[-1]}"
+        node = out / fw / "fw-node.out"
+        if node.exists():
+            row["firmware_said"] = node.read_text().strip().splitlines()[-1:]
+        res[fw] = row
     return res
 
 
@@ -164,7 +183,8 @@ def main() -> int:
     ap.add_argument("--duration-s", type=float, default=None,
                     help="only the scenario's first seconds (default: the whole run)")
     ap.add_argument("--realtime", action="store_true",
-                    help="also the 1 kHz real-time runs of the scenario in `hil sandbox`, fuzzy")
+                    help="also the 1 kHz real-time runs of the scenario, fuzzy, with each "
+                         "firmware on the host over udp_multicast in a network namespace")
     ap.add_argument("--fuzz", type=int, default=0, metavar="N",
                     help="also the frame fuzzer's N frames (hil.fuzz, faults included) into "
                          "firmware_py and the C core side by side: every answer, counter "
@@ -204,7 +224,7 @@ def main() -> int:
         print(f"{core} on QEMU {pil.MACHINES[core]} ...", file=sys.stderr, flush=True)
         res["cores"][core] = core_figures(core, recs)
     if a.realtime:
-        print("realtime runs in the sandbox ...", file=sys.stderr, flush=True)
+        print("realtime runs over udp_multicast ...", file=sys.stderr, flush=True)
         res["realtime_1khz"] = realtime(a.scenario)
     if a.fuzz:
         from hil.fuzz import fuzz_twins

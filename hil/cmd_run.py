@@ -73,9 +73,9 @@ def _common(p, default_interface=None):
                         "docs/deploy.md); cia402 needs socketcan processes (default: native)")
     p.add_argument("--firmware", default="py", choices=("py", "c"),
                    help="the firmware: py = firmware_py (fw-node; default), c = firmware_c, "
-                        "its C twin: fw-node-c over socketcan (built with gcc when missing), "
-                        "the C core through its binding with --interface virtual; the native "
-                        "profile only, and not over udp_multicast (docs/deploy.md)")
+                        "its C twin: fw-node-c over socketcan or udp_multicast (built with gcc "
+                        "when missing), the C core through its binding with --interface "
+                        "virtual; the native profile only (docs/deploy.md)")
     p.add_argument("--axes-per-node", type=int, choices=(1, 2), default=1,
                    help="cia402: 1 = a single-axis drive per wheel (default); 2 = one dual-axis "
                         "drive for both wheels: SYNC + 1 RPDO + 1 TPDO a cycle, the bus load "
@@ -279,24 +279,13 @@ def _stall_timeout(args) -> float:
 
 
 def _check_firmware(args, interface) -> None:
-    """--firmware c: fw-node-c is a SocketCAN process of the native profile (in process,
-    --interface virtual, the C core runs through its binding)."""
+    """--firmware c: fw-node-c is a process of the native profile on SocketCAN or
+    udp_multicast (in process, --interface virtual, the C core runs through its binding)."""
     if args.firmware != "c":
         return
     if args.profile != "native":
         raise UserError("--firmware c has the native profile only: the CiA 402 profile runs "
                         "on fw-node (--firmware py)")
-    if interface == "udp_multicast":
-        raise UserError(UDP_REFUSED)
-
-
-# Why the C node speaks SocketCAN only (docs/deploy.md): python-can's udp_multicast is no
-# bus format but python-can's own, a msgpack map of the Message's fields with a float
-# timestamp, defined only by its implementation.
-UDP_REFUSED = ("--firmware c speaks SocketCAN only: python-can's udp_multicast carries each "
-               "frame as python-can's own msgpack map of a Message (float timestamp "
-               "included), defined by its implementation alone; run it over vcan "
-               "(`hil sandbox -- hil run --firmware c ...`)")
 
 
 class _Live:
@@ -457,7 +446,7 @@ def _compare_with(args, live) -> int:
             raise UserError("--sandbox chooses the bus itself: leave out --interface virtual")
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         plan = bus_runs.plan(args.backend, log=log,
-                              socketcan_only=args.profile != "native" or args.firmware == "c")
+                              socketcan_only=args.profile != "native")
         if plan.where in ("virtual", "udp_multicast"):
             try:
                 _check_firmware(args, plan.where)

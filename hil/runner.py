@@ -253,8 +253,8 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         raise UserError(f"unknown clock {clock!r} (use lockstep or realtime)")
     if firmware not in FIRMWARES:
         raise UserError(f"unknown firmware {firmware!r} (use py or c)")
-    if firmware == "c" and (profile != "native" or interface != "socketcan"):
-        raise UserError("fw-node-c (--firmware c) runs the native profile on SocketCAN only")
+    if firmware == "c" and profile != "native":
+        raise UserError("fw-node-c (--firmware c) runs the native profile only")
     load_artifact(table)            # a bad table or spec: an error before anything is written
     gain_bounds(spec)
     table = check_table(table)

@@ -1,7 +1,7 @@
 """fw-node-c: built with gcc by its make rule, fw-node's command line for what it supports
 (the same ranges, checked flag by flag against fw-node's own parser), one line and exit 2
-for what it does not and for a bad table; hil's --firmware c refuses the buses it cannot
-run on. The bus runs themselves are in test_fw_node_c_vcan.py."""
+for what it does not and for a bad table. The bus runs themselves are in
+test_fw_node_c_vcan.py (SocketCAN) and test_fw_node_c_udp.py (udp_multicast)."""
 from __future__ import annotations
 
 import shutil
@@ -76,8 +76,7 @@ def test_the_decimal_gains_round_as_fw_node_parses_them(exe, tmp_path, paper_flu
     (["--profile", "cia402"], "native profile only"),
     (["--sync", "lockstep"], "cia402 flag"),
     (["--axes-per-node", "2"], "cia402 flag"),
-    (["--interface", "udp_multicast"], "SocketCAN only"),
-    (["--interface", "virtual"], "SocketCAN only"),
+    (["--interface", "virtual"], "socketcan and udp_multicast only"),
     (["--mode", "hybrid"], "invalid choice"),
     (["--no-such-flag"], "unrecognized argument"),
     (["--expect-spec-sha256", "abcd"], "64 hex digits"),
@@ -108,15 +107,6 @@ def test_a_missing_channel_names_the_fix(exe, paper_flut):
     rc, _, err = run(exe, "--table", str(paper_flut), "--channel", "nosuchcan9")
     line = one_error_line(err)
     assert rc == 2 and "sudo ip link add dev vcan0 type vcan" in line
-
-
-def test_hil_run_firmware_c_refuses_udp_multicast_in_one_line(paper_flut, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "hil", "run", "--scenario",
-                        "scenarios/short_smoke.toml", "--firmware", "c", "--interface",
-                        "udp_multicast", "--table", str(paper_flut), "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2 and "SocketCAN only" in p.stderr and "msgpack" in p.stderr
-    assert "Traceback" not in p.stderr and not (tmp_path / "metrics.json").exists()
 
 
 def test_hil_run_firmware_c_in_process_is_firmware_pys_run(paper_flut, tmp_path):

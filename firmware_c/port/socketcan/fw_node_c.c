@@ -3,10 +3,12 @@
  *
  * The same command line for what it supports (the bus channel, the table and its spec
  * hash, the controller and supervision flags, the trace) and one line naming what it does
- * not (--profile cia402 and its flags, python-can interfaces other than socketcan). The
+ * not (--profile cia402 and its flags, python-can interfaces other than socketcan and
+ * udp_multicast). The
  * same loop: the timer work at least every POLL_MS, up to MAX_BATCH frames read before the
  * node answers, only the newest WHEEL_ENC of a batch handled, the trace row of every tick
- * written and flushed at once. The HAL (fw_hal_send) is a write() on the raw CAN socket.
+ * written and flushed at once. The HAL (fw_hal_send) is a write() on the raw CAN socket,
+ * or over udp_multicast a datagram as python-can frames it (udp_multicast.c).
  *
  * Linux only (<linux/can.h>); the core it links is the one the MCU build links. */
 #define _POSIX_C_SOURCE 200809L
@@ -31,12 +33,14 @@
 #include <linux/can/raw.h>
 
 #include "fw_node.h"
+#include "udp_multicast.h"
 
 #define PROG "fw-node-c"
 #define POLL_MS 2
 #define MAX_BATCH 64
 #define WHEEL_ENC_ID 0x110u        /* protocol/robot.dbc: BO_ 272 WHEEL_ENC */
 #define TABLE_MAX (16u << 20)      /* a .flut of the surface kind is ~190 KiB */
+#define UDP_GROUP "239.74.163.2"  /* python-can's default IPv4 group, hil's (hil/bus.py) */
 #define VCAN_HINT "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
 
 static const char *const trace_columns[FW_TRACE_COLUMNS] = {
@@ -93,7 +97,7 @@ static const char *const cia402_flags[] = {
 
 typedef struct {
     const char *channel, *table, *expect_hex, *trace, *key_file, *freshness_file;
-    int allow_no_table;
+    int allow_no_table, udp, have_channel;
     long auth_fail_limit, auth_window_ms, auth_lockout_ms;
     fw_config_t cfg;
 } options_t;
@@ -122,8 +126,11 @@ static void usage(FILE *f)
         "and reports its state in FW_STATUS. It starts DISARMED and runs until SIGINT or\n"
         "SIGTERM, then prints a one-line summary.\n\n"
         "bus:\n"
-        "  --channel CH             SocketCAN channel, e.g. vcan0 or can0 (default: vcan0)\n"
-        "  --interface socketcan    the only interface (python-can's others: use fw-node)\n"
+        "  --channel CH             SocketCAN channel, e.g. vcan0 or can0 (default: vcan0);\n"
+        "                           udp_multicast: the group (default: " UDP_GROUP ")\n"
+        "  --interface {socketcan,udp_multicast}\n"
+        "                           SocketCAN, or python-can's udp_multicast (its framing,\n"
+        "                           port 43113, hop limit 1); python-can's others: fw-node\n"
         "  --bitrate N              accepted as fw-node does; socketcan takes it from `ip link`\n"
         "  --profile native         the only profile (cia402: use fw-node)\n"
         "table:\n"
@@ -282,6 +289,7 @@ static void parse_args(int argc, char **argv, options_t *o)
                           "only (run fw-node for CiA 402 drives)%s", name, "");
         if (!strcmp(name, "--channel")) {
             o->channel = flag_value(argc, argv, &i, name);
+            o->have_channel = 1;
         } else if (!strcmp(name, "--table")) {
             o->table = flag_value(argc, argv, &i, name);
         } else if (!strcmp(name, "--expect-spec-sha256")) {
@@ -303,9 +311,10 @@ static void parse_args(int argc, char **argv, options_t *o)
                 int_value(argc, argv, &i, name, auth_flags[k].lo, auth_flags[k].hi);
         } else if (!strcmp(name, "--interface")) {
             const char *v = flag_value(argc, argv, &i, name);
-            if (strcmp(v, "socketcan") != 0)
-                die_usage("--interface %s: the C node speaks SocketCAN only (python-can's "
-                          "other interfaces, udp_multicast included, need fw-node)%s", v, "");
+            if (strcmp(v, "socketcan") != 0 && strcmp(v, "udp_multicast") != 0)
+                die_usage("--interface %s: the C node speaks socketcan and udp_multicast only "
+                          "(python-can's other interfaces need fw-node)%s", v, "");
+            o->udp = !strcmp(v, "udp_multicast");
         } else if (!strcmp(name, "--profile")) {
             const char *v = flag_value(argc, argv, &i, name);
             if (!strcmp(v, "cia402"))
@@ -363,6 +372,8 @@ static void parse_args(int argc, char **argv, options_t *o)
 
 typedef struct {
     int fd;
+    int udp;                       /* python-can's udp_multicast, not a CAN socket */
+    udpmc_t mc;
     unsigned long rx, tx, tx_errors, skipped, superseded;
     char bus_error[160];
 } bus_t;
@@ -371,6 +382,16 @@ void fw_hal_send(void *ctx, uint32_t id, const uint8_t *data, uint8_t len)
 {
     bus_t *b = (bus_t *)ctx;
     struct can_frame f;
+    if (b->udp) {
+        uint8_t dgram[UDPMC_MAX];
+        size_t n = udpmc_pack(dgram, id & CAN_SFF_MASK, data, len > 8 ? 8 : len);
+        if (sendto(b->fd, dgram, n, MSG_DONTWAIT, (const struct sockaddr *)b->mc.dest,
+                   b->mc.dest_len) == (ssize_t)n)
+            b->tx++;
+        else
+            b->tx_errors++;
+        return;
+    }
     memset(&f, 0, sizeof f);
     f.can_id = id & CAN_SFF_MASK;
     f.can_dlc = len > 8 ? 8 : len;
@@ -604,6 +625,7 @@ static void run(bus_t *bus, FILE *trace)
 {
     struct pollfd pfd = {bus->fd, POLLIN, 0};
     struct can_frame batch[MAX_BATCH];
+    static uint8_t dgram[UDPMC_MAX];
     int64_t row[FW_TRACE_COLUMNS];
     while (!stop_signal && !bus->bus_error[0]) {
         uint64_t now = monotonic_us();
@@ -615,14 +637,21 @@ static void run(bus_t *bus, FILE *trace)
         }
         int n = 0;
         while (n < MAX_BATCH) {
-            ssize_t got = recv(bus->fd, &batch[n], sizeof batch[n], MSG_DONTWAIT);
+            ssize_t got = bus->udp ? recv(bus->fd, dgram, sizeof dgram, MSG_DONTWAIT)
+                                   : recv(bus->fd, &batch[n], sizeof batch[n], MSG_DONTWAIT);
             if (got < 0) {
                 if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR)
                     snprintf(bus->bus_error, sizeof bus->bus_error, "%s", strerror(errno));
                 break;
             }
-            if (got == (ssize_t)sizeof batch[n])
+            if (bus->udp) {
+                if (udpmc_unpack(dgram, (size_t)got, &batch[n]) == 0)
+                    n++;
+                else
+                    bus->skipped++;       /* not python-can's map of a classic CAN frame */
+            } else if (got == (ssize_t)sizeof batch[n]) {
                 n++;
+            }
         }
         if (bus->bus_error[0])
             break;
@@ -758,7 +787,13 @@ int main(int argc, char **argv)
     setup_auth(&o, &node);
     FILE *trace = o.trace ? open_trace(o.trace) : NULL;
     char err[512];
-    bus.fd = open_bus(o.channel, err, sizeof err);
+    bus.udp = o.udp;
+    if (o.udp && !o.have_channel)
+        o.channel = UDP_GROUP;
+    if (o.udp)
+        bus.fd = udpmc_open(&bus.mc, o.channel, err, sizeof err) == 0 ? bus.mc.fd : -1;
+    else
+        bus.fd = open_bus(o.channel, err, sizeof err);
     if (bus.fd < 0) {
         fprintf(stderr, PROG ": error: %s\n", err);
         if (trace)
