@@ -195,6 +195,23 @@ wide:
 #define FRAC_HALF (INT64_C(1) << (FRAC_BITS - 1))
 #define QUARTER 1024              /* table intervals in a quarter circle */
 
+/* quarter-wave entries b and b + 1 (b in 0..1023): one of them even, stored, the other odd,
+ * rebuilt from the even pair around it (gen_tables.py sin_odd), in 32 bits */
+static inline void sin_pair(uint32_t b, int32_t *lo, int32_t *hi)
+{
+    uint32_t j = b >> 1, e0 = (uint32_t)FX_SIN_EVEN_Q30[j], e1 = (uint32_t)FX_SIN_EVEN_Q30[j + 1u];
+    uint32_t sum = e0 + e1;
+    int32_t odd = (int32_t)((sum >> 1) + (((sum >> FX_SIN_ODD_SHIFT) * FX_SIN_ODD_K) >> 16))
+        + FX_SIN_ODD_RES[j];
+    if (b & 1u) {
+        *lo = odd;
+        *hi = (int32_t)e1;
+    } else {
+        *lo = (int32_t)e0;
+        *hi = odd;
+    }
+}
+
 void fx_sincos_q30(uint32_t bam, int64_t *s, int64_t *c)
 {
     /* fx._SINCOS per interval, from the one quarter wave (as fx.py's comment says a port
@@ -203,9 +220,10 @@ void fx_sincos_q30(uint32_t bam, int64_t *s, int64_t *c)
      * interpolation, as firmware_py's table has them. Entries and steps fit in int32. */
     uint32_t i = bam >> FRAC_BITS, a = i & (QUARTER - 1u);
     int32_t f = (int32_t)(bam & FRAC_MASK);
-    const int32_t *q = FX_SIN_QUARTER_Q30;
-    int32_t p0 = q[a], p1 = q[a + 1u], m0 = q[QUARTER - a], m1 = q[QUARTER - 1u - a];
+    int32_t p0, p1, m0, m1;
     int32_t s0, s1, c0, c1;
+    sin_pair(a, &p0, &p1);
+    sin_pair(QUARTER - 1u - a, &m1, &m0);
     switch (i >> 10) {
     case 0:
         s0 = p0; s1 = p1; c0 = m0; c1 = m1;

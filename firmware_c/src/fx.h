@@ -18,7 +18,12 @@
 #define FX_INV_TWO_PI_Q36 INT64_C(10937044409) /* fx.INV_TWO_PI_Q36 */
 #define FX_PI_Q62 UINT64_C(14488038916154245685) /* fx.PI_Q62 (TWO_PI_Q62 is twice it) */
 
-extern const int32_t FX_SIN_QUARTER_Q30[1025];   /* fx.SIN_TABLE_Q30[0..1024] */
+/* the quarter wave fx.SIN_TABLE_Q30[0..1024]: its even entries, and each odd one as its
+ * difference from the estimate of its two even neighbours (fx.c sin_odd, gen_tables.py) */
+extern const int32_t FX_SIN_EVEN_Q30[513];
+extern const int8_t FX_SIN_ODD_RES[512];
+#define FX_SIN_ODD_SHIFT 12
+#define FX_SIN_ODD_K 158u
 
 /* does x fit an int32 (fx.fits_int32; the OVF_BIAS word of the laws, one value) */
 #define FX_FITS32(x) ((x) >= FX_INT32_MIN && (x) <= FX_INT32_MAX)
