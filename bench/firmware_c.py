@@ -143,7 +143,7 @@ def realtime(scenario: str) -> dict:
     shutil.rmtree(out, ignore_errors=True)      # no metrics of an earlier run pass for these
     res = {"scenario": scenario, "clock": "realtime", "mode": "fuzzy",
            "where": "host, python-can udp_multicast in a private network namespace per run "
-                    "(loopback only)", "cpus": os.cpu_count()}
+                    "(loopback only)", "cpus": os.cpu_count(), "niceness": os.nice(0)}
     for fw in ("c", "py"):
         argv = [sys.executable, "-m", "hil", "run", "--scenario", scenario, "--mode", "fuzzy",
                 "--clock", "realtime", "--firmware", fw, "--interface", netns.INTERFACE,

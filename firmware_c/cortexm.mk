@@ -34,7 +34,7 @@ KINDS   ?= surface rules exact
 KIND_BIT_surface := FW_KINDS_SURFACE
 KIND_BIT_rules   := FW_KINDS_RULES
 KIND_BIT_exact   := FW_KINDS_EXACT
-FW_CAPS += '-DFW_KINDS=(0$(foreach k,$(KINDS),|$(KIND_BIT_$(k))))'
+FW_KINDS_DEF := '-DFW_KINDS=(0$(foreach k,$(KINDS),|$(KIND_BIT_$(k))))'
 
 ifeq ($(CORE),m4)
 CPU     := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
@@ -53,7 +53,7 @@ OUT      := build/firmware_c/$(CORE)
 CORE_SRC := $(filter-out $(SRC_DIR)/fw_hal_%.c,$(wildcard $(SRC_DIR)/*.c))
 PORT_SRC := $(PORT_DIR)/startup.c $(PORT_DIR)/semihost.c $(PORT_DIR)/fw_table.c $(PORT_DIR)/pil_main.c
 OBJS     := $(patsubst %.c,$(OUT)/obj/%.o,$(notdir $(CORE_SRC) $(PORT_SRC)))
-CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) \
+CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) $(FW_KINDS_DEF) \
             -ffunction-sections -fdata-sections -fno-common -fstack-usage -fcallgraph-info=su \
             -fno-tree-loop-distribute-patterns \
             -I$(INC_DIR) -I$(SRC_DIR) -I$(PORT_DIR) -I$(OUT)
