@@ -150,7 +150,8 @@ def realtime(scenario: str) -> dict:
                 "--channel", netns.GROUP, "--table", str(TABLE), "--no-progress",
                 "--out", str(out / fw)]
         load0, t0 = os.getloadavg()[0], time.monotonic()
-        p = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True)
+        p = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True,
+                           check=False)
         wall, load1 = time.monotonic() - t0, os.getloadavg()[0]
         f = out / fw / "metrics.json"
         row = {"load_average_1min_before": round(load0, 2),

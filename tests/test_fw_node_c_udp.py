@@ -11,10 +11,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_fwc_support import require
 
 from firmware_c import node_c
 from hil.sandbox import netns
-from test_fwc_support import require
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "scenarios" / "short_smoke.toml"
@@ -76,7 +76,7 @@ def test_its_datagrams_are_python_cans_framing_and_garbage_does_not_stop_it(exe,
     import msgpack
     from can.interfaces.udp_multicast.utils import pack_message, unpack_message
     r = subprocess.run(netns.argv([sys.executable, "-c", PROBE, exe, str(paper_flut), netns.GROUP]),
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+                       cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert len(res["datagrams"]) == 2 and res["after"] == 2, res
@@ -100,7 +100,7 @@ def test_a_lockstep_run_over_udp_multicast_is_fw_nodes_run(exe, paper_flut, tmp_
         argv = [sys.executable, "-m", "hil", "run", "--scenario", str(SMOKE), "--firmware", fw,
                 "--interface", netns.INTERFACE, "--channel", netns.GROUP, "--table",
                 str(paper_flut), "--out", str(tmp_path / fw), "--no-progress"]
-        p = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True,
+        p = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True, check=False,
                            timeout=600)
         assert p.returncode == 0, p.stderr[-2000:]
     for name in ("fw_trace.csv", "plant_trace.csv"):

@@ -19,70 +19,61 @@
 
 int udpmc_open(udpmc_t *u, const char *group, char *err, size_t errlen)
 {
-    struct sockaddr_in a4;
-    struct sockaddr_in6 a6;
-    int one = 1, hops = 1;
+    /* per family: the group (sendto's destination), the wildcard address bound to the
+     * port, the membership request and the socket options that take them */
+    struct sockaddr_in a4, any4;
+    struct sockaddr_in6 a6, any6;
+    struct ip_mreq req4;
+    struct ipv6_mreq req6;
+    const void *any, *req;
+    socklen_t any_len, req_len;
+    int level, hops_opt, join_opt, one = 1, hops = 1;
     memset(&a4, 0, sizeof a4);
     memset(&a6, 0, sizeof a6);
+    memset(&any4, 0, sizeof any4);
+    memset(&any6, 0, sizeof any6);
+    u->fd = -1;
     if (inet_pton(AF_INET, group, &a4.sin_addr) == 1) {
-        u->family = AF_INET;
-        a4.sin_family = AF_INET;
-        a4.sin_port = htons(UDPMC_PORT);
+        u->family = a4.sin_family = any4.sin_family = AF_INET;
+        a4.sin_port = any4.sin_port = htons(UDPMC_PORT);
         memcpy(u->dest, &a4, sizeof a4);
         u->dest_len = sizeof a4;
+        req4.imr_multiaddr = a4.sin_addr;
+        req4.imr_interface.s_addr = htonl(INADDR_ANY);
+        any = &any4, any_len = sizeof any4, req = &req4, req_len = sizeof req4;
+        level = IPPROTO_IP, hops_opt = IP_MULTICAST_TTL, join_opt = IP_ADD_MEMBERSHIP;
     } else if (inet_pton(AF_INET6, group, &a6.sin6_addr) == 1) {
-        u->family = AF_INET6;
-        a6.sin6_family = AF_INET6;
-        a6.sin6_port = htons(UDPMC_PORT);
+        u->family = a6.sin6_family = any6.sin6_family = AF_INET6;
+        a6.sin6_port = any6.sin6_port = htons(UDPMC_PORT);
         memcpy(u->dest, &a6, sizeof a6);
         u->dest_len = sizeof a6;
+        req6.ipv6mr_multiaddr = a6.sin6_addr;
+        req6.ipv6mr_interface = 0;
+        any = &any6, any_len = sizeof any6, req = &req6, req_len = sizeof req6;
+        level = IPPROTO_IPV6, hops_opt = IPV6_MULTICAST_HOPS, join_opt = IPV6_JOIN_GROUP;
     } else {
         snprintf(err, errlen, "--channel %s is no multicast group address (udp_multicast: "
                  "e.g. 239.74.163.2)", group);
         return -1;
     }
     u->fd = socket(u->family, SOCK_DGRAM, 0);
-    if (u->fd < 0)
-        goto fail;
-    /* as python-can's GeneralPurposeUdpMulticastBus: hop limit, shared port, any interface */
-    if ((u->family == AF_INET
-         ? setsockopt(u->fd, IPPROTO_IP, IP_MULTICAST_TTL, &hops, sizeof hops)
-         : setsockopt(u->fd, IPPROTO_IPV6, IPV6_MULTICAST_HOPS, &hops, sizeof hops)) < 0
+    /* as python-can's GeneralPurposeUdpMulticastBus: hop limit, shared port, any
+     * interface, then the group */
+    if (u->fd < 0
+        || setsockopt(u->fd, level, hops_opt, &hops, sizeof hops) < 0
         || setsockopt(u->fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) < 0
-        || setsockopt(u->fd, SOL_SOCKET, SO_REUSEPORT, &one, sizeof one) < 0)
-        goto fail;
-    if (u->family == AF_INET) {
-        struct sockaddr_in any;
-        struct ip_mreq req;
-        memset(&any, 0, sizeof any);
-        any.sin_family = AF_INET;
-        any.sin_port = htons(UDPMC_PORT);
-        req.imr_multiaddr = a4.sin_addr;
-        req.imr_interface.s_addr = htonl(INADDR_ANY);
-        if (bind(u->fd, (struct sockaddr *)&any, sizeof any) < 0
-            || setsockopt(u->fd, IPPROTO_IP, IP_ADD_MEMBERSHIP, &req, sizeof req) < 0)
-            goto fail;
-    } else {
-        struct sockaddr_in6 any;
-        struct ipv6_mreq req;
-        memset(&any, 0, sizeof any);
-        any.sin6_family = AF_INET6;
-        any.sin6_port = htons(UDPMC_PORT);
-        req.ipv6mr_multiaddr = a6.sin6_addr;
-        req.ipv6mr_interface = 0;
-        if (bind(u->fd, (struct sockaddr *)&any, sizeof any) < 0
-            || setsockopt(u->fd, IPPROTO_IPV6, IPV6_JOIN_GROUP, &req, sizeof req) < 0)
-            goto fail;
+        || setsockopt(u->fd, SOL_SOCKET, SO_REUSEPORT, &one, sizeof one) < 0
+        || bind(u->fd, (const struct sockaddr *)any, any_len) < 0
+        || setsockopt(u->fd, level, join_opt, req, req_len) < 0) {
+        snprintf(err, errlen, "cannot join multicast group %s on interface 'udp_multicast': "
+                 "%s (a network without a multicast route needs `ip route add 224.0.0.0/4 "
+                 "dev lo`, as hil's private network namespace has)", group, strerror(errno));
+        if (u->fd >= 0)
+            close(u->fd);
+        u->fd = -1;
+        return -1;
     }
     return 0;
-fail:
-    snprintf(err, errlen, "cannot join multicast group %s on interface 'udp_multicast': %s "
-             "(a network without a multicast route needs `ip route add 224.0.0.0/4 dev lo`, "
-             "as hil's private network namespace has)", group, strerror(errno));
-    if (u->fd >= 0)
-        close(u->fd);
-    u->fd = -1;
-    return -1;
 }
 
 /* ---- msgpack, the little of it python-can's map needs --------------------------------- */
