@@ -11,6 +11,10 @@ from specfmt.outputs import output_dir
 from .cmd_sweep import _positive_int, _start_client, parse_scales
 from .errors import UserError
 
+# hil.tune's SAMPLERS and OBJECTIVES (not imported here: the CLI starts without numpy)
+SAMPLERS = ("tpe", "cmaes")
+OBJECTIVES = ("pos", "pos+heading")
+
 _DESCRIPTION = """\
 Search the fuzzy scheduler's membership functions (input and output set vertices; Table 1's
 rules fixed) for a spec that beats classical backstepping at matched control effort.
@@ -21,7 +25,8 @@ parameters are the log factors of the gaps between vertices (within 1/--spread..
 Trial 0 is --spec itself. Objective: geometric mean over the cases of
 RMS position error (fuzzy) / RMS position error (classical at the same effort, from the
 classical front of each case over --classical-scale, interpolated), minimised with
-optuna's TPE. Every trial builds its table in memory (--kind) and runs the integer
+optuna's TPE or CMA-ES (--sampler); --objective pos+heading adds the same ratio of the RMS
+heading error (geometric mean of the two). Every trial builds its table in memory (--kind) and runs the integer
 firmware against the plant, in process, on every case; a trial whose firmware faults or
 whose build fails is a failed row and the search goes on. Trials run as Dask tasks on
 --workers local processes, on --scheduler, or in a loop (--workers 0).
@@ -29,8 +34,10 @@ whose build fails is a failed row and the search goes on. Trials run as Dask tas
 Resumable: DIR/study.log is optuna's journal; run the same command again (a larger
 --budget continues the search). Writes DIR/trials.csv, DIR/best.toml (a spec for lut-gen
 build), DIR/front.png (tuned fuzzy trials and front beside the classical front), and
-DIR/summary.md (verdict, the best spec against real effort-matched classical runs, at the
-paper's gain proportions and at the best spec's own K(0), and the --holdout scenarios)."""
+DIR/best_k0.toml (best.toml with [classical] = its own gains at e = 0, K(0): `hil compare
+--spec` of it runs classical along K(0)), DIR/checks.json and DIR/summary.md (verdict, the best
+spec against real effort-matched classical runs, at the paper's gain proportions and at the
+best spec's own K(0), on the tuned cases, the --holdout scenarios and --fresh cases)."""
 
 
 def add_parser(sub) -> None:
@@ -67,7 +74,15 @@ def add_parser(sub) -> None:
                    help="trials asked of the optimizer at once and run in parallel (default "
                         "%(default)s; a search is the same for a seed and batch whatever --workers)")
     p.add_argument("--kind", default="exact", choices=("exact", "rules"),
-                   help="table kind each trial builds in memory (default %(default)s, ~1 s)")
+                   help="table kind each trial builds in memory (default %(default)s, ~0.05 s; "
+                        "rules ~1 s)")
+    p.add_argument("--sampler", default="tpe", choices=SAMPLERS,
+                   help="optuna sampler: tpe (multivariate TPE, default) or cmaes (CMA-ES; a --batch "
+                        "of its population size, 4 + 3 ln(parameters), wastes no trial)")
+    p.add_argument("--objective", default="pos", choices=OBJECTIVES,
+                   help="per case, RMS position error ratio fuzzy / classical at matched effort (pos, "
+                        "default), or the geometric mean of it and the RMS heading error ratio "
+                        "(pos+heading)")
     p.add_argument("--classical-scale", default="0.125:8:13", metavar="LO:HI:N",
                    help="classical front per case: gains x N scales geometric from LO to HI "
                         "(default %(default)s); also the first bracket of the matched-effort check")
@@ -77,6 +92,11 @@ def add_parser(sub) -> None:
                    help="scenario to check the best spec on after the search (repeatable)")
     p.add_argument("--holdout-duration", type=float, default=None, metavar="S",
                    help="override the held-out scenarios' run.duration_s")
+    p.add_argument("--fresh", type=int, default=0, metavar="N",
+                   help="after the search, check the best spec on N fresh cases of each --scenario "
+                        "(drawn as the tuned ones, with --vary, from --fresh-seed; default 0: none)")
+    p.add_argument("--fresh-seed", type=int, default=None, metavar="K",
+                   help="seed of the --fresh cases (default: --seed + 1000); must differ from --seed")
     p.add_argument("--no-check", action="store_true",
                    help="skip the best spec's real matched-effort runs on the tuned cases")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -125,6 +145,10 @@ def make_search(args):
         raise UserError(f"--mc: need at least 1 case, got {args.mc}")
     if not 1 <= args.batch <= 256:
         raise UserError(f"--batch: need 1..256, got {args.batch}")
+    if not 0 <= args.fresh <= 1000:
+        raise UserError(f"--fresh: need 0..1000 cases, got {args.fresh}")
+    if args.fresh_seed is not None and args.fresh_seed == args.seed:
+        raise UserError(f"--fresh-seed {args.fresh_seed}: the tuned cases' seed; fresh cases need another")
     if not 1 < args.spread <= 100:
         raise UserError(f"--spread: need 1 < F <= 100, got {args.spread}")
     _duration(args.duration, "--duration")
@@ -155,7 +179,19 @@ def make_search(args):
                              engine=args.engine)
     return tune.Search(out=output_dir(args.out, "--out"), base_spec=spec, space=space, settings=settings,
                        scales=scales, seed=args.seed, spread=args.spread, batch=args.batch,
-                       meta={"vary": args.vary})
+                       sampler=args.sampler, objective=args.objective, meta={"vary": args.vary})
+
+
+def fresh_refs(args) -> tuple[list, int]:
+    """--fresh cases of every --scenario: --vary drawn from --fresh-seed, labelled apart."""
+    from . import tune
+    from .sweep_cases import make_cases, parse_vary
+    seed = args.seed + 1000 if args.fresh_seed is None else args.fresh_seed
+    refs = []
+    for path, sc in _scenarios(args.scenario, "--scenario"):
+        for c in make_cases(args.fresh, seed, parse_vary(args.vary)):
+            refs.append(tune.CaseRef(path, c, f"{sc.name}#fresh{seed}.{c.index}"))
+    return refs, seed
 
 
 def _cmd(args) -> int:
@@ -178,9 +214,17 @@ def _cmd(args) -> int:
         if cluster is not None:
             cluster.close()
     best = tune.best_trial(study)
-    checks, held = {}, None
+    checks, held = {}, {}
     if best is not None:
         text = tune.spec_text(tune.spec_of_trial(search, best))
+        base_text = tune.spec_text(search.base_spec)
+
+        def three_ways(settings, refs, what):
+            return {"what": what, "duration_s": settings.duration_s,
+                    "best": tune_report.matched_check(settings, refs, text, search.scales, log),
+                    "best_k0": tune_report.matched_check(settings, refs, text, search.scales, log,
+                                                         own_k0=True),
+                    "base": tune_report.matched_check(settings, refs, base_text, search.scales, log)}
         if not args.no_check:
             checks["tuned"] = tune_report.matched_check(search.settings, search.settings.cases, text,
                                                         search.scales, log)
@@ -191,10 +235,11 @@ def _cmd(args) -> int:
             hs = dataclasses.replace(search.settings, duration_s=args.holdout_duration)
             refs = [tune.CaseRef(p, Case(0, sc.pose_sensor.seed, ()), sc.name)   # as the file says
                     for p, sc in holdout]
-            base_text = tune.spec_text(search.base_spec)
-            held = {"duration_s": args.holdout_duration,
-                    "best": tune_report.matched_check(hs, refs, text, search.scales, log),
-                    "base": tune_report.matched_check(hs, refs, base_text, search.scales, log)}
+            held["holdout"] = three_ways(hs, refs, "Each scenario as its file says (its own seed)")
+        if args.fresh:
+            refs, seed = fresh_refs(args)
+            held["fresh"] = three_ways(search.settings, refs,
+                                       f"{args.fresh} cases per scenario drawn with --vary from seed {seed}")
     res = tune_report.write_outputs(search, study, checks, held, log)
     rows = res["rows"]
     failed = sum(1 for r in rows if r["state"] == tune.STATE_FAILED)

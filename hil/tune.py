@@ -14,9 +14,11 @@ period; when its knots are mirror-symmetric about the middle of the range (the p
 spec's are), the map is odd and only the upper half's gaps are parameters, so S+/S-,
 M+/M- stay mirror pairs and OPP centred on pi.
 
-Objective (single, minimised): the geometric mean over the cases of
-    rms_pos(fuzzy) / rms_pos(classical at the fuzzy run's effort),
-rms_pos = RMS position error over the run, effort = int tau^2 dt. The classical side does
+Objective (single, minimised; --objective): the geometric mean over the cases of
+    pos:          rms_pos(fuzzy) / rms_pos(classical at the fuzzy run's effort), or
+    pos+heading:  the geometric mean of that ratio and the same ratio of rms_theta,
+rms_pos = RMS position error over the run, rms_theta = RMS heading error over the run,
+effort = int tau^2 dt. The classical side does
 not depend on the membership functions, so it is run once, at the scales of
 --classical-scale for every case (the classical front), and a trial's classical error at
 its effort is the front interpolated in log-log; the best trial is then checked against a
@@ -31,10 +33,13 @@ by default: ~1 s). A trial whose firmware faults in any case (the trace's fault 
 whose run stops short, or whose build raises, is a failed trial: a row of trials.csv with
 its reason, and the search goes on.
 
-Optimizer: optuna's TPE, asked and told in batches of --batch trials evaluated on Dask (or
-in a loop); the sampler is re-seeded from (seed, trials finished before the batch), so a search is
-the same for a seed whatever the worker count, and a resumed one continues as if never
-stopped. Storage: optuna's journal file DIR/study.log; DIR/tune.json holds the settings a
+Optimizer (--sampler): optuna's TPE (multivariate) or CMA-ES (optuna's CmaEsSampler, which
+keeps its state in the study's trials, so a resumed search continues its generation),
+asked and told in batches of --batch trials evaluated on Dask (or in a loop); the sampler
+is re-seeded from (seed, trials finished before the batch), so a search is the same for a
+seed whatever the worker count, and a resumed one continues as if never stopped. For
+CMA-ES a batch of its population size (4 + 3 ln(parameters)) wastes no trial: asked beyond
+it, a generation's extra trials are not told to the optimizer. Storage: optuna's journal file DIR/study.log; DIR/tune.json holds the settings a
 resume must match.
 """
 from __future__ import annotations
@@ -55,6 +60,8 @@ from .errors import UserError
 
 STUDY_NAME = "tune"
 STATE_COMPLETE, STATE_FAILED = "complete", "failed"
+SAMPLERS = ("tpe", "cmaes")
+OBJECTIVES = {"pos": ("rms_pos",), "pos+heading": ("rms_pos", "rms_theta")}
 
 
 # ---------------------------------------------------------------- the free parameters
@@ -235,7 +242,7 @@ def run_failure(m: dict) -> str:
         return f"firmware fault {m.get('fw_fault') or '?'}"
     if m["ticks_run"] < m["n_ticks"]:
         return f"run stopped at tick {m['ticks_run']} of {m['n_ticks']}"
-    for k in ("rms_pos_total", "effort.effort_int_tau2"):
+    for k in ("rms_pos_total", "tracking.e_theta.rms_total", "effort.effort_int_tau2"):
         v = m.get(k)
         if v is None or not math.isfinite(v):
             return f"{k} is not finite"
@@ -256,6 +263,7 @@ def evaluate(settings: Settings, text: str) -> dict:
         for ref in settings.cases:
             m = run_case(settings, ref, art)
             out["cases"].append({"effort": m["effort.effort_int_tau2"], "rms_pos": m["rms_pos_total"],
+                                 "rms_theta": m["tracking.e_theta.rms_total"],
                                  "fw_fault": m.get("fw_fault") or ""})
             why = run_failure(m)
             if why:
@@ -279,7 +287,7 @@ def classical_point(settings: Settings, ref: CaseRef, base_text: str, scale: flo
     except Exception as exc:                   # noqa: BLE001
         return {"scale": scale, "error": f"{type(exc).__name__}: {exc}"[:500]}
     return {"scale": scale, "effort": m["effort.effort_int_tau2"], "rms_pos": m["rms_pos_total"],
-            "error": run_failure(m)}
+            "rms_theta": m["tracking.e_theta.rms_total"], "error": run_failure(m)}
 
 
 @functools.lru_cache(maxsize=2)
@@ -287,11 +295,13 @@ def _base_artifact(text: str, kind: str, vehicle):
     return build_artifact(load_text(text), kind, vehicle)
 
 
-def classical_at(front: list[dict], effort: float) -> tuple[float, bool]:
-    """Classical RMS error at `effort` on one case's front (log-log interpolation between
-    the good points; outside them the nearest end, flagged False)."""
-    pts = sorted((p["effort"], p["rms_pos"]) for p in front if not p.get("error"))
+def classical_at(front: list[dict], effort: float, key: str = "rms_pos") -> tuple[float, bool]:
+    """Classical RMS error `key` at `effort` on one case's front (log-log interpolation
+    between the good points; outside them the nearest end, flagged False)."""
+    pts = sorted((p["effort"], p[key]) for p in front if not p.get("error"))
     if not pts:
+        return math.nan, False
+    if min(p[1] for p in pts) <= 0:          # an error of 0 (no heading error at all): no log-log
         return math.nan, False
     e = np.log([p[0] for p in pts])
     r = np.log([p[1] for p in pts])
@@ -299,18 +309,32 @@ def classical_at(front: list[dict], effort: float) -> tuple[float, bool]:
     return float(np.exp(np.interp(math.log(effort), e, r))), inside
 
 
-def score(result: dict, fronts: list[list[dict]]) -> dict:
-    """The trial's objective from its per-case results: geometric mean of the ratios."""
-    ratios, inside = [], True
+def score(result: dict, fronts: list[list[dict]], objective: str = "pos") -> dict:
+    """The trial's objective from its per-case results: geometric mean over the cases of
+    each case's ratio (`ratio`: of rms_pos, or with pos+heading the geometric mean of the
+    rms_pos and rms_theta ratios; both kept as ratio_pos, ratio_theta)."""
+    ratios, inside, why = [], True, ""
     for c, front in zip(result["cases"], fronts):
-        cl, ok = classical_at(front, c["effort"])
-        c["classical_rms_pos"], c["in_front_range"] = cl, ok
-        c["ratio"] = c["rms_pos"] / cl
+        logs, case_inside = [], True
+        for key in OBJECTIVES[objective]:
+            cl, ok = classical_at(front, c["effort"], key)
+            c[f"classical_{key}"] = cl
+            if c[key] > 0 and cl > 0:
+                c[f"ratio_{key[4:]}"] = c[key] / cl
+                logs.append(math.log(c[key] / cl))
+            else:                                # nan (no front) or an error of 0: no ratio
+                c[f"ratio_{key[4:]}"] = math.nan
+                logs.append(math.nan)
+                why = why or f"no {key} ratio against the classical front (fuzzy {c[key]!r}, classical {cl!r})"
+            case_inside &= ok
+        c["in_front_range"] = case_inside
+        inside &= case_inside
+        c["ratio"] = math.exp(sum(logs) / len(logs))
         ratios.append(c["ratio"])
-        inside &= ok
-    return {"value": float(np.exp(np.mean(np.log(ratios)))), "in_front_range": inside,
+    return {"value": float(np.exp(np.mean(np.log(ratios)))), "in_front_range": inside, "why": why,
             "effort_mean": float(np.mean([c["effort"] for c in result["cases"]])),
-            "rms_pos_mean": float(np.mean([c["rms_pos"] for c in result["cases"]]))}
+            "rms_pos_mean": float(np.mean([c["rms_pos"] for c in result["cases"]])),
+            "rms_theta_mean": float(np.mean([c["rms_theta"] for c in result["cases"]]))}
 
 
 # ---------------------------------------------------------------- execution
@@ -345,6 +369,8 @@ class Search:
     seed: int = 0
     spread: float = 4.0
     batch: int = 4
+    sampler: str = "tpe"
+    objective: str = "pos"
     meta: dict = dataclasses.field(default_factory=dict)
 
     def settings_record(self) -> dict:
@@ -352,7 +378,12 @@ class Search:
                 "spread": self.spread, "batch": self.batch, "scales": list(self.scales),
                 "kind": self.settings.kind, "duration_s": self.settings.duration_s,
                 "cases": [r.label for r in self.settings.cases],
-                "free": [vs.name for vs in self.space], **self.meta}
+                "free": [vs.name for vs in self.space], "sampler": self.sampler,
+                "objective": self.objective, **self.meta}
+
+
+# what a tune.json written before a setting existed meant by it
+RECORD_DEFAULTS = {"sampler": "tpe", "objective": "pos"}
 
 
 def _storage(out: Path):
@@ -361,10 +392,13 @@ def _storage(out: Path):
     return JournalStorage(JournalFileBackend(str(out / "study.log")))
 
 
-def _sampler(seed: int, first: int):
+def _sampler(kind: str, seed: int, first: int):
     import optuna
-    return optuna.samplers.TPESampler(seed=(seed * 1_000_003 + first) % (2**32), multivariate=True,
-                                      constant_liar=True)
+    s = (seed * 1_000_003 + first) % (2**32)
+    if kind == "cmaes":
+        # x0 is the middle of the box, u = 0: the base spec; sigma0 a sixth of the box
+        return optuna.samplers.CmaEsSampler(seed=s, n_startup_trials=1, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=s, multivariate=True, constant_liar=True)
 
 
 def open_study(search: Search):
@@ -377,14 +411,14 @@ def open_study(search: Search):
     rec = search.settings_record()
     if rec_path.exists():
         old = json.loads(rec_path.read_text())
-        diff = [k for k in rec if old.get(k) != json.loads(json.dumps(rec[k]))]
+        diff = [k for k in rec if old.get(k, RECORD_DEFAULTS.get(k)) != json.loads(json.dumps(rec[k]))]
         if diff:
             raise UserError(f"{out} holds a search with other settings ({', '.join(diff)}); "
                             "resume with the same flags or use another --out")
     else:
         rec_path.write_text(json.dumps(rec, indent=2) + "\n")
     study = optuna.create_study(study_name=STUDY_NAME, storage=_storage(out), direction="minimize",
-                                load_if_exists=True, sampler=_sampler(search.seed, 0))
+                                load_if_exists=True, sampler=_sampler(search.sampler, search.seed, 0))
     return study
 
 
@@ -392,7 +426,11 @@ def classical_fronts(search: Search, client, log) -> list[list[dict]]:
     """Per case, the classical runs at every scale (DIR/classical.json; computed once)."""
     path = search.out / "classical.json"
     if path.exists():
-        return json.loads(path.read_text())["fronts"]
+        fronts = json.loads(path.read_text())["fronts"]
+        # a front written before rms_theta was recorded: the heading objective needs it
+        if all("rms_theta" in p for f in fronts for p in f if not p.get("error")) \
+                or search.objective == "pos":
+            return fronts
     text = spec_text(search.base_spec)
     args = [(search.settings, ref, text, s) for ref in search.settings.cases for s in search.scales]
     log(f"classical front: {len(args)} runs ({len(search.settings.cases)} cases x {len(search.scales)} scales)")
@@ -434,7 +472,7 @@ def search_run(search: Search, budget: int, client=None, progress=True, log=None
     try:
         while len(finished()) < budget:
             n = min(search.batch, budget - len(finished()))
-            study.sampler = _sampler(search.seed, len(finished()))
+            study.sampler = _sampler(search.sampler, search.seed, len(finished()))
             trials = [study.ask() for _ in range(n)]
             texts = []
             for tr in trials:
@@ -443,9 +481,10 @@ def search_run(search: Search, budget: int, client=None, progress=True, log=None
             results = run_tasks(client, evaluate, [(search.settings, t) for t in texts])
             for tr, res in zip(trials, results):
                 if not res["error"]:
-                    res.update(score(res, fronts))
+                    res.update(score(res, fronts, search.objective))
+                    why = res.pop("why")
                     if not math.isfinite(res["value"]):
-                        res["error"] = "no classical front to compare with"
+                        res["error"] = why or "no classical front to compare with"
                 tr.set_user_attr("result", json.loads(json.dumps(res, default=float)))
                 if res["error"]:
                     study.tell(tr, state=TrialState.FAIL)
@@ -477,12 +516,13 @@ def trial_rows(study, search: Search) -> list[dict]:
         row = {"trial": t.number, "state": STATE_COMPLETE if t.state == TrialState.COMPLETE else STATE_FAILED,
                "value": t.value if t.state == TrialState.COMPLETE else "",
                "effort_mean": res.get("effort_mean", ""), "rms_pos_mean": res.get("rms_pos_mean", ""),
+               "rms_theta_mean": res.get("rms_theta_mean", ""),
                "in_front_range": int(res["in_front_range"]) if "in_front_range" in res else "",
                "build_s": res.get("build_s", ""), "run_s": res.get("run_s", ""),
                "error": res.get("error", "")}
         for j, ref in enumerate(search.settings.cases):
             c = res["cases"][j] if j < len(res["cases"]) else {}
-            for k in ("effort", "rms_pos", "ratio"):
+            for k in ("effort", "rms_pos", "rms_theta", "ratio_pos", "ratio_theta", "ratio"):
                 row[f"{ref.label}.{k}"] = c.get(k, "")
         for n in pnames:
             row[f"p.{n}"] = t.params.get(n, "")

@@ -120,8 +120,8 @@ def matched_check(settings, refs, text: str, scales, log=None, own_k0: bool = Fa
         row = {"case": ref.label, "base_gains": list(base)}
         try:
             f = tune.run_case(settings, ref, art)
-            row.update(fuzzy_rms=f["rms_pos_total"], fuzzy_effort=f["effort.effort_int_tau2"],
-                       fuzzy_fault=tune.run_failure(f))
+            row.update(fuzzy_rms=f["rms_pos_total"], fuzzy_rms_theta=f["tracking.e_theta.rms_total"],
+                       fuzzy_effort=f["effort.effort_int_tau2"], fuzzy_fault=tune.run_failure(f))
             if row["fuzzy_fault"]:
                 raise MatchError(f"fuzzy run failed: {row['fuzzy_fault']}")
 
@@ -130,8 +130,12 @@ def matched_check(settings, refs, text: str, scales, log=None, own_k0: bool = Fa
                 return (math.inf if tune.run_failure(m) else m["effort.effort_int_tau2"]), m
 
             s, e, m, n = match_effort(effort_at, row["fuzzy_effort"], min(scales), max(scales))
-            row.update(scale=s, classical_rms=m["rms_pos_total"], effort_ratio=e / row["fuzzy_effort"],
-                       ratio=row["fuzzy_rms"] / m["rms_pos_total"], runs=n, error="")
+            row.update(scale=s, classical_rms=m["rms_pos_total"],
+                       classical_rms_theta=m["tracking.e_theta.rms_total"],
+                       classical_effort=e, effort_ratio=e / row["fuzzy_effort"],
+                       ratio=row["fuzzy_rms"] / m["rms_pos_total"],
+                       ratio_theta=row["fuzzy_rms_theta"] / m["tracking.e_theta.rms_total"],
+                       runs=n, error="")
         except Exception as exc:               # noqa: BLE001 - reported as the row's error
             row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         out.append(row)
@@ -143,17 +147,39 @@ def _fmt(v, spec=".4g") -> str:
 
 
 def _check_table(rows: list[dict], title: str) -> list[str]:
-    lines = [f"| {title} | fuzzy RMS pos [mm] | fuzzy effort | classical scale | classical RMS pos [mm] "
-             "| effort ratio | RMS ratio fuzzy/classical |", "|---|---|---|---|---|---|---|"]
+    lines = [f"| {title} | fuzzy effort | fuzzy RMS pos [mm] | fuzzy RMS e_theta [mrad] | classical scale "
+             "| classical effort / fuzzy | classical RMS pos [mm] | classical RMS e_theta [mrad] "
+             "| RMS pos ratio fuzzy/classical | RMS e_theta ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("error"):
-            lines.append(f"| {r['case']} | {_fmt(r.get('fuzzy_rms', '') and r['fuzzy_rms'] * 1e3)} | "
-                         f"{_fmt(r.get('fuzzy_effort', ''))} | | | | not matched: {r['error']} |")
+            lines.append(f"| {r['case']} | {_fmt(r.get('fuzzy_effort', ''))} | "
+                         f"{_fmt(r.get('fuzzy_rms', '') and r['fuzzy_rms'] * 1e3)} | | | | | | "
+                         f"not matched: {r['error']} | |")
         else:
-            lines.append(f"| {r['case']} | {r['fuzzy_rms'] * 1e3:.3f} | {r['fuzzy_effort']:.4g} | "
-                         f"{r['scale']:.3g} | {r['classical_rms'] * 1e3:.3f} | {r['effort_ratio']:.3f} | "
-                         f"**{r['ratio']:.3f}** |")
+            lines.append(f"| {r['case']} | {r['fuzzy_effort']:.4g} | {r['fuzzy_rms'] * 1e3:.3f} | "
+                         f"{r['fuzzy_rms_theta'] * 1e3:.2f} | {r['scale']:.3g} | {r['effort_ratio']:.3f} | "
+                         f"{r['classical_rms'] * 1e3:.3f} | {r['classical_rms_theta'] * 1e3:.2f} | "
+                         f"**{r['ratio']:.3f}** | **{r['ratio_theta']:.3f}** |")
+    g = check_means(rows)
+    if g:
+        lines.append(f"| geometric mean ({g['n']} cases) | {g['fuzzy_effort']:.4g} | | | | "
+                     f"{g['effort_ratio']:.3f} | | | **{g['ratio']:.4f}** | **{g['ratio_theta']:.4f}** |")
     return lines
+
+
+def check_means(rows: list[dict]) -> dict | None:
+    """Geometric means of a check's matched rows (None without one): pos and heading ratio,
+    their geometric mean (the pos+heading objective), the effort ratio, the fuzzy effort."""
+    ok = [r for r in rows if not r.get("error")]
+    if not ok:
+        return None
+
+    def g(k):
+        return float(np.exp(np.mean(np.log([r[k] for r in ok]))))
+    return {"n": len(ok), "ratio": g("ratio"), "ratio_theta": g("ratio_theta"),
+            "both": math.sqrt(g("ratio") * g("ratio_theta")), "effort_ratio": g("effort_ratio"),
+            "fuzzy_effort": g("fuzzy_effort"), "below_1": sum(r["ratio"] < 1 for r in ok),
+            "theta_below_1": sum(r["ratio_theta"] < 1 for r in ok)}
 
 
 def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, path: Path) -> None:
@@ -166,10 +192,14 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
          f"table kind {rec['kind']}; seed {rec['seed']}; free variables {', '.join(rec['free'])} "
          f"({sum(len(v.param_names()) for v in search.space)} parameters, gap factors within "
          f"1/{search.spread:g}..{search.spread:g}); rules fixed.",
-         f"Trials: {len(rows)} ({len(ok)} complete, {len(failed)} failed).", "",
-         "Objective (minimised): geometric mean over the cases of RMS position error of the fuzzy "
-         "run / that of classical at the same effort (the classical front of each case, "
-         "interpolated in log-log). Below 1 = fuzzy beats classical at matched effort.", ""]
+         f"Trials: {len(rows)} ({len(ok)} complete, {len(failed)} failed); sampler {search.sampler}.", "",
+         "Objective (minimised): geometric mean over the cases of "
+         + ("RMS position error of the fuzzy run / that of classical at the same effort"
+            if search.objective == "pos" else
+            "the geometric mean of two ratios, RMS position error and RMS heading error of the "
+            "fuzzy run / those of classical at the same effort")
+         + " (the classical front of each case, interpolated in log-log). Below 1 = fuzzy beats "
+         "classical at matched effort.", ""]
     if best is None:
         L += ["No trial completed: no verdict."]
         path.write_text("\n".join(L) + "\n")
@@ -181,22 +211,23 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
     L.append(f"- Best (trial {best.number}, best.toml): objective {best.value:.4f}"
              + ("" if bres.get("in_front_range") else " (its effort lies outside the classical "
                 "front in some case: the ratio there is against the front's end)") + ".")
-    real = [c for c in checks.get("tuned", []) if not c.get("error")]
-    if real:
-        g = float(np.exp(np.mean(np.log([c["ratio"] for c in real]))))
+    g = check_means(checks.get("tuned", []))
+    if g:
         L.append(f"- Checked against real effort-matched classical runs on the tuned cases: "
-                 f"geometric mean ratio {g:.4f} "
-                 f"({sum(c['ratio'] < 1 for c in real)} of {len(real)} cases below 1).")
+                 f"geometric mean ratio RMS pos {g['ratio']:.4f} ({g['below_1']} of {g['n']} cases "
+                 f"below 1), RMS e_theta {g['ratio_theta']:.4f} ({g['theta_below_1']} below 1), "
+                 f"effort ratio classical/fuzzy {g['effort_ratio']:.3f}.")
         L.append("  (the search's ratios come from the classical front interpolated at the fuzzy "
                  "run's effort; the check matches effort within 1 %: a ratio within about 1 % of "
                  "1 is a tie either way)")
-    k0 = [c for c in checks.get("tuned_k0", []) if not c.get("error")]
-    if k0:
-        g = float(np.exp(np.mean(np.log([c["ratio"] for c in k0]))))
+    g = check_means(checks.get("tuned_k0", []))
+    if g:
+        k0 = [c for c in checks["tuned_k0"] if not c.get("error")]
         kk = ", ".join(f"{x:.3g}" for x in k0[0]["base_gains"])
         L.append(f"- Against classical with the best spec's own gains at e = 0 (K(0) = [{kk}], "
-                 f"k_x, k_y, k_theta, k_d) scaled to the same effort: geometric mean ratio {g:.4f} "
-                 f"({sum(c['ratio'] < 1 for c in k0)} of {len(k0)} cases below 1). Below 1 here "
+                 f"k_x, k_y, k_theta, k_d) scaled to the same effort: geometric mean ratio RMS pos "
+                 f"{g['ratio']:.4f} ({g['below_1']} of {g['n']} cases below 1), RMS e_theta "
+                 f"{g['ratio_theta']:.4f} ({g['theta_below_1']} below 1). Below 1 here "
                  "is a win of the scheduling itself; above 1 means the gain proportions the "
                  "search found, held fixed, do as well or better.")
     fv = front_verdict(rows, fronts, search.scales)
@@ -212,11 +243,15 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
                  "within the classical front's effort range"
                  + (f" (closest: ratio {min(p['ratio'] for p in fv):.4f})" if fv else "") + ".")
     L += ["", "## The best trial, per case (interpolated front)", "",
-          "| case | fuzzy effort | fuzzy RMS pos [mm] | classical RMS pos at that effort [mm] | ratio |",
-          "|---|---|---|---|---|"]
+          "| case | fuzzy effort | fuzzy RMS pos [mm] | classical RMS pos at that effort [mm] | pos ratio "
+          "| fuzzy RMS e_theta [mrad] | classical RMS e_theta at that effort [mrad] | e_theta ratio "
+          "| case's objective |", "|---|---|---|---|---|---|---|---|---|"]
     for ref, c in zip(search.settings.cases, bres["cases"]):
+        th = (f"{c['rms_theta'] * 1e3:.2f} | {c['classical_rms_theta'] * 1e3:.2f} | {c['ratio_theta']:.4f}"
+              if "ratio_theta" in c else " | | ")
         L.append(f"| {ref.label} | {c['effort']:.4g} | {c['rms_pos'] * 1e3:.3f} | "
-                 f"{c['classical_rms_pos'] * 1e3:.3f} | {c['ratio']:.4f} |")
+                 f"{c['classical_rms_pos'] * 1e3:.3f} | {c.get('ratio_pos', c['ratio']):.4f} | {th} | "
+                 f"{c['ratio']:.4f} |")
     if checks.get("tuned"):
         L += ["", "## Check: the best spec against real effort-matched classical runs", "",
               "Each classical run found by hil.classical.match_effort (within 1 % of the fuzzy "
@@ -225,13 +260,18 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
     if checks.get("tuned_k0"):
         L += ["", "## Check: classical with the best spec's K(0) proportions, matched effort", ""]
         L += _check_table(checks["tuned_k0"], "case")
-    if heldout is not None:
-        L += ["", "## Held-out scenarios (not tuned on)", "",
-              f"Duration {heldout['duration_s'] or 'as in each scenario'} s. Best spec, then the "
-              "base spec for comparison.", ""]
-        L += _check_table(heldout["best"], "best spec")
-        L += [""]
-        L += _check_table(heldout["base"], "base spec")
+    for key, title in (("holdout", "Held-out scenarios (not tuned on)"),
+                       ("fresh", "Fresh cases of the tuning scenarios (seeds not tuned on)")):
+        h = (heldout or {}).get(key)
+        if not h:
+            continue
+        L += ["", f"## {title}", "",
+              f"{h['what']}. Duration {h['duration_s'] or 'as in each scenario'} s. The best spec "
+              "against classical along the paper's gains and along its own K(0), then the base "
+              "spec against classical along the paper's gains.", ""]
+        for k, t in (("best", "best spec"), ("best_k0", "best spec vs its K(0)"), ("base", "base spec")):
+            if h.get(k):
+                L += _check_table(h[k], t) + [""]
     L += ["", "## Failed trials", ""]
     if failed:
         for r in failed[:20]:
@@ -243,6 +283,16 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
     path.write_text("\n".join(L) + "\n")
 
 
+def k0_spec(spec, settings):
+    """spec with [classical] = its own gains at e = 0 (the table's, Q16): built into a table,
+    its classical mode (and `hil compare`'s classical and matched-effort runs) is classical
+    backstepping along K(0); the fuzzy tables are the same."""
+    import dataclasses
+    art = tune.build_artifact(spec, settings.kind, settings.vehicle)
+    k0 = dict(zip(("kx", "ky", "kth", "kd"), (g / 65536 for g in art.gains(0, 0, 0))))
+    return dataclasses.replace(spec, classical={**spec.classical, **k0})
+
+
 def write_outputs(search, study, checks=None, heldout=None, log=None) -> dict:
     import json
     out = search.out
@@ -251,7 +301,11 @@ def write_outputs(search, study, checks=None, heldout=None, log=None) -> dict:
     fronts = json.loads((out / "classical.json").read_text())["fronts"]
     best = tune.best_trial(study)
     if best is not None:
-        (out / "best.toml").write_text(tune.spec_text(tune.spec_of_trial(search, best)))
+        spec = tune.spec_of_trial(search, best)
+        (out / "best.toml").write_text(tune.spec_text(spec))
+        (out / "best_k0.toml").write_text(tune.spec_text(k0_spec(spec, search.settings)))
+    (out / "checks.json").write_text(json.dumps({"tuned": checks or {}, "heldout": heldout or {}},
+                                                indent=1, default=float) + "\n")
     front_png(rows, fronts, search.scales, best, out / "front.png",
               f"hil tune: {_count(len(rows), 'trial')} over "
               f"{_count(len(search.settings.cases), 'case')}")

@@ -170,20 +170,78 @@ def exact_knots(var) -> tuple[list, list]:
 
 # ---------------------------------------------------------------- reachable clip levels
 
+def _sample_axes(fis: FIS, n_random: int, seed: int) -> tuple[list, list]:
+    """(grid axes, random columns) of the points the clip levels are sampled at: the grid of
+    every vertex, boundary and in-between point, and n_random uniform points."""
+    rng = np.random.default_rng(seed)
+    axes = [candidate_axis(v, 4, 21 if not v.wrap else 41) / 65536 for v in fis.inputs]
+    return axes, [rng.uniform(v.lo, v.hi, n_random) for v in fis.inputs]
+
+
 def reachable_clips(fis: FIS, n_random: int = 60000, seed: int = 2024) -> list:
     """Per output, the (N, n_sets) clip levels the rules produce over the input space: at
     random points and on the grid of every vertex, boundary and in-between points."""
-    rng = np.random.default_rng(seed)
-    axes = [candidate_axis(v, 4, 21 if not v.wrap else 41) / 65536 for v in fis.inputs]
+    axes, rand = _sample_axes(fis, n_random, seed)
     grid = np.meshgrid(*axes, indexing="ij")
-    cols = [np.concatenate([g.ravel(), rng.uniform(v.lo, v.hi, n_random)])
-            for g, v in zip(grid, fis.inputs)]
+    cols = [np.concatenate([g.ravel(), r]) for g, r in zip(grid, rand)]
     res = [[] for _ in fis.outputs]
     for s in range(0, cols[0].size, 20000):
         cuts = fis.cuts(*[c[s:s + 20000] for c in cols])
         for j, c in enumerate(cuts):
             res[j].append(np.nan_to_num(c, nan=0.0))
     return [unique_rows(np.round(np.concatenate(r) * 65536) / 65536) for r in res]
+
+
+# a clip level counts as fired when it survives reachable_clips' rounding to 1/65536:
+# round(c * 65536) > 0 (half to even), i.e. c > 2^-17
+FIRED = 2.0 ** -17
+
+
+def unfired_output(fis: FIS, n_random: int = 60000, seed: int = 2024) -> int | None:
+    """The first output j for which reachable_clips(fis)[j] has a row whose largest clip is
+    0 (no rule fires there), or None: the same answer at the same points, without the clip
+    levels. A rule fires above FIRED at a point iff each of its antecedent memberships does
+    (the firing is their min), so per input only the pattern of sets above FIRED matters:
+    the few distinct patterns along each axis are crossed once, then looked up per point.
+    The exact kind needs only this answer from the clip levels; this is most of its build.
+    Only the fast (plain, piecewise-linear) system: otherwise None is not promised (ask
+    reachable_clips)."""
+    assert fis.fast
+    axes, rand = _sample_axes(fis, n_random, seed)
+    pats, grid_ids, rand_ids = [], [], []
+    for i, (ax, r) in enumerate(zip(axes, rand)):
+        x = fis.fold(i, np.concatenate([ax, r]))
+        order = np.argsort(x, kind="stable")       # np.interp is ~3x faster on sorted points
+        xs = x[order]
+        code_s = np.zeros(x.shape, np.int64)        # the pattern as bits (one per set)
+        for k, mm in enumerate(fis.in_m[i]):
+            code_s |= (np.interp(xs, fis.in_u[i], mm) > FIRED).astype(np.int64) << k
+        code = np.empty_like(code_s)
+        code[order] = code_s
+        if len(fis.in_m[i]) <= 16:                  # the distinct codes by a lookup, not a sort
+            seen = np.zeros(1 << len(fis.in_m[i]), bool)
+            seen[code] = True
+            p = np.flatnonzero(seen)
+            inv = (np.cumsum(seen) - 1)[code]
+        else:
+            p, inv = np.unique(code, return_inverse=True)
+            inv = inv.ravel()
+        pats.append((p[:, None] >> np.arange(len(fis.in_m[i]))) & 1 == 1)
+        grid_ids.append(inv[:len(ax)])
+        rand_ids.append(inv[len(ax):])
+    ante = fis._ante
+    for j, concl in enumerate(fis._concl):
+        rules = np.unique(np.concatenate([rs for rs in concl if len(rs)] or [np.zeros(0, int)]))
+        fires = np.zeros([len(p) for p in pats], bool)
+        for r in rules:
+            a = ante[r]
+            term = pats[0][:, a[0]]
+            for i in range(1, len(pats)):
+                term = np.multiply.outer(term, pats[i][:, a[i]])
+            fires |= term
+        if not fires[np.ix_(*grid_ids)].all() or not fires[tuple(rand_ids)].all():
+            return j
+    return None
 
 
 def unique_rows(a: np.ndarray) -> np.ndarray:
@@ -375,10 +433,16 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     info = {"shapes": len(first), "shape_of": {o.name: s for o, s in zip(spec.outputs, shape_of)}}
     if progress:
         progress(f"{kind}: clip levels the rules reach (random points and the vertex grid)")
-    clips = reachable_clips(fis)
-    for o, c in zip(spec.outputs, clips):
-        if (c.max(axis=1) <= 0).any():
-            raise ValueError(_no_fire_reason(fis, o.name))
+    if kind == "exact" and fis.fast:
+        # the clip levels would only be checked for points where no rule fires
+        j = unfired_output(fis)
+        if j is not None:
+            raise ValueError(_no_fire_reason(fis, spec.outputs[j].name))
+    else:
+        clips = reachable_clips(fis)
+        for o, c in zip(spec.outputs, clips):
+            if (c.max(axis=1) <= 0).any():
+                raise ValueError(_no_fire_reason(fis, o.name))
     if kind == "exact":
         shapes = [exact_knots(spec.outputs[j]) for j in first]
         info["knots"] = [len(k) for k, _ in shapes]
