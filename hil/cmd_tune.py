@@ -240,11 +240,13 @@ def _cmd(args) -> int:
             refs, seed = fresh_refs(args)
             held["fresh"] = three_ways(search.settings, refs,
                                        f"{args.fresh} cases per scenario drawn with --vary from seed {seed}")
+            held["fresh"]["refs"] = refs
     res = tune_report.write_outputs(search, study, checks, held, log)
     rows = res["rows"]
     failed = sum(1 for r in rows if r["state"] == tune.STATE_FAILED)
     line = f"{len(rows)} trials ({failed} failed)"
     if best is not None:
         line += f", best trial {best.number}: objective {best.value:.4f}"
-    print(f"{line} -> {search.out}/trials.csv, best.toml, front.png, summary.md")
+    print(f"{line} -> {search.out}/trials.csv, best.toml, best_k0.toml, checks.json, front.png, "
+          "summary.md, cases/")
     return 0

@@ -134,7 +134,8 @@ def matched_check(settings, refs, text: str, scales, log=None, own_k0: bool = Fa
                        classical_rms_theta=m["tracking.e_theta.rms_total"],
                        classical_effort=e, effort_ratio=e / row["fuzzy_effort"],
                        ratio=row["fuzzy_rms"] / m["rms_pos_total"],
-                       ratio_theta=row["fuzzy_rms_theta"] / m["tracking.e_theta.rms_total"],
+                       ratio_theta=(row["fuzzy_rms_theta"] / m["tracking.e_theta.rms_total"]
+                                    if m["tracking.e_theta.rms_total"] > 0 else math.nan),
                        runs=n, error="")
         except Exception as exc:               # noqa: BLE001 - reported as the row's error
             row["error"] = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
@@ -174,8 +175,9 @@ def check_means(rows: list[dict]) -> dict | None:
     if not ok:
         return None
 
-    def g(k):
-        return float(np.exp(np.mean(np.log([r[k] for r in ok]))))
+    def g(k):                      # over the rows where it is a number (no heading error: nan)
+        v = [r[k] for r in ok if r[k] > 0 and math.isfinite(r[k])]
+        return float(np.exp(np.mean(np.log(v)))) if v else math.nan
     return {"n": len(ok), "ratio": g("ratio"), "ratio_theta": g("ratio_theta"),
             "both": math.sqrt(g("ratio") * g("ratio_theta")), "effort_ratio": g("effort_ratio"),
             "fuzzy_effort": g("fuzzy_effort"), "below_1": sum(r["ratio"] < 1 for r in ok),
@@ -266,7 +268,7 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
         if not h:
             continue
         L += ["", f"## {title}", "",
-              f"{h['what']}. Duration {h['duration_s'] or 'as in each scenario'} s. The best spec "
+              f"{h['what']}. Duration: {str(h['duration_s']) + ' s' if h['duration_s'] else 'as in each scenario'}. The best spec "
               "against classical along the paper's gains and along its own K(0), then the base "
               "spec against classical along the paper's gains.", ""]
         for k, t in (("best", "best spec"), ("best_k0", "best spec vs its K(0)"), ("base", "base spec")):
@@ -281,6 +283,19 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
     else:
         L.append("None.")
     path.write_text("\n".join(L) + "\n")
+
+
+def case_file_name(label: str) -> str:
+    return label.replace("#", "-") + ".toml"
+
+
+def write_cases(settings, refs, dest: Path) -> None:
+    """Each case as a scenario file (DIR/cases/<scenario>-<case>.toml): `hil run` or
+    `hil compare --scenario` of it reruns the case over a CAN bus."""
+    from .sweep_cases import write_case_scenario
+    dest.mkdir(exist_ok=True)
+    for ref in refs:
+        write_case_scenario(ref.scenario_path, ref.case, dest / case_file_name(ref.label), settings.duration_s)
 
 
 def k0_spec(spec, settings):
@@ -304,7 +319,12 @@ def write_outputs(search, study, checks=None, heldout=None, log=None) -> dict:
         spec = tune.spec_of_trial(search, best)
         (out / "best.toml").write_text(tune.spec_text(spec))
         (out / "best_k0.toml").write_text(tune.spec_text(k0_spec(spec, search.settings)))
-    (out / "checks.json").write_text(json.dumps({"tuned": checks or {}, "heldout": heldout or {}},
+    write_cases(search.settings, search.settings.cases, out / "cases")
+    fresh = (heldout or {}).get("fresh")
+    if fresh:
+        write_cases(search.settings, fresh["refs"], out / "cases")
+    held = {k: {kk: vv for kk, vv in h.items() if kk != "refs"} for k, h in (heldout or {}).items()}
+    (out / "checks.json").write_text(json.dumps({"tuned": checks or {}, "heldout": held},
                                                 indent=1, default=float) + "\n")
     front_png(rows, fronts, search.scales, best, out / "front.png",
               f"hil tune: {_count(len(rows), 'trial')} over "

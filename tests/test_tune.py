@@ -176,3 +176,127 @@ def test_best_spec_is_checked_against_real_matched_runs(tmp_path):
     # trial 0 is the base spec, whose K(0) is the paper's [classical]: both checks agree
     rows = [ln for ln in text.splitlines() if ln.startswith("| short_smoke#0 |") and "**" in ln]
     assert len(rows) == 2 and rows[0].split("|")[-2] == rows[1].split("|")[-2]
+
+
+def test_cmaes_search_is_cma_deterministic_and_resumes_across_a_generation(tmp_path):
+    """--sampler cmaes: optuna's CMA-ES asks the trials (its generation on every trial after
+    the first batch, which optuna draws at random while no trial is complete), a search is
+    the same for a seed, and stopped at a batch boundary and resumed it is the same search,
+    past the end of the first generation (population 14 for 37 parameters)."""
+    import optuna
+    cma = ["--sampler", "cmaes", "--batch", "7"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    argv = [x for x in TINY if x not in ("--batch", "2")]
+    assert cli.main(["tune", *argv, *cma, "--budget", "23", "--out", str(a)]) == 0
+    rows = _rows(a)
+    assert len(rows) == 23 and all(r["state"] == "complete" for r in rows)
+    study = optuna.load_study(study_name=tune.STUDY_NAME, storage=tune._storage(a))
+    gens = [next((v for k, v in t.system_attrs.items() if k.endswith("generation")), -1)
+            for t in study.get_trials(deepcopy=False)]
+    assert gens == [-1] * 7 + [0] * 14 + [1, 1]
+    assert "sampler cmaes" in (a / "summary.md").read_text()
+    assert cli.main(["tune", *argv, *cma, "--budget", "14", "--out", str(b)]) == 0
+    assert cli.main(["tune", *argv, *cma, "--budget", "23", "--out", str(b)]) == 0
+    _same(_rows(b), rows)
+
+
+def test_cmaes_and_tpe_ask_different_points(tmp_path, loop_search):
+    assert _search(tmp_path, 4, "--sampler", "cmaes") == 0
+    cma, tpe = _rows(tmp_path), loop_search[1]
+    assert {k: v for k, v in cma[0].items() if k.startswith("p.")} == \
+           {k: v for k, v in tpe[0].items() if k.startswith("p.")}          # trial 0: the base spec
+    assert [r["p.ex.g0"] for r in cma[1:]] != [r["p.ex.g0"] for r in tpe[1:]]
+
+
+def _case(effort, pos, theta):
+    return {"effort": effort, "rms_pos": pos, "rms_theta": theta, "fw_fault": ""}
+
+
+def test_heading_objective_is_the_geometric_mean_of_both_ratios():
+    front = [{"scale": s, "effort": e, "rms_pos": p, "rms_theta": t, "error": ""}
+             for s, e, p, t in ((0.5, 10.0, 0.04, 0.08), (1.0, 20.0, 0.02, 0.04), (2.0, 40.0, 0.01, 0.02))]
+    res = {"cases": [_case(20.0, 0.01, 0.08), _case(20.0, 0.02, 0.02)]}
+    pos = tune.score(json_copy(res), [front, front], "pos")
+    assert pos["value"] == pytest.approx(math.sqrt(0.5 * 1.0))
+    both = tune.score(json_copy(res), [front, front], "pos+heading")
+    # case 0: pos 0.5, heading 2 -> 1; case 1: pos 1, heading 0.5 -> sqrt(0.5)
+    assert both["value"] == pytest.approx(math.sqrt(1.0 * math.sqrt(0.5)))
+    assert both["why"] == "" and both["in_front_range"]
+    # no heading error at all (a straight run): no ratio, a failed trial with its reason
+    flat = [dict(p, rms_theta=0.0) for p in front]
+    none = tune.score(json_copy(res), [flat, flat], "pos+heading")
+    assert math.isnan(none["value"]) and "no rms_theta ratio" in none["why"]
+    assert tune.score(json_copy(res), [flat, flat], "pos")["value"] == pytest.approx(pos["value"])
+
+
+def json_copy(x):
+    import json
+    return json.loads(json.dumps(x))
+
+
+def test_fresh_cases_and_the_k0_spec(tmp_path):
+    import json
+    argv = [a for a in TINY if a != "--no-check"]
+    assert cli.main(["tune", *argv, "--budget", "2", "--fresh", "2", "--fresh-seed", "5",
+                     "--vary", "noise.amplitude=0.02:0.08", "--out", str(tmp_path)]) == 0
+    checks = json.loads((tmp_path / "checks.json").read_text())
+    fresh = checks["heldout"]["fresh"]
+    assert [r["case"] for r in fresh["best"]] == ["short_smoke#fresh5.0", "short_smoke#fresh5.1"]
+    assert {k for k in fresh} >= {"best", "best_k0", "base"}
+    assert all(not r["error"] and abs(r["effort_ratio"] - 1) <= 0.01 for r in fresh["best"])
+    assert "## Fresh cases of the tuning scenarios" in (tmp_path / "summary.md").read_text()
+    # every case as a scenario file: loading it gives the case the check ran
+    from hil.sweep_cases import apply_case
+    from specfmt.scenario import load_scenario
+    files = sorted(p.name for p in (tmp_path / "cases").iterdir())
+    assert files == ["short_smoke-0.toml", "short_smoke-fresh5.0.toml", "short_smoke-fresh5.1.toml"]
+    sc = load_scenario(SMOKE)
+    from hil.cmd_tune import fresh_refs
+    import argparse
+    refs, _ = fresh_refs(argparse.Namespace(seed=0, fresh=2, fresh_seed=5, vary="noise.amplitude=0.02:0.08",
+                                            scenario=[SMOKE]))
+    want = apply_case(sc, refs[1].case, 0.3)
+    got = load_scenario(str(tmp_path / "cases" / "short_smoke-fresh5.1.toml"))
+    assert (got.noise, got.pose_sensor.seed, got.n_ticks) == (want.noise, want.pose_sensor.seed,
+                                                                    want.n_ticks)
+    # the fresh cases are not the tuned ones: other draws, other errors
+    assert fresh["best"][0]["fuzzy_rms"] != checks["tuned"]["tuned"][0]["fuzzy_rms"]
+    # best_k0.toml: best.toml with [classical] = its K(0); the fuzzy tables are the same
+    from hil.classical import gains_of
+    best = tune.build_artifact(tune.load_text((tmp_path / "best.toml").read_text()))
+    k0 = tune.build_artifact(tune.load_text((tmp_path / "best_k0.toml").read_text()))
+    assert gains_of(k0) == tuple(g / 65536 for g in best.gains(0, 0, 0))
+    rng = np.random.default_rng(1)
+    for e in rng.uniform(-0.3, 0.3, (20, 3)):
+        x, y, t = (int(v * 65536) for v in e)
+        assert k0.gains(x, y, t) == best.gains(x, y, t)
+    # and the check along K(0) is the check against that table's classical
+    assert fresh["best_k0"][0]["base_gains"] == list(gains_of(k0))
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--fresh", "-1"], "--fresh: need 0..1000"),
+    (["--fresh", "1", "--fresh-seed", "0"], "--fresh-seed 0: the tuned cases' seed"),
+])
+def test_fresh_user_errors(extra, message, capsys, tmp_path):
+    rc = cli.main(["tune", *TINY, "--budget", "1", "--out", str(tmp_path / "o"), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and message in err
+
+
+def test_resume_keeps_the_sampler_and_reads_old_records(tmp_path, capsys):
+    import json
+    assert _search(tmp_path, 1) == 0
+    rec = json.loads((tmp_path / "tune.json").read_text())
+    assert (rec["sampler"], rec["objective"]) == ("tpe", "pos")
+    assert _search(tmp_path, 1, "--sampler", "cmaes") == 2
+    assert "other settings (sampler)" in capsys.readouterr().err
+    # a record written before the sampler and objective were settings: it meant tpe, pos
+    del rec["sampler"], rec["objective"]
+    (tmp_path / "tune.json").write_text(json.dumps(rec))
+    assert _search(tmp_path, 2) == 0 and len(_rows(tmp_path)) == 2
+
+
+def test_cli_choices_are_tunes():
+    from hil import cmd_tune
+    assert cmd_tune.SAMPLERS == tune.SAMPLERS and cmd_tune.OBJECTIVES == tuple(tune.OBJECTIVES)
