@@ -29,7 +29,7 @@ a ratio over cases weighs each case alike whatever its error size.
 
 Every trial is measured by the real integer firmware against the plant, in process
 (hil.runner.simulate_trace), with the trial's table built in memory (lut_gen's exact kind
-by default: ~1 s). A trial whose firmware faults in any case (the trace's fault column),
+by default: ~0.05 s). A trial whose firmware faults in any case (the trace's fault column),
 whose run stops short, or whose build raises, is a failed trial: a row of trials.csv with
 its reason, and the search goes on.
 
@@ -39,7 +39,9 @@ asked and told in batches of --batch trials evaluated on Dask (or in a loop); th
 is re-seeded from (seed, trials finished before the batch), so a search is the same for a
 seed whatever the worker count, and a resumed one continues as if never stopped. For
 CMA-ES a batch of its population size (4 + 3 ln(parameters)) wastes no trial: asked beyond
-it, a generation's extra trials are not told to the optimizer. Storage: optuna's journal file DIR/study.log; DIR/tune.json holds the settings a
+it, a generation's extra trials are not told to the optimizer. Its first batch is drawn at
+random (optuna's startup trial: no trial is complete when the batch is asked); the
+generations start with the second. Storage: optuna's journal file DIR/study.log; DIR/tune.json holds the settings a
 resume must match.
 """
 from __future__ import annotations
