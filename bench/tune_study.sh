@@ -1,6 +1,9 @@
 #!/bin/sh
-# $1 = sampler, $2 = batch, $3 = budget
-cd /work/wt/study
+# The membership-function study of docs/comparison.md section 3: one `hil tune` search.
+#   bench/tune_study.sh SAMPLER BATCH BUDGET      e.g.  tpe 4 1500,  cmaes 14 1500
+# (CMA-ES: a batch of its population, 4 + 3 ln 37 = 14.) Resumable: the same command with
+# a larger BUDGET continues the search in out/study_SAMPLER.
+cd "$(dirname "$0")/.."
 exec .venv/bin/hil tune --scenario scenarios/paper_mixed.toml --mc 8 --seed 1 \
   --vary noise.amplitude=0.02:0.08,noise.period=1:4,mismatch.m=0.8:1.2 \
   --objective pos+heading --sampler $1 --batch $2 --budget $3 --workers 0 \

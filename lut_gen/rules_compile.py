@@ -432,7 +432,8 @@ def compile_kind(spec: Spec, kind: str, calib: list, tol: float = 0.005, max_byt
     fis = FIS.from_spec(spec)
     info = {"shapes": len(first), "shape_of": {o.name: s for o, s in zip(spec.outputs, shape_of)}}
     if progress:
-        progress(f"{kind}: clip levels the rules reach (random points and the vertex grid)")
+        progress(f"{kind}: where the rules fire (random points and the vertex grid)" if kind == "exact"
+                 else f"{kind}: clip levels the rules reach (random points and the vertex grid)")
     if kind == "exact" and fis.fast:
         # the clip levels would only be checked for points where no rule fires
         j = unfired_output(fis)
