@@ -190,7 +190,7 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
     base = next((r for r in ok if r["trial"] == 0), None)
     rec = search.settings_record()
     L = ["# hil tune: summary", "",
-         f"Cases: {', '.join(rec['cases'])} (duration {rec['duration_s'] or 'as in the scenario'} s); "
+         f"Cases: {', '.join(rec['cases'])} (duration {str(rec['duration_s']) + ' s' if rec['duration_s'] else 'as in the scenario'}); "
          f"table kind {rec['kind']}; seed {rec['seed']}; free variables {', '.join(rec['free'])} "
          f"({sum(len(v.param_names()) for v in search.space)} parameters, gap factors within "
          f"1/{search.spread:g}..{search.spread:g}); rules fixed.",
