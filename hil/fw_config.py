@@ -24,6 +24,14 @@ from .errors import UserError
 # machine must not change the run); the firmware's stale-encoder guard is set to twice it.
 LOCKSTEP_TIMEOUT_MS = 2000.0
 DECIMAL_GAINS = {"pose_gain": "pose_gain_q16", "pose_gain_theta": "pose_gain_theta_q16"}
+# fw-node's flags that configure the process, not the FirmwareConfig (its bus, table, trace,
+# key, the CiA 402 profile): a [firmware] key may name them, the in-process runs ignore them.
+# Listed here rather than read off fw-node's parser; a test holds the list to `fw-node --help`.
+PROCESS_FLAGS = frozenset({
+    "allow_no_table", "auth_fail_limit", "auth_lockout_ms", "auth_window_ms", "axes_per_node",
+    "bitrate", "channel", "enable_timeout_us", "expect_spec_sha256", "freshness_file",
+    "interface", "key_file", "node_ids", "polarity", "profile", "rated_torque_mnm",
+    "sdo_timeout_us", "sync", "table", "tpdo_timeout_us", "trace", "velocity_every"})
 
 
 def settings(sc, clock: str = "lockstep",
@@ -48,8 +56,6 @@ def firmware_config(sc, mode: str, clock: str = "lockstep",
                     lockstep_timeout_ms: float = LOCKSTEP_TIMEOUT_MS) -> FirmwareConfig:
     """The FirmwareConfig a fw-node process given settings(sc, clock) as flags runs with.
     A value fw-node would refuse is a UserError naming the scenario and the key."""
-    from firmware_py.node import build_parser
-    node_flags = {a.dest for a in build_parser()._actions}
     fields = {f.name for f in dataclasses.fields(FirmwareConfig)} - {"mode", "ref_end"}
     kw = {"mode": MODE_NAMES.index(mode)}
     where = f"{getattr(sc, 'path', 'scenario')}: [firmware]"
@@ -72,7 +78,7 @@ def firmware_config(sc, mode: str, clock: str = "lockstep",
             if key in kw:
                 raise UserError(f"{where} {key}: give it or its decimal gain, not both")
             kw[key] = val
-        elif key not in node_flags:
+        elif key not in PROCESS_FLAGS:
             raise UserError(f"{where} {key}: not a fw-node setting (fw-node --help)")
     return FirmwareConfig(**kw)
 

@@ -73,3 +73,27 @@ def test_the_oracle_reads_the_firmwares_defaults_and_codes():
     assert (oracle.FAULT_TRACKING_LOST, oracle.FAULT_OVERSPEED, oracle.FAULT_ENCODER_JUMP) == (
         codes.FAULT_TRACKING_LOST, codes.FAULT_OVERSPEED, codes.FAULT_ENCODER_JUMP)
     assert oracle._STILL_TICKS == stop.STILL_TICKS
+
+
+def test_the_settings_named_are_fw_nodes_flags(monkeypatch):
+    """Every fw-node flag (its --help) is a FirmwareConfig field, a decimal gain, a flag of
+    the process (hil.fw_config.PROCESS_FLAGS) or one the harness sets itself (mode, ref-end),
+    and every name the harness accepts is a flag: a flag added to fw-node without a place
+    here, or a name here fw-node lost, fails."""
+    import dataclasses
+    import re
+
+    from firmware_py.config import FirmwareConfig
+    monkeypatch.setenv("COLUMNS", "10000")        # no flag broken over two lines
+    flags = set(re.findall(r"--([a-z0-9][a-z0-9-]*)", node.build_parser().format_help()))
+    flags = {f.replace("-", "_") for f in flags} - {"help"}
+    fields = {f.name for f in dataclasses.fields(FirmwareConfig)} - {"mode", "ref_end"}
+    named = fields | set(fw_config.DECIMAL_GAINS) | fw_config.PROCESS_FLAGS
+    assert flags - {"mode", "ref_end"} == named
+    assert not fw_config.PROCESS_FLAGS & (fields | set(fw_config.DECIMAL_GAINS))
+
+
+def test_a_process_flag_in_the_firmware_table_leaves_the_config_alone(tmp_path):
+    sc = with_firmware(tmp_path, "velocity_every = 5\n")
+    assert fw_config.firmware_config(sc, "fuzzy") == fw_config.firmware_config(
+        with_firmware(tmp_path, ""), "fuzzy")
