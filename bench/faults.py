@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_py.controller import FAULT_NAMES, Firmware  # noqa: E402
-from hil import clocked, faults, inprocess, runner  # noqa: E402
+from hil import classical, clocked, faults, inprocess, runner  # noqa: E402
 from specfmt.reference import Reference  # noqa: E402
 
 MEASURABLE = 1e-3        # a relative change of the RMS position error above this is a trace
@@ -145,7 +145,7 @@ def supervision_cases(art) -> dict:
     from hil import trace as trace_mod
     from specfmt.scenario import load_scenario
     out = {}
-    limited = inprocess.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))
+    limited = classical.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))
     limited.calibration["max_wheel_speed_rad_s"] = 10 << 16
     limited.calibration_frac_bits["max_wheel_speed_rad_s"] = 16
     cases = {"heading_opp fuzzy": ("scenarios/heading_opp.toml", "fuzzy", art, {}),

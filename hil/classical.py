@@ -1,18 +1,28 @@
-"""Classical backstepping as the comparisons use it, defined once for `hil compare` and
-`hil sweep`: the gains (always the table's own calibration, i.e. the `[classical]` of the
-spec it was built from), that controller at gain scale s, and the scale whose control
-effort matches a target.
+"""Classical backstepping as the comparisons use it, defined once for `hil compare`,
+`hil sweep` and `hil tune`: the gains (always the table's own calibration, i.e. the
+`[classical]` of the spec it was built from), that controller at other gains or at gain
+scale s, and the scale whose control effort matches a target.
 
     base = gains_of(artifact)            # (kc_x, kc_y, kc_th, kd) of the table
     scaled(base, s)                      # every gain times s
-    at_scale(artifact, s)                # an artifact whose classical mode runs at s x base
+    ScaledClassical(artifact, gains)     # an artifact whose classical mode runs at `gains`
+    at_scale(artifact, s)                # ... at s x base
     match_effort(effort_at, target, lo, hi)
+    matched_effort(sc, target, artifact) # the search, by in-process runs of the firmware
+
+The calibration is quantised as lut-gen writes it (lut_gen.artifact.to_fixed), so that a
+table's own gains given here give the table's own integers.
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from firmware_py.config import CALIBRATION_Q
 from firmware_py.config import CLASSICAL_GAINS as GAIN_FIELDS   # the classical mode's fields
+from lut_gen.artifact import calibration, to_fixed
+
 MATCH_TOL = 0.01   # |effort / target - 1| at which a scale counts as effort-matched
 
 
@@ -26,9 +36,40 @@ def scaled(base, scale: float) -> tuple[float, float, float, float]:
     return tuple(g * scale for g in base)
 
 
-def at_scale(artifact, scale: float):
+class ScaledClassical:
+    """An artifact whose classical gains are replaced (the fuzzy tables, if any, untouched):
+    classical runs at other gains than the calibration's, e.g. matched effort.
+    `base` None gives a calibration-only artifact built from a vehicle as lut-gen would
+    (classical mode only; fuzzy mode has no table to read)."""
+
+    def __init__(self, base, gains, vehicle=None, control_period_us: int = 1000):
+        from firmware_py.lut_table import GAIN_NAMES
+        if base is not None:
+            cal = dict(base.calibration)
+            bits = dict(base.calibration_frac_bits)
+        else:
+            rate_hz = 1e6 / control_period_us
+            cal = {n: q for n, _, q in calibration(vehicle, dict(zip(GAIN_NAMES, gains)), rate_hz)}
+            bits = dict(CALIBRATION_Q)
+        for name, g in zip(GAIN_FIELDS, gains):
+            cal[name] = to_fixed(g, bits.get(name, CALIBRATION_Q[name]))
+        self.calibration = cal
+        self.calibration_frac_bits = bits
+        self._base = base
+
+    def gains(self, *e):
+        if self._base is None:
+            raise RuntimeError("calibration-only artifact: no fuzzy tables")
+        return self._base.gains(*e)
+
+    def __getattr__(self, name):
+        if self._base is None:
+            raise AttributeError(name)
+        return getattr(self._base, name)
+
+
+def at_scale(artifact, scale: float) -> ScaledClassical:
     """The artifact with its classical gains times `scale` (the fuzzy tables untouched)."""
-    from .inprocess import ScaledClassical
     return ScaledClassical(artifact, scaled(gains_of(artifact), scale))
 
 
@@ -124,3 +165,43 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = MA
     lo, hi = math.exp(a), math.exp(b)
     raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
                      f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
+
+
+def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
+                   log=None, known=None, n_ticks: int | None = None, engine: str = "reference"):
+    """Classical backstepping at the table's own gains times s (at_scale), s chosen by
+    match_effort (the search hil sweep uses, same tolerance) so that its effort matches
+    `target` (the fuzzy run's), by in-process lockstep runs of the integer firmware. The
+    first bracket is [lo, hi] (widened by the search if need be); `known` = (trace, effort)
+    of the scale-1 run if one exists (the classical run itself), saving a run. A run the
+    firmware faulted in counts as too much gain. Returns (s, trace, effort, history): s
+    None when no scale in reach matched (the closest run's trace and effort are returned).
+    n_ticks: the effort is over the first n_ticks only (the fuzzy run's length when it
+    ended early, so that both efforts cover the same seconds)."""
+    from . import metrics, runner
+    history = []
+    seen = {}
+
+    def effort_at(scale):
+        if known is not None and scale == 1.0:
+            tr, e = known
+        else:
+            tr = runner.simulate_trace(sc, artifact=at_scale(artifact, scale), mode="classical",
+                                       engine=engine)
+            e = metrics.effort(tr["tau_r"][:n_ticks], tr["tau_l"][:n_ticks],
+                               sc.control_period_s)["effort_int_tau2"]
+        history.append((scale, e))
+        seen[scale] = (tr, e)
+        if log:
+            log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
+        faulted = bool(np.any(np.asarray(tr["fault"])))
+        return (math.inf if faulted else e), tr
+
+    try:
+        s, e, tr, _ = match_effort(effort_at, target, lo, hi)
+        return s, tr, e, history
+    except MatchError:
+        if not seen:
+            effort_at(1.0)
+        s = min(seen, key=lambda k: abs(seen[k][1] / target - 1))
+        return None, seen[s][0], seen[s][1], history

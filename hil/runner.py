@@ -583,7 +583,7 @@ def c_firmware(table, config, artifact=None):
     cannot be built, or for an artifact that is no file's (classical gains set in process)."""
     from firmware_c.binding import CFirmware, available
 
-    from .inprocess import ScaledClassical
+    from .classical import ScaledClassical
     if isinstance(artifact, ScaledClassical):
         raise UserError("the C firmware reads the table file: classical runs at other gains "
                         "than the table's calibration run on firmware_py")
@@ -737,15 +737,16 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
 
 
 def simulate_trace(sc, gains=None, *, artifact=None, table=DEFAULT_TABLE, link="direct",
-                   engine: str = "reference"):
+                   engine: str = "reference", mode: str | None = None):
     """The merged trace of one in-process lockstep run: gains None = fuzzy (the tables),
-    (kc_x, kc_y, kc_th, kd) = classical at those gains. The callable hil.sweep expects."""
-    from .inprocess import ScaledClassical
+    (kc_x, kc_y, kc_th, kd) = classical at those gains. The callable hil.sweep expects.
+    mode "classical" with gains None: the artifact's own classical gains."""
+    from .classical import ScaledClassical
     if artifact is None:
         artifact = load_artifact(table)
-    if gains is None:
-        mode = "fuzzy"
-    else:
+    if gains is not None:
         mode, artifact = "classical", ScaledClassical(artifact, gains)
+    elif mode is None:
+        mode = "fuzzy"
     _, fw, plant = simulate(sc, mode, artifact=artifact, link=link, engine=engine)
     return trace_mod.merge(fw, plant, sc.reference(), sc.control_period_s)

@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 import pytest
 
-from hil import bus_timing, clocked, inprocess, metrics, runner
+from hil import bus_timing, classical, clocked, inprocess, metrics, runner
 from hil.bus_timing import TimedBus, frame_bits, stuff_bits, stuffed_region
 from specfmt.scenario import load_scenario
 from specfmt.specfile import SpecError
@@ -157,7 +157,7 @@ def smoke():
 
 def _clocked(sc, bitrate, faults=None):
     from firmware_py.controller import Firmware
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
     fw = Firmware(None, runner.firmware_config(sc, "classical", "realtime"), artifact=art)
     r = clocked.ClockedRun(sc, fw, "classical", bitrate=bitrate, faults=faults)
     r.run()
@@ -165,7 +165,7 @@ def _clocked(sc, bitrate, faults=None):
 
 
 def test_without_a_bitrate_the_plant_clock_gives_the_lockstep_bytes(smoke):
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
     lock, _, _ = runner.simulate(smoke, "classical", artifact=art)
     r = _clocked(smoke, None)
     assert r.torque_frames()[:smoke.n_ticks] == lock.torque_frames()[:smoke.n_ticks]
@@ -189,7 +189,7 @@ def test_at_1_mbit_the_recorder_shows_the_bus_and_nothing_is_late(smoke):
 
 
 def test_an_overloaded_bus_makes_the_loop_miss_and_is_reported(smoke, tmp_path, capsys):
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
     res = runner.run_inprocess(SMOKE, "classical", artifact=art, out=tmp_path, bitrate=125_000)
     m = json.loads((tmp_path / "metrics.json").read_text())
     bt = m["bus_timing"]
@@ -218,7 +218,7 @@ def test_hil_run_bus_bitrate_flag_is_checked(tmp_path, capsys):
 
 def test_recorded_logs_report_the_exact_load_beside_the_worst_case(smoke, tmp_path):
     from hil import buslog
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
     runner.run_inprocess(SMOKE, "classical", artifact=art, out=tmp_path)
     msgs = buslog.read_log(tmp_path / "bus.log")
     load = buslog.bus_load_per_tick(msgs, smoke.n_ticks, smoke.control_period_s)

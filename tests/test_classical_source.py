@@ -62,7 +62,7 @@ def test_compare_front_and_matched_run_scale_the_tables_gains(other_table, tmp_p
         assert p["gains"] == pytest.approx([g * p["scale"] for g in base])
     # a front point's effort is that of a run built from scratch at those gains
     p2 = next(p for p in s["classical_front"] if p["scale"] == 2.0)
-    fresh = inprocess.ScaledClassical(None, tuple(p2["gains"]), vehicle=sc.vehicle)
+    fresh = classical.ScaledClassical(None, tuple(p2["gains"]), vehicle=sc.vehicle)
     assert _run(sc, fresh)["metrics"]["effort"]["effort_int_tau2"] == p2["effort_int_tau2"]
     m = s["matched_effort"]
     assert m["scale"] == pytest.approx(1.4, rel=0.05)

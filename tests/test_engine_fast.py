@@ -17,7 +17,7 @@ import pytest
 from hil import engine, runner
 from hil.engine import native
 from hil.fw_twin import shortened
-from hil.inprocess import ScaledClassical
+from hil.classical import ScaledClassical
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))

@@ -14,7 +14,7 @@ from firmware_py.controller import (
     STATE_FAULT,
     Firmware,
 )
-from hil import buslog, clocked, faults, inprocess, runner
+from hil import buslog, classical, clocked, faults, inprocess, runner
 from specfmt.reference import Reference
 
 SMOKE = "scenarios/short_smoke.toml"
@@ -28,7 +28,7 @@ def sc():
 
 
 def _run(sc, items, bitrate=None):
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
     spec = faults.parse_bus_faults(items, seed=3)
     cfg = dataclasses.replace(runner.firmware_config(sc, "classical", "realtime"),
                               stale_ticks=STALE_TICKS)
@@ -53,7 +53,7 @@ def test_a_delay_fault_runs_on_the_plants_clock(sc):
     spec = faults.parse_bus_faults({"delay_ms": "2"})
     assert runner.clocked(sc, spec)
     assert not runner.clocked(sc, faults.parse_bus_faults({"drop": "0.1"}))
-    r, _, pl = runner.simulate(sc, "classical", faults=spec, artifact=inprocess.ScaledClassical(
+    r, _, pl = runner.simulate(sc, "classical", faults=spec, artifact=classical.ScaledClassical(
         None, CLASSICAL, vehicle=sc.vehicle))
     assert isinstance(r, clocked.ClockedRun) and int(pl["missed"].sum()) == sc.n_ticks
 

@@ -247,7 +247,7 @@ def test_the_in_process_run_steps_the_c_core(paper_flut, tmp_path):
     metrics = json.loads((res["c"] / "metrics.json").read_text())
     assert "firmware_c" in json.dumps(metrics)
     with pytest.raises(runner.UserError, match="classical runs at other gains"):
-        from hil.inprocess import ScaledClassical
+        from hil.classical import ScaledClassical
         art = runner.load_artifact(paper_flut)
         runner.simulate(sc, "classical", artifact=ScaledClassical(art, (1, 1, 1, 1)),
                         table=paper_flut, firmware="c")

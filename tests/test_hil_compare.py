@@ -14,7 +14,7 @@ BASE = (20.0, 20.0, 5.0, 30.0)
 
 
 def _base(sc):
-    return inprocess.ScaledClassical(None, BASE, vehicle=sc.vehicle)
+    return classical.ScaledClassical(None, BASE, vehicle=sc.vehicle)
 
 
 def _classical(sc, scale):

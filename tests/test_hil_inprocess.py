@@ -4,7 +4,7 @@ firmware against the float oracle."""
 import numpy as np
 import pytest
 
-from hil import buslog, inprocess, oracle, runner
+from hil import buslog, classical, inprocess, oracle, runner
 from specfmt.scenario import load_scenario
 
 SMOKE = "scenarios/short_smoke.toml"
@@ -18,7 +18,7 @@ def smoke():
 
 @pytest.fixture(scope="module")
 def classical_art(smoke):
-    return inprocess.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
+    return classical.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_fixed_point_classical_stays_within_a_millimetre_of_the_float_oracle(smo
 
 
 def test_scaled_classical_gains_change_the_run(smoke, classical_direct):
-    art = inprocess.ScaledClassical(None, tuple(2 * g for g in CLASSICAL), vehicle=smoke.vehicle)
+    art = classical.ScaledClassical(None, tuple(2 * g for g in CLASSICAL), vehicle=smoke.vehicle)
     r, fw, _ = runner.simulate(smoke, "classical", artifact=art, link="direct")
     assert fw["kx"][0] == 40 * 65536 and fw["kd"][0] == 60 * 65536
     assert r.torque_frames() != classical_direct[0].torque_frames()

@@ -9,7 +9,7 @@ import pytest
 
 from firmware_py import controller as ctl
 from firmware_py import supervision
-from hil import analysis, compare, inprocess, runner, trace as trace_mod
+from hil import analysis, classical, compare, inprocess, runner, trace as trace_mod
 from specfmt.scenario import load_scenario
 
 
@@ -120,7 +120,7 @@ def test_overspeed_is_a_controlled_stop(paper_artifact, tmp_path):
     p = tmp_path / "fast.toml"
     p.write_text(base + "\n[firmware]\noverspeed_margin_pct = 0\n")
     sc = load_scenario(p)
-    art = inprocess.ScaledClassical(paper_artifact, (20.0, 20.0, 5.0, 30.0))
+    art = classical.ScaledClassical(paper_artifact, (20.0, 20.0, 5.0, 30.0))
     art.calibration["max_wheel_speed_rad_s"] = 10 << 16
     art.calibration_frac_bits["max_wheel_speed_rad_s"] = 16
     r, fw, pl = runner.simulate(sc, "classical", artifact=art)
@@ -161,7 +161,7 @@ def _without_limit(artifact):
 
 def test_a_table_without_the_limit_loads_and_one_out_of_range_does_not(paper_artifact):
     assert ctl.Firmware(None, artifact=_without_limit(paper_artifact)).table_error is None
-    art = inprocess.ScaledClassical(paper_artifact, (20.0, 20.0, 5.0, 30.0))
+    art = classical.ScaledClassical(paper_artifact, (20.0, 20.0, 5.0, 30.0))
     art.calibration["max_wheel_speed_rad_s"] = -1
     assert "max_wheel_speed_rad_s" in ctl.Firmware(None, artifact=art).table_error
 

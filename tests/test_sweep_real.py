@@ -167,7 +167,7 @@ def test_hil_compare_writes_the_classical_front(tmp_path):
     from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))
-    base = inprocess.ScaledClassical(None, (20.0, 20.0, 5.0, 30.0), vehicle=sc.vehicle)
+    base = classical.ScaledClassical(None, (20.0, 20.0, 5.0, 30.0), vehicle=sc.vehicle)
 
     def run_at(scale):      # the "fuzzy" side: classical at 1.5 x (a known answer)
         art = classical.at_scale(base, scale)

@@ -29,7 +29,7 @@ def table_bytes(artifact) -> bytes | None:
     (hil.runner.load_artifact and hil.tune keep them as `flut_bytes`), with the calibration
     of a ScaledClassical written in; None where there are none (an artifact built another
     way, or a calibration-only one)."""
-    from ..inprocess import ScaledClassical
+    from ..classical import ScaledClassical
     if isinstance(artifact, ScaledClassical):
         base = artifact._base
         raw = getattr(base, "flut_bytes", None) if base is not None else None

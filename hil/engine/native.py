@@ -136,7 +136,7 @@ def available() -> tuple[bool, str]:
 def with_calibration(table: bytes, calibration: dict) -> bytes:
     """The .flut bytes with their calibration records set to `calibration` (name -> raw
     integer, e.g. classical gains at another scale) and the CRC32 made again: what the C
-    core reads, for the artifact hil.inprocess.ScaledClassical gives firmware_py."""
+    core reads, for the artifact hil.classical.ScaledClassical gives firmware_py."""
     from firmware_py import lut
     data = bytearray(table)
     (_, _, hsize, total, n_in, _, n_cal, *_rest) = lut.HEADER.unpack_from(data, 0)
