@@ -70,7 +70,7 @@ def cost(sc, table: bytes, firmware: str, key: bytes | None) -> dict:
     if key is not None:
         fw.set_key(key)
     timed = Timed(fw)
-    r = inprocess.InProcessRun(sc, timed, "fuzzy", key=key)
+    r = inprocess.lockstep_run(sc, timed, "fuzzy", key=key)
     r.run()
     load = bus_load_per_tick(r.messages, sc.n_ticks, sc.control_period_s)
     counts = {}

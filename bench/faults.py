@@ -72,9 +72,9 @@ def run_case(sc, art, items, stale_ticks, mode="fuzzy", bitrate=None):
         stale_ticks=stale_ticks)
     fw = Firmware(None, cfg, artifact=art)
     if on_clock:
-        r = clocked.ClockedRun(sc, fw, mode, bitrate=bitrate, faults=spec)
+        r = clocked.clocked_run(sc, fw, mode, bitrate=bitrate, faults=spec)
     else:
-        r = inprocess.InProcessRun(sc, fw, mode, faults=spec)
+        r = inprocess.lockstep_run(sc, fw, mode, faults=spec)
     r.run()
     ref = Reference(sc.segments, sc.reference_origin())
     err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])
@@ -101,10 +101,10 @@ def summarise(r, fw, err, on_clock, clean_rms):
            "plant_misses": s["misses"], "watchdog_trips": s["watchdog_trips"],
            "rms_position_error_m": rms, "max_position_error_m": float(err.max()),
            "rms_penalty_vs_clean": rms / clean_rms if clean_rms else None}
-    counters = r.counters() if on_clock else getattr(r.link, "counters", dict)()
+    counters = r.counters()
     if counters:
         res["injected"] = counters
-    if on_clock and r.bus.bitrate:
+    if on_clock and r.link.bitrate:
         rep = r.bus_report()
         res["bus"] = {k: rep[k] for k in ("busy_fraction", "offered_load", "still_queued",
                                           "max_queue", "overloaded")}
@@ -157,7 +157,7 @@ def supervision_cases(art) -> dict:
         sc = load_scenario(ROOT / path)
         cfg = dataclasses.replace(runner.firmware_config(sc, mode), **cfg_over)
         fw = Firmware(None, cfg, artifact=a)
-        r = inprocess.InProcessRun(sc, fw, mode)
+        r = inprocess.lockstep_run(sc, fw, mode)
         t0 = time.perf_counter()
         r.run()
         fw_tr = _fw_trace(r)
@@ -257,7 +257,7 @@ def _clocked_clean(sc, art, stale_ticks, mode):
     """Delay 0 without bus timing: the plant on its own clock with instant delivery."""
     cfg = dataclasses.replace(runner.firmware_config(sc, mode, "realtime"), stale_ticks=stale_ticks)
     fw = Firmware(None, cfg, artifact=art)
-    r = clocked.ClockedRun(sc, fw, mode, bitrate=None)
+    r = clocked.clocked_run(sc, fw, mode, bitrate=None)
     r.run()
     ref = Reference(sc.segments, sc.reference_origin())
     err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])

@@ -7,6 +7,11 @@
     bus.next_ns()                  # when the frame on the bus completes (None: idle)
     bus.complete(t_ns)             # that frame, with its start and end; the bus is idle
 
+Both are hil.link.Links: built with the nodes' names and the run's clock in ns, `send`
+queues a frame at the clock's time and `receive` gives each node but the sender the frames
+completed on the bus (the run drives arbitration with start/complete, the steps a medium
+with bit time has beyond the Link).
+
 Frame length: SOF, the identifier field, control field, data and the 15-bit CRC (computed
 from the frame's own bits) are stuffed (a complement bit after five equal bits, the stuff
 bit counting towards the next run), then the CRC delimiter, ACK slot, ACK delimiter, 7 EOF
@@ -20,7 +25,10 @@ gives it. When the bus goes idle, every pending frame competes and the lowest id
 end of that frame's intermission."""
 from __future__ import annotations
 
+import collections
 import heapq
+
+from .link import Link
 
 _CRC15_POLY = 0x4599
 IFS_BITS = 3
@@ -136,13 +144,41 @@ def message_bits(msg) -> int:
                       bool(msg.is_remote_frame), msg.dlc)
 
 
-class InstantBus:
+class _Medium(Link):
+    """What the two buses share as Links: send at the clock's time, a receive queue per
+    node, filled as each frame completes (by every node but its sender)."""
+
+    def __init__(self, names=(), clock_ns=None, on_wire=None):
+        super().__init__(names, lambda: clock_ns() / 1e9, on_wire)
+        self._clock_ns = clock_ns
+        self.inbox = {n: collections.deque() for n in self.names}
+
+    def send(self, src, msg) -> None:
+        self.queue(src, msg, self._clock_ns())
+
+    def receive(self, name):
+        q = self.inbox[name]
+        return q.popleft() if q else None
+
+    def next_release(self):
+        ns = self.next_ns()
+        return None if ns is None else ns / 1e9
+
+    def _received(self, src, msg, rx_ns: int) -> None:
+        self.on_wire(msg, rx_ns / 1e9)
+        for n, q in self.inbox.items():
+            if n != src:
+                q.append(msg)
+
+
+class InstantBus(_Medium):
     """No bit time: a frame is on the bus, and received, at the instant it is queued; frames
     go in the order they were queued (the in-process runs without a bitrate)."""
 
     bitrate = None
 
-    def __init__(self):
+    def __init__(self, names=(), clock_ns=None, on_wire=None):
+        super().__init__(names, clock_ns, on_wire)
         self._q = []
         self._current = None
 
@@ -165,21 +201,26 @@ class InstantBus:
     def next_ns(self):
         return None if self._current is None else self._current[2]
 
+    def busy(self) -> bool:
+        return self._current is not None
+
     def complete(self, t_ns: int):
         src, msg, _ = self._current
         self._current = None
+        self._received(src, msg, t_ns)
         return src, msg, t_ns, t_ns
 
     def report(self, duration_ns: int) -> dict:
         return {}
 
 
-class TimedBus:
+class TimedBus(_Medium):
     """One segment at `bitrate` bit/s with arbitration by lowest id. Counts what a real bus
     analyser would: busy time, the bits offered, the longest queue and the longest wait
     per id."""
 
-    def __init__(self, bitrate: float):
+    def __init__(self, bitrate: float, names=(), clock_ns=None, on_wire=None):
+        super().__init__(names, clock_ns, on_wire)
         if not bitrate > 0:
             raise ValueError("bitrate must be > 0")
         self.bitrate = float(bitrate)
@@ -234,11 +275,15 @@ class TimedBus:
             return self.free_ns
         return None
 
+    def busy(self) -> bool:
+        return self._current is not None
+
     def complete(self, t_ns: int):
         """The frame on the bus is received: (src, msg, start_ns, rx_ns)."""
         src, msg, start, rx, free = self._current
         self._current = None
         self.free_ns = free
+        self._received(src, msg, rx)
         return src, msg, start, rx
 
     def report(self, duration_ns: int) -> dict:

@@ -1,6 +1,6 @@
 """The in-process run with the plant on its own clock: late frames are late.
 
-In lockstep (hil.inprocess.InProcessRun) the plant waits for each tick's torque, so a
+In lockstep (hil.inprocess.Lockstep) the plant waits for each tick's torque, so a
 delayed frame only stretches time. Here the plant ticks every control period whatever
 arrived (plant_sim's real-time role, on a simulated clock): tick k sends its sensor frames
 at t0 + k dt, and at t0 + (k+1) dt integrates with the newest valid TORQUE_CMD that reached
@@ -31,31 +31,26 @@ import random
 import can
 
 from . import bus_timing, wire
-from . import session as session_mod
-from .inprocess import InProcessRun
+from .run_core import NODES, Run
 
 POLL_NS = 2_000_000          # fw-node's timer work: every 2 ms at most (firmware_py.busio)
 
 
-class ClockedRun(InProcessRun):
-    """One run with the plant on its own clock. bitrate None: instant delivery."""
+class PlantClock:
+    """The plant on its own clock, the run's events in integer ns. bitrate None: instant
+    delivery (hil.bus_timing.InstantBus), else a TimedBus of that many bit/s."""
 
-    def __init__(self, scenario, firmware, mode: str, *, bitrate: float | None = None,
-                 listeners=(), faults=None, max_events: int | None = None):
-        from plant_sim.node import PlantNode
-        super().__init__(scenario, firmware, mode, listeners=listeners)
-        self.link.close()
-        self.link = None
-        self.plant = PlantNode(scenario, mode="realtime", trace=self.plant_rows.append)
-        self.bus = bus_timing.TimedBus(bitrate) if bitrate else bus_timing.InstantBus()
-        self.now_ns = 0
+    plant_role = "realtime"
+
+    def __init__(self, bitrate: float | None = None, faults=None, max_events: int | None = None):
+        self.bitrate, self.faults, self.max_events = bitrate, faults, max_events
+        self.now_ns_ = 0
         self._arrivals: list = []          # heap of (ns, order, dst, arb_id, data)
         self._order = 0
         self._fw_timer_ns = 0
-        self.fault_events: list[tuple[int, int]] = []   # (ns, code) as the firmware entered FAULT
-        self.run_start_ns = None           # the plant's tick 0
         self.path_faults = {}
         self.babble = None
+        faults = self.faults
         if faults is not None and faults.active:
             from .faults import BusFaults
             clean = dataclasses.replace(faults, babble=None)
@@ -67,36 +62,48 @@ class ClockedRun(InProcessRun):
                                "from_s": faults.babble_from_s, "next_ns": None,
                                "rng": random.Random(faults.seed + 2), "sent": 0,
                                "overflow": 0, "waiting": False, "owed": 0}
-        n = scenario.n_ticks
-        self.max_events = max_events if max_events is not None else 200 * (n + 1000)
+        self.r = None
+
+    def bind(self, run: Run):
+        self.r = run
+        if self.max_events is None:
+            self.max_events = 200 * (run.sc.n_ticks + 1000)
+        if self.bitrate:
+            return bus_timing.TimedBus(self.bitrate, NODES, self.now_ns, run.record)
+        return bus_timing.InstantBus(NODES, self.now_ns, run.record)
 
     # --- time ---------------------------------------------------------------------------
 
-    def _now_s(self) -> float:
-        return self.now_ns / 1e9
+    def now_ns(self) -> int:
+        return self.now_ns_
+
+    def now_s(self) -> float:
+        return self.now_ns_ / 1e9
+
+    def now_us(self) -> int:
+        return self.now_ns_ // 1000
 
     def _tick_clock(self) -> float:
         """The plant's tick clock (s since tick 0), on which fault times are given."""
-        return (self.now_ns - self.run_start_ns) / 1e9
+        return (self.now_ns_ - self.r.run_start_ns) / 1e9
+
+    def plant_started(self) -> None:
+        b = self.babble
+        if b is not None:
+            b["next_ns"] = self.r.run_start_ns + round(b["from_s"] * 1e9)
 
     # --- frames -------------------------------------------------------------------------
 
-    def _put(self, src: str, msg: can.Message) -> None:
-        msg.channel = "virtual"
-        self.bus.queue(src, msg, self.now_ns)
-
-    def _on_bus(self, src, msg, rx_ns) -> None:
-        """A frame was received by every node at rx_ns: record it, hand it on."""
-        msg.timestamp = rx_ns / 1e9
-        self.messages.append(msg)
-        for li in self.listeners:
-            li.on_message_received(msg)
-        arb, data = msg.arbitration_id, bytes(msg.data)
-        for dst in ("hil", "fw", "plant"):
-            if dst == src:
+    def _on_bus(self, src, rx_ns) -> None:
+        """A frame was received by every node at rx_ns (and recorded, hil.bus_timing): hand
+        it on, through the path's faults from the plant's tick 0 on."""
+        for dst in NODES:
+            msg = self.r.link.receive(dst)
+            if msg is None:
                 continue
+            arb, data = msg.arbitration_id, bytes(msg.data)
             f = self.path_faults.get((src, dst))
-            if f is not None and self.run_start_ns is not None:
+            if f is not None and self.r.run_start_ns is not None:
                 f.offer(self._tick_clock(), arb, data)
             else:
                 self._arrive(rx_ns, dst, arb, data)
@@ -106,68 +113,49 @@ class ClockedRun(InProcessRun):
         self._order += 1
 
     def _release_faulty(self) -> None:
-        if self.run_start_ns is None:
+        if self.r.run_start_ns is None:
             return
         t = self._tick_clock() + 0.5e-9     # times are whole ns: a release at now is due now
         for (_, dst), f in self.path_faults.items():
             for arb, data in f.due(t):
-                self._arrive(self.now_ns, dst, arb, data)
+                self._arrive(self.now_ns_, dst, arb, data)
 
     def _next_fault_ns(self):
-        if self.run_start_ns is None:
+        if self.r.run_start_ns is None:
             return None
         ts = [f.next_release() for f in self.path_faults.values()]
         ts = [t for t in ts if t is not None]
-        return self.run_start_ns + round(min(ts) * 1e9) if ts else None
+        return self.r.run_start_ns + round(min(ts) * 1e9) if ts else None
 
     def _dispatch(self, dst: str, arb: int, data: bytes) -> None:
-        now_s, now_us = self._now_s(), self.now_ns // 1000
         if dst == "fw":
-            before = len(self.fw.fault_history)
-            self._emit("fw", self.fw.on_frame(arb, data, now_us))
-            self._note_faults(before)
-            row = self.fw.trace_row()
-            if row is not None:
-                self.fw_rows.append(row)
+            self.r.to_fw(arb, data)
         elif dst == "plant":
-            was_running = self.plant.state == wire.PLANT_RUNNING
-            self._emit("plant", self.plant.handle(arb, data, now_s))
-            if not was_running and self.plant.state == wire.PLANT_RUNNING:
-                self.run_start_ns = self.now_ns
-                self._shift_fault_windows()
+            self.r.to_plant(arb, data)
         else:
-            self._harness_rx(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
-
-    def _shift_fault_windows(self) -> None:
-        b = self.babble
-        if b is not None:
-            b["next_ns"] = self.run_start_ns + round(b["from_s"] * 1e9)
-
-    def _note_faults(self, before: int) -> None:
-        for code in self.fw.fault_history[before:]:
-            self.fault_events.append((self.now_ns, code))
+            self.r.to_harness(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
 
     def _babble_due(self) -> None:
         """The babbler: a frame every period from babble_from_s on; with a bitrate it has one
         mailbox, so a frame whose turn came while the last one still waits for the bus goes
         as soon as that one is sent (back to back at a rate the bus cannot carry), and any
         further one is lost (counted)."""
-        b = self.babble
+        b, bus = self.babble, self.r.link
         if b is None or b["next_ns"] is None:
             return
-        while b["next_ns"] <= self.now_ns:
-            if self.plant.state == wire.PLANT_RUNNING and not self._silenced():
-                if b["owed"] and self.bus.bitrate:
+        while b["next_ns"] <= self.now_ns_:
+            if self.r.plant.state == wire.PLANT_RUNNING and not self._silenced():
+                if b["owed"] and bus.bitrate:
                     b["overflow"] += 1
                 else:
                     b["owed"] += 1
             b["next_ns"] += b["period_ns"]
-        if b["owed"] and not (b["waiting"] and self.bus.bitrate):
+        if b["owed"] and not (b["waiting"] and bus.bitrate):
             b["owed"] -= 1
             data = bytes(b["rng"].randrange(256) for _ in range(8))
             msg = can.Message(arbitration_id=b["id"], data=data, is_extended_id=False,
                               channel="virtual")
-            self.bus.queue("babbler", msg, self.now_ns)
+            bus.send("babbler", msg)
             b["sent"] += 1
             b["waiting"] = True
 
@@ -182,48 +170,43 @@ class ClockedRun(InProcessRun):
     def _settle(self) -> None:
         """Everything that happens at now_ns: the plant's tick, arrivals, the firmware's
         timer, then (the bus idle) the start of the next frame, until nothing is left."""
+        r, bus = self.r, self.r.link
         while True:
             moved = False
             if self._plant_due():     # first: a frame arriving at the tick is late for it
-                deadline = self.plant.next_deadline(self._now_s())
-                self._emit("plant", self.plant.poll(max(deadline, self._now_s())))
+                deadline = r.plant.next_deadline(self.now_s())
+                r.emit("plant", r.plant.poll(max(deadline, self.now_s())))
                 moved = True
             self._release_faulty()
-            while self._arrivals and self._arrivals[0][0] <= self.now_ns:
+            while self._arrivals and self._arrivals[0][0] <= self.now_ns_:
                 _, _, dst, arb, data = heapq.heappop(self._arrivals)
                 self._dispatch(dst, arb, data)
                 moved = True
-            if self._fw_timer_ns <= self.now_ns:
-                before = len(self.fw.fault_history)
-                self._emit("fw", self.fw.on_timer(self.now_ns // 1000))
-                self._note_faults(before)
-                self._fw_timer_ns = self.now_ns + POLL_NS
+            if self._fw_timer_ns <= self.now_ns_:
+                r.fw_timer()
+                self._fw_timer_ns = self.now_ns_ + POLL_NS
                 moved = True
             self._babble_due()
-            if self.bus.next_ns() is not None and self.bus.next_ns() <= self.now_ns \
-                    and self._bus_busy():
-                src, msg, _, rx = self.bus.complete(self.now_ns)
+            if bus.next_ns() is not None and bus.next_ns() <= self.now_ns_ and bus.busy():
+                src, _, _, rx = bus.complete(self.now_ns_)
                 if src == "babbler":
                     self.babble["waiting"] = False
-                self._on_bus(src, msg, rx)
+                self._on_bus(src, rx)
                 moved = True
-            if not self._bus_busy() and self.bus.start(self.now_ns):
+            if not bus.busy() and bus.start(self.now_ns_):
                 moved = True
             if not moved:
                 return
 
-    def _bus_busy(self) -> bool:
-        return self.bus._current is not None
-
     def _plant_due(self) -> bool:
-        d = self.plant.next_deadline(self._now_s())
-        return round(d * 1e9) <= self.now_ns
+        d = self.r.plant.next_deadline(self.now_s())
+        return round(d * 1e9) <= self.now_ns_
 
     def _next_ns(self) -> int:
-        cands = [round(self.plant.next_deadline(self._now_s()) * 1e9), self._fw_timer_ns]
+        cands = [round(self.r.plant.next_deadline(self.now_s()) * 1e9), self._fw_timer_ns]
         if self._arrivals:
             cands.append(self._arrivals[0][0])
-        b = self.bus.next_ns()
+        b = self.r.link.next_ns()
         if b is not None:
             cands.append(b)
         f = self._next_fault_ns()
@@ -231,37 +214,34 @@ class ClockedRun(InProcessRun):
             cands.append(f)
         if self.babble is not None and self.babble["next_ns"] is not None:
             cands.append(self.babble["next_ns"])
-        return max(self.now_ns + 1, min(cands))
-
-    def _advance_to(self, ns: int) -> None:
-        self.now_ns = ns
-        self._settle()
+        return max(self.now_ns_ + 1, min(cands))
 
     def _run_until(self, done, what: str) -> None:
         for _ in range(self.max_events):
             if done():
                 return
-            self._advance_to(self._next_ns())
+            self.now_ns_ = self._next_ns()
+            self._settle()
         raise RuntimeError(f"in-process run did not {what}")
 
-    def run(self) -> None:
-        self._emit("plant", self.plant.start(0.0))
+    def run(self, r: Run) -> None:
+        r.emit("plant", r.plant.start(0.0))
         self._settle()
-        self.streaming = True
-        self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_RESET_REF, MODE=self.mode))
-        self._harness_send(session_mod.origin_frame(self.enc, self.sc.reference_origin()))
+        r.streaming = True
+        r.command(wire.CMD_RESET_REF)
+        r.origin()
         # arm once the first segments are queued (the harness's top-up is one at a time)
         # and every harness frame is through: with arbitration REF_ORIGIN (0x220) loses to
         # the segments and REF_ACK, and an ARM (0x010) sent meanwhile would overtake it
-        self._run_until(lambda: self.next_seg > 0 and not self.in_flight
-                        and (self.free == 0 or self.next_seg == len(self.segments))
-                        and not self.bus.pending_from("hil"),
+        self._run_until(lambda: r.next_seg > 0 and not r.in_flight
+                        and (r.free == 0 or r.next_seg == len(r.segments))
+                        and not r.link.pending_from("hil"),
                         "queue the reference")
-        self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_ARM, MODE=self.mode))
-        self._run_until(lambda: self.plant.done, "finish")
-        self._harness_send(self.enc.encode(wire.FW_CMD, CMD=wire.CMD_DISARM, MODE=self.mode))
-        end = self.now_ns + 5_000_000
-        self._run_until(lambda: self.now_ns >= end, "disarm")
+        r.command(wire.CMD_ARM)
+        self._run_until(lambda: r.plant.done, "finish")
+        r.command(wire.CMD_DISARM)
+        end = self.now_ns_ + 5_000_000
+        self._run_until(lambda: self.now_ns_ >= end, "disarm")
 
     # --- results ------------------------------------------------------------------------
 
@@ -273,4 +253,12 @@ class ClockedRun(InProcessRun):
 
     def bus_report(self) -> dict:
         """Over the whole run, from the first frame to the last."""
-        return self.bus.report(max(self.now_ns, 1)) if self.bus.bitrate else {}
+        bus = self.r.link
+        return bus.report(max(self.now_ns_, 1)) if bus.bitrate else {}
+
+
+def clocked_run(scenario, firmware, mode: str, *, bitrate: float | None = None, listeners=(),
+                faults=None, max_events: int | None = None) -> Run:
+    """One run with the plant on its own clock (see PlantClock and hil.run_core.Run)."""
+    return Run(scenario, firmware, mode, PlantClock(bitrate, faults, max_events),
+               listeners=listeners)

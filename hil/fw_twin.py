@@ -77,7 +77,7 @@ def make_firmware(which: str, table_bytes: bytes | None, config, *, artifact=Non
 def record_run(sc, mode: str, table_bytes: bytes, *, faults=None, firmware: str = "py"):
     """One in-process run of scenario sc (lockstep, or on the plant's clock where
     hil.runner.clocked says so) with the firmware recorded; returns (recording, run)."""
-    from . import inprocess, runner
+    from . import run_setup, runner
     on_clock = runner.clocked(sc, faults)
     cfg = runner.firmware_config(sc, mode, "realtime" if on_clock else "lockstep")
     fw = make_firmware(firmware, table_bytes, cfg)
@@ -87,11 +87,7 @@ def record_run(sc, mode: str, table_bytes: bytes, *, faults=None, firmware: str 
         key = read_key_file(sc.key_file)      # both twins authenticate the scenario's run
         fw.set_key(key)
     rec = Recording(fw)
-    if on_clock:
-        from .clocked import ClockedRun
-        r = ClockedRun(sc, rec, mode, faults=faults)
-    else:
-        r = inprocess.InProcessRun(sc, rec, mode, faults=faults, key=key)
+    r = run_setup.make_run(sc, rec, mode, own_clock=on_clock, faults=faults, key=key)
     r.run()
     return rec, r
 

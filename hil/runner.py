@@ -29,6 +29,7 @@ from .errors import UserError
 from .scenarios import load_scenario  # noqa: F401 (runner.load_scenario: the harness's one reader)
 from .fw_config import LOCKSTEP_TIMEOUT_MS
 from .fw_config import needs_own_clock as clocked  # noqa: F401 (runner.clocked)
+from .run_setup import FAULTY_LOCKSTEP_TIMEOUT_MS
 
 DEFAULT_TABLE = Path("build/paper.flut")
 CLOCKS = ("lockstep", "realtime")
@@ -55,8 +56,6 @@ def check_table(table) -> Path:
 # seconds without a plant tick, counted by hil.stall (not the wall clock), before a run over
 # the bus is stopped as stalled
 STALL_TIMEOUT_S = 10.0
-# With bus faults a lost frame is expected, not a hiccup: the plant gives up on a tick soon
-FAULTY_LOCKSTEP_TIMEOUT_MS = 50.0
 
 
 def firmware_flags(sc, clock: str = "lockstep",
@@ -609,9 +608,10 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
     given the run before it starts and every frame as a listener.
     engine "fast": the run on hil.engine's fast engine where it can carry it (then the run
     returned has no bus messages), else on this one (said once on stderr)."""
-    from firmware_py.controller import TRACE_COLUMNS, Firmware
+    from firmware_py.controller import TRACE_COLUMNS
 
-    from . import inprocess
+    from . import run_setup
+    from .run_core import NeverStarted
     if faults is None:
         faults = sc.bus_fault_spec
     if artifact is None:
@@ -623,50 +623,24 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
         if not why:
             return engine_mod.simulate(sc, mode, artifact)
         engine_mod.note_fallback(why)
-    if bitrate is None:
-        bitrate = sc.run.bus_bitrate or None
-    on_clock = clocked(sc, faults, bitrate)
-    # with bus faults the stale guard is twice the faulty lockstep timeout, not the clean
-    # run's generous one: a silence is a STALE_ENCODER (docs/safety.md), not the counts it
-    # piled up. In process the firmware's time is simulated, never a slow host.
-    config = firmware_config(sc, mode, "realtime" if on_clock else "lockstep",
-                             FAULTY_LOCKSTEP_TIMEOUT_MS if faults.active else LOCKSTEP_TIMEOUT_MS)
-    if firmware == "c":
-        fw = c_firmware(table, config, artifact)
-    else:
-        fw = Firmware(None, config, artifact=artifact)
-    if fw.table_error:
-        raise UserError(f"the firmware rejected the table: {fw.table_error}")
-    key = None
-    if sc.key_file is not None:
-        from .secoc import read_key_file
-        key = read_key_file(sc.key_file)
-        fw.set_key(key)
+    own_clock, config = run_setup.run_config(sc, mode, faults, bitrate)
+    fw, key = run_setup.make_firmware(sc, config, artifact, table=table, firmware=firmware)
     if live is not None:
         listeners = (*listeners, live)
-    if on_clock:
-        if key is not None:
-            raise UserError("key_file: the bus-timing model (run.bus_bitrate) does not "
-                            "authenticate yet; run without run.bus_bitrate")
-        from .clocked import ClockedRun
-        r = ClockedRun(sc, fw, mode, bitrate=bitrate, listeners=listeners, faults=faults)
-    else:
-        r = inprocess.InProcessRun(sc, fw, mode, link=link, listeners=listeners, faults=faults,
-                                   key=key)
-    r.interrupted = False
+    r = run_setup.make_run(sc, fw, mode, own_clock=own_clock, link=link, listeners=listeners,
+                           faults=faults, bitrate=bitrate, key=key)
     if live is not None:
         live.attach(r)
     try:
         r.run()
         if live is not None:
             live.stop()
-    except inprocess.NeverStarted as exc:
+    except NeverStarted as exc:
         if live is not None:
             live.stop()
         raise UserError(str(exc)) from None
     except KeyboardInterrupt:
-        if r.link is not None:
-            r.link.close()
+        r.link.close()
         if not keep_partial:
             raise
         r.interrupted = True          # the caller writes what ran, then re-raises
@@ -703,8 +677,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
             w.stop()
     trace_mod.write_csv(fw, out / "fw_trace.csv", columns=tuple(fw))
     trace_mod.write_csv(plant, out / "plant_trace.csv", columns=tuple(plant))
-    on_clock = r.link is None
-    extra = {"mode": mode, "clock": "plant clock" if on_clock else "lockstep",
+    extra = {"mode": mode, "clock": "plant clock" if r.own_clock else "lockstep",
              "can_bus": f"in-process {link}",
              "runner": "in-process", "wall_time_s": time.monotonic() - t_wall,
              "firmware": "firmware_c (in process)" if firmware == "c" else "firmware_py",
@@ -713,11 +686,9 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
                                    "lost": r.fw.lost, "pose_rejected": r.fw.pose_rejected,
                                    "foreign": r.fw.foreign, "max_lag_us": r.fw.max_lag_us},
              "plant_summary": r.plant.summary()}
-    if hasattr(r.link, "counters"):
-        extra["bus_faults"] = r.link.counters()
-    if on_clock:
-        if r.path_faults or r.babble:
-            extra["bus_faults"] = r.counters()
+    if r.counters():
+        extra["bus_faults"] = r.counters()
+    if r.own_clock:
         rep = r.bus_report()
         if rep:
             extra["bus_timing"] = rep

@@ -159,7 +159,7 @@ def _clocked(sc, bitrate, faults=None):
     from firmware_py.controller import Firmware
     art = classical.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
     fw = Firmware(None, runner.firmware_config(sc, "classical", "realtime"), artifact=art)
-    r = clocked.ClockedRun(sc, fw, "classical", bitrate=bitrate, faults=faults)
+    r = clocked.clocked_run(sc, fw, "classical", bitrate=bitrate, faults=faults)
     r.run()
     return r
 

@@ -23,7 +23,7 @@ def _run(setup, items, seed=4):
     sc, art = setup
     cfg = dataclasses.replace(runner.firmware_config(sc, "fuzzy"), stale_ticks=STALE_TICKS)
     fw = Firmware(None, cfg, artifact=art)
-    r = inprocess.InProcessRun(sc, fw, "fuzzy", faults=faults.parse_bus_faults(items, seed=seed))
+    r = inprocess.lockstep_run(sc, fw, "fuzzy", faults=faults.parse_bus_faults(items, seed=seed))
     r.run()
     return r, fw
 

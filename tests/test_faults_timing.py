@@ -33,7 +33,7 @@ def _run(sc, items, bitrate=None):
     cfg = dataclasses.replace(runner.firmware_config(sc, "classical", "realtime"),
                               stale_ticks=STALE_TICKS)
     fw = Firmware(None, cfg, artifact=art)
-    r = clocked.ClockedRun(sc, fw, "classical", bitrate=bitrate, faults=spec)
+    r = clocked.clocked_run(sc, fw, "classical", bitrate=bitrate, faults=spec)
     r.run()
     return r
 
@@ -55,7 +55,7 @@ def test_a_delay_fault_runs_on_the_plants_clock(sc):
     assert not runner.clocked(sc, faults.parse_bus_faults({"drop": "0.1"}))
     r, _, pl = runner.simulate(sc, "classical", faults=spec, artifact=classical.ScaledClassical(
         None, CLASSICAL, vehicle=sc.vehicle))
-    assert isinstance(r, clocked.ClockedRun) and int(pl["missed"].sum()) == sc.n_ticks
+    assert r.own_clock and int(pl["missed"].sum()) == sc.n_ticks
 
 
 def test_a_2_ms_delay_makes_every_torque_late_and_the_tracking_worse(sc, clean):

@@ -99,5 +99,5 @@ def test_a_keyed_run_tracks_as_the_unkeyed_one(paper_flut):
     fw = Firmware(None, runner.firmware_config(sc, "fuzzy"), artifact=art)
     fw.set_key(bytes(16))
     with pytest.raises(RuntimeError, match="did not (arm|finish)"):
-        inprocess.InProcessRun(sc, fw, "fuzzy", key=KEY, max_steps=3000).run()
+        inprocess.lockstep_run(sc, fw, "fuzzy", key=KEY, max_steps=3000).run()
     assert fw.state == 0 and fw.ticks == 0 and fw.auth.accepted == 0 and fw.auth.failed > 0

@@ -138,7 +138,7 @@ def test_no_limit_reached_means_the_same_torque_bytes(paper_artifact):
                        (_without_limit(paper_artifact), dataclasses.replace(cfg, tracking_window_mm=0))):
             fw = ctl.Firmware(None, c, artifact=art)
             assert fw.table_error is None
-            run = inprocess.InProcessRun(sc, fw, mode)
+            run = inprocess.lockstep_run(sc, fw, mode)
             run.run()
             runs.append(run.torque_frames())
         assert fw.sup.top == 0 and fw.sup.window2 == 0 and len(runs[0]) == sc.n_ticks
