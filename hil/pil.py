@@ -43,8 +43,9 @@ _OUT = struct.Struct("<IHBx8s")
 PLUGIN_SRC = cross.ROOT / "firmware_c" / "port" / "qemu_plugin" / "tickcount.c"
 
 
-class PilError(RuntimeError):
-    """The PIL run could not be made (tools missing, QEMU failed, the image refused)."""
+class PilError(UserError):
+    """The PIL run could not be made (tools missing, QEMU failed, the image refused): one
+    line and exit 2, as every hil user error."""
 
 
 @dataclasses.dataclass
@@ -278,7 +279,7 @@ def main(argv=None) -> int:
         elf = cross.build(a.core, a.table).elf
         rec = record(a.scenario, a.mode, a.table, a.duration_s)
         res = run(rec, a.core, elf)
-    except (PilError, cross.CrossError, UserError) as exc:
+    except (UserError, cross.CrossError) as exc:
         print(f"pil: error: {exc}", file=sys.stderr)
         return 2
     bad = mismatches(rec, res)
