@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hil import faults, runner  # noqa: E402
-from hil.cmd_run import _fault_items  # noqa: E402
+from hil.cmd_run import fault_items  # noqa: E402
 
 # (name, scenario, extra --fault items, bitrate): the bus-fault runs reach the firmware's
 # lost-frame, duplicate, counter and CRC paths the clean scenarios never take
@@ -75,7 +75,7 @@ def main() -> int:
         if only and name not in only:
             continue
         sc = runner.load_scenario(ROOT / "scenarios" / f"{stem}.toml")
-        items, _ = _fault_items(sc, [])
+        items, _ = fault_items(sc, [])
         items.update(extra or {})
         runs[name] = digest_run(sc, mode, artifact, items, bitrate)
         print(f"{name}: {runs[name]['torque_frames']} torque frames, {runs[name]['rows']} rows, "
