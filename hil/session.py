@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import queue
 import time
 
 import can
@@ -316,12 +315,3 @@ class Session:
             if (not echoed and stop is not None and msg.arbitration_id == fw_status
                     and self.fw_state == wire.FW_DISARMED):
                 return
-
-
-def queue_recv(q: "queue.Queue") -> callable:
-    def recv(timeout):
-        try:
-            return q.get(timeout=timeout)
-        except queue.Empty:
-            return None
-    return recv

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from . import backends, guest
@@ -150,7 +150,3 @@ def explain(tried: list[Verdict]) -> str:
     """One line: each backend tried and why it was not taken."""
     return "; ".join(f"{v.backend}: {v.why}{' (cached)' if v.cached else ''}"
                      for v in tried if not v.ok)
-
-
-def as_json(tried: list[Verdict]) -> list[dict]:
-    return [asdict(v) for v in tried]

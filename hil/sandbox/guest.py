@@ -216,13 +216,6 @@ def run(argv_for, cmd: list[str], setup: str, *, finish: str = "", timeout: floa
             shutil.rmtree(workdir, ignore_errors=True)
 
 
-def _first_line(text: str) -> str:
-    for line in text.splitlines():
-        if line.strip():
-            return line.strip()
-    return ""
-
-
 def _last_line(text: str) -> str:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     return lines[-1] if lines else ""
