@@ -1,5 +1,5 @@
 """Classical backstepping as the comparisons use it, defined once for `hil compare`,
-`hil sweep` and `hil tune`: the gains (always the table's own calibration, i.e. the
+`hil sweep` and `hil tune` (hil compare's matched_effort runs the search): the gains (always the table's own calibration, i.e. the
 `[classical]` of the spec it was built from), that controller at other gains or at gain
 scale s, and the scale whose control effort matches a target.
 
@@ -8,7 +8,6 @@ scale s, and the scale whose control effort matches a target.
     ScaledClassical(artifact, gains)     # an artifact whose classical mode runs at `gains`
     at_scale(artifact, s)                # ... at s x base
     match_effort(effort_at, target, lo, hi)
-    matched_effort(sc, target, artifact) # the search, by in-process runs of the firmware
 
 The calibration is quantised as lut-gen writes it (lut_gen.artifact.to_fixed), so that a
 table's own gains given here give the table's own integers.
@@ -16,8 +15,6 @@ table's own gains given here give the table's own integers.
 from __future__ import annotations
 
 import math
-
-import numpy as np
 
 from firmware_py.config import CALIBRATION_Q
 from firmware_py.config import CLASSICAL_GAINS as GAIN_FIELDS   # the classical mode's fields
@@ -165,43 +162,3 @@ def match_effort(effort_at, target: float, lo: float, hi: float, tol: float = MA
     lo, hi = math.exp(a), math.exp(b)
     raise MatchError(f"no match within {tol:.1%} after {max_iter} steps "
                      f"(bracket {lo:.6g}..{hi:.6g}); effort may not rise with the scale here")
-
-
-def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
-                   log=None, known=None, n_ticks: int | None = None, engine: str = "reference"):
-    """Classical backstepping at the table's own gains times s (at_scale), s chosen by
-    match_effort (the search hil sweep uses, same tolerance) so that its effort matches
-    `target` (the fuzzy run's), by in-process lockstep runs of the integer firmware. The
-    first bracket is [lo, hi] (widened by the search if need be); `known` = (trace, effort)
-    of the scale-1 run if one exists (the classical run itself), saving a run. A run the
-    firmware faulted in counts as too much gain. Returns (s, trace, effort, history): s
-    None when no scale in reach matched (the closest run's trace and effort are returned).
-    n_ticks: the effort is over the first n_ticks only (the fuzzy run's length when it
-    ended early, so that both efforts cover the same seconds)."""
-    from . import metrics, runner
-    history = []
-    seen = {}
-
-    def effort_at(scale):
-        if known is not None and scale == 1.0:
-            tr, e = known
-        else:
-            tr = runner.simulate_trace(sc, artifact=at_scale(artifact, scale), mode="classical",
-                                       engine=engine)
-            e = metrics.effort(tr["tau_r"][:n_ticks], tr["tau_l"][:n_ticks],
-                               sc.control_period_s)["effort_int_tau2"]
-        history.append((scale, e))
-        seen[scale] = (tr, e)
-        if log:
-            log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
-        faulted = bool(np.any(np.asarray(tr["fault"])))
-        return (math.inf if faulted else e), tr
-
-    try:
-        s, e, tr, _ = match_effort(effort_at, target, lo, hi)
-        return s, tr, e, history
-    except MatchError:
-        if not seen:
-            effort_at(1.0)
-        s = min(seen, key=lambda k: abs(seen[k][1] / target - 1))
-        return None, seen[s][0], seen[s][1], history

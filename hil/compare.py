@@ -23,6 +23,46 @@ ORACLE_POSE_BOUND_M = 1e-3   # the fixed point's pose deviation from the float o
 NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 
+def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
+                   log=None, known=None, n_ticks: int | None = None, engine: str = "reference"):
+    """Classical backstepping at the table's own gains times s (hil.classical.at_scale), s
+    chosen by hil.classical.match_effort (the search hil sweep uses, same tolerance) so that its effort matches
+    `target` (the fuzzy run's), by in-process lockstep runs of the integer firmware. The
+    first bracket is [lo, hi] (widened by the search if need be); `known` = (trace, effort)
+    of the scale-1 run if one exists (the classical run itself), saving a run. A run the
+    firmware faulted in counts as too much gain. Returns (s, trace, effort, history): s
+    None when no scale in reach matched (the closest run's trace and effort are returned).
+    n_ticks: the effort is over the first n_ticks only (the fuzzy run's length when it
+    ended early, so that both efforts cover the same seconds)."""
+    from . import runner
+    history = []
+    seen = {}
+
+    def effort_at(scale):
+        if known is not None and scale == 1.0:
+            tr, e = known
+        else:
+            tr = runner.simulate_trace(sc, artifact=classical.at_scale(artifact, scale),
+                                       mode="classical", engine=engine)
+            e = metrics.effort(tr["tau_r"][:n_ticks], tr["tau_l"][:n_ticks],
+                               sc.control_period_s)["effort_int_tau2"]
+        history.append((scale, e))
+        seen[scale] = (tr, e)
+        if log:
+            log(f"matched effort: scale {scale:.4g} -> effort {e:.5g} (target {target:.5g})")
+        faulted = bool(np.any(np.asarray(tr["fault"])))
+        return (math.inf if faulted else e), tr
+
+    try:
+        s, e, tr, _ = classical.match_effort(effort_at, target, lo, hi)
+        return s, tr, e, history
+    except classical.MatchError:
+        if not seen:
+            effort_at(1.0)
+        s = min(seen, key=lambda k: abs(seen[k][1] / target - 1))
+        return None, seen[s][0], seen[s][1], history
+
+
 def common_bands(m_a: dict, m_b: dict) -> dict:
     return {sig: max(m_a["tracking"][sig]["band"], m_b["tracking"][sig]["band"])
             for sig, _ in metrics.ERRORS}
@@ -353,7 +393,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         end_f = runs["fuzzy"]["metrics"].get("end")   # a fuzzy run that ended early: its span
         n_f = len(runs["fuzzy"]["trace"]["t"]) if end_f and end_f["ended"] != "completed" else None
         known = (tr_c, metrics.effort(tr_c["tau_r"][:n_f], tr_c["tau_l"][:n_f], dt)["effort_int_tau2"])
-        scale, tr_m, e_m, hist = classical.matched_effort(sc, target, artifact, log=log, known=known,
+        scale, tr_m, e_m, hist = matched_effort(sc, target, artifact, log=log, known=known,
                                                 n_ticks=n_f, engine=engine)
         m_m = analysis.run_metrics(tr_m, dt, lim, band_override=bands, transient_s=transient_s)
         m_m["runner"], m_m["can_bus"] = "in-process", "direct FIFO"

@@ -360,7 +360,7 @@ def _cmd(args) -> int:
             output_file(value, flag)        # before any work (specfmt.outputs)
     sc = None
     if args.scenario is not None:
-        from .runner import load_scenario
+        from .scenarios import load_scenario
         sc = load_scenario(args.scenario)
     if args.mcap is not None:
         t0 = time.monotonic()

@@ -1,13 +1,16 @@
 """An in-process run set up from a scenario, defined once: which clock it needs, the
 firmware's config for it (hil.fw_config, built directly, not by fw-node's parser), the
 firmware (firmware_py, or firmware_c's core through its binding) with the scenario's key,
-and the run of the right clock over the right Link (hil.run_core).
+and the run of the right clock over the right Link (hil.run_core); the table file read and
+checked (load_artifact) for all of them.
 
     own_clock, config = run_config(sc, mode, faults, bitrate)
     fw, key = make_firmware(sc, config, artifact, table=..., firmware="py")
     r = make_run(sc, fw, mode, own_clock=own_clock, faults=faults, bitrate=bitrate, key=key)
 """
 from __future__ import annotations
+
+from pathlib import Path
 
 from . import fw_config
 from .errors import UserError
@@ -36,7 +39,6 @@ def make_firmware(sc, config, artifact, *, table=None, firmware: str = "py"):
     """(firmware, key): firmware_py's Firmware on the artifact, or ("c") firmware_c's core
     from the table file; the scenario's key set in it (None without key_file)."""
     if firmware == "c":
-        from .runner import c_firmware
         fw = c_firmware(table, config, artifact)
     else:
         from firmware_py.controller import Firmware
@@ -64,3 +66,40 @@ def make_run(sc, fw, mode: str, *, own_clock: bool, link: str = "direct", listen
                            faults=faults)
     from .inprocess import lockstep_run
     return lockstep_run(sc, fw, mode, link=link, listeners=listeners, faults=faults, key=key)
+
+
+def check_table(table) -> Path:
+    p = Path(table)
+    if not p.is_file():
+        raise UserError(f"table {p} not found; build it with `lut-gen build specs/paper_fis.toml -o {p}`")
+    return p
+
+
+def load_artifact(table):
+    from firmware_py.lut import load_artifact as _load
+    p = check_table(table)
+    data = p.read_bytes()
+    try:
+        art = _load(data)
+    except Exception as exc:  # noqa: BLE001 - a bad table is the user's to fix
+        raise UserError(f"table {p} is unusable: {exc}") from None
+    art.flut_bytes = data       # what the C core reads (the fast engine, hil.engine)
+    return art
+
+
+def c_firmware(table, config, artifact=None):
+    """The C core (firmware_c.binding.CFirmware) of the table file; UserError where it
+    cannot be built, or for an artifact that is no file's (classical gains set in process)."""
+    from firmware_c.binding import CFirmware, available
+
+    from .classical import ScaledClassical
+    if isinstance(artifact, ScaledClassical):
+        raise UserError("the C firmware reads the table file: classical runs at other gains "
+                        "than the table's calibration run on firmware_py")
+    ok, why = available()
+    if not ok:
+        raise UserError(f"the C firmware: {why}")
+    fw = CFirmware(check_table(table).read_bytes(), config)
+    if fw.table_error:
+        raise UserError(f"the C firmware rejected the table {table}: {fw.table_error}")
+    return fw

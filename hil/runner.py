@@ -30,6 +30,7 @@ from .scenarios import load_scenario  # noqa: F401 (runner.load_scenario: the ha
 from .fw_config import LOCKSTEP_TIMEOUT_MS
 from .fw_config import needs_own_clock as clocked  # noqa: F401 (runner.clocked)
 from .run_setup import FAULTY_LOCKSTEP_TIMEOUT_MS
+from .run_setup import c_firmware, check_table, load_artifact  # noqa: F401 (runner's names)
 
 DEFAULT_TABLE = Path("build/paper.flut")
 CLOCKS = ("lockstep", "realtime")
@@ -43,13 +44,6 @@ def fw_node_c() -> Path:
         return executable()
     except NodeCError as exc:
         raise UserError(f"--firmware c: {exc}") from None
-
-
-def check_table(table) -> Path:
-    p = Path(table)
-    if not p.is_file():
-        raise UserError(f"table {p} not found; build it with `lut-gen build specs/paper_fis.toml -o {p}`")
-    return p
 
 
 # Lockstep: the plant waits LOCKSTEP_TIMEOUT_MS for a tick's TORQUE_CMD (hil.fw_config)
@@ -563,36 +557,6 @@ def firmware_config(sc, mode: str, clock: str = "lockstep",
     "realtime": the in-process run with the plant on its own clock, where the firmware's
     stale guard is its own default, not the lockstep's generous one.)"""
     return fw_config.firmware_config(sc, mode, clock, lockstep_timeout_ms)
-
-
-def load_artifact(table):
-    from firmware_py.lut import load_artifact as _load
-    p = check_table(table)
-    data = p.read_bytes()
-    try:
-        art = _load(data)
-    except Exception as exc:  # noqa: BLE001 - a bad table is the user's to fix
-        raise UserError(f"table {p} is unusable: {exc}") from None
-    art.flut_bytes = data       # what the C core reads (the fast engine, hil.engine)
-    return art
-
-
-def c_firmware(table, config, artifact=None):
-    """The C core (firmware_c.binding.CFirmware) of the table file; UserError where it
-    cannot be built, or for an artifact that is no file's (classical gains set in process)."""
-    from firmware_c.binding import CFirmware, available
-
-    from .classical import ScaledClassical
-    if isinstance(artifact, ScaledClassical):
-        raise UserError("the C firmware reads the table file: classical runs at other gains "
-                        "than the table's calibration run on firmware_py")
-    ok, why = available()
-    if not ok:
-        raise UserError(f"the C firmware: {why}")
-    fw = CFirmware(check_table(table).read_bytes(), config)
-    if fw.table_error:
-        raise UserError(f"the C firmware rejected the table {table}: {fw.table_error}")
-    return fw
 
 
 def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "direct",
