@@ -92,6 +92,17 @@ UDP_REFUSED = ("--firmware c speaks SocketCAN only: python-can's udp_multicast c
                "(`hil sandbox -- hil run --firmware c ...`)")
 
 
+def with_live(verb):
+    """The verb's func: verb(args, live) with its Live, the server stopped however it ends."""
+    def func(args) -> int:
+        live = Live(args)
+        try:
+            return verb(args, live)
+        finally:
+            live.close()
+    return func
+
+
 class Live:
     """--live: open() starts the server and returns the feed for the run (None without
     --live); close() stops the server."""

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from specfmt.outputs import output_dir
 
-from .cmd_common import (Live, check_axes, check_firmware, check_transient, common_flags,
-                         live_flags, profile_name)
+from .cmd_common import (check_axes, check_firmware, check_transient, common_flags, live_flags,
+                         profile_name, with_live)
 from .errors import RunCut, UserError
 
 COMPARE_EPILOG = """\
@@ -47,15 +47,7 @@ def add_parser(sub) -> None:
     from .engine import add_flag
     add_flag(c)     # the matched-effort and front runs (the two compared runs: the bus's)
     live_flags(c)
-    c.set_defaults(func=_compare)
-
-
-def _compare(args) -> int:
-    live = Live(args)
-    try:
-        return _compare_with(args, live)
-    finally:
-        live.close()
+    c.set_defaults(func=with_live(_compare_with))
 
 
 def _compare_with(args, live) -> int:

@@ -8,7 +8,8 @@ from pathlib import Path
 from specfmt.outputs import output_dir
 
 from . import faults
-from .cmd_common import Live, check_axes, check_firmware, check_transient, common_flags, live_flags
+from .cmd_common import (check_axes, check_firmware, check_transient, common_flags, live_flags,
+                         with_live)
 from .errors import RunCut, UserError
 
 RUN_EPILOG = """\
@@ -70,15 +71,7 @@ def add_parser(sub) -> None:
                    help="socketcan: no bus log, the harness takes only the frames it acts on "
                         "(for rate measurements; metrics then lack bus load and latencies)")
     live_flags(p)
-    p.set_defaults(func=_run)
-
-
-def _run(args) -> int:
-    live = Live(args)
-    try:
-        return _run_with(args, live)
-    finally:
-        live.close()
+    p.set_defaults(func=with_live(_run_with))
 
 
 def _run_with(args, live) -> int:
