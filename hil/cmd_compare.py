@@ -80,7 +80,7 @@ def _compare_with(args, live) -> int:
             raise UserError("--sandbox chooses the bus itself: leave out --interface virtual")
         log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
         plan = bus_runs.plan(args.backend, log=log,
-                              socketcan_only=args.profile != "native" or args.firmware == "c")
+                              socketcan_only=args.profile != "native")
         if plan.where in ("virtual", "udp_multicast"):
             try:
                 check_firmware(args, plan.where)
