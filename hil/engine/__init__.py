@@ -80,7 +80,7 @@ def note_fallback(why: str) -> None:
 
 
 class FastRun:
-    """What callers of runner.simulate read off an InProcessRun, for a fast run."""
+    """What callers of runner.simulate read off a hil.run_core.Run, for a fast run."""
 
     def __init__(self, sc, result):
         from firmware_py.controller import TRACE_COLUMNS

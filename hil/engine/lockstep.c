@@ -1,4 +1,4 @@
-/* The fast engine's loop: the in-process lockstep run of hil.inprocess.InProcessRun (direct
+/* The fast engine's loop: the in-process lockstep run of hil.inprocess.Lockstep (direct
  * link) in one C call, with the firmware the C core itself (firmware_c, linked in) and the
  * plant plant_sim's model written again in C.
  *
@@ -9,7 +9,7 @@
  * scenario. The Gaussian and uniform draws of the pose sensor are numpy's: the caller draws
  * them in advance, in the order plant_sim draws them, and hands them in.
  *
- * The link is InProcessRun's DirectLink: one FIFO per node, frames delivered to every other
+ * The link is hil.link.DirectLink, the lockstep's: one FIFO per node, frames delivered to every other
  * node in send order, and the deliver loop's round (one frame to the firmware, one to the
  * plant, one to the harness) kept exactly, since the order decides each frame's time stamp.
  * The harness's inbox only matters for REF_ACK (the segment stream), so it is a count of
@@ -713,7 +713,7 @@ static double now_s(const eng_t *e) { return plant_t(e); }
 
 static uint64_t now_us(const eng_t *e) { return (uint64_t)(int64_t)rint(now_s(e) * 1e6); }
 
-/* one round of InProcessRun._deliver_all: 1 if anything moved */
+/* one round of Lockstep._deliver_all: 1 if anything moved */
 static int deliver_round(eng_t *e)
 {
     int progressed = 0;
@@ -828,7 +828,7 @@ void eng_buffers(eng_t *e, double *plant_rows, int64_t cap_plant, int64_t *fw_ro
     e->cap_torque = cap_torque;
 }
 
-/* InProcessRun.run() from its start to the harness's DISARM: the error code. hf: the
+/* Lockstep.run() from its start to the harness's DISARM: the error code. hf: the
  * harness's own frames, RESET_REF, REF_ORIGIN, ARM, DISARM (encoded by hil.wire). */
 int eng_run(eng_t *e, const frame_t *hf);
 int eng_run(eng_t *e, const frame_t *hf)
@@ -852,7 +852,7 @@ int eng_run(eng_t *e, const frame_t *hf)
             if (e->error)
                 break;
             double t = now_s(e);
-            /* the plant's own clock for its timeout (InProcessRun._poll_t) */
+            /* the plant's own clock for its timeout (Lockstep._poll_t) */
             e->poll_t = (e->poll_t > t ? e->poll_t : t) + e->p.timeout_s;
             plant_poll(e, e->poll_t);
             fw_node_on_timer(e->fw, now_us(e));

@@ -276,7 +276,7 @@ def run(sc, mode: str, table: bytes, config) -> Result:
     from plant_sim.node import PlantNode
     lib = load()
     node = PlantNode(sc, mode="lockstep")
-    max_steps = 50 * (sc.n_ticks + 1000)            # InProcessRun's bound
+    max_steps = 50 * (sc.n_ticks + 1000)            # the lockstep run's bound (hil.inprocess)
     prm = params(sc, node, max_steps)
     normals, uniforms = draws(sc, node.plant)
     fw_mem = (ctypes.c_uint64 * (lib.fw_node_sizeof() // 8 + 1))()
