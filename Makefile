@@ -62,7 +62,7 @@ bench: $(STAMP) sysdeps
 # too, each of its answers compared with firmware_py's, without a key and with one.
 fuzz: $(STAMP)
 	test -f build/paper.flut || $(VENV)/bin/lut-gen build specs/paper_fis.toml -o build/paper.flut
-	$(PY) -m hil.fuzz --frames 200000 --table build/paper.flut \
+	$(PY) -m hil.studies.fuzz --frames 200000 --table build/paper.flut \
 		--firmware $$(command -v gcc >/dev/null 2>&1 \
 			&& echo both --key-file scenarios/secured_smoke.key || echo py)
 

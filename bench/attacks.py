@@ -3,14 +3,14 @@ bench/results/attacks.json.
 
     .venv/bin/python bench/attacks.py [--frames 15000] [--scenario scenarios/paper_mixed.toml]
 
-- attacks: every attack of hil/attack.py (replay, random and bit-flipped MACs, a forged ARM,
+- attacks: every attack of hil/studies/attack.py (replay, random and bit-flipped MACs, a forged ARM,
   forged segments, a flood, a replay across a restart), --frames attacker frames each, in
   process against firmware_py and against the C twin: frames tried, accepted (must be 0),
   what the firmware counted (failed, refused while locked out, never authenticated,
   lockouts), whether the owner could still arm afterwards, the round trips of the resync
   after the restart.
 - cost: the scenario's in-process lockstep run (fuzzy) with and without the key: the bus
-  load at 1 kHz (worst-case stuffing and exact, hil/bus_timing.py), the frames each adds,
+  load at 1 kHz (worst-case stuffing and exact, hil/bus/timing.py), the frames each adds,
   the firmware's time per WHEEL_ENC (the control tick) and per authenticated frame, for
   each twin (the fastest of REPEAT interleaved runs). Times are this machine's, under
   whatever else runs on it: compare the ratios of one run.
@@ -27,11 +27,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import inprocess, runner, wire  # noqa: E402
-from hil.attack import run_attacks  # noqa: E402
-from hil.fw_twin import make_firmware  # noqa: E402
-from hil.buslog import bus_load_per_tick  # noqa: E402
-from hil.secoc import SEC_AUTH, SECURED  # noqa: E402
+from hil.bus import wire  # noqa: E402
+from hil.run import inprocess, runner  # noqa: E402
+from hil.studies.attack import run_attacks  # noqa: E402
+from hil.run.fw_twin import make_firmware  # noqa: E402
+from hil.report.buslog import bus_load_per_tick  # noqa: E402
+from hil.bus.secoc import SEC_AUTH, SECURED  # noqa: E402
 from specfmt.scenario import load_scenario  # noqa: E402
 
 KEY_FILE = ROOT / "scenarios" / "secured_smoke.key"

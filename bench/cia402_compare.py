@@ -2,9 +2,9 @@
 process on the in-order bus of tests/test_cia402_support.py, with the real gain table:
 native; cia402 with one single-axis drive per wheel; cia402 with one dual-axis drive
 (--axes-per-node 2). Each run's bus is recorded as a candump log (--logs), and the bus load
-at the control rate is read back from that log by hil's own code (hil.buslog, as `hil run`
+at the control rate is read back from that log by hil's own code (hil.report.buslog, as `hil run`
 reports it): worst-case bit stuffing, and the exact stuffing of each frame's own bits
-(hil.bus_timing, what can-utils' `canbusload -e` counts). Also per profile: the tracking
+(hil.bus.timing, what can-utils' `canbusload -e` counts). Also per profile: the tracking
 (the true RMS position error against the reference, and the firmware's e_x/e_y) and the
 pose deviation from the native run. Written to bench/results/cia402.json.
 
@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from firmware_py import controller as ctl          # noqa: E402
 from firmware_py.lut import load_artifact          # noqa: E402
-from hil import buslog                             # noqa: E402
+from hil.report import buslog  # noqa: E402
 from test_cia402_support import Pump               # noqa: E402
 
 # name -> (Pump profile, Cia402Config overrides), and the same as `hil run` flags

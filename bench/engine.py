@@ -26,8 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import runner
-from hil.fw_twin import shortened
+from hil.run import runner
+from hil.run.fw_twin import shortened
 
 RESULT = ROOT / "bench" / "results" / "engine.json"
 TABLE = ROOT / "build" / "paper.flut"
@@ -73,7 +73,7 @@ def ticks_per_s(art) -> dict:
 def _one_fast_run(seed: int) -> int:
     import dataclasses
 
-    from hil import runner as r
+    from hil.run import runner as r
     sc = r.load_scenario(str(PAPER))
     sc = dataclasses.replace(sc, pose_sensor=dataclasses.replace(sc.pose_sensor, seed=seed))
     r.simulate(sc, "fuzzy", artifact=r.load_artifact(str(TABLE)), engine="fast")

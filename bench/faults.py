@@ -11,7 +11,7 @@ controlled stop's time and distance. Writes bench/results/faults.json.
 
 Three groups:
   cases       the bus faults on --scenario; lockstep except where a case needs the plant on
-              its own clock (a delay, a bus bitrate: hil/clocked.py)
+              its own clock (a delay, a bus bitrate: hil/run/clocked.py)
   delays      delay_ms 0, 0.5, 1, 2, 5 on --delay-scenario, fuzzy and classical, with the
               plant on its own clock, without bus timing and on a 1 Mbit/s bus; the penalty
               is against delay 0 on the same bus
@@ -36,7 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_py.controller import FAULT_NAMES, Firmware  # noqa: E402
-from hil import classical, clocked, faults, inprocess, runner  # noqa: E402
+from hil.bus import faults  # noqa: E402
+from hil.run import classical, clocked, inprocess, runner  # noqa: E402
 from specfmt.reference import Reference  # noqa: E402
 
 MEASURABLE = 1e-3        # a relative change of the RMS position error above this is a trace
@@ -84,7 +85,7 @@ def run_case(sc, art, items, stale_ticks, mode="fuzzy", bitrate=None):
         if r.fault_events:
             fault_t = (r.fault_events[0][0] - r.run_start_ns) / 1e9
     else:
-        from hil import wire
+        from hil.bus import wire
         for m in r.messages:    # the first FW_STATUS that reports a fault
             if m.arbitration_id == wire.frame_id(wire.FW_STATUS) and m.data[2]:
                 fault_t = m.timestamp
@@ -141,8 +142,8 @@ def supervision_cases(art) -> dict:
     """heading_opp with fuzzy gains (the robot spins away: TRACKING_LOST), and lateral_offset
     with classical gains and the wheel-speed limit lowered to 10 rad/s with no margin
     (OVERSPEED): where the run ended, and the controlled stop from the plant's trace."""
-    from hil import analysis
-    from hil import trace as trace_mod
+    from hil.report import analysis
+    from hil.report import trace as trace_mod
     from specfmt.scenario import load_scenario
     out = {}
     limited = classical.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))

@@ -2,7 +2,7 @@
 
 1. firmware_py runs scenarios/paper_mixed.toml (30 s, 1 kHz) fuzzy and classical in the
    in-process lockstep loop; every call into it (frame or timer, with its time) and every
-   frame it answered is recorded (hil/pil.py).
+   frame it answered is recorded (hil/studies/pil.py).
 2. Host: the same calls into the C node built for the host (firmware_c/port/host/replay.c,
    gcc -O2) and into a fresh firmware_py, each call timed, in one run: the tick's median and
    p99 for both and their ratio. The C node's answers must equal firmware_py's.
@@ -16,7 +16,7 @@
 4. --realtime: the 1 kHz real-time run (`hil run --clock realtime`) with fw-node-c and
    with fw-node, one after the other on the host over python-can's udp_multicast in a
    private network namespace: the plant's deadline misses for each, the load beside them.
-5. --fuzz N: hil.fuzz's N frames into firmware_py and the C core side by side (fuzz_twins):
+5. --fuzz N: hil.studies.fuzz's N frames into firmware_py and the C core side by side (fuzz_twins):
    the differences in answers, counters and fault codes (none expected).
 
 Targets (the project's, not tests): M4 fuzzy tick <= 5,000 instructions median, <= 8,000 max;
@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_c import cross  # noqa: E402
-from hil import pil  # noqa: E402
+from hil.studies import pil  # noqa: E402
 
 TARGETS = {"m4_fuzzy_median_insns": 5000, "m4_fuzzy_max_insns": 8000,
            "m0plus_fuzzy_max_insns": 20000, "flash_bytes": 24 * 1024, "ram_bytes": 2048,
@@ -187,7 +187,7 @@ def main() -> int:
                     help="also the 1 kHz real-time runs of the scenario, fuzzy, with each "
                          "firmware on the host over udp_multicast in a network namespace")
     ap.add_argument("--fuzz", type=int, default=0, metavar="N",
-                    help="also the frame fuzzer's N frames (hil.fuzz, faults included) into "
+                    help="also the frame fuzzer's N frames (hil.studies.fuzz, faults included) into "
                          "firmware_py and the C core side by side: every answer, counter "
                          "and fault code compared (200000 for the project's figure)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "firmware_c.json"))
@@ -228,7 +228,7 @@ def main() -> int:
         print("realtime runs over udp_multicast ...", file=sys.stderr, flush=True)
         res["realtime_1khz"] = realtime(a.scenario)
     if a.fuzz:
-        from hil.fuzz import fuzz_twins
+        from hil.studies.fuzz import fuzz_twins
         print(f"fuzzing both twins, {a.fuzz} frames ...", file=sys.stderr, flush=True)
         t = time.monotonic()
         f = fuzz_twins(1, a.fuzz, TABLE.read_bytes())

@@ -25,7 +25,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from hil import buslog, runner, wire  # noqa: E402
+from hil.bus import wire  # noqa: E402
+from hil.report import buslog  # noqa: E402
+from hil.run import runner  # noqa: E402
 
 
 def lockstep_rate(scenario: str, mode: str, table: str, channel: str) -> dict:

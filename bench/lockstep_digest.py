@@ -20,8 +20,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import faults, runner  # noqa: E402
-from hil.cmd_run import fault_items  # noqa: E402
+from hil.bus import faults  # noqa: E402
+from hil.run import runner  # noqa: E402
+from hil.commands.run import fault_items  # noqa: E402
 
 # (name, scenario, extra --fault items, bitrate): the bus-fault runs reach the firmware's
 # lost-frame, duplicate, counter and CRC paths the clean scenarios never take

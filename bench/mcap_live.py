@@ -1,4 +1,4 @@
-"""What the Foxglove outputs cost (hil.mcap_export, hil.live).
+"""What the Foxglove outputs cost (hil.report.mcap_export, hil.report.live).
 
 1. --live: ticks/s of the in-process lockstep loop (runner.simulate, the run itself; the
    metrics and files after it are the same either way) without --live, with --live and
@@ -39,7 +39,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import live, mcap_export, runner
+from hil.report import live, mcap_export
+from hil.run import runner
 
 VIEWER = r"""
 import asyncio, json, sys, websockets
@@ -122,7 +123,7 @@ def one_run(sc, artifact, case: str) -> dict:
         if case.startswith("viewer"):
             only = "all"
             if "layout" in case:        # what Foxglove asks for with docs/foxglove-layout.json
-                from hil.foxglove_layout import layout, topics_named
+                from hil.report.foxglove_layout import layout, topics_named
                 only = json.dumps(sorted(topics_named(json.loads(layout().to_json()))))
             viewer = subprocess.Popen([sys.executable, "-c", VIEWER, str(server.port), only],
                                       stdout=subprocess.PIPE, text=True)

@@ -23,7 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import classical, runner, sweep, sweep_cases  # noqa: E402
+from hil.run import classical, runner  # noqa: E402
+from hil.studies import sweep, sweep_cases  # noqa: E402
 
 RESULT = ROOT / "bench" / "results" / "sweep.json"
 

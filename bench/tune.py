@@ -23,7 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import cmd_tune, tune  # noqa: E402
+from hil.commands import tune as cmd_tune  # noqa: E402
+from hil.studies import tune  # noqa: E402
 from hil.cli import build_parser  # noqa: E402
 
 RESULT = ROOT / "bench" / "results" / "tune.json"

@@ -21,7 +21,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import tune  # noqa: E402
+from hil.studies import tune  # noqa: E402
 from lut_gen import rules_compile as rc  # noqa: E402
 from specfmt.fis_spec import load_spec  # noqa: E402
 

@@ -28,13 +28,13 @@ def _gm(v):
 
 
 def _means(rows):
-    from hil.tune_report import check_means
+    from hil.studies.tune_report import check_means
     return check_means(rows) if rows else None
 
 
 def collect(d: Path) -> dict:
     import optuna
-    from hil import tune
+    from hil.studies import tune
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     rec = json.loads((d / "tune.json").read_text())
     name = rec["sampler"]

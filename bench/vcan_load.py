@@ -1,6 +1,6 @@
 """The vcan suite (or any command) in the sandbox while the host is loaded 2x: twice as many
 busy processes as the host has cores, started before and ended after the command. A busy
-machine must slow the runs over the bus down, never cut them short (hil/stall.py).
+machine must slow the runs over the bus down, never cut them short (hil/run/stall.py).
 
 Writes bench/results/vcan_load.json: the command's exit status and wall time, loaded and
 (with --also-unloaded) not, and the load average beside each.

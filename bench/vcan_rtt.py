@@ -1,6 +1,6 @@
 """Raw two-process CAN round trip over vcan0: the yardstick for the lockstep HIL rate.
 
-Runs `python -m hil.vcan_peer echo` in a second process and ping-pongs N frames with it,
+Runs `python -m hil.bus.vcan_peer echo` in a second process and ping-pongs N frames with it,
 one in flight at a time (as lockstep does). Writes bench/results/vcan_rtt.json.
 Needs vcan0: `hil sandbox -- .venv/bin/python bench/vcan_rtt.py`.
 """
@@ -17,14 +17,14 @@ import can
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from hil.bus import open_bus  # noqa: E402
-from hil.vcan_peer import PING_ID, PONG_ID, payload  # noqa: E402
+from hil.bus.channel import open_bus  # noqa: E402
+from hil.bus.vcan_peer import PING_ID, PONG_ID, payload  # noqa: E402
 
 
 def measure(n: int, channel: str = "vcan0", warmup: int = 200) -> dict:
     bus = open_bus(channel, "socketcan")
     bus.set_filters([{"can_id": PONG_ID, "can_mask": 0x7FF}])
-    peer = subprocess.Popen([sys.executable, "-m", "hil.vcan_peer", "echo", "--count",
+    peer = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "echo", "--count",
                              str(n + warmup), "--channel", channel, "--interface", "socketcan"],
                             stdout=subprocess.PIPE, text=True)
     try:

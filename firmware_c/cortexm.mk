@@ -1,5 +1,5 @@
 # The firmware core cross-built for a Cortex-M, as the PIL images QEMU runs
-# (hil/pil.py, docs/deploy.md). Run from the repository root:
+# (hil/studies/pil.py, docs/deploy.md). Run from the repository root:
 #   make -f firmware_c/cortexm.mk CORE=m4     TABLE=build/paper.flut   (QEMU mps2-an386)
 #   make -f firmware_c/cortexm.mk CORE=m0plus TABLE=build/paper.flut   (QEMU microbit)
 # -> build/firmware_c/CORE/pil.elf, its map, the -fstack-usage (.su) and call-graph (.ci)

@@ -19,7 +19,7 @@ $(OUT)/fw-node-c: $(CORE) $(MAIN) $(HEADERS)
 	$(CC) $(FWC_CFLAGS) -I$(INC_DIR) -I$(SRC_DIR) -o $@.$$$$ $(CORE) $(MAIN) && mv -f $@.$$$$ $@
 
 # the recorded calls of a firmware_py run replayed into the node on the host, each timed
-# (hil/pil.py replay_host, bench/firmware_c.py)
+# (hil/studies/pil.py replay_host, bench/firmware_c.py)
 REPLAY := firmware_c/port/host/replay.c
 $(OUT)/fwc-replay: $(CORE) $(REPLAY) $(HEADERS)
 	mkdir -p $(OUT)

@@ -8,13 +8,14 @@ import sys
 
 from specfmt.outputs import OutputError
 
-from . import cmd_attack, cmd_compare, cmd_run, cmd_sweep, cmd_tune, gateway, live, mcap_export
+from .bus import gateway
+from .commands import attack, compare, run, sweep, tune
+from .report import live, mcap_export
 from .sandbox import cli as sandbox
 from .errors import UserError
 
 # Each entry: module with add_parser(subparsers) that sets `func` on its parser.
-_SUBCOMMANDS = [sandbox, gateway, cmd_sweep, cmd_tune, cmd_run, cmd_compare, mcap_export, live,
-                cmd_attack]
+_SUBCOMMANDS = [sandbox, gateway, sweep, tune, run, compare, mcap_export, live, attack]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,6 @@
 """The bus-level faults of a scenario's `[faults]` table (and of `hil run --fault`), parsed and
 range-checked in one place: what a real CAN segment does to frames between two nodes. The
-harness's bus layer (hil.faults) acts on them; the scenario loader refuses a bad value with
+harness's bus layer (hil.bus.faults) acts on them; the scenario loader refuses a bad value with
 `file: faults.field: ...` where the file is read, so no command meets an unchecked one.
 
     drop=P            each frame lost with probability P

@@ -163,7 +163,7 @@ class PlantFaults:
     torque_limit_drop: TorqueLimitDrop | None = None
 
 
-# [faults] fields the harness's bus layer acts on (hil.faults); checked here, with the
+# [faults] fields the harness's bus layer acts on (hil.bus.faults); checked here, with the
 # ranges of specfmt.bus_faults, and handed on parsed.
 _BUS_FAULTS = BUS_FAULTS + ("seed",)
 _PLANT_FAULTS = ("encoder_jump", "pose_outlier", "torque_limit_drop")

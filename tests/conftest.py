@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from vcan_channels import CHANNEL
 
-from hil.bus import can_available
+from hil.bus.channel import can_available
 
 _state: dict = {}
 

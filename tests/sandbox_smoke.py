@@ -4,7 +4,7 @@
     python tests/sandbox_smoke.py OUT TABLE SCENARIO
 
 0. OUT/facts.json: its cwd, environment, /dev/shm and vcan channels;
-1. a second process (hil.vcan_peer) sends N frames on vcan0 and this one receives them
+1. a second process (hil.bus.vcan_peer) sends N frames on vcan0 and this one receives them
    into OUT/frames.txt ("ID DATA" per frame, in arrival order);
 2. one lockstep run over vcan0 (fw-node and plant-sim as processes) into OUT/run, with the
    table built on the host.
@@ -24,11 +24,11 @@ N_FRAMES = 1000
 
 
 def exchange_frames(out: Path, channel: str = "vcan0") -> None:
-    from hil.bus import open_bus
-    from hil.vcan_peer import SEND_ID
+    from hil.bus.channel import open_bus
+    from hil.bus.vcan_peer import SEND_ID
     rx = open_bus(channel, "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}])
-    sender = subprocess.Popen([sys.executable, "-m", "hil.vcan_peer", "send", "--count",
+    sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send", "--count",
                                str(N_FRAMES), "--channel", channel, "--interface", "socketcan"],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     lines = []
@@ -55,7 +55,7 @@ def exchange_frames(out: Path, channel: str = "vcan0") -> None:
 
 
 def lockstep_run(out: Path, table: str, scenario: str, channel: str = "vcan0") -> None:
-    from hil import runner
+    from hil.run import runner
     runner.run_processes(scenario, "fuzzy", channel=channel, interface="socketcan",
                          table=table, out=out / "run", progress=False,
                          spec=Path(__file__).resolve().parent.parent / "specs" / "paper_fis.toml")

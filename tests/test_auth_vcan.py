@@ -1,6 +1,6 @@
 """Authenticated commands over a real CAN socket: a keyed `hil run` (the harness's session
 signing its commands to fw-node and to fw-node-c processes), and every attack of
-hil/attack.py against each process. Needs SocketCAN:
+hil/studies/attack.py against each process. Needs SocketCAN:
 `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_auth_vcan.py`."""
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from pathlib import Path
 import pytest
 from vcan_channels import CHANNEL
 
-from hil import buslog, runner, wire
-from hil.attack import ATTACKS
-from hil.secoc import SEC_AUTH, read_key_file
+from hil.bus import wire
+from hil.report import buslog
+from hil.run import runner
+from hil.studies.attack import ATTACKS
+from hil.bus.secoc import SEC_AUTH, read_key_file
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
@@ -57,7 +59,7 @@ def test_a_keyed_run_over_vcan_is_authenticated(firmware, paper_flut, tmp_path):
 @pytest.mark.parametrize("firmware", ["py", "c"])
 def test_every_attack_over_vcan_is_refused(firmware, paper_flut, tmp_path):
     _need_c(firmware)
-    from hil.vcan_attack import run_over_can
+    from hil.studies.vcan_attack import run_over_can
     sc = load_scenario(SECURED)
     res = run_over_can(sc, paper_flut, read_key_file(sc.key_file), channel=CHANNEL,
                        frames=40, firmware=firmware, out=tmp_path)

@@ -57,7 +57,7 @@ def test_a_recorder_on_udp_multicast_gets_the_big_receive_buffer():
     """A loaded machine leaves the harness unscheduled for a moment: a recorder on
     udp_multicast then loses datagrams to a full socket buffer, as on SocketCAN, unless its
     buffer is grown as a SocketCAN recorder's is."""
-    code = ("import socket; from hil.bus import open_bus, RECORDER_BUFFER_BYTES as N\n"
+    code = ("import socket; from hil.bus.channel import open_bus, RECORDER_BUFFER_BYTES as N\n"
             "for rec in (False, True):\n"
             "    b = open_bus(None, 'udp_multicast', record_all=rec)\n"
             "    print(b._multicast._socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= N)\n"
@@ -72,7 +72,7 @@ def test_where_only_qemu_tcg_boots_the_bus_runs_go_over_udp_unless_the_guest_is_
     """An emulated CPU runs the nodes many times slower than the host: `hil compare
     --sandbox` takes udp_multicast on the host then and says why; a backend asked for by
     name, or a profile that needs SocketCAN, still gets the guest."""
-    from hil import bus_runs
+    from hil.studies import bus_runs
     from hil.sandbox import choose
     tried = [choose.Verdict("host", False, "the kernel has no CAN", None),
              choose.Verdict("uml", False, "userspace - ptrace set fp regs failed", 3.0,

@@ -1,6 +1,6 @@
-"""The CAN bus timing model (hil.bus_timing): exact frame lengths, arbitration by lowest id,
+"""The CAN bus timing model (hil.bus.timing): exact frame lengths, arbitration by lowest id,
 a busy bus makes frames wait, an overloaded bus queues and says so; and the in-process run
-on it (hil.clocked) through `hil run --bus-bitrate`."""
+on it (hil.run.clocked) through `hil run --bus-bitrate`."""
 import itertools
 import json
 import random
@@ -9,8 +9,10 @@ from pathlib import Path
 import can
 import pytest
 
-from hil import bus_timing, classical, clocked, inprocess, metrics, runner
-from hil.bus_timing import TimedBus, frame_bits, stuff_bits, stuffed_region
+from hil.bus import timing
+from hil.report import metrics
+from hil.run import classical, clocked, inprocess, runner
+from hil.bus.timing import TimedBus, frame_bits, stuff_bits, stuffed_region
 from specfmt.scenario import load_scenario
 from specfmt.specfile import SpecError
 
@@ -178,7 +180,7 @@ def test_at_1_mbit_the_recorder_shows_the_bus_and_nothing_is_late(smoke):
     msgs = r.messages
     # frames are stamped when received: no two overlap on the bus
     for a, b in itertools.pairwise(msgs):
-        assert b.timestamp * 1e9 - a.timestamp * 1e9 >= bus_timing.message_bits(b) * 1000 - 1
+        assert b.timestamp * 1e9 - a.timestamp * 1e9 >= timing.message_bits(b) * 1000 - 1
     # POSE_FIX (0x120) and WHEEL_ENC (0x110) are queued at the same instant: WHEEL_ENC
     # wins, and then the torque it triggers (0x100) beats the waiting POSE_FIX too
     names = [m.arbitration_id for m in msgs]
@@ -217,10 +219,10 @@ def test_hil_run_bus_bitrate_flag_is_checked(tmp_path, capsys):
 
 
 def test_recorded_logs_report_the_exact_load_beside_the_worst_case(smoke, tmp_path):
-    from hil import buslog
+    from hil.report import buslog
     art = classical.ScaledClassical(None, CLASSICAL, vehicle=smoke.vehicle)
     runner.run_inprocess(SMOKE, "classical", artifact=art, out=tmp_path)
     msgs = buslog.read_log(tmp_path / "bus.log")
     load = buslog.bus_load_per_tick(msgs, smoke.n_ticks, smoke.control_period_s)
     assert 0.5 * load["bus_load"] < load["bus_load_exact"] < load["bus_load"]
-    assert buslog.exact_bits(msgs) == sum(bus_timing.message_bits(m) for m in msgs)
+    assert buslog.exact_bits(msgs) == sum(timing.message_bits(m) for m in msgs)

@@ -7,9 +7,9 @@ import can
 import pytest
 
 from firmware_py import node as fw_node
-from hil import buslog
+from hil.report import buslog
 from hil import cli as hil_cli
-from hil import wire as hil_wire
+from hil.bus import wire as hil_wire
 
 from test_cia402_support import SMOKE
 
@@ -77,7 +77,7 @@ def test_hil_gives_every_wall_clock_guard_of_the_profile_the_locksteps_slack(clo
     profile's own defaults hold."""
     from firmware_py import cia402
     from firmware_py import controller as ctl
-    from hil import runner
+    from hil.run import runner
     from specfmt.scenario import load_scenario
     from test_fw_support import FakeArtifact
     sc = load_scenario(SMOKE)

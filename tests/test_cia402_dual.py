@@ -16,7 +16,7 @@ from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import node as fw_node
 from firmware_py import wire
-from hil import buslog
+from hil.report import buslog
 from hil import cli as hil_cli
 from plant_sim import cia402_profile as dp
 from plant_sim import cli as plant_cli
@@ -103,7 +103,7 @@ def test_device_control_pdos_come_only_with_a_change(smoke_runs):
 def test_the_bus_bits_of_a_cycle_from_the_log(smoke_runs, tmp_path):
     """SYNC + RPDO1 (4 bytes) + TPDO2 (8 bytes): 55 + 95 + 135 = 285 bits worst case,
     read back from a recorded candump log by hil's own bus-load code."""
-    from hil import metrics
+    from hil.report import metrics
     _, b = smoke_runs
     log = tmp_path / "bus.log"
     with can.Logger(str(log)) as w:
@@ -334,7 +334,7 @@ def test_hil_passes_the_axes_to_the_guest_runs():
     import argparse
     from pathlib import Path
 
-    from hil import bus_runs
+    from hil.studies import bus_runs
     args = argparse.Namespace(scenario=SMOKE, table=Path("t.flut"), spec=Path("s.toml"),
                               profile="cia402", axes_per_node=2, no_progress=True,
                               transient_s=None)

@@ -87,7 +87,8 @@ def test_hil_run_with_a_dual_axis_drive(tmp_path, paper_flut):
     run: the whole run, no fault, no miss, a complete log, one RPDO and one TPDO a tick."""
     from test_cia402_support import SMOKE
 
-    from hil import buslog, runner
+    from hil.report import buslog
+    from hil.run import runner
     res = runner.run_processes(SMOKE, "classical", profile="cia402", axes_per_node=2,
                                channel=CHANNEL, out=tmp_path, table=paper_flut, progress=False)
     m = res["metrics"]

@@ -127,7 +127,7 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
 def test_hil_run_with_the_cia402_profile(tmp_path, paper_flut):
     """fw-node --profile cia402 and plant-sim --profile cia402 as processes under hil run:
     the whole run, no fault, no miss, a complete log and the bus load of the profile."""
-    from hil import runner
+    from hil.run import runner
     from test_cia402_support import SMOKE
     res = runner.run_processes(SMOKE, "classical", profile="cia402", channel=CHANNEL, out=tmp_path,
                                table=paper_flut, progress=False)

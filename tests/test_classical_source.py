@@ -7,7 +7,10 @@ import re
 
 import pytest
 
-from hil import analysis, classical, cli, compare, inprocess, runner, sweep_rows, trace as trace_mod
+from hil import cli
+from hil.report import analysis, trace as trace_mod
+from hil.run import classical, inprocess, runner
+from hil.studies import compare, sweep_rows
 from specfmt.scenario import load_scenario
 
 OTHER = {"kx": 12.0, "ky": 28.0, "kth": 3.0, "kd": 22.0}

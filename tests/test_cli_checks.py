@@ -3,7 +3,8 @@ from pathlib import Path
 
 import pytest
 
-from hil import cmd_sweep, runner
+from hil.commands import sweep
+from hil.run import runner
 from hil.cli import build_parser as hil_parser
 from hil.cli import main as hil_main
 from lut_gen.cli import main as lut_main
@@ -43,7 +44,7 @@ def test_sweep_help_says_where_the_table_comes_from():
 def test_sweep_warns_when_its_cases_are_the_same_run(tmp_path, capsys, monkeypatch,
                                                     paper_flut):
     """short_smoke has a noiseless pose sensor: without --vary every case is one run."""
-    monkeypatch.setattr(cmd_sweep, "_start_client", lambda args: (_ for _ in ()).throw(
+    monkeypatch.setattr(sweep, "_start_client", lambda args: (_ for _ in ()).throw(
         runner.UserError("stop here")))
     argv = ["sweep", "--scenario", SMOKE, "--mc", "2", "--table", str(paper_flut),
             "--out", str(tmp_path)]
@@ -98,7 +99,7 @@ def test_a_zoomed_log_axis_gets_readable_ticks_inside_its_view():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hil import plots
+    from hil.report import plots
     fig, ax = plt.subplots()
     ax.plot([1.0, 100.0], [1.0, 2.0])
     ax.set_xlim(20.0, 30.0)
@@ -109,5 +110,5 @@ def test_a_zoomed_log_axis_gets_readable_ticks_inside_its_view():
 
 
 def test_tune_titles_count_in_words():
-    from hil.tune_report import _count
+    from hil.studies.tune_report import _count
     assert (_count(1, "case"), _count(2, "case")) == ("1 case", "2 cases")

@@ -1,4 +1,4 @@
-"""The fast engine (hil.engine) against the reference in-process path (hil.inprocess with
+"""The fast engine (hil.engine) against the reference in-process path (hil.run.inprocess with
 firmware_py and plant_sim in Python): on every scenario, fuzzy and classical, the same
 torque frames, the same firmware trace and the same plant trace, bit for bit (lockstep.c
 does plant_sim's float operations in plant_sim's order: no tolerance is needed anywhere),
@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import engine, runner
+from hil import engine
+from hil.run import runner
 from hil.engine import native
-from hil.fw_twin import shortened
-from hil.classical import ScaledClassical
+from hil.run.fw_twin import shortened
+from hil.run.classical import ScaledClassical
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
@@ -115,7 +116,7 @@ def test_noise_mismatch_friction_and_disturbance(artifact):
 
 
 def test_falls_back_where_it_cannot_carry_the_run(artifact, capsys):
-    from hil.faults import BusFaultSpec
+    from hil.bus.faults import BusFaultSpec
     sc = shortened(runner.load_scenario(ROOT / "scenarios/short_smoke.toml"), 0.5)
     spec = BusFaultSpec(drop=0.05, seed=2)
     assert "bus faults" in engine.why_not(sc, artifact, faults=spec)
@@ -129,7 +130,7 @@ def test_falls_back_where_it_cannot_carry_the_run(artifact, capsys):
 
 def test_reference_poses_are_the_at_calls():
     """merge's reference poses, cached per reference, are Reference.at's at every tick."""
-    from hil.trace import reference_poses
+    from hil.report.trace import reference_poses
     sc = runner.load_scenario(ROOT / "scenarios/figure8.toml")
     ref, dt = sc.reference(), sc.control_period_s
     t = np.arange(0, 2500, 7) * dt

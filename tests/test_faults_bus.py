@@ -2,7 +2,7 @@
 import pytest
 
 from hil.errors import UserError
-from hil.faults import BusFaults, parse_bus_faults, parse_fault_args
+from hil.bus.faults import BusFaults, parse_bus_faults, parse_fault_args
 
 
 def run(spec_items, n=2000, seed=1, arb_id=0x110, dt=0.001):

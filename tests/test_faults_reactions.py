@@ -1,5 +1,5 @@
 """What the controller does when the bus misbehaves (docs/safety.md), in the in-process
-lockstep loop with hil.faults between firmware and plant: bad frames are rejected and
+lockstep loop with hil.bus.faults between firmware and plant: bad frames are rejected and
 counted while control goes on; a silence longer than the stale timeout is a FAULT with zero
 torque within the stated ticks, and the drive's own watchdog zeroes torque on its side."""
 import dataclasses
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from firmware_py.controller import FAULT_STALE_ENCODER, STATE_FAULT, Firmware
-from hil import faults, inprocess, runner
+from hil.bus import faults
+from hil.run import inprocess, runner
 
 STALE_TICKS = 50
 

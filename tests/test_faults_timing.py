@@ -1,4 +1,4 @@
-"""Late frames are late (hil.clocked): with a delay fault the plant ticks on its own clock,
+"""Late frames are late (hil.run.clocked): with a delay fault the plant ticks on its own clock,
 a torque not arrived by the tick is a miss and the drive applies the last one it got; a
 babbling node with an id below every control frame starves a 1 Mbit/s bus, which the
 firmware detects as stale encoders; a bus too slow for the loop delivers the encoder
@@ -14,7 +14,9 @@ from firmware_py.controller import (
     STATE_FAULT,
     Firmware,
 )
-from hil import buslog, classical, clocked, faults, inprocess, runner
+from hil.bus import faults
+from hil.report import buslog
+from hil.run import classical, clocked, inprocess, runner
 from specfmt.reference import Reference
 
 SMOKE = "scenarios/short_smoke.toml"

@@ -6,7 +6,7 @@ import re
 import pytest
 from vcan_channels import CHANNEL, PEER
 
-from hil import runner
+from hil.run import runner
 
 pytestmark = pytest.mark.vcan
 SMOKE = "scenarios/short_smoke.toml"

@@ -4,7 +4,10 @@ tune), checked where the scenario is read."""
 import numpy as np
 import pytest
 
-from hil import analysis, faults, runner, sweep, trace
+from hil.bus import faults
+from hil.report import analysis, trace
+from hil.run import runner
+from hil.studies import sweep
 from specfmt.scenario import load_scenario
 from specfmt.specfile import SpecError
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.fuzz import frames, fuzz_firmware, fuzz_loader, fuzz_plant
+from hil.studies.fuzz import frames, fuzz_firmware, fuzz_loader, fuzz_plant
 
 ROOT = Path(__file__).resolve().parent.parent
 N_FRAMES = 20_000

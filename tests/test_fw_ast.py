@@ -68,7 +68,7 @@ def test_integer_only(path):
 @pytest.mark.parametrize("src", [
     "x = 0.5", "x = 1e3", "y = a / b", "y /= 2", "z = float(s)", "import math",
     "from numpy import zeros", "import numpy as np", "from plant_sim.vehicle import x", "import specfmt",
-    "import hil.bus", "from lut_gen import cli", "import time\ntime.sleep(1)",
+    "import hil.bus.channel", "from lut_gen import cli", "import time\ntime.sleep(1)",
     "t = time.monotonic()", "x = 2j",
 ])
 def test_checker_catches(src):

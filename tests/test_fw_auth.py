@@ -10,10 +10,10 @@ import pytest
 from firmware_py import controller as ctl
 from firmware_py import secoc
 from firmware_py import wire as fw_wire
-from hil import wire
+from hil.bus import wire
 from hil.errors import UserError
-from hil.fuzz import fuzz_twins
-from hil.secoc import Signer
+from hil.studies.fuzz import fuzz_twins
+from hil.bus.secoc import Signer
 
 KEY = bytes.fromhex("000102030405060708090a0b0c0d0e0f")
 OTHER = bytes.fromhex("f0e0d0c0b0a090807060504030201000")

@@ -1,4 +1,4 @@
-"""hil.fw_config builds the firmware's FirmwareConfig from a scenario directly: the same
+"""hil.run.fw_config builds the firmware's FirmwareConfig from a scenario directly: the same
 config a fw-node process parses from the flags the harness gives it, and a bad [firmware]
 value is one UserError naming the scenario and the key."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from firmware_py import node
-from hil import fw_config, runner
+from hil.run import fw_config, runner
 from hil.errors import UserError
 from specfmt.scenario import load_scenario
 
@@ -65,7 +65,7 @@ def test_a_bad_value_names_the_scenario_and_the_key(tmp_path, table, words):
 
 def test_the_oracle_reads_the_firmwares_defaults_and_codes():
     from firmware_py import codes, config, stop
-    from hil import oracle
+    from hil.studies import oracle
     d = config.FirmwareConfig()
     est, sup = oracle.EstimatorConfig(), oracle.SupervisionConfig()
     assert est.pose_gain * 65536 == d.pose_gain_q16 and est.speed_window == d.speed_window
@@ -77,7 +77,7 @@ def test_the_oracle_reads_the_firmwares_defaults_and_codes():
 
 def test_the_settings_named_are_fw_nodes_flags(monkeypatch):
     """Every fw-node flag (its --help) is a FirmwareConfig field, a decimal gain, a flag of
-    the process (hil.fw_config.PROCESS_FLAGS) or one the harness sets itself (mode, ref-end),
+    the process (hil.run.fw_config.PROCESS_FLAGS) or one the harness sets itself (mode, ref-end),
     and every name the harness accepts is a flag: a flag added to fw-node without a place
     here, or a name here fw-node lost, fails."""
     import dataclasses

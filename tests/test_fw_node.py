@@ -154,7 +154,7 @@ def test_summary_names_the_bad_table_it_holds():
 
 
 def test_every_config_field_is_a_flag_of_the_same_name():
-    """hil passes a scenario's [firmware] table as --field-name flags (hil.runner)."""
+    """hil passes a scenario's [firmware] table as --field-name flags (hil.run.runner)."""
     import dataclasses
     d = ctl.FirmwareConfig()
     for f in dataclasses.fields(ctl.FirmwareConfig):

@@ -111,7 +111,7 @@ def test_the_ceiling_moves_on_durable_first(tmp_path):
 
 
 def test_a_start_up_note_is_no_reason_a_node_died():
-    from hil.procs import ChildDied
+    from hil.run.procs import ChildDied
     note = "fw-node: note: commands are not authenticated (no --key-file): any node ..."
     assert ChildDied("fw-node", -9, note + "\n").one_line() == "fw-node died, killed by SIGKILL"
     err = ChildDied("fw-node", 2, note + "\nfw-node: error: bus gone\n")

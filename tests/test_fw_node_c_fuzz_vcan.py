@@ -1,4 +1,4 @@
-"""The frame fuzzer over the bus: hil.fuzz's frames (harness arm sequences, valid frames,
+"""The frame fuzzer over the bus: hil.studies.fuzz's frames (harness arm sequences, valid frames,
 bad lengths, CRCs, counters, foreign ids) sent over vcan to fw-node-c, and firmware_py fed
 the same frames in process: every answer byte-identical, frame by frame, the trace of every
 tick and the counters and fault codes of the node's summary the same. Needs SocketCAN:
@@ -28,7 +28,7 @@ from firmware_py import wire
 from firmware_py.config import FirmwareConfig
 from firmware_py.controller import Firmware
 from firmware_py.node import TraceWriter
-from hil.fuzz import frames
+from hil.studies.fuzz import frames
 
 pytestmark = pytest.mark.vcan
 

@@ -4,7 +4,7 @@ byte for byte. Needs SocketCAN:
 `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_fw_node_c_vcan.py`."""
 import pytest
 
-from hil import buslog
+from hil.report import buslog
 from hil.cli import main as hil_main
 from specfmt.scenario import load_scenario
 

@@ -17,8 +17,8 @@ import pytest
 from firmware_c.binding import CFirmware, available, firmware_counters
 from firmware_py import controller as ctl
 from firmware_py import wire as fw_wire
-from hil import fw_twin, runner
-from hil.fuzz import fuzz_twins
+from hil.run import fw_twin, runner
+from hil.studies.fuzz import fuzz_twins
 from specfmt.scenario import load_scenario
 
 OK, WHY = available()
@@ -64,7 +64,7 @@ def _check_run(sc, mode, table, faults=None):
     clock = "realtime" if runner.clocked(sc, faults) else "lockstep"
     c = CFirmware(table, runner.firmware_config(sc, mode, clock))
     if rec.fw.auth is not None:           # a scenario with key_file: both twins keyed
-        from hil.secoc import read_key_file
+        from hil.bus.secoc import read_key_file
         c.set_key(read_key_file(sc.key_file))
         assert rec.fw.auth.accepted > 0
     assert fw_twin.replay(rec.calls, c) == []
@@ -94,7 +94,7 @@ def test_every_scenario_gives_the_same_frames(path, kind, mode, tables):
     {"babble": "0x123:300", "silence": "0.6:0.2"},
 ], ids=("lossy", "delayed", "babble-silence"))
 def test_runs_with_bus_faults_give_the_same_frames(items, tables):
-    from hil import faults
+    from hil.bus import faults
     sc = fw_twin.shortened(load_scenario(ROOT / "scenarios" / "short_smoke.toml"), 1.5)
     rec = _check_run(sc, "fuzzy", tables["rules"], faults=faults.parse_bus_faults(items, seed=3))
     assert rec.fw.drops + rec.fw.lost + rec.fw.foreign + rec.fw.faults > 0   # faults bit
@@ -112,7 +112,7 @@ def _armed_stress(rng, n):
     """Frames that keep the node armed and push its arithmetic: reference segments at the
     wire's extremes, wheels at up to the glitch limit, lost frames (counter jumps), pose
     fixes near and far, re-arms after each fault."""
-    from hil import wire
+    from hil.bus import wire
     enc = wire.Encoder()
     er = el = 0
     t = 0
@@ -247,7 +247,7 @@ def test_the_in_process_run_steps_the_c_core(paper_flut, tmp_path):
     metrics = json.loads((res["c"] / "metrics.json").read_text())
     assert "firmware_c" in json.dumps(metrics)
     with pytest.raises(runner.UserError, match="classical runs at other gains"):
-        from hil.classical import ScaledClassical
+        from hil.run.classical import ScaledClassical
         art = runner.load_artifact(paper_flut)
         runner.simulate(sc, "classical", artifact=ScaledClassical(art, (1, 1, 1, 1)),
                         table=paper_flut, firmware="c")

@@ -5,7 +5,7 @@ exact and repeatable. (The first seconds here; bench/firmware_c.py runs the whol
 import pytest
 
 from firmware_c import cross
-from hil import pil
+from hil.studies import pil
 from test_fwc_support import require
 
 SCENARIO = "scenarios/paper_mixed.toml"

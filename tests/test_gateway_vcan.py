@@ -7,8 +7,8 @@ import can
 import pytest
 from vcan_channels import CHANNEL, PEER
 
-from hil.bus import open_bus
-from hil.vcan_peer import SEND_ID
+from hil.bus.channel import open_bus
+from hil.bus.vcan_peer import SEND_ID
 
 pytestmark = pytest.mark.vcan
 
@@ -30,7 +30,7 @@ def _through_gateway(faults, n=500):
     sender = None
     try:
         assert gw.stdout.readline().strip() == "READY"
-        sender = subprocess.Popen([sys.executable, "-m", "hil.vcan_peer", "send", "--count", str(n),
+        sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send", "--count", str(n),
                                    "--channel", CHANNEL, "--interface", "socketcan"],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert sender.stdout.readline().strip() == "READY"

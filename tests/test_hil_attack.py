@@ -1,4 +1,4 @@
-"""The attacker on the bus (hil/attack.py, `hil attack`), in process: every attack against
+"""The attacker on the bus (hil/studies/attack.py, `hil attack`), in process: every attack against
 both twins accepts nothing, changes nothing, is seen, and leaves the owner able to arm; the
 flood is rate-limited by the lockout; a replay across a restart fails and the owner
 resynchronises in one round trip. And the harness's keyed runs: the same tracking as
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from firmware_py import secoc as fw_secoc
-from hil.attack import ATTACKS, run_attacks
+from hil.studies.attack import ATTACKS, run_attacks
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "secured_smoke.toml"
@@ -80,8 +80,9 @@ def test_hil_attack_needs_a_key(tmp_path, paper_flut):
 
 
 def test_a_keyed_run_tracks_as_the_unkeyed_one(paper_flut):
-    from hil import inprocess, runner, wire
-    from hil.secoc import SEC_AUTH
+    from hil.bus import wire
+    from hil.run import inprocess, runner
+    from hil.bus.secoc import SEC_AUTH
     from specfmt.scenario import load_scenario
     sc = load_scenario(SCENARIO)
     plain = load_scenario(ROOT / "scenarios" / "short_smoke.toml")

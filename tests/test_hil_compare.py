@@ -7,7 +7,9 @@ import sys
 
 import pytest
 
-from hil import analysis, classical, compare, inprocess, plots, runner, trace as trace_mod
+from hil.report import analysis, plots, trace as trace_mod
+from hil.run import classical, inprocess, runner
+from hil.studies import compare
 from specfmt.scenario import load_scenario
 
 BASE = (20.0, 20.0, 5.0, 30.0)
@@ -116,7 +118,7 @@ def test_oracle_worker_runs_the_projects_code_not_the_current_directorys(tmp_pat
     shadow = tmp_path / "cwd" / "hil"
     shadow.mkdir(parents=True)
     (shadow / "__init__.py").write_text("")
-    (shadow / "oracle.py").write_text("raise SystemExit('shadow hil.oracle imported')\n")
+    (shadow / "oracle.py").write_text("raise SystemExit('shadow hil.studies.oracle imported')\n")
     tiny = tmp_path / "tiny.toml"
     tiny.write_text('name = "tiny"\n[run]\nduration_s = 0.1\n[reference]\n'
                     '[[reference.segment]]\nduration_s = 0.1\nv_r = 0.5\n')

@@ -4,7 +4,9 @@ firmware against the float oracle."""
 import numpy as np
 import pytest
 
-from hil import buslog, classical, inprocess, oracle, runner
+from hil.report import buslog
+from hil.run import classical, inprocess, runner
+from hil.studies import oracle
 from specfmt.scenario import load_scenario
 
 SMOKE = "scenarios/short_smoke.toml"
@@ -56,7 +58,7 @@ def test_recorded_frames_decode_to_the_traced_torques(classical_direct):
 
 def test_fixed_point_classical_stays_within_a_millimetre_of_the_float_oracle(smoke,
                                                                             classical_direct):
-    from hil import trace as trace_mod
+    from hil.report import trace as trace_mod
     _, fw, pl = classical_direct
     fixed = trace_mod.merge(fw, pl, smoke.reference(), smoke.control_period_s)
     flt = oracle.run(smoke, oracle.classical_gains(*CLASSICAL))
@@ -80,7 +82,7 @@ def test_fixed_point_fuzzy_against_the_float_fuzzy_oracle(smoke, paper_artifact)
     from lut_gen.mamdani import FIS
     from specfmt.fis_spec import load_spec
 
-    from hil import trace as trace_mod
+    from hil.report import trace as trace_mod
     r, fw, pl = runner.simulate(smoke, "fuzzy", artifact=paper_artifact)
     assert r.fw.fault_history == []
     fixed = trace_mod.merge(fw, pl, smoke.reference(), smoke.control_period_s)

@@ -1,10 +1,10 @@
-"""hil.metrics and hil.lyapunov on synthetic signals whose answers are known in closed form."""
+"""hil.report.metrics and hil.report.lyapunov on synthetic signals whose answers are known in closed form."""
 import math
 
 import numpy as np
 import pytest
 
-from hil import lyapunov, metrics
+from hil.report import lyapunov, metrics
 
 DT = 1e-3
 

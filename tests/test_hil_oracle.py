@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hil import oracle
+from hil.studies import oracle
 from specfmt.scenario import load_scenario
 
 SMOKE = "scenarios/short_smoke.toml"
@@ -78,7 +78,8 @@ def test_the_oracle_integrates_the_reference_the_firmware_receives():
     REF_SEG_A/B carry them, and so must the oracle's controller (the two robots end up
     5.8 mm apart at worst otherwise, and the oracle check fails)."""
     from firmware_py import config, reference, wire as fw_wire
-    from hil import session, wire
+    from hil.bus import wire
+    from hil.run import session
     from specfmt.reference import Reference
     sc = load_scenario("scenarios/figure8.toml")
     ref = reference.Reference(config.FirmwareConfig(queue_depth=64))
@@ -103,7 +104,8 @@ def test_the_oracle_integrates_the_reference_the_firmware_receives():
 
 
 def test_the_origin_as_sent_is_the_frames():
-    from hil import session, wire
+    from hil.bus import wire
+    from hil.run import session
     enc = wire.Encoder()
     origin = (0.123456, -2.5, 2.967)
     _, sig = wire.decode(session.origin_frame(enc, origin))

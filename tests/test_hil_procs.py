@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from hil import procs
+from hil.run import procs
 
 SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
 

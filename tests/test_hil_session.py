@@ -1,5 +1,5 @@
-"""hil's session (hil/session.py) against the firmware core on a bus with arbitration
-(hil.bus_timing.TimedBus, simulated time): every node's pending frames go lowest id first,
+"""hil's session (hil/run/session.py) against the firmware core on a bus with arbitration
+(hil.bus.timing.TimedBus, simulated time): every node's pending frames go lowest id first,
 as a CAN controller with several transmit mailboxes sends them. There the ARM (0x010) the
 session sends after the last segment's acknowledgement overtakes the REF_ORIGIN (0x220)
 still queued behind the segments and their acks; the firmware must not arm on the old
@@ -15,7 +15,8 @@ from test_fw_support import FakeArtifact
 
 from firmware_py import controller as ctl
 from firmware_py import wire as fw_wire
-from hil import bus_timing, session, wire
+from hil.bus import timing, wire
+from hil.run import session
 from hil.errors import UserError
 from specfmt.reference import Segment
 
@@ -30,7 +31,7 @@ class ArbitratedBus:
 
     def __init__(self, fw, bitrate=1_000_000):
         self.fw = fw
-        self.bus = bus_timing.TimedBus(bitrate)
+        self.bus = timing.TimedBus(bitrate)
         self.now = 0
         self.next_timer = 0
         self.next_plant = 0

@@ -4,8 +4,9 @@ A recorder fed from the harness's socket can be seconds behind the plant on a lo
 one-CPU guest; plant-sim has exited by then. These tests feed the session a slow queue."""
 import time
 
-from hil import session, wire
-from hil.wire import FAULT_NAMES
+from hil.bus import wire
+from hil.run import session
+from hil.bus.wire import FAULT_NAMES
 
 
 def _plant_frames(enc, n_ticks):

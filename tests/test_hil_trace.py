@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from hil import analysis, trace
+from hil.report import analysis, trace
 from specfmt.reference import Reference, Segment
 
 DT = 1e-3

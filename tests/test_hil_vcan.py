@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from vcan_channels import CHANNEL
 
-from hil import buslog, runner, trace as trace_mod
+from hil.report import buslog, trace as trace_mod
+from hil.run import runner
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan

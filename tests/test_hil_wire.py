@@ -3,7 +3,8 @@ import can
 import numpy as np
 import pytest
 
-from hil import buslog, wire
+from hil.bus import wire
+from hil.report import buslog
 
 
 def test_crc8_j1850_check_value():

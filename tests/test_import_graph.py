@@ -156,3 +156,43 @@ def test_firmware_rooms_import_only_the_rooms_below():
     assert bad == []
     rooms = {f"firmware_py.{r}" for r in FIRMWARE_ROOMS}
     assert rooms <= set(g), sorted(rooms - set(g))
+
+
+# hil's rooms (docs/contracts.md): each may import, of hil, its own modules, the top-level
+# ones every room shares (errors, scenarios) and the rooms named here
+HIL_TOP = {"hil", "hil.__main__", "hil.cli", "hil.errors", "hil.scenarios"}
+HIL_ROOMS = {
+    "bus": {"sandbox"},             # channel asks sandbox.backends whether the host has CAN
+    "report": {"bus"},
+    "run": {"bus", "report", "engine"},
+    "engine": {"bus", "report", "run"},
+    "sandbox": {"report"},          # guest forwards the live view (report.live_forward)
+    "studies": {"bus", "report", "run", "sandbox"},
+    "commands": {"bus", "report", "run", "studies", "engine", "sandbox"},
+}
+
+
+def _hil_room(mod: str) -> str | None:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in HIL_ROOMS else None
+
+
+def test_hil_modules_live_in_rooms():
+    loose = sorted(m for m in graph() if m.startswith("hil") and m not in HIL_TOP
+                   and _hil_room(m) is None)
+    assert loose == []
+
+
+def test_hil_rooms_import_only_the_rooms_they_may():
+    bad = []
+    for m, ts in graph().items():
+        room = _hil_room(m)
+        if room is None:
+            continue
+        for t in ts:
+            if t.split(".")[0] != "hil" or t in HIL_TOP - {"hil.cli", "hil.__main__"}:
+                continue
+            other = _hil_room(t)
+            if other != room and other not in HIL_ROOMS[room]:
+                bad.append(f"{m} imports {t}")
+    assert sorted(bad) == []

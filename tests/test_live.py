@@ -1,4 +1,4 @@
-"""The live view (hil.live) reached over loopback by a Foxglove WebSocket client: the
+"""The live view (hil.report.live) reached over loopback by a Foxglove WebSocket client: the
 schema advertisement and the messages of a short run, their values those of trace.csv;
 in process, and following a run folder as it is written (what the host sees of a run in
 a sandbox guest)."""
@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import live, runner
+from hil.report import live
+from hil.run import runner
 from hil.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -37,7 +37,7 @@ def _with_input_sets(spec, i: int, params: dict):
 
 
 def _specs():
-    from hil import tune
+    from hil.studies import tune
     base = load_spec(str(SPEC))
     yield "paper", base
     space = tune.space_of(base)

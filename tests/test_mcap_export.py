@@ -1,4 +1,4 @@
-"""The MCAP recording of a run (hil.mcap_export, hil.fox_topics), read back with the `mcap`
+"""The MCAP recording of a run (hil.report.mcap_export, hil.report.fox_topics), read back with the `mcap`
 library's reader: every topic there, one message per tick and per frame, the values those
 of trace.csv and of cantools' decoding of bus.log, valid schema names, the metadata."""
 from __future__ import annotations
@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import buslog, wire
+from hil.bus import wire
+from hil.report import buslog
 from hil.cli import main
-from hil.fox_topics import TICK_TOPICS
+from hil.report.fox_topics import TICK_TOPICS
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ROOT / "scenarios" / "short_smoke.toml"
@@ -68,7 +69,7 @@ def recording(run_dir):
 
 @pytest.fixture(scope="module")
 def trace(run_dir):
-    from hil.trace import read_csv
+    from hil.report.trace import read_csv
     return read_csv(run_dir / "trace.csv")
 
 
@@ -189,7 +190,7 @@ def test_export_of_the_folder_is_the_same_file(run_dir, tmp_path, paper_flut, ca
 
 
 def test_plotjuggler_csv(run_dir, tmp_path, trace):
-    from hil.trace import read_csv
+    from hil.report.trace import read_csv
     out = tmp_path / "pj.csv"
     assert main(["export", str(run_dir), "--csv", str(out)]) == 0
     head = out.read_text().splitlines()[0].split(",")
@@ -215,7 +216,7 @@ def test_export_of_a_folder_without_a_trace(tmp_path, capsys):
 
 
 def test_can_decode_equals_cantools_on_random_payloads():
-    from hil.can_decode import decode_columns
+    from hil.bus.can_decode import decode_columns
     from specfmt.dbc import database
     rnd = random.Random(7)
     ids, datas = [], []
@@ -239,7 +240,7 @@ def test_can_decode_equals_cantools_on_random_payloads():
 def test_process_run_frames_go_on_the_run_clock():
     """Frames stamped on the wall clock (a run of processes) are placed by the WHEEL_ENC of
     each tick: anchors at k x dt, frames between them in proportion, before the first at 0."""
-    from hil.mcap_export import Frames, run_clock
+    from hil.report.mcap_export import Frames, run_clock
     enc, tq, st = (wire.frame_id(n) for n in (wire.WHEEL_ENC, wire.TORQUE_CMD, wire.FW_STATUS))
     ts = [1000.0, 1000.5, 1001.0, 1001.2, 1003.0, 1004.0, 1004.5]
     ids = [st, enc, tq, enc, tq, enc, st]
@@ -251,8 +252,9 @@ def test_process_run_frames_go_on_the_run_clock():
 def test_compare_folder_overlays_three_runs(tmp_path, paper_flut):
     """A comparison's folder: fuzzy, classical and the float oracle in one file, each under
     its prefix, with frames of their own and transforms in frames of their own."""
-    from hil import oracle, runner
-    from hil.mcap_export import export
+    from hil.run import runner
+    from hil.studies import oracle
+    from hil.report.mcap_export import export
     spec = ROOT / "specs" / "paper_fis.toml"
     for mode in ("fuzzy", "classical"):
         runner.run_inprocess(SHORT, mode, table=paper_flut, out=tmp_path / mode, spec=spec)
@@ -273,9 +275,9 @@ def test_compare_folder_overlays_three_runs(tmp_path, paper_flut):
 
 
 def test_layout_file_is_the_generated_one_and_names_recorded_topics(recording):
-    from hil.foxglove_layout import layout_json, topics_named
+    from hil.report.foxglove_layout import layout_json, topics_named
     text = (ROOT / "docs" / "foxglove-layout.json").read_text()
-    assert text == layout_json()        # regenerate: python -m hil.foxglove_layout
+    assert text == layout_json()        # regenerate: python -m hil.report.foxglove_layout
     named = topics_named(json.loads(text))
     msgs, _, _, _ = recording
     assert {"/fuzzy/scene", "/fuzzy/errors", "/fuzzy/can/TORQUE_CMD"} <= named

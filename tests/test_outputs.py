@@ -110,7 +110,7 @@ def test_write_whole_leaves_the_old_file_when_it_fails(tmp_path, monkeypatch):
 @pytest.mark.parametrize("verb", ["run", "compare"])
 def test_a_host_without_can_is_refused_before_anything_starts(verb, tmp_path, capsys,
                                                               paper_flut, monkeypatch):
-    from hil import bus
+    from hil.bus import channel as bus
     monkeypatch.setattr(bus, "explain_missing", lambda ch: "this kernel has no CAN support (x)")
     monkeypatch.setattr(bus, "host_can_socket", lambda: (False, "x"))
     out = tmp_path / "o"

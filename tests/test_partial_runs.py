@@ -18,7 +18,7 @@ import can
 import pytest
 from vcan_channels import CHANNEL, PEER
 
-from hil import wire
+from hil.bus import wire
 from hil.sandbox import netns
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -252,7 +252,7 @@ def test_a_sandbox_run_that_left_no_results_is_named_with_where_the_other_ones_a
     classical results, which are read as they are."""
     import threading
 
-    from hil import bus_runs
+    from hil.studies import bus_runs
     from hil.errors import UserError
     out = tmp_path / "cmp"
     (out / "fuzzy").mkdir(parents=True)

@@ -201,7 +201,7 @@ def test_missing_qemu_names_the_packages(monkeypatch):
 
 
 def test_bus_factory_names_the_fix_for_a_missing_channel(monkeypatch):
-    from hil import bus
+    from hil.bus import channel as bus
     monkeypatch.setattr(bus, "host_can_socket", lambda: (True, "ok"))
     with pytest.raises(UserError, match=r"ip link add dev vcan9 type vcan"):
         bus.open_bus("vcan9", "socketcan")
@@ -330,8 +330,9 @@ def test_qemu_fallback_gets_a_vcan_smoke_run_where_uml_boots(tmp_path, paper_flu
     import json
     from pathlib import Path
 
-    from hil import buslog, runner
-    from hil.vcan_peer import SEND_ID, payload
+    from hil.report import buslog
+    from hil.run import runner
+    from hil.bus.vcan_peer import SEND_ID, payload
     from specfmt.scenario import load_scenario
     root = Path(__file__).resolve().parent.parent
     if backends.Qemu(False).missing():

@@ -7,7 +7,8 @@ import subprocess
 import sys
 import time
 
-from hil import session, stall, wire
+from hil.bus import wire
+from hil.run import session, stall
 
 
 class FakeClock:

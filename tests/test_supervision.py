@@ -9,7 +9,9 @@ import pytest
 
 from firmware_py import controller as ctl
 from firmware_py import supervision
-from hil import analysis, classical, compare, inprocess, runner, trace as trace_mod
+from hil.report import analysis, trace as trace_mod
+from hil.run import classical, inprocess, runner
+from hil.studies import compare
 from specfmt.scenario import load_scenario
 
 

@@ -1,4 +1,4 @@
-"""The sweep engine (hil.sweep): case generation, effort matching, serial and Dask execution,
+"""The sweep engine (hil.studies.sweep): case generation, effort matching, serial and Dask execution,
 failure rows, interrupt, report. The closed loop here is a small analytic stand-in (below,
 this file only) so these tests are fast and exact; tests/test_sweep_real.py runs the real
 firmware against the plant."""
@@ -11,7 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import classical, cmd_sweep, sweep, sweep_cases, sweep_report, sweep_rows, trace
+from hil.commands import sweep as cmd_sweep
+from hil.report import trace
+from hil.run import classical
+from hil.studies import sweep, sweep_cases, sweep_report, sweep_rows
 from hil.errors import UserError
 from specfmt.scenario import load_scenario
 

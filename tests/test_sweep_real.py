@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from hil import cli, sweep, sweep_cases, sweep_rows
+from hil import cli
+from hil.studies import sweep, sweep_cases, sweep_rows
 
 SMOKE = "scenarios/short_smoke.toml"
 VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04"
@@ -23,7 +24,7 @@ def table(tmp_path_factory):
 
 
 def _settings(table, engine="reference"):
-    from hil import classical, runner
+    from hil.run import classical, runner
     return sweep.Settings(scenario_path=SMOKE,
                           simulate=functools.partial(sweep.simulate_inprocess, table_path=str(table),
                                                      engine=engine),
@@ -128,8 +129,9 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
 def test_compare_front_plot(table, tmp_path):
     import dataclasses
 
-    from hil import analysis, runner, trace as trace_mod
-    from hil.compare_front import compare_front
+    from hil.report import analysis, trace as trace_mod
+    from hil.run import runner
+    from hil.studies.compare_front import compare_front
     from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.5))
@@ -163,7 +165,9 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
 def test_hil_compare_writes_the_classical_front(tmp_path):
     import dataclasses
 
-    from hil import analysis, classical, compare, inprocess, runner, trace as trace_mod
+    from hil.report import analysis, trace as trace_mod
+    from hil.run import classical, inprocess, runner
+    from hil.studies import compare
     from specfmt.scenario import load_scenario
     sc = load_scenario(SMOKE)
     sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=0.4))

@@ -8,7 +8,9 @@ the classical gains put into the artifact."""
 import pytest
 from vcan_channels import CHANNEL
 
-from hil import buslog, classical, runner, sweep_cases
+from hil.report import buslog
+from hil.run import classical, runner
+from hil.studies import sweep_cases
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan

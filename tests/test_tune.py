@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil import cli, tune
+from hil import cli
+from hil.studies import tune
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = str(ROOT / "scenarios" / "short_smoke.toml")
@@ -109,7 +110,7 @@ def test_tiny_search_is_deterministic_and_resumes(tmp_path, loop_search):
 
 
 def test_failing_trials_are_rows_and_the_search_goes_on(tmp_path, monkeypatch):
-    from hil import runner
+    from hil.run import runner
     import lut_gen.rules_compile as rc
     calls = {"build": 0}
     real_compile, real_sim = rc.compile_kind, runner.simulate_trace
@@ -246,12 +247,12 @@ def test_fresh_cases_and_the_k0_spec(tmp_path):
     assert all(not r["error"] and abs(r["effort_ratio"] - 1) <= 0.01 for r in fresh["best"])
     assert "## Fresh cases of the tuning scenarios" in (tmp_path / "summary.md").read_text()
     # every case as a scenario file: loading it gives the case the check ran
-    from hil.sweep_cases import apply_case
+    from hil.studies.sweep_cases import apply_case
     from specfmt.scenario import load_scenario
     files = sorted(p.name for p in (tmp_path / "cases").iterdir())
     assert files == ["short_smoke-0.toml", "short_smoke-fresh5.0.toml", "short_smoke-fresh5.1.toml"]
     sc = load_scenario(SMOKE)
-    from hil.cmd_tune import fresh_refs
+    from hil.commands.tune import fresh_refs
     import argparse
     refs, _ = fresh_refs(argparse.Namespace(seed=0, fresh=2, fresh_seed=5, vary="noise.amplitude=0.02:0.08",
                                             scenario=[SMOKE]))
@@ -262,7 +263,7 @@ def test_fresh_cases_and_the_k0_spec(tmp_path):
     # the fresh cases are not the tuned ones: other draws, other errors
     assert fresh["best"][0]["fuzzy_rms"] != checks["tuned"]["tuned"][0]["fuzzy_rms"]
     # best_k0.toml: best.toml with [classical] = its K(0); the fuzzy tables are the same
-    from hil.classical import gains_of
+    from hil.run.classical import gains_of
     best = tune.build_artifact(tune.load_text((tmp_path / "best.toml").read_text()))
     k0 = tune.build_artifact(tune.load_text((tmp_path / "best_k0.toml").read_text()))
     assert gains_of(k0) == tuple(g / 65536 for g in best.gains(0, 0, 0))
@@ -298,5 +299,5 @@ def test_resume_keeps_the_sampler_and_reads_old_records(tmp_path, capsys):
 
 
 def test_cli_choices_are_tunes():
-    from hil import cmd_tune
+    from hil.commands import tune as cmd_tune
     assert cmd_tune.SAMPLERS == tune.SAMPLERS and cmd_tune.OBJECTIVES == tuple(tune.OBJECTIVES)

@@ -5,8 +5,8 @@ import sys
 import pytest
 from vcan_channels import CHANNEL
 
-from hil.bus import open_bus
-from hil.vcan_peer import SEND_ID, payload
+from hil.bus.channel import open_bus
+from hil.bus.vcan_peer import SEND_ID, payload
 
 pytestmark = pytest.mark.vcan
 
@@ -16,7 +16,7 @@ N = 1000
 def test_two_processes_exchange_1000_frames_in_order():
     rx = open_bus(CHANNEL, "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}])
-    sender = subprocess.Popen([sys.executable, "-m", "hil.vcan_peer", "send", "--count", str(N),
+    sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send", "--count", str(N),
                                "--channel", CHANNEL, "--interface", "socketcan"],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:

@@ -9,7 +9,7 @@ import cantools
 
 from firmware_py import controller as ctl
 from firmware_py import wire as fw_wire
-from hil import wire as hil_wire
+from hil.bus import wire as hil_wire
 from plant_sim import wire as plant_wire
 from specfmt import dbc
 

@@ -1,4 +1,4 @@
-"""The engines of in-process runs: `reference` (hil.inprocess: firmware and plant_sim's
+"""The engines of in-process runs: `reference` (hil.run.inprocess: firmware and plant_sim's
 PlantNode stepped frame by frame in Python, every frame a python-can Message) and `fast`
 (hil/engine/lockstep.c: the same lockstep loop, the C firmware core and plant_sim's model
 written again in C, a whole run in one call; ~50x less CPU a tick).
@@ -26,10 +26,10 @@ _said: set[str] = set()
 
 def table_bytes(artifact) -> bytes | None:
     """The .flut bytes the C core reads for an artifact firmware_py runs: the loaded file's
-    (hil.runner.load_artifact and hil.tune keep them as `flut_bytes`), with the calibration
+    (hil.run.runner.load_artifact and hil.studies.tune keep them as `flut_bytes`), with the calibration
     of a ScaledClassical written in; None where there are none (an artifact built another
     way, or a calibration-only one)."""
-    from ..classical import ScaledClassical
+    from ..run.classical import ScaledClassical
     if isinstance(artifact, ScaledClassical):
         base = artifact._base
         raw = getattr(base, "flut_bytes", None) if base is not None else None
@@ -43,7 +43,7 @@ def table_bytes(artifact) -> bytes | None:
 def why_not(sc, artifact, *, faults=None, bitrate=None, link="direct", listeners=(),
             live=None) -> str:
     """Why this run cannot go on the fast engine ('' if it can)."""
-    from ..fw_config import needs_own_clock as clocked
+    from ..run.fw_config import needs_own_clock as clocked
     if faults is not None and faults.active:
         return "bus faults run on the reference engine"
     if clocked(sc, faults, bitrate):
@@ -80,7 +80,7 @@ def note_fallback(why: str) -> None:
 
 
 class FastRun:
-    """What callers of runner.simulate read off a hil.run_core.Run, for a fast run."""
+    """What callers of runner.simulate read off a hil.run.core.Run, for a fast run."""
 
     def __init__(self, sc, result):
         from firmware_py.controller import TRACE_COLUMNS
@@ -109,8 +109,8 @@ def simulate(sc, mode: str, artifact, config=None):
 
     from firmware_py.controller import TRACE_COLUMNS
 
-    from .. import fw_config
-    from .. import trace as trace_mod
+    from ..run import fw_config
+    from ..report import trace as trace_mod
     from . import native
     if config is None:
         config = fw_config.firmware_config(sc, mode, "lockstep")

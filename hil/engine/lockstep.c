@@ -1,4 +1,4 @@
-/* The fast engine's loop: the in-process lockstep run of hil.inprocess.Lockstep (direct
+/* The fast engine's loop: the in-process lockstep run of hil.run.inprocess.Lockstep (direct
  * link) in one C call, with the firmware the C core itself (firmware_c, linked in) and the
  * plant plant_sim's model written again in C.
  *
@@ -9,7 +9,7 @@
  * scenario. The Gaussian and uniform draws of the pose sensor are numpy's: the caller draws
  * them in advance, in the order plant_sim draws them, and hands them in.
  *
- * The link is hil.link.DirectLink, the lockstep's: one FIFO per node, frames delivered to every other
+ * The link is hil.bus.link.DirectLink, the lockstep's: one FIFO per node, frames delivered to every other
  * node in send order, and the deliver loop's round (one frame to the firmware, one to the
  * plant, one to the harness) kept exactly, since the order decides each frame's time stamp.
  * The harness's inbox only matters for REF_ACK (the segment stream), so it is a count of
@@ -829,7 +829,7 @@ void eng_buffers(eng_t *e, double *plant_rows, int64_t cap_plant, int64_t *fw_ro
 }
 
 /* Lockstep.run() from its start to the harness's DISARM: the error code. hf: the
- * harness's own frames, RESET_REF, REF_ORIGIN, ARM, DISARM (encoded by hil.wire). */
+ * harness's own frames, RESET_REF, REF_ORIGIN, ARM, DISARM (encoded by hil.bus.wire). */
 int eng_run(eng_t *e, const frame_t *hf);
 int eng_run(eng_t *e, const frame_t *hf)
 {

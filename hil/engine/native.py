@@ -136,7 +136,7 @@ def available() -> tuple[bool, str]:
 def with_calibration(table: bytes, calibration: dict) -> bytes:
     """The .flut bytes with their calibration records set to `calibration` (name -> raw
     integer, e.g. classical gains at another scale) and the CRC32 made again: what the C
-    core reads, for the artifact hil.classical.ScaledClassical gives firmware_py."""
+    core reads, for the artifact hil.run.classical.ScaledClassical gives firmware_py."""
     from firmware_py import lut
     data = bytearray(table)
     (_, _, hsize, total, n_in, _, n_cal, *_rest) = lut.HEADER.unpack_from(data, 0)
@@ -203,7 +203,7 @@ def params(sc, node, max_steps: int) -> _Params:
     p.timeout_s = node.timeout
     p.status_period_s, p.status_every_ticks = node_mod.STATUS_PERIOD_S, node_mod.STATUS_EVERY_TICKS
     p.rx_max_delta = node.rx.max_delta
-    from hil import wire as hw
+    from hil.bus import wire as hw
     ack = pw.Packer(hw.frame_id(hw.REF_ACK))
     pk = {i: pw.Packer(i) for i in (pw.WHEEL_ENC, pw.POSE_FIX, pw.PLANT_STATUS, pw.TORQUE_CMD,
                                     pw.FW_STATUS)}
@@ -270,13 +270,13 @@ class Result:
 
 def run(sc, mode: str, table: bytes, config) -> Result:
     """One lockstep run of scenario sc, the C core (from `table`, config a FirmwareConfig)
-    against the C plant, the harness's segment stream as hil.inprocess's."""
-    from hil import session as session_mod
-    from hil import wire as hw
+    against the C plant, the harness's segment stream as hil.run.inprocess's."""
+    from hil.run import session as session_mod
+    from hil.bus import wire as hw
     from plant_sim.node import PlantNode
     lib = load()
     node = PlantNode(sc, mode="lockstep")
-    max_steps = 50 * (sc.n_ticks + 1000)            # the lockstep run's bound (hil.inprocess)
+    max_steps = 50 * (sc.n_ticks + 1000)            # the lockstep run's bound (hil.run.inprocess)
     prm = params(sc, node, max_steps)
     normals, uniforms = draws(sc, node.plant)
     fw_mem = (ctypes.c_uint64 * (lib.fw_node_sizeof() // 8 + 1))()

@@ -148,13 +148,13 @@ def run(argv_for, cmd: list[str], setup: str, *, finish: str = "", timeout: floa
     argv_for(workdir, script) in its own session, stream the output files, wait (up to
     timeout), end the whole process group, and read the status. console_reason(text) picks
     the line that explains a guest that died without a status. live_forward: serve here
-    the live views the guest's runs ask for (hil.live_forward: its loopback is its own)."""
+    the live views the guest's runs ask for (hil.report.live_forward: its loopback is its own)."""
     workdir = Path(tempfile.mkdtemp(prefix="hil-sandbox-"))
     script = workdir / "run.sh"
     env = dict(os.environ if env is None else env)
     forward = None
     if live_forward:
-        from ..live_forward import ENV, HostForward
+        from ..report.live_forward import ENV, HostForward
         env[ENV] = str(workdir)
         forward = HostForward(workdir, log=lambda m: print(m, file=sys.stderr, flush=True))
         forward.start()

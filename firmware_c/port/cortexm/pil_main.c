@@ -1,5 +1,5 @@
 /* Processor-in-the-loop on an emulated Cortex-M (QEMU, semihosting): the node of
- * firmware_c fed the inputs recorded from a firmware_py run (hil/pil.py), its
+ * firmware_c fed the inputs recorded from a firmware_py run (hil/studies/pil.py), its
  * answers written back for comparison, and two marker functions around each input that
  * the tickcount QEMU plugin times in executed instructions.
  *

@@ -1,5 +1,5 @@
 /* The PIL program's twin on the host (port/cortexm/pil_main.c): the same recorded inputs
- * (pil_in.bin, hil/pil.py) into the node, the same answers out (pil_out.bin), and
+ * (pil_in.bin, hil/studies/pil.py) into the node, the same answers out (pil_out.bin), and
  * the wall time of every call in nanoseconds instead of instructions (times.bin, one
  * uint64 per input), for bench/firmware_c.py's host tick against firmware_py's.
  *   replay IN OUT TIMES TABLE.flut */

@@ -40,7 +40,7 @@
 #define MAX_BATCH 64
 #define WHEEL_ENC_ID 0x110u        /* protocol/robot.dbc: BO_ 272 WHEEL_ENC */
 #define TABLE_MAX (16u << 20)      /* a .flut of the surface kind is ~190 KiB */
-#define UDP_GROUP "239.74.163.2"  /* python-can's default IPv4 group, hil's (hil/bus.py) */
+#define UDP_GROUP "239.74.163.2"  /* python-can's default IPv4 group, hil's (hil/bus/channel.py) */
 #define VCAN_HINT "sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0"
 
 static const char *const trace_columns[FW_TRACE_COLUMNS] = {

@@ -1,0 +1,90 @@
+"""`hil attack`: an attacker on the bus of a firmware with a key (hil/studies/attack.py: replay,
+random and bit-flipped MACs, forged ARM, forged segments, a flood, a replay across a
+restart), in process against firmware_py or the C twin, or over a CAN socket against
+fw-node / fw-node-c processes (hil/studies/vcan_attack.py). Writes attacks.json; exit status 1
+when the firmware accepted any attacker frame."""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from ..errors import UserError
+
+EPILOG = """\
+The scenario must name the firmware's key (key_file = "robot.key", 32 hex digits, relative
+to the scenario); its [firmware] fields configure the firmware attacked. Example:
+  hil attack --scenario scenarios/secured_smoke.toml --frames 2000
+  hil sandbox -- hil attack --scenario scenarios/secured_smoke.toml --interface socketcan
+"""
+
+
+def add_parser(sub) -> None:
+    from ..studies.attack import ATTACKS
+    p = sub.add_parser("attack", help="attack the authenticated commands, count what passes",
+                       description=__doc__, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", required=True, help="a scenario with key_file")
+    p.add_argument("--table", default="build/paper.flut",
+                   help="the firmware's table (default: %(default)s)")
+    p.add_argument("--firmware", choices=("py", "c"), default="py",
+                   help="firmware_py or the C twin (default: %(default)s)")
+    p.add_argument("--interface", choices=("virtual", "socketcan"), default="virtual",
+                   help="virtual: the firmware core in process on simulated time (default); "
+                        "socketcan: fw-node processes on --channel, real time")
+    p.add_argument("--channel", default="vcan0", help="CAN channel for socketcan "
+                                                      "(default: %(default)s)")
+    p.add_argument("--attack", action="append", choices=ATTACKS, default=None,
+                   help="one attack, repeatable (default: all)")
+    p.add_argument("--frames", type=int, default=2000,
+                   help="attacker frames per attack (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", type=Path, default=Path("out/attack"),
+                   help="folder of attacks.json (default: %(default)s)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from specfmt.scenario import load_scenario
+    from specfmt.specfile import SpecError
+
+    from ..run import fw_config
+    from ..studies.attack import ATTACKS, run_attacks
+    from ..bus.secoc import read_key_file
+    try:
+        sc = load_scenario(args.scenario)
+    except SpecError as exc:
+        raise UserError(str(exc)) from None
+    if sc.key_file is None:
+        raise UserError(f"{args.scenario}: no key_file: the firmware attacked needs a key")
+    if args.frames < 1:
+        raise UserError("--frames must be at least 1")
+    key = read_key_file(sc.key_file)
+    try:
+        table = Path(args.table).read_bytes()
+    except OSError as exc:
+        raise UserError(f"table {args.table}: cannot read: {exc.strerror} (build it with "
+                        "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)") from None
+    attacks = tuple(args.attack) if args.attack else ATTACKS
+    t0 = time.monotonic()
+    if args.interface == "virtual":
+        res = run_attacks(table, key, frames=args.frames, firmware=args.firmware,
+                          config=fw_config.firmware_config(sc, "fuzzy", "lockstep"),
+                          attacks=attacks, seed=args.seed)
+    else:
+        from ..studies.vcan_attack import run_over_can
+        res = run_over_can(sc, args.table, key, channel=args.channel, frames=args.frames,
+                           firmware=args.firmware, attacks=attacks, seed=args.seed,
+                           out=args.out)
+    res["interface"] = args.interface
+    res["wall_time_s"] = round(time.monotonic() - t0, 2)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "attacks.json"
+    path.write_text(json.dumps(res, indent=2) + "\n")
+    for name, a in res["attacks"].items():
+        det = ", ".join(f"{k.removeprefix('auth_')} {v}" for k, v in a["detected"].items())
+        print(f"{name:15s} tried {a['tried']:7d}  accepted {a['accepted']}  ({det})")
+    print(f"hil attack: {res['tried']} attacker frames, {res['accepted']} accepted "
+          f"({args.firmware}, {args.interface}) -> {path}")
+    return 1 if res["accepted"] or res["state_changed"] else 0

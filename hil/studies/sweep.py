@@ -1,0 +1,288 @@
+"""Monte-Carlo sweeps: fuzzy against classical backstepping over many seeded cases, with the
+classical controller at the table's [classical] gains (the paper's in specs/paper_fis.toml),
+along a line of scaled gains (the Pareto front) and at the scale whose control effort
+matches the fuzzy run's (hil.run.classical.match_effort, the search hil compare uses).
+
+One *case* is the scenario with a few fields overridden by values drawn from `--vary` by a
+seeded RNG. For every case the sweep runs:
+
+    fuzzy              the fuzzy-scheduled firmware (tables)
+    paper              classical at the table's [classical] gains (scale 1)
+    front              classical at each scale of --classical-scale (Kc, Kd times the scale)
+    matched            classical at the scale where its effort equals the fuzzy run's
+
+Every run is a full closed-loop lockstep run of the integer firmware against the plant,
+done by a `simulate(scenario, gains) -> trace` callable (hil's in-process runner in the
+product; `gains` is None for fuzzy, (kc_x, kc_y, kc_th, kd) for classical). Runs are
+tasks on a Dask cluster, or a plain loop (`--serial`); both give the same rows. Rows go to
+DIR/runs.csv as they arrive (appended and flushed, so an interrupted sweep leaves what it
+had), and the file is rewritten in case order at the end, so a finished sweep's bytes depend
+only on its inputs.
+
+This module is the engine (tasks, serial and Dask execution); the cases are in
+hil.studies.sweep_cases, the rows and runs.csv in hil.studies.sweep_rows, the report in hil.studies.sweep_report,
+the command line in hil.commands.sweep.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import sys
+from pathlib import Path
+
+from ..report import analysis
+from ..run.classical import MATCH_TOL, match_effort, scaled
+from .sweep_cases import Case, apply_case
+from .sweep_rows import COLUMNS, EFFORT, ROLES, RowWriter, read_rows, trace_metrics
+
+# ---------------------------------------------------------------- tasks
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Everything a worker needs besides the case: picklable, no open files."""
+    scenario_path: str
+    simulate: object                   # callable(scenario, gains) -> trace dict
+    scales: tuple[float, ...]
+    classical: tuple[float, ...]       # (kc_x, kc_y, kc_th, kd) at scale 1: the table's own
+    duration_s: float | None = None
+    roles: tuple[str, ...] = ROLES     # which runs each case gets; fuzzy always runs
+    match_tol: float = MATCH_TOL
+    converge_m: float = analysis.CONVERGE_M     # the definition hil compare shares
+    converge_rad: float = analysis.CONVERGE_RAD
+    transient_s: float = analysis.TRANSIENT_S
+
+
+@functools.lru_cache(maxsize=8)
+def _load(path: str):
+    from specfmt.scenario import load_scenario
+    return load_scenario(path)
+
+
+def _base_row(settings: Settings, case: Case, role: str, scale) -> dict:
+    row = {c: "" for c in COLUMNS}
+    row.update(case.as_columns())
+    row["role"] = role
+    row["controller"] = "fuzzy" if role == "fuzzy" else "classical"
+    if scale is not None:
+        row["scale"] = scale
+        row["kc_x"], row["kc_y"], row["kc_th"], row["kd"] = scaled(settings.classical, scale)
+    return row
+
+
+def run_one(settings: Settings, case: Case, scale, band_override=None) -> dict:
+    """The metrics of one closed-loop run: the case's scenario, fuzzy (scale None) or
+    classical at scale x the table's classical gains."""
+    sc = apply_case(_load(settings.scenario_path), case, settings.duration_s)
+    gains = None if scale is None else scaled(settings.classical, scale)
+    trace = settings.simulate(sc, gains)
+    return trace_metrics(trace, sc.control_period_s, sc.vehicle.torque_limit_nm, band_override,
+                         settings.converge_m, settings.converge_rad, settings.transient_s,
+                         sc.n_ticks)
+
+
+def _error_text(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}"
+    return " ".join(text.split())[:500]
+
+
+def run_fuzzy(settings: Settings, case: Case) -> list[dict]:
+    row = _base_row(settings, case, "fuzzy", None)
+    try:
+        row.update(run_one(settings, case, None))
+    except Exception as exc:                  # a failing case is a row, not a lost sweep
+        row["error"] = _error_text(exc)
+    return [row]
+
+
+def _common_bands(fuzzy_row: dict):
+    """Classical runs of a case are judged by the fuzzy run's settling bands, so both
+    controllers' settling times mean the same band (neither is judged by its own ripple)."""
+    if fuzzy_row.get("error"):
+        return None
+    return {sig: fuzzy_row[f"tracking.{sig}.band"] for sig in ("e_x", "e_y", "e_theta")}
+
+
+def run_classical(settings: Settings, case: Case, role: str, scale: float,
+                  fuzzy_rows: list[dict]) -> list[dict]:
+    row = _base_row(settings, case, role, scale)
+    try:
+        row.update(run_one(settings, case, scale, _common_bands(fuzzy_rows[0])))
+    except Exception as exc:
+        row["error"] = _error_text(exc)
+    return [row]
+
+
+def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[dict]:
+    fz = fuzzy_rows[0]
+    if fz.get("error"):
+        row = _base_row(settings, case, "matched", None)
+        row["error"] = "fuzzy run failed: nothing to match"
+        return [row]
+    target = float(fz[EFFORT])
+    bands = _common_bands(fz)
+
+    def effort_at(s):
+        m = run_one(settings, case, s, bands)
+        # a run the firmware aborted (e.g. int32 overflow at high gains) is no candidate:
+        # it counts as "too much gain", which is where such faults happen
+        return (math.inf if m["fw_fault"] else m[EFFORT]), m
+
+    try:
+        s, e, m, n = match_effort(effort_at, target, min(settings.scales), max(settings.scales),
+                                  settings.match_tol)
+    except Exception as exc:
+        row = _base_row(settings, case, "matched", None)
+        row["error"] = _error_text(exc)
+        return [row]
+    row = _base_row(settings, case, "matched", s)
+    row.update(m)
+    row["match.iterations"] = n
+    row["match.effort_ratio"] = e / target
+    return [row]
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    key: str
+    fn: object
+    args: tuple
+    depends: str | None = None     # key of the fuzzy task whose rows are the last argument
+
+
+def plan(settings: Settings, cases: list[Case]) -> list[Task]:
+    """Every task, a case's fuzzy run before the classical runs that need its bands and
+    effort."""
+    tasks = []
+    want = set(settings.roles)
+    for c in cases:
+        fk = f"fuzzy-{c.index}"
+        tasks.append(Task(fk, run_fuzzy, (settings, c)))
+        if "paper" in want:
+            tasks.append(Task(f"paper-{c.index}", run_classical, (settings, c, "paper", 1.0), fk))
+        if "front" in want:
+            for j, s in enumerate(settings.scales):
+                tasks.append(Task(f"front-{c.index}-{j}", run_classical,
+                                  (settings, c, "front", s), fk))
+        if "matched" in want:
+            tasks.append(Task(f"matched-{c.index}", run_matched, (settings, c), fk))
+    return tasks
+
+
+def _task_error_rows(task: Task, exc: BaseException) -> list[dict]:
+    """Rows for a task that never returned (a worker died, the scheduler lost it)."""
+    settings, case = task.args[0], task.args[1]
+    role = task.args[2] if task.fn is run_classical else task.key.split("-")[0]
+    scale = task.args[3] if task.fn is run_classical else None
+    row = _base_row(settings, case, role, scale)
+    row["error"] = _error_text(exc)
+    return [row]
+
+
+# ---------------------------------------------------------------- execution
+
+
+def run_serial(tasks: list[Task], on_rows) -> None:
+    done: dict[str, list[dict]] = {}
+    for t in tasks:
+        args = t.args + ((done[t.depends],) if t.depends else ())
+        try:
+            rows = t.fn(*args)
+        except Exception as exc:
+            rows = _task_error_rows(t, exc)
+        if t.fn is run_fuzzy:
+            done[t.key] = rows
+        on_rows(rows)
+
+
+def run_dask(tasks: list[Task], client, on_rows) -> None:
+    """Submit every task (a classical task gets its case's fuzzy future as an argument, so
+    Dask runs it after the fuzzy run, on any worker) and hand rows over as tasks finish."""
+    from distributed import as_completed
+
+    token = os.urandom(4).hex()     # keys unique to this sweep on a shared cluster
+    futures = {}
+    owner = {}
+    for t in tasks:
+        args = t.args + ((futures[t.depends],) if t.depends else ())
+        fut = client.submit(t.fn, *args, key=f"sweep-{token}-{t.key}", pure=False)
+        futures[t.key] = fut
+        owner[fut.key] = t
+    try:
+        for fut in as_completed(list(futures.values())):
+            try:
+                rows = fut.result()
+            except Exception as exc:
+                rows = _task_error_rows(owner[fut.key], exc)
+            on_rows(rows)
+    except BaseException:
+        client.cancel(list(futures.values()))
+        raise
+
+
+# ---------------------------------------------------------------- the sweep
+
+
+def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=True,
+          report=True, meta: dict | None = None) -> Path:
+    """Run every task of `cases` and write DIR/runs.csv (+ summary.md, pareto.png, roa.png
+    when report). client = a distributed.Client, or None for the serial loop. Returns the
+    path of runs.csv. On Ctrl-C the rows so far stay in runs.csv (in arrival order) and the
+    report is written from them before the interrupt propagates."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = plan(settings, cases)
+    writer = RowWriter(out / "runs.csv")
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(tasks), desc="sweep", unit="task", file=sys.stderr)
+
+    def on_rows(rows):
+        writer(rows)
+        if bar is not None:
+            bar.update(1)
+            errs = sum(1 for r in writer.rows if r.get("error"))
+            if errs:
+                bar.set_postfix(errors=errs)
+
+    finished = False
+    try:
+        if client is None:
+            run_serial(tasks, on_rows)
+        else:
+            run_dask(tasks, client, on_rows)
+        finished = True
+    finally:
+        if bar is not None:
+            bar.close()
+        writer.close(sort=finished)
+        if report:
+            from . import sweep_report
+            sweep_report.write_report(out, read_rows(out / "runs.csv"),
+                                      complete=finished, meta=meta)
+    return out / "runs.csv"
+
+
+# ---------------------------------------------------------------- the in-process runs
+
+
+@functools.lru_cache(maxsize=4)
+def _artifact(table_path: str):
+    from ..run import runner
+    return runner.load_artifact(table_path)
+
+
+def simulate_inprocess(scenario, gains, table_path: str, link: str = "direct",
+                       engine: str = "reference"):
+    """One lockstep run of the real firmware (tables from table_path, loaded once per worker
+    process) against the plant, in process: hil.run.runner.simulate_trace. gains None = fuzzy,
+    else the classical (kc_x, kc_y, kc_th, kd), put into the artifact's calibration (the
+    integers the firmware's classical mode reads). link "direct" (a FIFO) or "virtual"
+    (python-can's virtual bus): the same torque bytes (tests/test_hil_inprocess.py), the
+    FIFO is about 1.8x faster."""
+    from ..run import runner
+    return runner.simulate_trace(scenario, gains, artifact=_artifact(table_path), link=link,
+                                 engine=engine)
