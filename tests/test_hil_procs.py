@@ -64,7 +64,7 @@ def test_children_die_with_a_killed_harness(tmp_path, how):
     script = textwrap.dedent(f"""
         import sys, time
         sys.path.insert(0, {os.getcwd()!r})
-        from hil import procs
+        from hil.run import procs
         # as hil run does: the signal asks to stop, the loop stops between its steps
         with procs.StopRequest() as stop, procs.Children() as ch:
             p = ch.start("child", {SLEEPER!r}, {str(tmp_path / 'c.out')!r})
