@@ -48,6 +48,10 @@ PROBOR_SPLIT = 8
 # a sum of sets), and how close (fraction of the range) two maximal points count as one
 MAX_TIE = 1e-12
 MAX_SET_EPS = 1e-9
+# probor's top, 1 - prod(1 - g) over the implied sets g, nears 1 as rules pile up (1 - 1e-10
+# is common): there the maximum is taken on that product P, ties relative to its least value
+# (a rounding of 45 factors is ~1e-14 of P), so that a tie does not grow with the rule count
+PROBOR_TIE = 1e-9
 
 
 def _runs(m: np.ndarray) -> list:
@@ -567,6 +571,9 @@ def _defuzz(out: _Output, cut: np.ndarray, method: str, term_set=None, imp: str 
             return _centroid(out, fb, ex, fe)
         if method == "bisector":
             return _bisector(*_sorted(u, fb, exz, fe))
+        if method in ("mom", "som", "lom") and agg == "probor":
+            return _probor_maximum(out, cut, ts, active, imp, _sorted(u, fb, exz, fe)[0], method,
+                                   MAX_SET_EPS * out.var.span)
         if method in ("mom", "som", "lom"):
             return _maximum(*_sorted(u, fb, exz, fe), method, MAX_SET_EPS * out.var.span)
     raise ValueError(f"unknown defuzzifier {method!r}")
@@ -745,21 +752,44 @@ def _sorted(u, fb, exz, fe):
     return np.take_along_axis(x, order, axis=1), np.take_along_axis(f, order, axis=1)
 
 
-def _maximum(x, f, method, eps):
+def _probor_maximum(out: _Output, cut, ts, active, imp: str, x, method, eps):
+    # Between two of the points x (samples, bends) every implied set g is linear, so
+    # log P = sum log(1 - g) is concave there: P's least value on each piece is at one of its
+    # ends, or P is constant on it (every g constant). The maximum set is then the points x
+    # where P is within PROBOR_TIE of its least (relative), and the segments between two of
+    # them whose middle is too (a concave log P at three equal points is constant between).
+    def rest(pts):
+        p = np.ones(pts.shape)
+        for t in active:
+            p *= 1.0 - NORMS[imp](cut[:, t:t + 1], np.interp(pts, out.u, out.m[ts[t]]))
+        return p
+
+    p = rest(x)
+    low = p.min(axis=1, keepdims=True)
+    at = p <= low * (1.0 + PROBOR_TIE)
+    flat = at[:, 1:] & at[:, :-1] & (rest((x[:, 1:] + x[:, :-1]) / 2) <= low * (1.0 + PROBOR_TIE))
+    return _maximum(x, 1.0 - p, method, eps, at=at, seg=flat)
+
+
+def _maximum(x, f, method, eps, at=None, seg=None):
     # The maximum set M: where the aggregate is within MAX_TIE of its top (the points are
     # every bend, so M is a union of whole segments and single points). som / lom: its ends.
     # mom: the middle of M by length, the limit of MATLAB's and skfuzzy's mean of the
     # universe points where the set is maximal as their even universe gets fine (two tied
     # plateaus weigh by their lengths; the mean may fall between them); where M has no
     # length (peaks at a cut of 1), the mean of its points, points closer than eps one point.
+    # (at, seg: the points of M and the segments between them in M, where the caller knows)
     top = f.max(axis=1)
-    at = f >= (top - MAX_TIE)[:, None]
+    if at is None:
+        at = f >= (top - MAX_TIE)[:, None]
+    if seg is None:
+        seg = at[:, 1:] & at[:, :-1]
     if method == "som":
         r = np.where(at, x, np.inf).min(axis=1)
     elif method == "lom":
         r = np.where(at, x, -np.inf).max(axis=1)
     else:
-        dx = np.diff(x, axis=1) * (at[:, 1:] & at[:, :-1])
+        dx = np.diff(x, axis=1) * seg
         length = dx.sum(axis=1)
         mid = (dx * (x[:, 1:] + x[:, :-1])).sum(axis=1) / 2
         first = at.copy()

@@ -21,6 +21,13 @@ GRID_MAX = 200_001      # and for mom / som / lom (their bound is d itself): d =
 TIE = 1e-12             # the evaluator's convention: within 1e-12 of the top counts as maximal
 PEAK_TIE = 1e-9         # a peak's height from its edges is exact to rounding: ties within this
 COLLINEAR = 1e-15       # a grid point this close to the line through two others is on it (rounding)
+# probor: the maximum is taken on P = prod(1 - g), the aggregate's distance from 1, with the
+# evaluator's tie relative to P's least value; P is 0 where a factor is (a set cut at 1 at its
+# peak), which a grid point beside it reads as that factor's slope times x's resolution: a
+# factor below Q_ZERO is a zero
+P_TIE = 1e-9
+Q_ZERO = 1e-12
+ZOOM, ZOOM_ROUNDS = 17, 14  # a peak's window: this many points, shrunk 8x a round (2d -> 1e-16)
 METHODS = ("centroid", "bisector", "mom", "som", "lom")
 
 
@@ -60,6 +67,17 @@ class Dense:
             f = np.maximum(f, g) if self.agg == "max" else f + g if self.agg == "sum" else f + g - f * g
         return np.broadcast_to(f, (cut.shape[0], m.shape[-1])) if np.ndim(f) < 2 else f
 
+    def rest(self, cut, m):
+        """probor's 1 - aggregate as the product P = prod(1 - g) (full relative precision
+        near 1), and its least factor; both (B, points) as aggregate's."""
+        p, q = 1.0, 1.0
+        for t, s in enumerate(self.term_set):
+            c = np.nan_to_num(cut[:, t:t + 1], nan=0.0)
+            g = 1.0 - (np.minimum(c, m[s]) if self.imp == "min" else c * m[s])
+            p, q = p * g, np.minimum(q, g)
+        shape = (cut.shape[0], m.shape[-1])
+        return np.broadcast_to(p, shape), np.broadcast_to(q, shape)
+
     def defuzz(self, cut, slack=0.0, parts=("area", "max")) -> dict:
         """Every defuzzifier for each row of cut, with the bounds below (`slack`: an error
         of the compared value's own areas, per row, to widen them by). Derivation:
@@ -92,6 +110,12 @@ class Dense:
         runs; mom is their mean. som / lom: the first / last of the ends and peaks. Bound
         2d: a flat top shorter than two cells is read as a peak at its highest grid point,
         its ends within 2d of it.
+
+        Under probor the same on P = 1 - f = prod(1 - g) (_maxima_probor): runs where P is
+        within P_TIE of its least value (relative), and the local minima of P, each found by
+        zooming in on the grid (ZOOM points over the two cells around it, again around the
+        least of those, ZOOM_ROUNDS times: down to x's own resolution), tied within P_TIE
+        of the least, or below P_ZERO where that least is (a zero). Same bound 2d.
         """
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)       # all-NaN rows of nanmin
@@ -106,7 +130,7 @@ class Dense:
         if "area" in parts:
             out.update(self._areas(x, d, f, rows, slack))
         if "max" in parts:
-            out.update(self._maxima(x, d, f))
+            out.update(self._maxima_probor(x, d, cut) if self.agg == "probor" else self._maxima(x, d, f))
         return out
 
     def _areas(self, x, d, f, rows, slack) -> dict:
@@ -192,7 +216,61 @@ class Dense:
         return out
 
 
-def _run_ends(x, f, top):
+    def _maxima_probor(self, x, d, cut) -> dict:
+        """mom, som, lom under probor (see defuzz)."""
+        p, q = self.rest(cut, self.m)
+        n = p.shape[0]
+        low = p.min(axis=1)
+        slope = np.abs(np.diff(p, axis=1)).max(axis=1) / d
+        # local minima of P (the first of equal neighbours) near enough the least to be below it
+        cand = p <= (low + 2 * slope * d)[:, None]
+        cand[:, 1:] &= p[:, 1:] < p[:, :-1]
+        cand[:, :-1] &= p[:, :-1] <= p[:, 1:]
+        rp, cp = np.nonzero(cand)
+        lo, hi = np.maximum(x[cp] - d, 0.0), np.minimum(x[cp] + d, 1.0)
+        t = np.linspace(0.0, 1.0, ZOOM)
+        for _ in range(ZOOM_ROUNDS):
+            pts = lo[:, None] + (hi - lo)[:, None] * t
+            pz, qz = self.rest(cut[rp], self.sets_at(pts))
+            k = np.argmin(pz, axis=1)
+            xz, hz, qk = (a[np.arange(rp.size), k] for a in (pts, pz, qz))
+            w = (hi - lo) / (ZOOM - 1)
+            lo, hi = np.maximum(xz - w, lo), np.minimum(xz + w, hi)
+        # zeros: where a factor vanishes, P is 0
+        p = np.where(q <= Q_ZERO, 0.0, p)
+        hz = np.where(qk <= Q_ZERO, 0.0, hz) if rp.size else np.zeros(0)
+        xz = xz if rp.size else np.zeros(0)
+        low = p.min(axis=1)
+        np.minimum.at(low, rp, hz)
+        tie = low * P_TIE
+        rs, s_, e_ = _run_ends(x, -p, -low, tie)
+        long = (e_ - s_) > 2 * d
+        length = np.bincount(rs, (e_ - s_) * long, minlength=n)
+        mid = np.bincount(rs, (e_ ** 2 - s_ ** 2) / 2 * long, minlength=n)
+        s_first = np.full(n, np.inf)
+        e_last = np.full(n, -np.inf)
+        np.minimum.at(s_first, rs[long], s_[long])
+        np.maximum.at(e_last, rs[long], e_[long])
+        plateau = length > 0
+        keep = hz <= low[rp] + tie[rp]
+        sl, el, rl = s_[long], e_[long], rs[long]
+        covered = ((rp[:, None] == rl[None, :]) & (xz[:, None] >= sl[None, :] - d)
+                   & (xz[:, None] <= el[None, :] + d)).any(axis=1)
+        keep &= ~covered
+        rp, xz = rp[keep], xz[keep]
+        cnt = np.bincount(rp, minlength=n)
+        p_min = np.full(n, np.inf)
+        p_max = np.full(n, -np.inf)
+        np.minimum.at(p_min, rp, xz)
+        np.maximum.at(p_max, rp, xz)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mom = np.where(plateau, mid / np.where(plateau, length, 1), np.bincount(rp, xz, minlength=n) / cnt)
+        some = plateau | (cnt > 0)
+        return {"mom": mom, "som": np.where(some, np.minimum(s_first, p_min), np.nan),
+                "lom": np.where(some, np.maximum(e_last, p_max), np.nan), "max_bound": np.full(n, 2 * d)}
+
+
+def _run_ends(x, f, top, tie=TIE):
     """Where the runs of f >= top - TIE start and end: (row, start, end) per run. A run's
     true start is where the edge coming up through the two grid points before it reaches the
     top: extrapolated that far, however many cells of the run it crosses (an edge that
@@ -202,7 +280,7 @@ def _run_ends(x, f, top):
     x is (P,) or (B, P); runs come in row-major order."""
     x = np.broadcast_to(x, f.shape)
     n, p = f.shape
-    eq = f >= (top - TIE)[:, None]
+    eq = f >= (top - tie)[:, None]
     edge = np.diff(np.pad(eq.astype(np.int8), ((0, 0), (1, 1))), axis=1)
     rs, i0 = np.nonzero(edge == 1)          # first point of each run
     re_, i1 = np.nonzero(edge == -1)

@@ -5,11 +5,10 @@ implication x aggregation on the paper's spec: random cut vectors and coincidenc
 on purpose (cuts of 0 and 1, equal cuts, cuts at the levels where sets cross, pairs of cuts
 whose clipped corners meet). A few dozen vectors per output here (DENSE_SEED=n draws
 others); bench/defuzz_dense.py runs --count per output and records them in
-bench/results/defuzz_dense.json. Not held: mom / som / lom under probor aggregation. Its
-top is smooth, and the evaluator reads the heights off linear pieces between its refined
-samples (step h): where two local maxima are within curvature * h^2 of each other, or the
-top is within 1e-10 of 1 (many rules: the tie is then below the pieces' own error), it can
-pick the other one (on the paper's k_theta, a fifth of the constructed vectors)."""
+bench/results/defuzz_dense.json. Under probor aggregation mom / som / lom are taken on
+P = 1 - aggregate = prod(1 - g), ties relative to its least value, by the evaluator and by
+the yardstick alike (tests/dense_defuzz.py): with many rules the top is within 1e-10 of 1,
+where an absolute tie would take a stretch of a smooth top for a plateau."""
 from __future__ import annotations
 
 import dataclasses
@@ -67,14 +66,13 @@ def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
                      lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid_max))
     # probor is a product of edges between the evaluator's points, not a straight line: the
     # evaluator splits its sample intervals (step h), so its areas are off by
-    # h^2 / 12 * integral |f''| (that integral from the dense second differences) and its
-    # maximum by up to h
+    # h^2 / 12 * integral |f''| (that integral from the dense second differences); its
+    # maximum is exact (at its points, where log(1 - f) is concave between them)
     if spec.aggregation == "probor":
         h = 1.0 / ((spec.output_samples - 1) * PROBOR_SPLIT)
         e_eval = h * h / 12 * np.abs(np.diff(dn.aggregate(cuts, dn.m), 2, axis=1)).sum(axis=1) / dn.d
-        e_max = h
     else:
-        e_eval, e_max = np.zeros(cuts.shape[0]), 0.0
+        e_eval = np.zeros(cuts.shape[0])
     dense = dn.defuzz(cuts, slack=2 * e_eval, parts=("area",))
     dmax = dn_max.defuzz(cuts, parts=("max",))
     res = {}
@@ -89,7 +87,7 @@ def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
             dist = np.maximum(out, 0.0)
         else:
             dist = np.abs(v - dmax[method])
-            out = dist - dmax["max_bound"] - e_max
+            out = dist - dmax["max_bound"]
         res[method] = (np.nan_to_num(np.maximum(out - FLOAT, 0.0), nan=1.0), np.nan_to_num(dist, nan=1.0))
     return res
 
@@ -107,9 +105,6 @@ def test_every_defuzzifier_matches_dense_integration(name, imp, agg):
         if cuts.shape[0] > 40:          # a sample of the constructed ones
             cuts = cuts[np.r_[0:8, rng.choice(np.arange(8, cuts.shape[0]), 32, replace=False)]]
         for method, (outside, dist) in errors(spec, j, cuts).items():
-            if agg == "probor" and method in ("mom", "som", "lom"):
-                # a smooth top: which peak is highest is ill-conditioned (module docstring)
-                continue
             k = int(np.argmax(outside))
             assert outside[k] == 0, (f"{spec.outputs[j].name} {method}: {dist[k]:.2e} from the dense value, "
                                      f"outside its bound, at cuts {np.round(cuts[k], 6).tolist()}")
@@ -167,3 +162,17 @@ def test_a_peak_flat_to_rounding_has_no_length():
     assert fis.defuzz(0, cut[1:], "lom")[0] == pytest.approx(0.5, abs=1e-12)
     for method, (outside, dist) in errors(spec, 0, cut).items():
         assert outside.max() == 0 and dist.max() <= TARGET, (method, dist)
+
+
+@pytest.mark.parametrize("imp", ["min", "prod"])
+def test_probor_tops_near_one_keep_their_maximum(imp):
+    # every rule of k_theta at one cut: probor's top is 1 - 0.1^18 (0.9), 1 - 0.01^18 (0.99)
+    # or 1 (cut 1, where a set peaks); within an absolute 1e-12 of that top lie stretches of
+    # its smooth sides, which the evaluator once took for plateaus (lom 0.3 of range off)
+    spec = dataclasses.replace(_spec("paper"), implication=imp, aggregation="probor")
+    j = [o.name for o in spec.outputs].index("kth")
+    t_n = len(FIS.from_spec(spec)._term_set[j])
+    cut = np.array([np.full(t_n, v) for v in (0.5, 0.9, 0.99, 1.0)])
+    for method in ("mom", "som", "lom"):
+        outside, dist = errors(spec, j, cut)[method]
+        assert outside.max() == 0, (method, dist)
