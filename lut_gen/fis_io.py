@@ -32,7 +32,7 @@ from pathlib import Path
 
 from specfmt.specfile import SpecError, read_text
 
-from specfmt.fis_spec import DONT_CARE, INPUT_NAMES, MF, NOT, OUTPUT_NAMES, Spec, Variable, spec_from_dict
+from specfmt.fis_spec import DONT_CARE, INPUT_NAMES, NOT, OUTPUT_NAMES, Spec, Variable, spec_from_dict
 
 WRAP = "~wrap"
 

@@ -24,7 +24,7 @@ from firmware_py import lut as fw
 
 from . import artifact
 from .mamdani import FIS
-from specfmt.fis_spec import Spec, mf_value, var_vertices
+from specfmt.fis_spec import Spec, mf_value
 from .tables import candidate_axis, q16
 
 # what each kind can defuzzify, and why not the rest (refused at build time)

@@ -53,11 +53,12 @@ class Table:
 
     @property
     def nbytes(self) -> int:
-        return table_bytes([len(b) for b in self.bps])
+        return surface_bytes([len(b) for b in self.bps])
 
 
-def table_bytes(counts) -> int:
-    """Data bytes of one table in the .flut: int32 breakpoints + int16 values, 4-aligned."""
+def surface_bytes(counts) -> int:
+    """Data bytes of one surface table in the .flut: int32 breakpoints + int16 values,
+    4-aligned (a rules shape's: rules_compile.shape_bytes; an artifact's own bytes are its file)."""
     nv = int(np.prod(counts)) if len(counts) else 1
     v = 2 * nv
     return 4 * int(sum(counts)) + v + (-v) % 4
@@ -287,7 +288,6 @@ class Compiler:
     def build(self, tol: float = 0.005, max_bytes: int | None = None, margin: float = 0.8) -> list:
         """Tables for every output: meeting tol * margin on the validation grid at the least
         bytes found, or (max_bytes) the least worst-output error found within the budget."""
-        outs = self.fis.outputs
         self._frac = self._frac_bits()
         target = tol * margin
         if max_bytes is None:
@@ -299,7 +299,7 @@ class Compiler:
             best = None
             for start in ("vertices", "ends"):
                 st0 = self._start(start)
-                if sum(table_bytes([len(s) for s in x["sel"]]) for x in st0) > max_bytes:
+                if sum(surface_bytes([len(s) for s in x["sel"]]) for x in st0) > max_bytes:
                     continue
                 st = self._grow(st0, target, max_bytes)
                 for _ in range(self.rounds):
@@ -313,7 +313,7 @@ class Compiler:
                 if best is None or worst < best[0]:
                     best = (worst, st)
             if best is None:
-                small = sum(table_bytes([2] * len(x["axes"])) for x in self._start("ends"))
+                small = sum(surface_bytes([2] * len(x["axes"])) for x in self._start("ends"))
                 raise ValueError(f"--max-bytes {max_bytes} is below the {small} bytes of the smallest tables")
             st = best[1]
         return self._tables(st)
@@ -332,7 +332,7 @@ class Compiler:
 
     def _grow(self, st, target, max_bytes):
         outs = self.fis.outputs
-        used = sum(table_bytes([len(s) for s in x["sel"]]) for x in st)
+        used = sum(surface_bytes([len(s) for s in x["sel"]]) for x in st)
         it = 0
         while True:
             live = [x for x in st if not x["done"] and (max_bytes is not None or x["err"].max() > target)]
@@ -401,7 +401,7 @@ class Compiler:
                 continue        # no candidate point between these two breakpoints
             mid = (lo + hi) // 2
             counts = [len(t) for t in x["sel"]]
-            add = table_bytes(counts[:k] + [counts[k] + 1] + counts[k + 1:]) - table_bytes(counts)
+            add = surface_bytes(counts[:k] + [counts[k] + 1] + counts[k + 1:]) - surface_bytes(counts)
             if budget is not None and add > budget:
                 continue
             sel = [list(t) for t in x["sel"]]
@@ -441,7 +441,7 @@ class Compiler:
             return [[max(2, int(round(b * f))) for b in bs] for bs in base]
 
         f = 0.01
-        while sum(table_bytes(c) for c in counts(f * 1.01)) <= budget and f < 1e3:
+        while sum(surface_bytes(c) for c in counts(f * 1.01)) <= budget and f < 1e3:
             f *= 1.01
         res = []
         for j, (d, cs) in enumerate(zip(deps, counts(f))):
