@@ -13,13 +13,20 @@ mom / som / lom are held to the dense value's bound 2d (a flat top shorter than 
 is read as a peak): where that exceeds the target, --recheck measures the values further
 than half the target again on a finer grid.
 
+--variant IMP/AGG runs only the paper's spec with that implication and aggregation (e.g.
+min/probor, prod/probor; --outputs to name some of its outputs), merged into --out under
+'variants' beside the rest.
+
 Run: .venv/bin/python bench/defuzz_dense.py [--count N] [--grid G] [--grid-max G] [--seed S]
      .venv/bin/python bench/defuzz_dense.py --grid-max G --recheck SPEC:OUTPUT ... [--grid-fine G]
+     .venv/bin/python bench/defuzz_dense.py --variant min/probor prod/probor [--outputs kth]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import zlib
 import sys
 import time
 from pathlib import Path
@@ -53,7 +60,13 @@ def main(argv=None) -> int:
                          "draw): each value further than TARGET / 2 from the --grid-max dense one is "
                          "measured again on --grid-fine points; merged into --out under 'recheck'")
     ap.add_argument("--grid-fine", type=int, default=1_000_001, help="grid points of --recheck (default 1000001)")
+    ap.add_argument("--variant", nargs="+", default=None, metavar="IMP/AGG",
+                    help="only the paper's spec with this implication / aggregation (e.g. min/probor), "
+                         "merged into --out under 'variants'")
+    ap.add_argument("--outputs", nargs="+", default=None, metavar="NAME", help="with --variant: these outputs only")
     a = ap.parse_args(argv)
+    if a.variant is not None:
+        return _variants(a, argv)
     rng = np.random.default_rng(a.seed)
     specs = {"specs/paper_fis.toml": load_spec(ROOT / "specs" / "paper_fis.toml")}
     for p in sorted((ROOT / "tests" / "data" / "fis").glob("*.fis")):
@@ -67,14 +80,8 @@ def main(argv=None) -> int:
             if f"{name}:{o.name}" in a.recheck:
                 _recheck(a, f"{name}:{o.name}", spec, fis, j, o, ts, cuts, argv)
             continue
-        rec = {m: {"max_err": 0.0, "outside_bound": 0} for m in METHODS}
-        for s in range(0, cuts.shape[0], BATCH):
-            for m, (outside, dist) in errors(spec, j, cuts[s:s + BATCH], a.grid, a.grid_max).items():
-                rec[m]["max_err"] = max(rec[m]["max_err"], float(dist.max()))
-                rec[m]["outside_bound"] += int((outside > 0).sum())
-        for m in METHODS:
-            rec[m]["meets"] = rec[m]["max_err"] <= TARGET
-            worst = max(worst, rec[m]["max_err"])
+        rec = _measure(spec, j, cuts, a)
+        worst = max([worst] + [rec[m]["max_err"] for m in METHODS])
         rec["vectors"] = int(cuts.shape[0])
         rec["constructed"] = int(min(special.shape[0], cuts.shape[0]))
         rec["aggregation"] = f"{spec.implication}/{spec.aggregation}"
@@ -85,6 +92,42 @@ def main(argv=None) -> int:
     if a.recheck is None:
         res["complete"] = True
         _write(a.out, res, worst, t0, argv)
+    return 0
+
+
+def _measure(spec, j, cuts, a) -> dict:
+    rec = {m: {"max_err": 0.0, "outside_bound": 0} for m in METHODS}
+    for s in range(0, cuts.shape[0], BATCH):
+        for m, (outside, dist) in errors(spec, j, cuts[s:s + BATCH], a.grid, a.grid_max).items():
+            rec[m]["max_err"] = max(rec[m]["max_err"], float(dist.max()))
+            rec[m]["outside_bound"] += int((outside > 0).sum())
+    for m in METHODS:
+        rec[m]["meets"] = rec[m]["max_err"] <= TARGET
+    return rec
+
+
+def _variants(a, argv) -> int:
+    """The paper's spec under other implications / aggregations (each its own random draws)."""
+    base = load_spec(ROOT / "specs" / "paper_fis.toml")
+    for v in a.variant:
+        imp, _, agg = v.partition("/")
+        spec = dataclasses.replace(base, implication=imp, aggregation=agg)
+        rng = np.random.default_rng(a.seed + zlib.crc32(v.encode()))
+        for name, spec, fis, j, o, ts, special, cuts in _vectors({"specs/paper_fis.toml": spec}, a.count, rng):
+            if a.outputs and o.name not in a.outputs:
+                continue
+            t0 = time.time()
+            rec = _measure(spec, j, cuts, a)
+            rec.update(vectors=int(cuts.shape[0]), constructed=int(min(special.shape[0], cuts.shape[0])),
+                       aggregation=v, grid=a.grid, grid_max=a.grid_max, seed=a.seed,
+                       seconds=round(time.time() - t0, 1),
+                       command="bench/defuzz_dense.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+            res = json.loads(a.out.read_text()) if a.out.exists() else {}
+            res.setdefault("variants", {})[f"{name}[{v}]:{o.name}"] = rec
+            a.out.parent.mkdir(parents=True, exist_ok=True)
+            a.out.write_text(json.dumps(res, indent=1) + "\n")
+            print(f"{name}[{v}]:{o.name} {cuts.shape[0]} vectors "
+                  + " ".join(f"{m} {rec[m]['max_err']:.1e}/{rec[m]['outside_bound']}" for m in METHODS), flush=True)
     return 0
 
 
