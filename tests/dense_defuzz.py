@@ -46,9 +46,8 @@ class Dense:
         self.x = np.linspace(0.0, 1.0, grid)
         self.d = self.x[1] - self.x[0]
         self.m = self.sets_at(self.x)
-        # peaks this close to the top count as maximal: the evaluator's tie, or, where the
-        # aggregate is smooth (probor: heights the evaluator reads off its refined linear
-        # pieces), what those pieces' curvature makes ambiguous
+        # peaks this close to the top count as maximal (max / sum aggregation; probor's
+        # maximum is taken on its distance from 1, _maxima_probor)
         self.peak_tie = PEAK_TIE
 
     def sets_at(self, xn) -> np.ndarray:
