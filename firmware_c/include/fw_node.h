@@ -1,6 +1,6 @@
 /* firmware_c: the controller node of firmware_py (native profile) in C99, bit for bit.
  *
- * Names follow firmware_py: fw_config_t is controller.FirmwareConfig (the same fields, the
+ * Names follow firmware_py: fw_config_t is config.FirmwareConfig (the same fields, the
  * same defaults from fw_config_default(), ref_end as an integer FW_REF_END_*), fw_node_t is
  * controller.Firmware, fw_node_on_frame/fw_node_on_timer are Firmware.on_frame/on_timer
  * (the frames they return go out through fw_hal_send, in the same order),
@@ -42,7 +42,7 @@
 #define FW_MAX_SHAPES 8         /* output shapes of a rule-level table */
 #endif
 
-/* controller.STATE_*, MODE_*, FAULT_*, CMD_* */
+/* the twin of firmware_py/codes.py: STATE_*, MODE_*, FAULT_*, CMD_* */
 enum { FW_STATE_DISARMED = 0, FW_STATE_ARMED = 1, FW_STATE_FAULT = 2 };
 enum { FW_MODE_FUZZY = 0, FW_MODE_CLASSICAL = 1 };
 enum {
@@ -51,9 +51,9 @@ enum {
     FW_FAULT_ENCODER_JUMP, FW_FAULT_TRACKING_LOST, FW_FAULT_OVERSPEED, FW_FAULT_ENCODER_LAG
 };
 enum { FW_CMD_DISARM = 0, FW_CMD_ARM = 1, FW_CMD_REARM = 2, FW_CMD_RESET_REF = 3 };
-/* controller.REF_END_POLICIES, by index */
+/* config.REF_END_POLICIES, by index */
 enum { FW_REF_END_FAULT = 0, FW_REF_END_HOLD = 1, FW_REF_END_STOP = 2 };
-/* Firmware.drop_reasons, by index */
+/* intake.DROP_REASONS, by index */
 enum { FW_DROP_LENGTH = 0, FW_DROP_CRC, FW_DROP_DUPLICATE, FW_DROP_COUNTER, FW_DROP_CONTENT,
        FW_DROP_REASONS };
 /* Firmware.stop_result (None = FW_STOP_NONE) */
@@ -75,7 +75,7 @@ enum { FW_KIND_NONE = 0, FW_KIND_SURFACE = 1, FW_KIND_RULES = 2, FW_KIND_EXACT =
  * refused, the node is in its safe state as firmware_py's with a bad table) */
 #define FW_INIT_BAD_CONFIG (-1)   /* FirmwareConfig.problems() is not empty: no node */
 
-#define FW_TRACE_COLUMNS 26       /* controller.TRACE_COLUMNS */
+#define FW_TRACE_COLUMNS 26       /* output.TRACE_COLUMNS */
 #define FW_ROW_COLUMNS 23         /* ... without the three bus counters */
 #define FW_HISTORY 8              /* the last fault codes kept (Firmware.fault_history) */
 
@@ -152,7 +152,7 @@ typedef struct {
     uint16_t n_cal;
 } fw_artifact_t;
 
-typedef struct {                  /* controller.Calibration (tick_consts and the rest) */
+typedef struct {                  /* config.Calibration (tick_consts and the rest) */
     int64_t enc_mask, enc_half, period_us, kv, kw, th48_per_count, m_per_count_q48;
     int64_t rate_q16, m_q16, i_q16, md_q16, r_q24, r_over_half_track_q24, tau_limit_q16;
     int64_t classical[4];
@@ -170,7 +170,7 @@ typedef struct {                  /* a queued reference segment, raw from REF_SE
 } fw_segment_raw_t;
 
 /* the node's rooms, as firmware_py's: intake.Intake, reference.Reference, pose.Pose,
- * stop.Stop, output.Tx */
+ * stop.Stop, output.tx_counters */
 typedef struct {
     uint32_t drops, drop_reasons[FW_DROP_REASONS], lost, ignored, foreign;
     /* per received id (FW_CMD, WHEEL_ENC, POSE_FIX, REF_ORIGIN, REF_SEG_A, REF_SEG_B,
@@ -302,7 +302,7 @@ void fw_node_on_timer(fw_node_t *n, uint64_t now_us);
 /* Firmware.enter_fault (the CiA 402 profile's entry): sends the status frames, if any */
 void fw_node_enter_fault(fw_node_t *n, int32_t code, uint64_t now_us);
 
-/* Firmware.trace_row(): 1 and the row (controller.TRACE_COLUMNS) if the last
+/* Firmware.trace_row(): 1 and the row (output.TRACE_COLUMNS) if the last
  * fw_node_on_frame ran a control tick, else 0. */
 int fw_node_trace_row(const fw_node_t *n, int64_t row[FW_TRACE_COLUMNS]);
 void fw_node_counters(const fw_node_t *n, fw_counters_t *out);

@@ -15,6 +15,8 @@ enum {
 #define WIRE_TELEM_E_BITS 13
 #define WIRE_TELEM_K_BITS 6
 
+/* wire.CRC_TABLE, generated into fx_tables.c from firmware_py's own (gen_tables.py): one
+ * table for the twins, which are one side of the bus; plant_sim keeps its own on purpose */
 extern const uint8_t WIRE_CRC_TABLE[256];
 
 /* wire.ID_CRC_STATE[id]: the CRC state after the id's two bytes */
