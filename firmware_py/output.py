@@ -33,11 +33,15 @@ def tx_counters() -> dict:
     return {arb_id: itertools.cycle(range(16)) for arb_id in SENT}
 
 
+def to_mnm(tau_q16: int) -> int:
+    """A torque in Q16 N*m as TORQUE_CMD's mN*m, rounded half up."""
+    return (tau_q16 * 1000 + (1 << 15)) >> 16
+
+
 def torque_frame(tx: dict, echo: int, tau_r_q16: int, tau_l_q16: int):
-    """TORQUE_CMD: the torques, Q16 N*m, as its mN*m, rounded half up."""
-    return (_TORQUE_CMD, _pack_torque(next(tx[_TORQUE_CMD]), echo,
-                                      (tau_r_q16 * 1000 + (1 << 15)) >> 16,
-                                      (tau_l_q16 * 1000 + (1 << 15)) >> 16))
+    """TORQUE_CMD: the torques, Q16 N*m, as its mN*m (to_mnm)."""
+    return (_TORQUE_CMD, _pack_torque(next(tx[_TORQUE_CMD]), echo, to_mnm(tau_r_q16),
+                                      to_mnm(tau_l_q16)))
 
 
 def ack_frame(fw):

@@ -15,6 +15,12 @@ _HALF48 = 1 << 47
 _sincos = fx.sincos_q30
 
 
+def counter_delta(now: int, prev: int, mask: int, half: int) -> int:
+    """The wrap-safe step of a counter of mask + 1 values (half = (mask + 1) // 2) from
+    reading `prev` to reading `now`, in [-half, half)."""
+    return ((now - prev + half) & mask) - half
+
+
 class Pose:
     """The estimate of one run (reset at ARM) and the fixes seen over the node's life."""
 
@@ -54,8 +60,8 @@ class Pose:
         """(dr, dl): the wrap-safe counter deltas since the last tick, whose counts become
         the baseline; None when either wheel moved more than `lim` counts (a glitch)."""
         pr, pl = self.enc
-        dr = ((enc_r - pr + half) & mask) - half
-        dl = ((enc_l - pl + half) & mask) - half
+        dr = counter_delta(enc_r, pr, mask, half)
+        dl = counter_delta(enc_l, pl, mask, half)
         self.enc = (enc_r, enc_l)
         if dr > lim or -dr > lim or dl > lim or -dl > lim:
             return None

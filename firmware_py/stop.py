@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from . import output
 from .codes import STATE_FAULT
+from .pose import counter_delta
 from .supervision import brake_torque
 
 STILL_TICKS = 20         # controlled stop: neither wheel more than a count from where it was
@@ -98,8 +99,8 @@ def stop_tick(fw, echo: int, enc_r: int, enc_l: int, now_us: int, periods: int):
     # standstill: neither wheel more than one count (an edge it may sit on) away from
     # where it was STILL_TICKS periods ago
     qr, ql = st.still_at
-    mr = ((enc_r - qr + half) & mask) - half
-    ml = ((enc_l - ql + half) & mask) - half
+    mr = counter_delta(enc_r, qr, mask, half)
+    ml = counter_delta(enc_l, ql, mask, half)
     if -1 <= mr <= 1 and -1 <= ml <= 1:
         st.still += periods
     else:

@@ -47,6 +47,18 @@ NO_C_FUNCTION = {
     "intake.Intake.__init__", "reference.Reference.__init__", "pose.Pose.__init__",
     "stop.Stop.__init__",
 }
+# the rooms' public C functions with no Python function of their name, and what they are
+C_ONLY = {
+    "intake_slot": "the index of a received id (Python keys its dicts by the id)",
+    "fw_config_default": "FirmwareConfig()'s defaults",
+    "fw_node_init_expect": "Firmware(..., expect_spec_sha256=...)",
+    "fw_node_counters": "the counters Firmware keeps as attributes",
+    "fw_table_error_text": "Firmware.table_error",
+    "fw_node_auth_counters": "Firmware.auth.counters()",
+    "fw_node_auth_next_reserve": "Firmware.auth.next_reserve()",
+    "fw_node_auth_reserve": "Firmware.auth.reserve()",
+    "fw_aes_cmac": "cmac.aes_cmac, for the binding",
+}
 CALL_DEF = re.compile(r"^(?:static\s+)?[A-Za-z_][\w \*]*?\b(\w+)\s*\([^;{]*\)\s*\{", re.M)
 
 
@@ -54,8 +66,11 @@ def py_modules() -> list[str]:
     return sorted(p.stem for p in PY.glob("*.py"))
 
 
-def c_functions(text: str) -> set[str]:
-    return set(CALL_DEF.findall(re.sub(r"/\*.*?\*/", "", text, flags=re.S)))
+def c_functions(text: str, public: bool = False) -> set[str]:
+    """The functions a C file defines (not those it declares or calls); public: without
+    the static ones."""
+    return {m.group(1) for m in CALL_DEF.finditer(re.sub(r"/\*.*?\*/", "", text, flags=re.S))
+            if not (public and m.group(0).startswith("static"))}
 
 
 def py_defs(module: str) -> list[str]:
@@ -122,11 +137,26 @@ def test_the_rooms_functions_have_their_c_twins():
     assert set(RENAMED) | NO_C_FUNCTION <= known, sorted((set(RENAMED) | NO_C_FUNCTION) - known)
 
 
+def test_the_rooms_public_c_functions_have_their_python_twins():
+    renamed = set(RENAMED.values())
+    strays = []
+    for room in ROOMS:
+        names = {d.rsplit(".", 1)[1].lstrip("_") for d in py_defs(room)}
+        for fn in sorted(c_functions((SRC / f"{room}.c").read_text(), public=True)):
+            base = fn.removeprefix(f"{room}_").removeprefix("fw_node_")
+            if base not in names and fn not in renamed and fn not in C_ONLY:
+                strays.append(f"firmware_c/src/{room}.c: {fn} has no {room}.{base}")
+    assert strays == []
+    every = set().union(*(c_functions((SRC / f"{r}.c").read_text()) for r in ROOMS))
+    assert set(C_ONLY) <= every, sorted(set(C_ONLY) - every)
+
+
 def test_the_c_functions_finder_sees_definitions_not_calls():
     text = ("/* void fake(int x) { } */\nstatic int64_t helper(const int *a,\n int b)\n{\n"
             "    return other(a, b);\n}\nvoid room_thing(void) { helper(0, 1); }\n"
             "int decl_only(int);\n")
     assert c_functions(text) == {"helper", "room_thing"}
+    assert c_functions(text, public=True) == {"room_thing"}
 
 
 def py_imports() -> dict[str, set[str]]:

@@ -138,7 +138,7 @@ FIRMWARE_ROOMS = {
     "pose": {"fx"},
     "output": {"fx", "wire"},
     "cmac": set(), "secoc": {"cmac", "wire"},
-    "stop": {"codes", "output", "supervision"},
+    "stop": {"codes", "output", "pose", "supervision"},
     "tick": {"codes", "fx", "laws", "output", "stop", "supervision"},
     "lut_table": {"codes"}, "fuzzy_rules": {"lut_table"}, "lut": {"fuzzy_rules", "lut_table"},
     "controller": {"codes", "config", "fx", "intake", "lut", "output", "pose", "reference",
