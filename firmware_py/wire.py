@@ -164,8 +164,3 @@ def seal(arb_id: int, dlc: int, word: int) -> bytes:
     for i in range(1, dlc):
         c = t[c ^ data[i]]
     return bytes((c ^ 0xFF,)) + data[1:]
-
-
-def frame_bits_worst(dlc: int) -> int:
-    """Bits on the wire of a standard (11-bit id) data frame with worst-case bit stuffing."""
-    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4

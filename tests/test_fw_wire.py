@@ -8,6 +8,7 @@ import cantools
 import pytest
 
 from firmware_py import wire
+from hil import metrics
 
 DBC = cantools.database.load_file(str(Path(__file__).resolve().parent.parent / "protocol" /
                                       "robot.dbc"))
@@ -122,10 +123,6 @@ def test_unpack_rejects_bad_frames():
         wire.unpack(wire.POSE_FIX, good)
 
 
-def test_worst_case_frame_bits():
-    assert [wire.frame_bits_worst(n) for n in (0, 3, 4, 6, 8)] == [55, 85, 95, 115, 135]
-
-
 def test_seal_equals_generic_pack():
     for _ in range(500):
         x, y, th = RNG.randint(-(1 << 19), (1 << 19) - 1), RNG.randint(0, 5), RNG.randrange(4096)
@@ -139,7 +136,7 @@ def test_bus_load_at_1_khz_is_below_35_percent():
     per_s = {"WHEEL_ENC": 1000, "TORQUE_CMD": 1000, "POSE_FIX": 100, "FW_STATUS": 100,
              "REF_ACK": 110, "FW_TELEM_E": 100, "FW_TELEM_K": 100, "PLANT_STATUS": 10,
              "REF_SEG_A": 10, "REF_SEG_B": 10, "FW_CMD": 1}
-    bits = sum(wire.frame_bits_worst(DBC.get_message_by_name(n).length) * r
+    bits = sum(metrics.can_frame_bits_worst(DBC.get_message_by_name(n).length) * r
                for n, r in per_s.items())
     assert bits == 318385
     assert bits / 1e6 <= 0.35
