@@ -76,7 +76,7 @@ def instructions(tree: Path, table: Path, frames: Path, ticks: int) -> int:
            "--callgrind-out-file=/dev/null", sys.executable, __file__, "--replay", str(tree),
            str(table), str(frames), str(ticks), "count"]
     env = dict(os.environ, PYTHONHASHSEED="0")
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     m = re.search(r"Collected : (\d+)", res.stderr)
     if res.returncode != 0 or m is None:
         raise RuntimeError(f"callgrind run failed: {res.stderr.strip().splitlines()[-1:]}")
@@ -114,7 +114,7 @@ def main() -> int:
         print("fw_tick_ir: --ticks must be at least 1", file=sys.stderr)
         return 2
     rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "-q",
-                          f"{args.base}^{{commit}}"], capture_output=True, text=True)
+                          f"{args.base}^{{commit}}"], capture_output=True, text=True, check=False)
     if rev.returncode != 0:
         print(f"fw_tick_ir: no revision {args.base!r} in {ROOT}", file=sys.stderr)
         return 2

@@ -59,7 +59,7 @@ C_ONLY = {
     "fw_node_auth_reserve": "Firmware.auth.reserve()",
     "fw_aes_cmac": "cmac.aes_cmac, for the binding",
 }
-CALL_DEF = re.compile(r"^(?:static\s+)?[A-Za-z_][\w \*]*?\b(\w+)\s*\([^;{]*\)\s*\{", re.M)
+CALL_DEF = re.compile(r"^(?:static\s+)?[A-Za-z_][\w \*]*?\b(\w+)\s*\([^;{]*\)\s*\{", re.MULTILINE)
 
 
 def py_modules() -> list[str]:
@@ -69,7 +69,7 @@ def py_modules() -> list[str]:
 def c_functions(text: str, public: bool = False) -> set[str]:
     """The functions a C file defines (not those it declares or calls); public: without
     the static ones."""
-    return {m.group(1) for m in CALL_DEF.finditer(re.sub(r"/\*.*?\*/", "", text, flags=re.S))
+    return {m.group(1) for m in CALL_DEF.finditer(re.sub(r"/\*.*?\*/", "", text, flags=re.DOTALL))
             if not (public and m.group(0).startswith("static"))}
 
 
