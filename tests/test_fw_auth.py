@@ -10,7 +10,7 @@ import pytest
 from firmware_py import controller as ctl
 from firmware_py import secoc
 from firmware_py import wire as fw_wire
-from hil import wire
+from hil import metrics, wire
 from hil.errors import UserError
 from hil.fuzz import fuzz_twins
 from hil.secoc import Signer
@@ -242,7 +242,8 @@ def test_the_keyed_bus_load_of_docs_protocol_md():
     (20 segment frames and 1 FW_CMD a second), SEC_STATUS with each of 100 FW_STATUS."""
     from specfmt.dbc import database
     db = database()
-    bits = lambda name: fw_wire.frame_bits_worst(db.get_message_by_name(name).length)  # noqa: E731
+    def bits(name):
+        return metrics.can_frame_bits_worst(db.get_message_by_name(name).length)
     added = 21 * bits("SEC_AUTH") + 100 * bits("SEC_STATUS")
     assert added == 15915
     assert 318385 + added == 334300 and (318385 + added) / 1e6 <= 0.35
