@@ -158,19 +158,9 @@ class Dense:
         """mom, som, lom (see defuzz). Only the points near the top are looked at: they are
         gathered (row, column) first, everything after is on those."""
         n, p = f.shape
-        out = {}
         slope = np.abs(np.diff(f, axis=1)).max(axis=1) / d
         top = f.max(axis=1)
         rs, s_, e_ = _run_ends(x, f, top)
-        # runs of two cells or less are left to the peaks below
-        long = (e_ - s_) > 2 * d
-        length = np.bincount(rs, (e_ - s_) * long, minlength=n)
-        mid = np.bincount(rs, (e_ ** 2 - s_ ** 2) / 2 * long, minlength=n)
-        s_first = np.full(n, np.inf)
-        e_last = np.full(n, -np.inf)
-        np.minimum.at(s_first, rs[long], s_[long])
-        np.maximum.at(e_last, rs[long], e_[long])
-        plateau = length > 0
         # candidates for a peak: above the point before it, and not below the top by more
         # than the steepest cell (no farther from a maximal point)
         cand = f >= (top - 2 * slope * d)[:, None]
@@ -196,23 +186,7 @@ class Dense:
         np.maximum.at(top_h, rp[peak], h[peak])
         peak &= h >= top_h[rp] - self.peak_tie
         rp, cp = rp[peak], cp[peak]
-        # not in one of the long runs above
-        sl, el, rl = s_[long], e_[long], rs[long]
-        covered = ((rp[:, None] == rl[None, :]) & (x[cp][:, None] >= sl[None, :] - d)
-                   & (x[cp][:, None] <= el[None, :] + d)).any(axis=1)
-        rp, cp = rp[~covered], cp[~covered]
-        cnt = np.bincount(rp, minlength=n)
-        p_sum = np.bincount(rp, x[cp], minlength=n)
-        p_min = np.full(n, np.inf)
-        p_max = np.full(n, -np.inf)
-        np.minimum.at(p_min, rp, x[cp])
-        np.maximum.at(p_max, rp, x[cp])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out["mom"] = np.where(plateau, mid / np.where(plateau, length, 1), p_sum / cnt)
-        out["som"] = np.where(plateau | (cnt > 0), np.minimum(s_first, p_min), np.nan)
-        out["lom"] = np.where(plateau | (cnt > 0), np.maximum(e_last, p_max), np.nan)
-        out["max_bound"] = np.full(n, 2 * d)
-        return out
+        return _max_set(n, d, rs, s_, e_, rp, x[cp])
 
 
     def _maxima_probor(self, x, d, cut) -> dict:
@@ -243,30 +217,36 @@ class Dense:
         np.minimum.at(low, rp, hz)
         tie = low * P_TIE
         rs, s_, e_ = _run_ends(x, -p, -low, tie)
-        long = (e_ - s_) > 2 * d
-        length = np.bincount(rs, (e_ - s_) * long, minlength=n)
-        mid = np.bincount(rs, (e_ ** 2 - s_ ** 2) / 2 * long, minlength=n)
-        s_first = np.full(n, np.inf)
-        e_last = np.full(n, -np.inf)
-        np.minimum.at(s_first, rs[long], s_[long])
-        np.maximum.at(e_last, rs[long], e_[long])
-        plateau = length > 0
         keep = hz <= low[rp] + tie[rp]
-        sl, el, rl = s_[long], e_[long], rs[long]
-        covered = ((rp[:, None] == rl[None, :]) & (xz[:, None] >= sl[None, :] - d)
-                   & (xz[:, None] <= el[None, :] + d)).any(axis=1)
-        keep &= ~covered
-        rp, xz = rp[keep], xz[keep]
-        cnt = np.bincount(rp, minlength=n)
-        p_min = np.full(n, np.inf)
-        p_max = np.full(n, -np.inf)
-        np.minimum.at(p_min, rp, xz)
-        np.maximum.at(p_max, rp, xz)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            mom = np.where(plateau, mid / np.where(plateau, length, 1), np.bincount(rp, xz, minlength=n) / cnt)
-        some = plateau | (cnt > 0)
-        return {"mom": mom, "som": np.where(some, np.minimum(s_first, p_min), np.nan),
-                "lom": np.where(some, np.maximum(e_last, p_max), np.nan), "max_bound": np.full(n, 2 * d)}
+        return _max_set(n, d, rs, s_, e_, rp[keep], xz[keep])
+
+
+def _max_set(n, d, rs, s_, e_, rp, xp) -> dict:
+    """mom, som, lom of n rows from the runs (row rs, start s_, end e_) and the maximal
+    peaks (row rp at xp): runs of two cells or less are left to the peaks, peaks within a
+    cell of a longer run are that run's."""
+    long = (e_ - s_) > 2 * d
+    length = np.bincount(rs, (e_ - s_) * long, minlength=n)
+    mid = np.bincount(rs, (e_ ** 2 - s_ ** 2) / 2 * long, minlength=n)
+    s_first = np.full(n, np.inf)
+    e_last = np.full(n, -np.inf)
+    np.minimum.at(s_first, rs[long], s_[long])
+    np.maximum.at(e_last, rs[long], e_[long])
+    plateau = length > 0
+    sl, el, rl = s_[long], e_[long], rs[long]
+    covered = ((rp[:, None] == rl[None, :]) & (xp[:, None] >= sl[None, :] - d)
+               & (xp[:, None] <= el[None, :] + d)).any(axis=1)
+    rp, xp = rp[~covered], xp[~covered]
+    cnt = np.bincount(rp, minlength=n)
+    p_min = np.full(n, np.inf)
+    p_max = np.full(n, -np.inf)
+    np.minimum.at(p_min, rp, xp)
+    np.maximum.at(p_max, rp, xp)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mom = np.where(plateau, mid / np.where(plateau, length, 1), np.bincount(rp, xp, minlength=n) / cnt)
+    some = plateau | (cnt > 0)
+    return {"mom": mom, "som": np.where(some, np.minimum(s_first, p_min), np.nan),
+            "lom": np.where(some, np.maximum(e_last, p_max), np.nan), "max_bound": np.full(n, 2 * d)}
 
 
 def _run_ends(x, f, top, tie=TIE):
@@ -325,7 +305,6 @@ def cut_vectors(spec, j: int, term_set, n_random: int, rng) -> np.ndarray:
     other at 1), pairs of cuts that put two clipped sets' corners at one point (each set's
     level at one x where both are above 0: the seam the bisector missed), and a cut at each
     of a set's vertex levels (its peak among them)."""
-    var = spec.outputs[j]
     t_n = len(term_set)
     dense = Dense(spec, j, term_set, "min", "max", 4001)
     m = dense.m
