@@ -1,4 +1,4 @@
-"""Late frames are late (hil.clocked): with a delay fault the plant ticks on its own clock,
+"""Late frames are late (hil.run.clocked): with a delay fault the plant ticks on its own clock,
 a torque not arrived by the tick is a miss and the drive applies the last one it got; a
 babbling node with an id below every control frame starves a 1 Mbit/s bus, which the
 firmware detects as stale encoders; a bus too slow for the loop delivers the encoder
@@ -14,7 +14,9 @@ from firmware_py.controller import (
     STATE_FAULT,
     Firmware,
 )
-from hil import buslog, clocked, faults, inprocess, runner
+from hil.bus import faults
+from hil.report import buslog
+from hil.run import classical, clocked, inprocess, runner
 from specfmt.reference import Reference
 
 SMOKE = "scenarios/short_smoke.toml"
@@ -28,12 +30,12 @@ def sc():
 
 
 def _run(sc, items, bitrate=None):
-    art = inprocess.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
+    art = classical.ScaledClassical(None, CLASSICAL, vehicle=sc.vehicle)
     spec = faults.parse_bus_faults(items, seed=3)
     cfg = dataclasses.replace(runner.firmware_config(sc, "classical", "realtime"),
                               stale_ticks=STALE_TICKS)
     fw = Firmware(None, cfg, artifact=art)
-    r = clocked.ClockedRun(sc, fw, "classical", bitrate=bitrate, faults=spec)
+    r = clocked.clocked_run(sc, fw, "classical", bitrate=bitrate, faults=spec)
     r.run()
     return r
 
@@ -53,9 +55,9 @@ def test_a_delay_fault_runs_on_the_plants_clock(sc):
     spec = faults.parse_bus_faults({"delay_ms": "2"})
     assert runner.clocked(sc, spec)
     assert not runner.clocked(sc, faults.parse_bus_faults({"drop": "0.1"}))
-    r, _, pl = runner.simulate(sc, "classical", faults=spec, artifact=inprocess.ScaledClassical(
+    r, _, pl = runner.simulate(sc, "classical", faults=spec, artifact=classical.ScaledClassical(
         None, CLASSICAL, vehicle=sc.vehicle))
-    assert isinstance(r, clocked.ClockedRun) and int(pl["missed"].sum()) == sc.n_ticks
+    assert r.own_clock and int(pl["missed"].sum()) == sc.n_ticks
 
 
 def test_a_2_ms_delay_makes_every_torque_late_and_the_tracking_worse(sc, clean):

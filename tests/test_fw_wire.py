@@ -8,7 +8,7 @@ import cantools
 import pytest
 
 from firmware_py import wire
-from hil import metrics
+from hil.report import metrics
 
 DBC = cantools.database.load_file(str(Path(__file__).resolve().parent.parent / "protocol" /
                                       "robot.dbc"))
