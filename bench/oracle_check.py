@@ -22,8 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil import compare, oracle, runner  # noqa: E402
-from hil.metrics import clean_json  # noqa: E402
+from hil.report.metrics import clean_json  # noqa: E402
+from hil.run import runner  # noqa: E402
+from hil.studies import compare, oracle  # noqa: E402
 
 SENSITIVITY_EPS = 1e-9
 

@@ -163,7 +163,7 @@ def paper_fis():
 def test_the_oracle_checks_hold_over_every_scenarios_first_second(path, paper_flut, paper_fis):
     """The first second only (the FIS runs every tick): bench/oracle_check.py runs them whole,
     where lateral_offset is still 3.4 mm apart (docs/metrics.md)."""
-    from hil import oracle
+    from hil.studies import oracle
     sc = load_scenario(path)
     res = compare.oracle_check(sc, runner.load_artifact(paper_flut), oracle.fuzzy_gains(paper_fis),
                                n_ticks=ORACLE_CHECK_TICKS)

@@ -175,7 +175,7 @@ def test_the_float_oracle_runs_without_the_runner():
             f"from {oracle.__name__} import controller_for, classical_gains; "
             "from specfmt.scenario import load_scenario; "
             f"controller_for(load_scenario({SMOKE!r}), classical_gains(20, 20, 5, 30)); "
-            "sys.exit(sorted(m for m in sys.modules if m in ('hil.runner', 'hil.inprocess')) or 0)")
+            "sys.exit(sorted(m for m in sys.modules if m in ('hil.run.runner', 'hil.run.inprocess')) or 0)")
     done = subprocess.run([sys.executable, "-c", code], timeout=120, capture_output=True, text=True,
                           check=False)
     assert done.returncode == 0, done.stderr

@@ -204,12 +204,12 @@ def checks(deviation: dict | None, runs: dict) -> list[dict]:
 def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
                  engine: str = "fast") -> dict:
     """The oracle checks of `hil compare` alone: the fuzzy firmware in process on the table
-    `artifact` against the float oracle with `gains_fn` (hil.oracle.fuzzy_gains of the
+    `artifact` against the float oracle with `gains_fn` (hil.studies.oracle.fuzzy_gains of the
     table's spec), over the first n_ticks (None: the whole scenario). Returns the deviation,
     the checks, how each run ended and the two merged traces (bench/oracle_check.py, the
     host tests)."""
-    from . import runner
-    from . import trace as trace_mod
+    from ..report import trace as trace_mod
+    from ..run import runner
     dt = sc.control_period_s
     n = sc.n_ticks if n_ticks is None else min(n_ticks, sc.n_ticks)
     _, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
