@@ -10,9 +10,11 @@ a stalled run shows itself as stalled:
   counts at most STEP_CAP_S (the rest of it the harness, and with it a guest frozen by its
   host, was not running, and a frozen run cannot progress);
 - no node wanted a CPU: a node that is running or waiting for a CPU (state R in its own
-  kernel's /proc, the guest's when the run is in a guest) is slow, not dead. A node that
-  waits for a frame that will not come, a stopped one (SIGSTOP) and a deadlocked one all
-  sleep.
+  kernel's /proc, the guest's when the run is in a guest) is slow, not dead; so is one in
+  uninterruptible wait (D): a write to its trace through a QEMU guest's 9p share waits
+  for the host's I/O thread, which a loaded host leaves unscheduled as it leaves the
+  guest's vCPU. A node that waits for a frame that will not come, a stopped one (SIGSTOP)
+  and a deadlocked one all sleep (S, T).
 
 A dead node is reported at once by its exit (procs.Children.check_alive), not by this
 clock.
@@ -31,15 +33,19 @@ STEP_CAP_S = 0.25
 BUSY_EVERY_S = 0.2
 
 
-def runnable(pids) -> bool:
-    """True if any of pids is running or waiting for a CPU (R), as its kernel sees it."""
+BUSY_STATES = (b"R", b"D")
+
+
+def runnable(pids, proc: str = "/proc") -> bool:
+    """True if any of pids is running or waiting for a CPU (R) or for its I/O (D), as its
+    kernel sees it."""
     for pid in pids:
         try:
-            with open(f"/proc/{pid}/stat", "rb") as f:
+            with open(f"{proc}/{pid}/stat", "rb") as f:
                 state = f.read().rsplit(b")", 1)[1].split()[0]
         except (OSError, IndexError):
             continue
-        if state == b"R":
+        if state in BUSY_STATES:
             return True
     return False
 

@@ -86,6 +86,18 @@ def test_runnable_sees_a_spinning_process_and_not_a_sleeping_or_stopped_one():
             p.wait()
 
 
+def test_runnable_counts_a_node_in_uninterruptible_wait_as_busy(tmp_path):
+    """A node blocked in D (its trace's write through a guest's 9p share, the host's I/O
+    thread starved) is slow, not stalled; a sleeping (S) or stopped (T) one is idle. The
+    states as /proc/PID/stat gives them, the command name with a ") " of its own."""
+    for pid, state in ((11, "D"), (12, "S"), (13, "T"), (14, "R")):
+        (tmp_path / str(pid)).mkdir()
+        (tmp_path / str(pid) / "stat").write_text(f"{pid} (fw-node) x) {state} 1 1 1 0 -1\n")
+    assert stall.runnable([11], proc=str(tmp_path))
+    assert stall.runnable([12, 14], proc=str(tmp_path))
+    assert not stall.runnable([12, 13, 15], proc=str(tmp_path))
+
+
 def _session(recv, busy, stall_timeout_s):
     s = session.Session(lambda m: None, recv, [], (0.0, 0.0, 0.0), "fuzzy",
                         stall_timeout_s=stall_timeout_s, busy=busy)
