@@ -9,7 +9,9 @@ Phases:
   - smoke: the QEMU fallback smoke test alone (one TCG boot), also part of the host suite;
   - vcan/BACKEND: the vcan suite in one boot of BACKEND (`-n auto`: the guest's CPUs);
   - demo/BACKEND: `make demo`'s comparison with `--backend BACKEND` ("auto": what `make demo`
-    itself chooses, e.g. udp_multicast on the host where the only guest is QEMU/TCG);
+    itself chooses, e.g. udp_multicast on the host where the only guest is QEMU/TCG;
+    "tcg-only": `--backend auto` as on a machine where only QEMU/TCG boots, told so by a
+    probe cache of its own that says User-Mode Linux and KVM do not boot);
   - ci: the whole `CI=true bash .ci/run` in a fresh clone of this checkout's HEAD (its own
     .venv and pip install included, no build/ or out/), as CI runs it.
 
@@ -78,6 +80,25 @@ def booting(names) -> list[str]:
     return out
 
 
+def tcg_only_env(env: dict, where: Path) -> dict:
+    """env with a probe cache of its own in which only QEMU/TCG boots (UML and KVM
+    "do not"): `hil compare --sandbox` then takes the path of a TCG-only machine."""
+    cache = where / "tcg-only-probes.json"
+    old = os.environ.get("HIL_SANDBOX_CACHE")
+    os.environ["HIL_SANDBOX_CACHE"] = str(cache)
+    try:
+        for name in ("uml", "qemu-kvm", "qemu-tcg"):
+            choose.remember(backends.make(name), name == "qemu-tcg",
+                            "booted (ci_time: as on a QEMU/TCG-only machine)"
+                            if name == "qemu-tcg" else "ci_time: as on a QEMU/TCG-only machine")
+    finally:
+        if old is None:
+            os.environ.pop("HIL_SANDBOX_CACHE")
+        else:
+            os.environ["HIL_SANDBOX_CACHE"] = old
+    return dict(env, HIL_SANDBOX_CACHE=str(cache))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -88,7 +109,7 @@ def main(argv=None) -> int:
                         "that boot here)")
     p.add_argument("--demo-backends", default="auto",
                    help="--backend values of the demo's comparison (default auto, as `make "
-                        "demo` runs it)")
+                        "demo` runs it; tcg-only: auto as where only QEMU/TCG boots)")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "ci_time.json")
     args = p.parse_args(argv)
     phases = [x for x in args.phases.split(",") if x]
@@ -126,10 +147,12 @@ def main(argv=None) -> int:
         rows.append(timed("demo/table", [PY, "-m", "lut_gen", "build", "specs/paper_fis.toml",
                                          "-o", str(table)], env=env, log=log))
         for name in [x for x in args.demo_backends.split(",") if x]:
+            demo_env = env if name != "tcg-only" else tcg_only_env(env, logpath.parent)
             rows.append(timed(f"demo/{name}", [
-                PY, "-m", "hil", "compare", "--sandbox", "--backend", name, "--scenario",
+                PY, "-m", "hil", "compare", "--sandbox", "--backend",
+                "auto" if name == "tcg-only" else name, "--scenario",
                 "scenarios/paper_mixed.toml", "--table", str(table), "--no-progress",
-                "--out", str(logpath.parent / f"demo-{name}")], env=env, log=log))
+                "--out", str(logpath.parent / f"demo-{name}")], env=demo_env, log=log))
     if "ci" in phases:
         clone = logpath.parent / "clone"
         subprocess.run(["git", "clone", "--quiet", str(ROOT), str(clone)], check=True)

@@ -65,6 +65,12 @@ def _store(b: backends.Backend, v: Verdict) -> None:
         pass      # a read-only home: every run probes again, nothing else changes
 
 
+def remember(b: backends.Backend, ok: bool, why: str) -> None:
+    """Record a verdict without a boot: what a machine where b does (not) boot would have
+    cached (bench/ci_time.py measures a QEMU/TCG-only machine's `make demo` this way)."""
+    _store(b, Verdict(b.name, ok, why, None, booted=True))
+
+
 def forget(b: backends.Backend) -> None:
     data = _load()
     if data.pop(_key(b), None) is not None:
