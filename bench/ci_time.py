@@ -8,6 +8,9 @@ Phases:
     tests marked serial);
   - smoke: the QEMU fallback smoke test alone (one TCG boot), also part of the host suite;
   - vcan/BACKEND: the vcan suite in one boot of BACKEND (`-n auto`: the guest's CPUs);
+    vcan/uml-Nw: in User-Mode Linux with N pytest-xdist workers on the one CPU
+    ($HIL_UML_WORKERS, --uml-workers; each worker its own vcan pair), to see whether
+    overlapping the tests' waits is worth their contention;
   - demo/BACKEND: `make demo`'s comparison with `--backend BACKEND` ("auto": what `make demo`
     itself chooses, e.g. udp_multicast on the host where the only guest is QEMU/TCG;
     "tcg-only": `--backend auto` as on a machine where only QEMU/TCG boots, told so by a
@@ -16,10 +19,12 @@ Phases:
     .venv and pip install included, no build/ or out/), as CI runs it.
 
 Each row has its wall time and the CPU seconds of its processes (cpu_s: less dependent on
-what else the machine runs). Writes bench/results/ci_time.json; a run of some phases keeps
-the rows of the others from earlier runs (each row says when it was measured).
+what else the machine runs). Writes bench/results/ci_time.json after each phase; a run of
+some phases keeps the rows of the others from earlier runs (each row says when it was
+measured).
     .venv/bin/python bench/ci_time.py [--phases packages,host,smoke,vcan,demo,ci]
-                                      [--backends uml,qemu-tcg] [--demo-backends auto,uml]
+                                      [--backends uml,qemu-tcg] [--uml-workers 0,2]
+                                      [--demo-backends auto,tcg-only]
 """
 from __future__ import annotations
 
@@ -107,6 +112,9 @@ def main(argv=None) -> int:
     p.add_argument("--backends", default=None,
                    help="guests for the vcan suite (default: uml, qemu-kvm, qemu-tcg, those "
                         "that boot here)")
+    p.add_argument("--uml-workers", default="0",
+                   help="pytest-xdist worker counts of the vcan suite in User-Mode Linux, "
+                        "comma-separated (default 0: one pytest process, as make test-vcan)")
     p.add_argument("--demo-backends", default="auto",
                    help="--backend values of the demo's comparison (default auto, as `make "
                         "demo` runs it; tcg-only: auto as where only QEMU/TCG boots)")
@@ -127,7 +135,7 @@ def main(argv=None) -> int:
     log.path = logpath
     log(f"ci_time: the phases' output goes to {logpath}")
     env = dict(os.environ, CI="true")
-    rows = []
+    rows = Rows(args.out)
     if "packages" in phases:
         rows.append(timed("packages", ["bash", ".ci/sysdeps", "--all"], env=env, log=log))
     if "host" in phases:
@@ -137,11 +145,12 @@ def main(argv=None) -> int:
                                     SMOKE_TEST], env=env, log=log))
     if "vcan" in phases:
         for name in guests:
-            rows.append(timed(f"vcan/{name}", [
-                PY, "-m", "hil", "sandbox", "--backend", name, "--channels",
-                ",".join(f"vcan{i}" for i in range(8)), "--", PY, "-m", "pytest", "-m", "vcan",
-                "-q", "-p", "no:cacheprovider", "--timeout=1200", "-n", "auto",
-                "--dist", "loadscope"], env=env, log=log))
+            for w in ([int(x) for x in args.uml_workers.split(",")] if name == "uml" else [0]):
+                rows.append(timed(f"vcan/{name}" + (f"-{w}w" if w else ""), [
+                    PY, "-m", "hil", "sandbox", "--backend", name, "--channels",
+                    ",".join(f"vcan{i}" for i in range(8)), "--", PY, "-m", "pytest", "-m",
+                    "vcan", "-q", "-p", "no:cacheprovider", "--timeout=1200", "-n", "auto",
+                    "--dist", "loadscope"], env=dict(env, HIL_UML_WORKERS=str(w)), log=log))
     if "demo" in phases:
         table = logpath.parent / "paper.flut"
         rows.append(timed("demo/table", [PY, "-m", "lut_gen", "build", "specs/paper_fis.toml",
@@ -157,26 +166,41 @@ def main(argv=None) -> int:
         clone = logpath.parent / "clone"
         subprocess.run(["git", "clone", "--quiet", str(ROOT), str(clone)], check=True)
         rows.append(timed("ci", ["bash", ".ci/run"], env=env, log=log, cwd=clone))
-    machine = {"cpus": os.cpu_count(), "kernel": platform.release(),
-               "cpu": backends.machine_key().split("|")[1]}
-    try:
-        old = json.loads(args.out.read_text())
-    except (OSError, ValueError):
-        old = {}
-    ran = {r["phase"] for r in rows}
-    for r in old.get("phases", []):
-        r.setdefault("when", old.get("when"))
-    kept = [r for r in old.get("phases", []) if r["phase"] not in ran
-            and old.get("machine") == machine]
-    doc = {"machine": machine,
-           "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-           "note": "load_before/load_after: 1, 5 and 15 min load averages; the machine may "
-                   "be shared, so compare phases of one run, or their cpu_s",
-           "phases": kept + rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=1) + "\n")
     log(f"ci_time: wrote {args.out}")
     return 0 if all(r["rc"] == 0 for r in rows) else 1
+
+
+class Rows(list):
+    """The rows of this run, each written to the results file as soon as it is measured
+    (a run stopped half way keeps its phases; several runs may share the file), beside
+    the rows of phases this run did not measure, kept from earlier runs on this machine."""
+
+    def __init__(self, out: Path):
+        super().__init__()
+        self.out = out
+
+    def append(self, row: dict) -> None:
+        super().append(row)
+        machine = {"cpus": os.cpu_count(), "kernel": platform.release(),
+                   "cpu": backends.machine_key().split("|")[1]}
+        try:
+            old = json.loads(self.out.read_text())
+        except (OSError, ValueError):
+            old = {}
+        ran = {r["phase"] for r in self}
+        for r in old.get("phases", []):
+            r.setdefault("when", old.get("when"))
+        kept = [r for r in old.get("phases", []) if r["phase"] not in ran
+                and old.get("machine") == machine]
+        doc = {"machine": machine,
+               "when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "note": "load_before/load_after: 1, 5 and 15 min load averages; the machine "
+                       "may be shared, so compare phases of one run, or their cpu_s",
+               "phases": kept + list(self)}
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(doc, indent=1) + "\n")
+        tmp.replace(self.out)
 
 
 if __name__ == "__main__":

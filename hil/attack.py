@@ -20,6 +20,7 @@ from __future__ import annotations
 import random
 
 from firmware_py import secoc as fw_secoc
+from firmware_py.config import FirmwareConfig
 
 from . import wire
 from .secoc import SEC_AUTH, SECURED, Signer
@@ -28,6 +29,8 @@ ATTACKS = ("replay", "random_mac", "bitflip_mac", "forged_arm", "forged_segment"
            "restart_replay")
 FRAME_GAP_US = 135                # one 8-byte frame at 1 Mbit/s, worst-case stuffing
 SEC_STATUS_ID = 816
+COUNTER_TIMEOUT_US = FirmwareConfig.counter_timeout_us    # the E2E counter timeout's default
+MARGIN_US = 100_000               # past a timeout by this much, for sure
 
 
 class Victim:
@@ -42,6 +45,8 @@ class Victim:
         self.auth_params = auth
         self.t = 0
         self.sec_status: dict | None = None       # the last SEC_STATUS seen
+        self.counter_timeout_us = (config.counter_timeout_us if config is not None
+                                   else COUNTER_TIMEOUT_US)
 
     def counters(self) -> dict:
         a = self.fw.auth
@@ -161,6 +166,19 @@ class Result:
                 "detected": det, "owner_arms_after": self.owner_ok}
 
 
+def _quiet_us(v: Victim) -> int:
+    """A silence after which the firmware takes any E2E counter of an id as new (twice its
+    counter timeout): what follows is judged by its authenticator alone. Derived from the
+    victim's timeout, so that a victim on real time (hil/vcan_attack.py) can be given a
+    short one and wait a fraction of a second instead of seconds."""
+    return 2 * v.counter_timeout_us
+
+
+def _round_us(v: Victim) -> int:
+    """Between two replays of the recorded session: past the counter timeout."""
+    return v.counter_timeout_us + MARGIN_US
+
+
 def _patient(v: Victim, fails: int, since: list) -> None:
     """After a try of `fails` authenticators: wait out the lockout the failures so far
     have brought (or may have), so that the next try is verified."""
@@ -183,7 +201,7 @@ def _guarded(v: Victim, res: Result, frames) -> None:
 
 
 def _owner_arms(v: Victim, owner: Owner) -> bool:
-    v.wait(v.auth_params.get("lockout_us", fw_secoc.LOCKOUT_US) + 2_000_000)
+    v.wait(v.auth_params.get("lockout_us", fw_secoc.LOCKOUT_US) + _quiet_us(v))
     if v.sec_status is not None:
         owner.signer.resync(int(v.sec_status["FV"]))
     v.send(owner.arm_sequence())
@@ -191,7 +209,7 @@ def _owner_arms(v: Victim, owner: Owner) -> bool:
     ok = v.fw.state == 1
     v.send(owner.disarm())
     v.settle(lambda: v.fw.state == 0)
-    v.wait(2_000_000)           # past the E2E counters' timeout before the next attack
+    v.wait(_quiet_us(v))        # past the E2E counters' timeout before the next attack
     return ok and v.fw.state == 0
 
 
@@ -206,7 +224,7 @@ def attack(name: str, victim_factory, key: bytes, n: int, seed: int = 1) -> dict
     v.send(recorded)
     recorded += owner.disarm()
     v.send(recorded[-2:])
-    v.wait(2_000_000)
+    v.wait(_quiet_us(v))
     before = v.counters()
     since = [0]
     if name == "replay":
@@ -215,7 +233,7 @@ def attack(name: str, victim_factory, key: bytes, n: int, seed: int = 1) -> dict
             for i in range(0, len(recorded), 2):
                 _guarded(v, res, recorded[i:i + 2])
                 _patient(v, 1, since)
-            v.wait(1_100_000)
+            v.wait(_round_us(v))
     elif name == "random_mac":
         while res.tried < n:
             f = att.forged_secured()
@@ -252,7 +270,7 @@ def attack(name: str, victim_factory, key: bytes, n: int, seed: int = 1) -> dict
             for i in range(0, len(recorded), 2):
                 _guarded(v, res, recorded[i:i + 2])
                 _patient(v, 1, since)
-            v.wait(1_100_000)
+            v.wait(_round_us(v))
     else:
         raise ValueError(f"unknown attack {name!r} (one of {', '.join(ATTACKS)})")
     after = v.counters()
@@ -269,7 +287,7 @@ def _resync_round_trips(v: Victim, owner: Owner) -> int:
     """After the restart the owner, who did not see it, sends a command: the round trips
     (a failed command and the SEC_STATUS that answers it) spent before one is accepted
     (-1: none within three)."""
-    v.wait(v.auth_params.get("lockout_us", fw_secoc.LOCKOUT_US) + 2_000_000)
+    v.wait(v.auth_params.get("lockout_us", fw_secoc.LOCKOUT_US) + _quiet_us(v))
     for trip in range(3):
         before = v.counters()["auth_accepted"]
         v.sec_status = None

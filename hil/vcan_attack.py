@@ -6,7 +6,9 @@ authenticated, lockouts) come from its summary when it is stopped. An attacker f
 accepted would raise the floor: `floor_moved` must stay 0.
 
 The lockout is shortened for the run (--auth-lockout-ms LOCKOUT_MS) so that the patient
-attacks wait out each one in a fraction of a second."""
+attacks wait out each one in a fraction of a second; so is the E2E counter timeout
+(--counter-timeout-us COUNTER_TIMEOUT_US), which each attack waits out twice or three times
+(hil/attack.py's quiet spells), so that the seven attacks take seconds, not a minute."""
 from __future__ import annotations
 
 import re
@@ -23,6 +25,7 @@ from .attack import ATTACKS, attack
 from .errors import UserError
 
 LOCKOUT_MS = 200
+COUNTER_TIMEOUT_US = 250_000
 FAIL_LIMIT = 8
 SETTLE_S = 0.25                 # longer than the 10 Hz status period: a fresh SEC_STATUS
 _SUMMARY = re.compile(r"auth: accepted=(\d+) failed=(\d+) refused=(\d+) "
@@ -35,6 +38,7 @@ class ProcVictim:
     def __init__(self, argv, bus, log_path: Path):
         self.argv, self.bus, self.log_path = argv, bus, log_path
         self.auth_params = {"fail_limit": FAIL_LIMIT, "lockout_us": LOCKOUT_MS * 1000}
+        self.counter_timeout_us = COUNTER_TIMEOUT_US
         self.fw = self
         self.state = self.mode = None
         self.queued = self.next_seq = None
@@ -166,7 +170,8 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
             argv = [*cmd, "--channel", channel, "--interface", "socketcan", "--table",
                     str(table), "--key-file", sc.key_file, "--freshness-file", str(fresh),
                     "--auth-fail-limit", str(FAIL_LIMIT), "--auth-lockout-ms",
-                    str(LOCKOUT_MS), "--stale-ticks", "100000"]
+                    str(LOCKOUT_MS), "--counter-timeout-us", str(COUNTER_TIMEOUT_US),
+                    "--stale-ticks", "100000"]
             log = out / f"{name}.fw.log"
             log.unlink(missing_ok=True)
             victims: list[ProcVictim] = []

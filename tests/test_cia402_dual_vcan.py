@@ -5,14 +5,16 @@ processes under hil run. Same plant trajectory as the in-process run, byte for b
 from __future__ import annotations
 
 import pytest
+from short_runs import smoke_copy
 from test_cia402_support import NodeRig, Pump
-from test_cia402_vcan import SLACK
+from test_cia402_vcan import PROCESS_RUN_S, SLACK
 from vcan_channels import CHANNEL
 
 from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
 from plant_sim import cia402_profile as dp
+from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 
@@ -85,22 +87,23 @@ def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
 def test_hil_run_with_a_dual_axis_drive(tmp_path, paper_flut):
     """fw-node and plant-sim with --profile cia402 --axes-per-node 2 as processes under hil
     run: the whole run, no fault, no miss, a complete log, one RPDO and one TPDO a tick."""
-    from test_cia402_support import SMOKE
-
     from hil import buslog, runner
-    res = runner.run_processes(SMOKE, "classical", profile="cia402", axes_per_node=2,
-                               channel=CHANNEL, out=tmp_path, table=paper_flut, progress=False)
+    scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
+    n = load_scenario(scenario).n_ticks
+    res = runner.run_processes(str(scenario), "classical", profile="cia402", axes_per_node=2,
+                               channel=CHANNEL, out=tmp_path / "run", table=paper_flut,
+                               progress=False)
     m = res["metrics"]
-    assert (m["profile"], m["axes_per_node"], m["ticks"]) == ("cia402", 2, 2000)
+    assert (m["profile"], m["axes_per_node"], m["ticks"]) == ("cia402", 2, n)
     assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
     assert m["bus_log"]["complete"]
     # SYNC + RPDO1 + TPDO2 = 285 bits a tick, plus the harness frames
     assert 0.285 < m["bus"]["bus_load"] < 0.36
     assert m["tracking"]["e_y"]["peak"] < 0.01
-    msgs = buslog.read_log(tmp_path / "bus.log")
+    msgs = buslog.read_log(tmp_path / "run" / "bus.log")
     loop = buslog.cia402_loop_syncs(msgs)
-    assert len(loop) == 2000
+    assert len(loop) == n
     counts = {c: sum(1 for x in msgs if x.arbitration_id == c) for c in (SYNC, RPDO1, TPDO2)}
     assert abs(counts[RPDO1] - counts[SYNC]) <= 2 and abs(counts[TPDO2] - counts[SYNC]) <= 2
-    out = (tmp_path / "fw-node.out").read_text()
+    out = (tmp_path / "run" / "fw-node.out").read_text()
     assert "cia402: operational" in out and "missed=0" in out and "drive 3" not in out

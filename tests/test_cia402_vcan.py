@@ -6,13 +6,15 @@ from __future__ import annotations
 import time
 
 import pytest
+from short_runs import smoke_copy
+from test_cia402_support import NodeRig, Pump, node_bus
 from vcan_channels import CHANNEL
 
 from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
 from plant_sim import cia402_profile as dp
-from test_cia402_support import NodeRig, Pump, node_bus
+from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 
@@ -22,6 +24,10 @@ pytestmark = pytest.mark.vcan
 SLACK = dict(plant_kw={"sync_timeout_ms": 2000}, tpdo_timeout_us=2000000,
              core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0))
 N = 500              # ticks compared: the machine may be loaded, keep the runs short
+# the runs of fw-node and plant-sim as processes: 1000 ticks of short_smoke's straight start
+# (its 2000 took half a minute each in a one-CPU guest); enabling the drives, every SYNC
+# answered, the bus load per tick and the tracking show in those
+PROCESS_RUN_S = 1.0
 
 
 def bus():
@@ -97,15 +103,17 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
     import csv
     import subprocess
     import sys
-    from test_cia402_support import SMOKE
+    scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
+    n = load_scenario(scenario).n_ticks
     trace = tmp_path / "plant.csv"
     proc = subprocess.Popen([sys.executable, "-m", "plant_sim", "--profile", "cia402",
-                             "--scenario", str(SMOKE), "--channel", CHANNEL, "--trace", str(trace),
+                             "--scenario", str(scenario), "--channel", CHANNEL, "--trace", str(trace),
                              "--sync-timeout-ms", "1000"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(1.0)                            # its imports; it boots its drives then
-        rig = Rig(core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0))
+        rig = Rig(scenario=scenario, core_config=ctl.FirmwareConfig(stale_ticks=5000,
+                                                                    lag_ticks=0))
         rig.threads = rig.threads[:1] + rig.threads[2:]     # no in-process plant
         with rig:
             out, _ = proc.communicate(timeout=1200)
@@ -114,10 +122,11 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, out
-    assert "finished, 2000 ticks" in out and "0 SYNC losses" in out, out
+    assert f"finished, {n} ticks" in out and "0 SYNC losses" in out, out
     with open(trace) as f:
         rows = list(csv.DictReader(f))
-    ref = Pump("cia402")
+    assert len(rows) == n
+    ref = Pump("cia402", scenario=scenario)
     ref.start()
     ref.run()
     assert [(float(r["x"]), float(r["y"]), float(r["tau_r"])) for r in rows] == \
@@ -128,15 +137,15 @@ def test_hil_run_with_the_cia402_profile(tmp_path, paper_flut):
     """fw-node --profile cia402 and plant-sim --profile cia402 as processes under hil run:
     the whole run, no fault, no miss, a complete log and the bus load of the profile."""
     from hil import runner
-    from test_cia402_support import SMOKE
-    res = runner.run_processes(SMOKE, "classical", profile="cia402", channel=CHANNEL, out=tmp_path,
-                               table=paper_flut, progress=False)
+    scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
+    res = runner.run_processes(str(scenario), "classical", profile="cia402", channel=CHANNEL,
+                               out=tmp_path / "run", table=paper_flut, progress=False)
     m = res["metrics"]
-    assert m["profile"] == "cia402" and m["ticks"] == 2000
+    assert m["profile"] == "cia402" and m["ticks"] == load_scenario(scenario).n_ticks
     assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
     assert m["bus_log"]["complete"]
     # SYNC + 2 TPDO1 + 2 RPDO1 = 475 bits a tick at least, plus TPDO2 and the harness frames
     assert 0.50 < m["bus"]["bus_load"] < 0.60
     assert m["tracking"]["e_y"]["peak"] < 0.01
-    out = (tmp_path / "fw-node.out").read_text()
+    out = (tmp_path / "run" / "fw-node.out").read_text()
     assert "cia402: operational" in out and "missed=0" in out

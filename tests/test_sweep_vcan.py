@@ -15,6 +15,9 @@ pytestmark = pytest.mark.vcan
 
 SMOKE = "scenarios/short_smoke.toml"
 VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04,mismatch.m=0.9:1.1"
+# 500 ticks a case: a drawn start offset's transient, the noise, the mismatch and the gains
+# all act from the first ticks on, and each tick of processes in a one-CPU guest is costly
+DURATION_S = 0.5
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +29,8 @@ def table(paper_flut):
 @pytest.mark.parametrize("index, mode", [(0, "fuzzy"), (1, "classical")])
 def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     case = sweep_cases.make_cases(2, 3, sweep_cases.parse_vary(VARY))[index]
-    path = sweep_cases.write_case_scenario(SMOKE, case, tmp_path / "case.toml", duration_s=1.0)
+    path = sweep_cases.write_case_scenario(SMOKE, case, tmp_path / "case.toml",
+                                           duration_s=DURATION_S)
     res = runner.run_processes(path, mode, channel=CHANNEL, interface="socketcan",
                                table=table, out=tmp_path / "run", progress=False)
     msgs = buslog.read_log(tmp_path / "run" / "bus.log")
@@ -36,7 +40,7 @@ def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     over_vcan = buslog.loop_torque_frames(msgs)
     assert not buslog.torques(msgs)[len(over_vcan):].any()
 
-    sc = sweep_cases.apply_case(load_scenario(SMOKE), case, 1.0)
+    sc = sweep_cases.apply_case(load_scenario(SMOKE), case, DURATION_S)
     art = runner.load_artifact(table)
     if mode == "classical":           # what simulate_inprocess does for scale 1
         art = classical.at_scale(art, 1.0)
