@@ -150,7 +150,7 @@ def main(argv=None) -> int:
                     PY, "-m", "hil", "sandbox", "--backend", name, "--channels",
                     ",".join(f"vcan{i}" for i in range(8)), "--", PY, "-m", "pytest", "-m",
                     "vcan", "-q", "-p", "no:cacheprovider", "--timeout=1200", "-n", "auto",
-                    "--dist", "loadscope"], env=dict(env, HIL_UML_WORKERS=str(w)), log=log))
+                    "--dist", "loadscope", "--durations=25"], env=dict(env, HIL_UML_WORKERS=str(w)), log=log))
     if "demo" in phases:
         table = logpath.parent / "paper.flut"
         rows.append(timed("demo/table", [PY, "-m", "lut_gen", "build", "specs/paper_fis.toml",
