@@ -49,6 +49,13 @@ class ProcVictim:
 
     # -- the process --------------------------------------------------------------------
     def start(self) -> None:
+        # what the process before this one (a restart, the last attack's victim) sent is
+        # still queued on the harness's socket: its last SEC_STATUS would pass for this
+        # one's, and the attack would begin before this process hears the bus (a Python
+        # start in a loaded one-CPU guest takes seconds). It has exited: all of it is here.
+        while self.bus.recv(0) is not None:
+            pass
+        self.state = self.mode = self.queued = self.next_seq = None
         self.log = open(self.log_path, "a")
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
