@@ -11,7 +11,7 @@ controlled stop's time and distance. Writes bench/results/faults.json.
 
 Three groups:
   cases       the bus faults on --scenario; lockstep except where a case needs the plant on
-              its own clock (a delay, a bus bitrate: hil/clocked.py)
+              its own clock (a delay, a bus bitrate: hil/run/clocked.py)
   delays      delay_ms 0, 0.5, 1, 2, 5 on --delay-scenario, fuzzy and classical, with the
               plant on its own clock, without bus timing and on a 1 Mbit/s bus; the penalty
               is against delay 0 on the same bus
@@ -36,7 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from firmware_py.controller import FAULT_NAMES, Firmware  # noqa: E402
-from hil import clocked, faults, inprocess, runner  # noqa: E402
+from hil.bus import faults  # noqa: E402
+from hil.run import classical, clocked, inprocess, runner  # noqa: E402
 from specfmt.reference import Reference  # noqa: E402
 
 MEASURABLE = 1e-3        # a relative change of the RMS position error above this is a trace
@@ -72,9 +73,9 @@ def run_case(sc, art, items, stale_ticks, mode="fuzzy", bitrate=None):
         stale_ticks=stale_ticks)
     fw = Firmware(None, cfg, artifact=art)
     if on_clock:
-        r = clocked.ClockedRun(sc, fw, mode, bitrate=bitrate, faults=spec)
+        r = clocked.clocked_run(sc, fw, mode, bitrate=bitrate, faults=spec)
     else:
-        r = inprocess.InProcessRun(sc, fw, mode, faults=spec)
+        r = inprocess.lockstep_run(sc, fw, mode, faults=spec)
     r.run()
     ref = Reference(sc.segments, sc.reference_origin())
     err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])
@@ -84,7 +85,7 @@ def run_case(sc, art, items, stale_ticks, mode="fuzzy", bitrate=None):
         if r.fault_events:
             fault_t = (r.fault_events[0][0] - r.run_start_ns) / 1e9
     else:
-        from hil import wire
+        from hil.bus import wire
         for m in r.messages:    # the first FW_STATUS that reports a fault
             if m.arbitration_id == wire.frame_id(wire.FW_STATUS) and m.data[2]:
                 fault_t = m.timestamp
@@ -101,10 +102,10 @@ def summarise(r, fw, err, on_clock, clean_rms):
            "plant_misses": s["misses"], "watchdog_trips": s["watchdog_trips"],
            "rms_position_error_m": rms, "max_position_error_m": float(err.max()),
            "rms_penalty_vs_clean": rms / clean_rms if clean_rms else None}
-    counters = r.counters() if on_clock else getattr(r.link, "counters", dict)()
+    counters = r.counters()
     if counters:
         res["injected"] = counters
-    if on_clock and r.bus.bitrate:
+    if on_clock and r.link.bitrate:
         rep = r.bus_report()
         res["bus"] = {k: rep[k] for k in ("busy_fraction", "offered_load", "still_queued",
                                           "max_queue", "overloaded")}
@@ -141,11 +142,11 @@ def supervision_cases(art) -> dict:
     """heading_opp with fuzzy gains (the robot spins away: TRACKING_LOST), and lateral_offset
     with classical gains and the wheel-speed limit lowered to 10 rad/s with no margin
     (OVERSPEED): where the run ended, and the controlled stop from the plant's trace."""
-    from hil import analysis
-    from hil import trace as trace_mod
+    from hil.report import analysis
+    from hil.report import trace as trace_mod
     from specfmt.scenario import load_scenario
     out = {}
-    limited = inprocess.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))
+    limited = classical.ScaledClassical(art, (20.0, 20.0, 5.0, 30.0))
     limited.calibration["max_wheel_speed_rad_s"] = 10 << 16
     limited.calibration_frac_bits["max_wheel_speed_rad_s"] = 16
     cases = {"heading_opp fuzzy": ("scenarios/heading_opp.toml", "fuzzy", art, {}),
@@ -157,7 +158,7 @@ def supervision_cases(art) -> dict:
         sc = load_scenario(ROOT / path)
         cfg = dataclasses.replace(runner.firmware_config(sc, mode), **cfg_over)
         fw = Firmware(None, cfg, artifact=a)
-        r = inprocess.InProcessRun(sc, fw, mode)
+        r = inprocess.lockstep_run(sc, fw, mode)
         t0 = time.perf_counter()
         r.run()
         fw_tr = _fw_trace(r)
@@ -257,7 +258,7 @@ def _clocked_clean(sc, art, stale_ticks, mode):
     """Delay 0 without bus timing: the plant on its own clock with instant delivery."""
     cfg = dataclasses.replace(runner.firmware_config(sc, mode, "realtime"), stale_ticks=stale_ticks)
     fw = Firmware(None, cfg, artifact=art)
-    r = clocked.ClockedRun(sc, fw, mode, bitrate=None)
+    r = clocked.clocked_run(sc, fw, mode, bitrate=None)
     r.run()
     ref = Reference(sc.segments, sc.reference_origin())
     err = np.array([np.hypot(ref.at(p.t).x - p.x, ref.at(p.t).y - p.y) for p in r.plant_rows])

@@ -87,7 +87,8 @@ def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
 def test_hil_run_with_a_dual_axis_drive(tmp_path, paper_flut):
     """fw-node and plant-sim with --profile cia402 --axes-per-node 2 as processes under hil
     run: the whole run, no fault, no miss, a complete log, one RPDO and one TPDO a tick."""
-    from hil import buslog, runner
+    from hil.report import buslog
+    from hil.run import runner
     scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
     n = load_scenario(scenario).n_ticks
     res = runner.run_processes(str(scenario), "classical", profile="cia402", axes_per_node=2,

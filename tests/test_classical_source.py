@@ -7,7 +7,10 @@ import re
 
 import pytest
 
-from hil import analysis, classical, cli, compare, inprocess, runner, sweep_rows, trace as trace_mod
+from hil import cli
+from hil.report import analysis, trace as trace_mod
+from hil.run import classical, inprocess, runner
+from hil.studies import compare, sweep_rows
 from specfmt.scenario import load_scenario
 
 OTHER = {"kx": 12.0, "ky": 28.0, "kth": 3.0, "kd": 22.0}
@@ -62,7 +65,7 @@ def test_compare_front_and_matched_run_scale_the_tables_gains(other_table, tmp_p
         assert p["gains"] == pytest.approx([g * p["scale"] for g in base])
     # a front point's effort is that of a run built from scratch at those gains
     p2 = next(p for p in s["classical_front"] if p["scale"] == 2.0)
-    fresh = inprocess.ScaledClassical(None, tuple(p2["gains"]), vehicle=sc.vehicle)
+    fresh = classical.ScaledClassical(None, tuple(p2["gains"]), vehicle=sc.vehicle)
     assert _run(sc, fresh)["metrics"]["effort"]["effort_int_tau2"] == p2["effort_int_tau2"]
     m = s["matched_effort"]
     assert m["scale"] == pytest.approx(1.4, rel=0.05)

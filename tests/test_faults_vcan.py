@@ -7,7 +7,7 @@ import pytest
 from short_runs import smoke_copy
 from vcan_channels import CHANNEL, PEER
 
-from hil import runner
+from hil.run import runner
 from specfmt.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
