@@ -173,3 +173,28 @@ def test_the_oracle_checks_hold_over_every_scenarios_first_second(path, paper_fl
     assert all(c["passed"] for c in res["checks"]), res["checks"]
     # the deviation is the fixed point's, not nothing: the two runs do differ
     assert 0 < pose["value_m"] <= compare.ORACLE_POSE_BOUND_M
+
+
+def test_a_run_of_outliers_ends_both_pose_lost_between_ticks(tmp_path, paper_artifact):
+    """POSE_LOST is raised by a POSE_FIX, between control ticks: the firmware traces no row
+    for it and reports it in its fault history. The oracle mirrors that (no row, the fault
+    in simulate()'s faults), so the check sees both end POSE_LOST at the same tick; before,
+    the oracle's trace ran on to the end as if completed, and so did the fixed point's."""
+    from hil.studies import oracle
+    text = Path("scenarios/short_smoke.toml").read_text()
+    path = tmp_path / "outliers.toml"
+    path.write_text(text + "\n[faults]\npose_outlier = { probability = 0.8, magnitude_m = 0.3, "
+                    "seed = 7 }\n")
+    sc = load_scenario(path)
+    q = 65536.0
+
+    def table_gains(ex, ey, eth):      # the firmware's table in float: cheap, and enough here
+        k = paper_artifact.gains(abs(round(ex * q)), abs(round(ey * q)), round(eth * q))
+        return tuple(v / q for v in k)
+    flt, faults = oracle.simulate(sc, table_gains, n_ticks=400)
+    assert faults == [oracle.FAULT_POSE_LOST] and not flt["fault"].any()
+    assert len(flt["t"]) < 400                      # the trace ends at the last control tick
+    res = compare.oracle_check(sc, paper_artifact, table_gains, n_ticks=400)
+    assert res["ends"]["fuzzy"] == res["ends"]["oracle"], res["ends"]
+    assert res["ends"]["oracle"].startswith("FAULT POSE_LOST"), res["ends"]
+    assert all(c["passed"] for c in res["checks"]), res["checks"]

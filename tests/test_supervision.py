@@ -233,17 +233,26 @@ def test_an_oracle_deviation_above_its_bound_is_a_failed_check():
 def test_the_pose_bound_is_not_applied_where_the_float_loop_lost_its_path():
     """heading_opp's fuzzy float loop ends in TRACKING_LOST and is there so sensitive that a
     gain change of 1e-9 moves it by 0.86 mm (test_hil_oracle): the deviation is reported,
-    the bound not applied, and the two must still end the same way."""
-    def end(fault):
-        e = {"ended": "fault" if fault else "completed", "fault": fault, "cut": None}
-        return dict(e, summary=f"FAULT {fault} at tick 3458" if fault else "completed")
+    the bound not applied, and the fixed point must end with the same fault at the float
+    loop's tick within 1 % of it (TRACKING_LOST at tick 3458 there: +-35 ticks)."""
+    def end(fault, at=3458):
+        e = {"ended": "fault" if fault else "completed", "fault": fault, "cut": None,
+             "at_tick": at if fault else 3999}
+        return dict(e, summary=f"FAULT {fault} at tick {at}" if fault else "completed")
     dev = {"pose_deviation_max_m": 0.0175, "ticks": 3459}
-    runs = {"fuzzy": {"metrics": {"end": end("TRACKING_LOST")}},
+    runs = {"fuzzy": {"metrics": {"end": end("TRACKING_LOST", 3462)}},
             "oracle": {"metrics": {"end": end("TRACKING_LOST")}}}
     pose, same = compare.checks(dev, runs)
     assert pose["passed"] is None and "TRACKING_LOST" in pose["not_applied"]
-    assert pose["value_m"] == 0.0175 and same["passed"]
+    assert pose["value_m"] == 0.0175 and same["passed"] and same["tick_tolerance"] == 35
+    runs["fuzzy"]["metrics"]["end"] = end("TRACKING_LOST", 3458 + 35)
+    assert compare.checks(dev, runs)[1]["passed"]
+    runs["fuzzy"]["metrics"]["end"] = end("TRACKING_LOST", 3458 - 36)   # too early: fails
+    assert compare.checks(dev, runs)[1]["passed"] is False
+    runs["fuzzy"]["metrics"]["end"] = end("OVERSPEED")                  # another fault: fails
+    assert compare.checks(dev, runs)[1]["passed"] is False
     runs["fuzzy"]["metrics"]["end"] = end(None)
     assert compare.checks(dev, runs)[1]["passed"] is False      # ending differently fails
     runs["oracle"]["metrics"]["end"] = end(None)                # a tracking float loop: bound
     assert compare.checks(dev, runs)[0]["passed"] is False
+    assert "tick_tolerance" not in compare.checks(dev, runs)[1]

@@ -25,9 +25,11 @@ ORACLE_POSE_BOUND_M = 1e-3   # the fixed point's pose deviation from the float o
 # The faults by which the supervision says the loop lost its path. Where the float loop
 # itself ends in one, the pose bound is not applied: such a loop amplifies any difference
 # (heading_opp's fuzzy run: gains x (1 + 1e-9) move the float robot itself by 0.86 mm before
-# its TRACKING_LOST, docs/metrics.md), so no arithmetic can be held to a millimetre there;
-# that both end the same way is still checked.
+# its TRACKING_LOST, docs/metrics.md), so no arithmetic can be held to a millimetre there.
+# What is checked instead is what such a run tests, the supervision: the fixed point must
+# end with the same fault, at the float loop's faulting tick within END_TICK_SHARE of it.
 LOST_PATH_FAULTS = ("TRACKING_LOST", "OVERSPEED")
+END_TICK_SHARE = 0.01        # heading_opp: TRACKING_LOST at tick 3458, so +-35 ticks
 NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 
@@ -181,6 +183,12 @@ def _truncated(tr: dict, n: int) -> dict:
     return {k: (np.asarray(v)[:n] if np.ndim(v) == 1 and len(v) >= n else v) for k, v in tr.items()}
 
 
+def _within(faults_seen: list, tr: dict, n: int) -> list:
+    """The faults a run reported, if its trace ends inside the first n ticks (a fault
+    after them is not this span's ending)."""
+    return list(faults_seen) if len(tr["t"]) < n else []
+
+
 def checks(deviation: dict | None, runs: dict) -> list[dict]:
     """The pass/fail checks of a comparison: the fixed point against the float oracle."""
     out = []
@@ -190,15 +198,29 @@ def checks(deviation: dict | None, runs: dict) -> list[dict]:
         c = {"check": "fixed point vs float oracle, pose deviation max",
              "value_m": d, "bound_m": ORACLE_POSE_BOUND_M,
              "passed": bool(d <= ORACLE_POSE_BOUND_M), "over_ticks": deviation["ticks"]}
-        if eo and eo.get("ended") == "fault" and eo.get("fault") in LOST_PATH_FAULTS:
+        lost = bool(eo and eo.get("ended") == "fault" and eo.get("fault") in LOST_PATH_FAULTS)
+        if lost:
             c["passed"] = None
-            c["not_applied"] = f"the float loop itself lost its path ({eo['summary']})"
+            c["not_applied"] = (f"the float loop itself lost its path ({eo['summary']}): "
+                                "checked instead that the fixed point ends with the same "
+                                f"fault within {end_tick_tolerance(eo['at_tick'])} ticks")
         out.append(c)
         if ef and eo and not ef.get("cut"):     # a run cut from outside ends as it was cut
             same = (ef["ended"], ef["fault"]) == (eo["ended"], eo["fault"])
-            out.append({"check": "fixed point and float oracle end the same way",
-                        "fixed": ef["summary"], "oracle": eo["summary"], "passed": bool(same)})
+            c = {"check": "fixed point and float oracle end the same way",
+                 "fixed": ef["summary"], "oracle": eo["summary"], "passed": bool(same)}
+            if lost:
+                tol = end_tick_tolerance(eo["at_tick"])
+                c["tick_tolerance"] = tol
+                c["passed"] = bool(same and abs(ef["at_tick"] - eo["at_tick"]) <= tol)
+            out.append(c)
     return out
+
+
+def end_tick_tolerance(at_tick: int) -> int:
+    """How many ticks from the float loop's faulting tick the fixed point may fault, where
+    the float loop lost its path: END_TICK_SHARE of the ticks it ran, at least one."""
+    return max(1, math.ceil(END_TICK_SHARE * (at_tick + 1)))
 
 
 def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
@@ -212,10 +234,15 @@ def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
     from ..run import runner
     dt = sc.control_period_s
     n = sc.n_ticks if n_ticks is None else min(n_ticks, sc.n_ticks)
-    _, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
-    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt), n)
-    flt = oracle_mod.run(sc, gains_fn, n_ticks=n)
-    ends = {"fuzzy": analysis.run_end(fixed, n, dt), "oracle": analysis.run_end(flt, n, dt)}
+    r, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
+    seen = {"fuzzy": list(r.fw.fault_history)}
+    untraced = bool(seen["fuzzy"]) and not np.any(np.asarray(fw["fault"]) != 0)
+    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt,
+                                       through_plant_end=not untraced), n)
+    flt, seen["oracle"] = oracle_mod.simulate(sc, gains_fn, n_ticks=n)
+    traces = {"fuzzy": fixed, "oracle": flt}
+    ends = {k: analysis.run_end(tr, n, dt, faults_seen=_within(seen[k], tr, n))
+            for k, tr in traces.items()}
     deviation = oracle_mod.deviation(fixed, flt)
     runs = {k: {"metrics": {"end": e}} for k, e in ends.items()}
     return {"ticks": n, "deviation": deviation, "checks": checks(deviation, runs),
@@ -336,7 +363,9 @@ def markdown(sc, runs: dict, rows, eff, deviation: dict | None, notes: list[str]
         out += ["## Checks", "", "| check | result |", "|---|---|"]
         for c in checks_:
             what = (f"{c['value_m'] * 1e3:.4g} mm (bound {c['bound_m'] * 1e3:g} mm)" if "bound_m" in c
-                    else f"fixed point {c['fixed']}; oracle {c['oracle']}")
+                    else f"fixed point {c['fixed']}; oracle {c['oracle']}"
+                    + (f" (the same fault within {c['tick_tolerance']} ticks)"
+                       if "tick_tolerance" in c else ""))
             verdict = ("not applied" if c["passed"] is None else "passed" if c["passed"]
                        else "**FAILED**")
             why = f"; {c['not_applied']}" if c["passed"] is None else ""
@@ -408,6 +437,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
                 raise RuntimeError(f"the float oracle failed: {children.tail('float oracle')}")
             with np.load(npz) as z:
                 tr_o = {k: z[k] for k in z.files}
+            faults_o = [int(c) for c in tr_o.pop(oracle_mod.FAULTS_KEY, ())]
     if with_oracle and (out / "oracle.out").stat().st_size == 0:
         (out / "oracle.out").unlink()       # the worker said nothing: no empty file left
     bands = common_bands(runs["fuzzy"]["metrics"], runs["classical"]["metrics"])
@@ -424,6 +454,7 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
     if tr_o is not None:
         m_o = analysis.run_metrics(tr_o, dt, lim, band_override=bands, transient_s=transient_s)
         m_o["runner"], m_o["can_bus"] = "float oracle", "no bus"
+        m_o["end"] = analysis.run_end(tr_o, sc.n_ticks, dt, faults_seen=faults_o)
         runs["oracle"] = {"trace": tr_o, "metrics": m_o}
         deviation = oracle_mod.deviation(runs["fuzzy"]["trace"], tr_o)
     matched = None

@@ -336,9 +336,20 @@ def controller_for(scenario, gains_fn, est: EstimatorConfig | None = None,
 def run(scenario, gains_fn, est: EstimatorConfig | None = None,
         n_ticks=None, progress=False, sup: SupervisionConfig | None = None) -> dict[str, np.ndarray]:
     """Closed loop of FloatController and Plant for the scenario; returns the merged trace
-    (hil.report.trace.COLUMNS) with the controller's values in SI units. Like the firmware's, the
-    controller's trace ends at a faulting tick (the plant, and the controlled stop, run on
-    to the end); the last row's state and fault say how the run ended."""
+    (hil.report.trace.COLUMNS) with the controller's values in SI units (simulate() also
+    says which faults the controller entered)."""
+    return simulate(scenario, gains_fn, est, n_ticks, progress, sup)[0]
+
+
+def simulate(scenario, gains_fn, est: EstimatorConfig | None = None, n_ticks=None,
+             progress=False, sup: SupervisionConfig | None = None):
+    """run()'s closed loop; returns (the merged trace, the fault codes the controller
+    entered, in order: the firmware's fault history). Like the firmware's, the controller's
+    trace ends at a faulting tick (the plant, and the controlled stop, run on to the end);
+    the last row's state and fault say how the run ended. A fault between control ticks
+    (POSE_LOST, raised by a POSE_FIX) has no row, as in the firmware: the trace ends at the
+    last control tick, and only the fault codes say why (hil.report.analysis.run_end's
+    faults_seen, as the runner passes the firmware's)."""
     plant = Plant(None, scenario)
     ctl = controller_for(scenario, gains_fn, est, sup)
     n = scenario.n_ticks if n_ticks is None else n_ticks
@@ -364,7 +375,13 @@ def run(scenario, gains_fn, est: EstimatorConfig | None = None,
           for c in fw_rows[0]}
     fw["mode"] = np.zeros(len(fw_rows))
     pl = {c: np.array([getattr(r, c) for r in plant_rows], dtype=float) for c in plant_rows[0].COLUMNS}
-    return trace_mod.merge(fw, pl, scenario.reference(), scenario.control_period_s)
+    untraced = bool(ctl.fault) and not np.any(fw["fault"] != 0)
+    return (trace_mod.merge(fw, pl, scenario.reference(), scenario.control_period_s,
+                            through_plant_end=not untraced),
+            [ctl.fault] if ctl.fault else [])
+
+
+FAULTS_KEY = "faults_seen"    # main()'s npz: the fault codes beside the trace's columns
 
 
 def deviation(fixed: dict, oracle: dict) -> dict:
@@ -398,8 +415,8 @@ def main(argv=None) -> int:
     from specfmt.fis_spec import load_spec
     from specfmt.scenario import load_scenario
     sc = load_scenario(argv[0])
-    tr = run(sc, fuzzy_gains(FIS.from_spec(load_spec(argv[1]))))
-    np.savez(argv[2], **tr)
+    tr, faults = simulate(sc, fuzzy_gains(FIS.from_spec(load_spec(argv[1]))))
+    np.savez(argv[2], **tr, **{FAULTS_KEY: np.array(faults, dtype=np.int64)})
     return 0
 
 
