@@ -3,10 +3,10 @@ bench/results/attacks.json.
 
     .venv/bin/python bench/attacks.py [--frames 15000] [--scenario scenarios/paper_mixed.toml]
 
-- attacks: every attack of hil/studies/attack.py (replay, random and bit-flipped MACs, a forged ARM,
-  forged segments, a flood, a replay across a restart), --frames attacker frames each, in
-  process against firmware_py and against the C twin: frames tried, accepted (must be 0),
-  what the firmware counted (failed, refused while locked out, never authenticated,
+- attacks: every attack of hil/studies/attack.py (replay, random and bit-flipped MACs, a
+  forged ARM, forged segments, a flood, a replay across a restart), --frames attacker frames
+  each, in process against firmware_py and against the C twin: frames tried, accepted (must
+  be 0), what the firmware counted (failed, refused while locked out, never authenticated,
   lockouts), whether the owner could still arm afterwards, the round trips of the resync
   after the restart.
 - cost: the scenario's in-process lockstep run (fuzzy) with and without the key: the bus

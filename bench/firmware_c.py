@@ -187,9 +187,10 @@ def main() -> int:
                     help="also the 1 kHz real-time runs of the scenario, fuzzy, with each "
                          "firmware on the host over udp_multicast in a network namespace")
     ap.add_argument("--fuzz", type=int, default=0, metavar="N",
-                    help="also the frame fuzzer's N frames (hil.studies.fuzz, faults included) into "
-                         "firmware_py and the C core side by side: every answer, counter "
-                         "and fault code compared (200000 for the project's figure)")
+                    help="also the frame fuzzer's N frames (hil.studies.fuzz, faults "
+                         "included) into firmware_py and the C core side by side: every "
+                         "answer, counter and fault code compared (200000 for the "
+                         "project's figure)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "firmware_c.json"))
     a = ap.parse_args()
     TABLE = Path(a.table).resolve()

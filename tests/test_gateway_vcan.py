@@ -30,8 +30,9 @@ def _through_gateway(faults, n=500):
     sender = None
     try:
         assert gw.stdout.readline().strip() == "READY"
-        sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send", "--count", str(n),
-                                   "--channel", CHANNEL, "--interface", "socketcan"],
+        sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send",
+                                   "--count", str(n), "--channel", CHANNEL,
+                                   "--interface", "socketcan"],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert sender.stdout.readline().strip() == "READY"
         sender.stdin.write("go\n")

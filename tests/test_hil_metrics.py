@@ -1,4 +1,5 @@
-"""hil.report.metrics and hil.report.lyapunov on synthetic signals whose answers are known in closed form."""
+"""hil.report.metrics and hil.report.lyapunov on synthetic signals whose answers are known in
+closed form."""
 import math
 
 import numpy as np

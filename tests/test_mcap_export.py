@@ -1,6 +1,7 @@
-"""The MCAP recording of a run (hil.report.mcap_export, hil.report.fox_topics), read back with the `mcap`
-library's reader: every topic there, one message per tick and per frame, the values those
-of trace.csv and of cantools' decoding of bus.log, valid schema names, the metadata."""
+"""The MCAP recording of a run (hil.report.mcap_export, hil.report.fox_topics), read back
+with the `mcap` library's reader: every topic there, one message per tick and per frame, the
+values those of trace.csv and of cantools' decoding of bus.log, valid schema names, the
+metadata."""
 from __future__ import annotations
 
 import json

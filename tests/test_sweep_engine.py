@@ -1,7 +1,7 @@
-"""The sweep engine (hil.studies.sweep): case generation, effort matching, serial and Dask execution,
-failure rows, interrupt, report. The closed loop here is a small analytic stand-in (below,
-this file only) so these tests are fast and exact; tests/test_sweep_real.py runs the real
-firmware against the plant."""
+"""The sweep engine (hil.studies.sweep): case generation, effort matching, serial and Dask
+execution, failure rows, interrupt, report. The closed loop here is a small analytic
+stand-in (below, this file only) so these tests are fast and exact; tests/test_sweep_real.py
+runs the real firmware against the plant."""
 from __future__ import annotations
 
 import math

@@ -16,8 +16,9 @@ N = 1000
 def test_two_processes_exchange_1000_frames_in_order():
     rx = open_bus(CHANNEL, "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}])
-    sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send", "--count", str(N),
-                               "--channel", CHANNEL, "--interface", "socketcan"],
+    sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send",
+                               "--count", str(N), "--channel", CHANNEL,
+                               "--interface", "socketcan"],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert sender.stdout.readline().strip() == "READY"

@@ -1,4 +1,5 @@
-"""`hil tune`: the argparse side (the search is hil.studies.tune, the outputs hil.studies.tune_report)."""
+"""`hil tune`: the argparse side (the search is hil.studies.tune, the outputs
+hil.studies.tune_report)."""
 from __future__ import annotations
 
 import argparse

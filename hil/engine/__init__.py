@@ -26,9 +26,9 @@ _said: set[str] = set()
 
 def table_bytes(artifact) -> bytes | None:
     """The .flut bytes the C core reads for an artifact firmware_py runs: the loaded file's
-    (hil.run.runner.load_artifact and hil.studies.tune keep them as `flut_bytes`), with the calibration
-    of a ScaledClassical written in; None where there are none (an artifact built another
-    way, or a calibration-only one)."""
+    (hil.run.runner.load_artifact and hil.studies.tune keep them as `flut_bytes`), with the
+    calibration of a ScaledClassical written in; None where there are none (an artifact
+    built another way, or a calibration-only one)."""
     from ..run.classical import ScaledClassical
     if isinstance(artifact, ScaledClassical):
         base = artifact._base

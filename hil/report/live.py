@@ -1,8 +1,9 @@
-"""The live view: `hil run --live [PORT]` serves a run's Foxglove topics (hil.report.fox_topics, the
-same messages as its MCAP recording) over the Foxglove WebSocket protocol (foxglove-sdk's
-server, bound to 127.0.0.1 only) while the run goes; `hil live RUN_DIR` does the same for
-a run that another process writes, e.g. one inside `hil sandbox`, whose folder the host
-shares: the host streams what it sees of it, the node traces and bus log as they grow.
+"""The live view: `hil run --live [PORT]` serves a run's Foxglove topics
+(hil.report.fox_topics, the same messages as its MCAP recording) over the Foxglove WebSocket
+protocol (foxglove-sdk's server, bound to 127.0.0.1 only) while the run goes; `hil live
+RUN_DIR` does the same for a run that another process writes, e.g. one inside `hil sandbox`,
+whose folder the host shares: the host streams what it sees of it, the node traces and bus
+log as they grow.
 
 Feeds, both batching a few ticks at a time and merging them with hil.report.trace.merge (so the
 series are trace.csv's values):

@@ -28,7 +28,8 @@ from ..bus import wire
 from ..report import analysis, buslog, lyapunov, metrics, trace as trace_mod
 from . import fw_config, partial, procs, session, stall
 from ..errors import UserError
-from ..scenarios import load_scenario  # noqa: F401 (runner.load_scenario: the harness's one reader)
+# runner.load_scenario: the harness's one reader
+from ..scenarios import load_scenario  # noqa: F401
 from .fw_config import LOCKSTEP_TIMEOUT_MS
 from .fw_config import needs_own_clock as clocked  # noqa: F401 (runner.clocked)
 from .setup import FAULTY_LOCKSTEP_TIMEOUT_MS

@@ -35,15 +35,15 @@ NOT_RANKED = "not ranked"    # the verdict where a run of the pair did not track
 
 def matched_effort(sc, target: float, artifact, *, lo: float = 1.0, hi: float = 2.0,
                    log=None, known=None, n_ticks: int | None = None, engine: str = "reference"):
-    """Classical backstepping at the table's own gains times s (hil.run.classical.at_scale), s
-    chosen by hil.run.classical.match_effort (the search hil sweep uses, same tolerance) so that its effort matches
-    `target` (the fuzzy run's), by in-process lockstep runs of the integer firmware. The
-    first bracket is [lo, hi] (widened by the search if need be); `known` = (trace, effort)
-    of the scale-1 run if one exists (the classical run itself), saving a run. A run the
-    firmware faulted in counts as too much gain. Returns (s, trace, effort, history): s
-    None when no scale in reach matched (the closest run's trace and effort are returned).
-    n_ticks: the effort is over the first n_ticks only (the fuzzy run's length when it
-    ended early, so that both efforts cover the same seconds)."""
+    """Classical backstepping at the table's own gains times s (hil.run.classical.at_scale),
+    s chosen by hil.run.classical.match_effort (the search hil sweep uses, same tolerance)
+    so that its effort matches `target` (the fuzzy run's), by in-process lockstep runs of
+    the integer firmware. The first bracket is [lo, hi] (widened by the search if need be);
+    `known` = (trace, effort) of the scale-1 run if one exists (the classical run itself),
+    saving a run. A run the firmware faulted in counts as too much gain. Returns (s, trace,
+    effort, history): s None when no scale in reach matched (the closest run's trace and
+    effort are returned). n_ticks: the effort is over the first n_ticks only (the fuzzy
+    run's length when it ended early, so that both efforts cover the same seconds)."""
     from ..run import runner
     history = []
     seen = {}
@@ -404,7 +404,8 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
             transient_s: float = analysis.TRANSIENT_S, with_matched=True, with_front=True,
             artifact=None, log=None, bus_note=None, engine: str = "reference") -> dict:
     """run_fn(mode) -> {"trace": ..., "metrics": ...} for "fuzzy" and "classical". The
-    matched-effort classical run and the oracle are in-process (hil.run.inprocess, hil.studies.oracle).
+    matched-effort classical run and the oracle are in-process (hil.run.inprocess,
+    hil.studies.oracle).
     `artifact`: the table the runs use; its calibration holds the classical gains the
     matched-effort and front runs scale (needed for either). engine: hil.engine's, for the
     matched-effort and front runs."""
@@ -424,8 +425,9 @@ def compare(sc, run_fn, out, *, with_oracle=True, fis_spec="specs/paper_fis.toml
         if with_oracle:
             npz = out / "oracle_trace.npz"
             npz.unlink(missing_ok=True)
-            worker = children.start("float oracle", [sys.executable, "-P", "-m", "hil.studies.oracle",
-                                                     str(sc.path), str(fis_spec), str(npz)],
+            worker = children.start("float oracle", [sys.executable, "-P", "-m",
+                                                     "hil.studies.oracle", str(sc.path),
+                                                     str(fis_spec), str(npz)],
                                     out / "oracle.out")
             if log:
                 log("float oracle started in a worker process")

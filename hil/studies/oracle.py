@@ -56,7 +56,8 @@ class EstimatorConfig:
 
     @classmethod
     def from_firmware_config(cls, cfg) -> "EstimatorConfig":
-        """From a firmware_py FirmwareConfig (hil.run.fw_config.firmware_config(scenario, mode))."""
+        """From a firmware_py FirmwareConfig
+        (hil.run.fw_config.firmware_config(scenario, mode))."""
         return cls(pose_gain=cfg.pose_gain_q16 / 65536, theta_gain=cfg.pose_gain_theta_q16 / 65536,
                    speed_window=cfg.speed_window, pose_spread_ticks=cfg.pose_spread_ticks,
                    gate_m=cfg.pose_gate_mm / 1000, gate_limit=cfg.pose_gate_limit)

@@ -20,8 +20,8 @@ had), and the file is rewritten in case order at the end, so a finished sweep's 
 only on its inputs.
 
 This module is the engine (tasks, serial and Dask execution); the cases are in
-hil.studies.sweep_cases, the rows and runs.csv in hil.studies.sweep_rows, the report in hil.studies.sweep_report,
-the command line in hil.commands.sweep.
+hil.studies.sweep_cases, the rows and runs.csv in hil.studies.sweep_rows, the report in
+hil.studies.sweep_report, the command line in hil.commands.sweep.
 """
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
-"""The sweep's report from its rows (hil.studies.sweep_rows.read_rows of DIR/runs.csv): summary.md with the
-fuzzy/classical ratios, pareto.png (tracking error vs effort) and roa.png (which starting
-errors converge). Works on a partial runs.csv too (an interrupted sweep)."""
+"""The sweep's report from its rows (hil.studies.sweep_rows.read_rows of DIR/runs.csv):
+summary.md with the fuzzy/classical ratios, pareto.png (tracking error vs effort) and
+roa.png (which starting errors converge). Works on a partial runs.csv too (an interrupted
+sweep)."""
 from __future__ import annotations
 
 import math

@@ -256,8 +256,8 @@ def summary_md(search, rows, fronts, best, checks: dict, heldout: dict | None, p
                  f"{c['ratio']:.4f} |")
     if checks.get("tuned"):
         L += ["", "## Check: the best spec against real effort-matched classical runs", "",
-              "Each classical run found by hil.run.classical.match_effort (within 1 % of the fuzzy "
-              "run's effort), every run the integer firmware against the plant.", ""]
+              "Each classical run found by hil.run.classical.match_effort (within 1 % of "
+              "the fuzzy run's effort), every run the integer firmware against the plant.", ""]
         L += _check_table(checks["tuned"], "case")
     if checks.get("tuned_k0"):
         L += ["", "## Check: classical with the best spec's K(0) proportions, matched effort", ""]
