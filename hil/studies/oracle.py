@@ -122,6 +122,10 @@ class FloatController:
         self.stopping = False
         self.stop_result = None
         self._track_t = 0.0
+        # one of the firmware's roundings put back into the float loop, to measure what it
+        # alone does (bench/oracle_replay.py): of e_x, e_y, e_theta before the gains and the
+        # laws, of the torques after the drive limit; None: none (the oracle)
+        self.round_error = self.round_torque = None
 
     def _delta(self, now: int, before: int) -> int:
         half = self.wrap_mod // 2
@@ -233,6 +237,8 @@ class FloatController:
         dxw, dyw = rs.x - x, rs.y - y
         c, s = math.cos(th), math.sin(th)
         ex, ey, eth = c * dxw + s * dyw, -s * dxw + c * dyw, wrap(rs.theta - th)
+        if self.round_error is not None:
+            ex, ey, eth = map(self.round_error, (ex, ey, eth))
         kx, ky, kth, kd = self.gains_fn(ex, ey, eth)
         vc = rs.v * math.cos(eth) + kx * ex
         wc = rs.omega + ky * rs.v * ey + kth * rs.v * math.sin(eth)
@@ -250,6 +256,8 @@ class FloatController:
         tau_l = 0.5 * self.r * (f - mz / self.R)
         tau_r = max(-self.limit, min(self.limit, tau_r))
         tau_l = max(-self.limit, min(self.limit, tau_l))
+        if self.round_torque is not None:
+            tau_r, tau_l = self.round_torque(tau_r), self.round_torque(tau_l)
         fault = 0
         if self.max_wheel > 0:
             wr, wl = self._wheel_speeds()
