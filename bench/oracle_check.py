@@ -8,8 +8,9 @@ far that moves its robot -> bench/results/oracle_check.json.
                                            [--only figure8,heading_opp] [--sensitivity all|none|NAMES]
                                            [--out F.json]
 
-Exit status 1 when a check fails (a pose deviation above the bound where it applies, or
-the two ending differently).
+Exit status 1 when a check fails (a pose deviation above the bound where it applies, the
+two ending differently, or, where the float loop lost its path, faulting further apart than
+hil.studies.compare.end_tick_tolerance allows). bench/oracle_replay.py says where they part.
 """
 from __future__ import annotations
 
