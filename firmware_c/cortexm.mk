@@ -36,6 +36,16 @@ KIND_BIT_rules   := FW_KINDS_RULES
 KIND_BIT_exact   := FW_KINDS_EXACT
 FW_KINDS_DEF := '-DFW_KINDS=(0$(foreach k,$(KINDS),|$(KIND_BIT_$(k))))'
 
+# FIXED=1: the fixed build. The config (FirmwareConfig's defaults, FIXED_CONFIG's
+# field=value pairs over them), the table as parsed, its calibration and supervision are
+# computed at build time by the core's own code on the build machine (port/host/fixed_gen.c,
+# with this build's capacities and kinds, checked by a second run against what the start-up
+# computes) and compiled in as const data (fw_fixed.h): the image links no .flut parser,
+# no calibration arithmetic, and refuses any other config or table (docs/deploy.md).
+FIXED   ?=
+FIXED_CONFIG ?=
+HOST_CC ?= gcc
+
 ifeq ($(CORE),m4)
 CPU     := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
 LDS     := mps2_an386.ld
@@ -53,7 +63,9 @@ OUT      := build/firmware_c/$(CORE)
 CORE_SRC := $(filter-out $(SRC_DIR)/fw_hal_%.c,$(wildcard $(SRC_DIR)/*.c))
 PORT_SRC := $(PORT_DIR)/startup.c $(PORT_DIR)/semihost.c $(PORT_DIR)/fw_table.c $(PORT_DIR)/pil_main.c
 OBJS     := $(patsubst %.c,$(OUT)/obj/%.o,$(notdir $(CORE_SRC) $(PORT_SRC)))
-CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) $(FW_KINDS_DEF) \
+FIXED_DEF := $(if $(FIXED),-DFW_FIXED)
+FIXED_HDR := $(if $(FIXED),$(OUT)/fw_fixed.h)
+CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) $(FW_KINDS_DEF) $(FIXED_DEF) \
             -ffunction-sections -fdata-sections -fno-common -fstack-usage -fcallgraph-info=su \
             -fno-tree-loop-distribute-patterns \
             -I$(INC_DIR) -I$(SRC_DIR) -I$(PORT_DIR) -I$(OUT)
@@ -69,7 +81,25 @@ $(OUT)/fw_table_image.h: $(TABLE)
 	mkdir -p $(OUT)
 	$(LUT_GEN) export-c $(TABLE) -o $@ >/dev/null
 
-$(OUT)/obj/%.o: %.c $(OUT)/fw_table_image.h firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h $(PORT_DIR)/*.h)
+# the fixed build's data: the generator and its check run on the build machine; the
+# config is kept in a file that changes only with it, so that a new FIXED_CONFIG remakes it
+ifneq ($(FIXED),)
+$(shell mkdir -p $(OUT) && (echo '$(FIXED_CONFIG)' | cmp -s - $(OUT)/fixed.cfg || echo '$(FIXED_CONFIG)' > $(OUT)/fixed.cfg))
+HOST_FLAGS := -std=c99 -Wall -Wextra -Wconversion -Werror -O1 $(FW_CAPS) $(FW_KINDS_DEF) \
+              -I$(INC_DIR) -I$(SRC_DIR)
+$(OUT)/host/fixed_gen: firmware_c/port/host/fixed_gen.c $(CORE_SRC) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h)
+	mkdir -p $(OUT)/host
+	$(HOST_CC) $(HOST_FLAGS) -o $@ $< $(CORE_SRC)
+
+$(OUT)/fw_fixed.h: $(OUT)/host/fixed_gen $(TABLE) $(OUT)/fixed.cfg
+	$(OUT)/host/fixed_gen $(TABLE) $(FIXED_CONFIG) > $@.tmp
+	$(HOST_CC) $(HOST_FLAGS) '-DFW_FIXED_CHECK="$(abspath $@.tmp)"' -o $(OUT)/host/fixed_check \
+	    firmware_c/port/host/fixed_gen.c $(CORE_SRC)
+	$(OUT)/host/fixed_check $(TABLE) $(FIXED_CONFIG)
+	mv $@.tmp $@
+endif
+
+$(OUT)/obj/%.o: %.c $(OUT)/fw_table_image.h $(FIXED_HDR) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h $(PORT_DIR)/*.h)
 	mkdir -p $(OUT)/obj
 	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(HOT)),$(HOT_OPT),$(OPT)) -c $< -o $@
 

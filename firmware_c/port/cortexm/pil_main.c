@@ -134,8 +134,9 @@ int main(void)
                 fw_node_on_timer(&node, now_us);
                 pil_end();
             }
-            int64_t row[FW_TRACE_COLUMNS];
-            if (r[12] == 0 && fw_node_trace_row(&node, row))
+            /* fw_node_trace_row's condition, without linking the row's assembly (the
+             * trace is the host's) */
+            if (r[12] == 0 && node.row_ready)
                 put(0xFFFFu, 0, r);
         }
     }
