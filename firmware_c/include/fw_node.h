@@ -242,14 +242,41 @@ typedef struct {
     uint32_t window_fails;
 } fw_auth_t;
 
+/* The fixed build (-DFW_FIXED, cortexm.mk FIXED=1): what fw_node_init computes from the
+ * config and the table, computed at build time by port/host/fixed_gen.c (fw_fixed.h, which
+ * the port compiles once: port/cortexm/fw_table.c). fw_node_init takes it instead, refuses
+ * any other config (FW_INIT_BAD_CONFIG) and any table but one of its length and CRC. */
 typedef struct {
+    uint32_t len, crc;            /* the table's bytes, its CRC (the file's last 4 bytes) */
     fw_config_t config;
-    void *hal_ctx;
-    fw_artifact_t art;
-    int has_table;                /* Firmware.cal is not None */
-    uint8_t table_error;          /* why the table was refused (fw_table_error_text) */
+    fw_artifact_t art;            /* .data 0: the bytes fw_node_init is given */
     fw_calibration_t cal;
     fw_supervisor_t sup;
+} fw_fixed_t;
+/* the node's config, table, calibration and supervision: its own, or fw_fixed's */
+#ifdef FW_FIXED
+extern const fw_fixed_t fw_fixed;
+#define FW_CONFIG(n) (&fw_fixed.config)
+#define FW_ART(n) (&fw_fixed.art)
+#define FW_CAL(n) (&fw_fixed.cal)
+#define FW_SUP(n) (&fw_fixed.sup)
+#else
+#define FW_CONFIG(n) (&(n)->config)
+#define FW_ART(n) (&(n)->art)
+#define FW_CAL(n) (&(n)->cal)
+#define FW_SUP(n) (&(n)->sup)
+#endif
+
+typedef struct {
+#ifndef FW_FIXED                  /* the fixed build's are fw_fixed's, in flash */
+    fw_config_t config;
+    fw_artifact_t art;
+    fw_calibration_t cal;
+    fw_supervisor_t sup;
+#endif
+    void *hal_ctx;
+    int has_table;                /* Firmware.cal is not None */
+    uint8_t table_error;          /* why the table was refused (fw_table_error_text) */
     int64_t lag_due_us, lag_limit_us, stale_us;
     int32_t state, fault, mode;
     uint32_t sat_count;           /* fx.Saturator.count (FW_STATUS.OVERFLOWS) */

@@ -52,7 +52,7 @@ void output_ack_frame(fw_node_t *n)
     memset(&m, 0, sizeof m);
     m.cnt = output_next(&n->tx, TX_ACK);
     m.next_seq = n->ref.next_seq;
-    m.free = (uint8_t)(n->config.queue_depth - n->ref.q_len);
+    m.free = (uint8_t)(FW_CONFIG(n)->queue_depth - n->ref.q_len);
     m.queued = (uint8_t)n->ref.q_len;
     fw_robot_ref_ack_pack(d, &m, sizeof d);
     seal_and_send(n, WIRE_REF_ACK, d, 4);

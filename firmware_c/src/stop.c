@@ -68,8 +68,8 @@ void stop_stop_fault_tick(fw_node_t *n, uint8_t echo, int32_t code)
     int64_t tr, tl;
     stop_enter_fault(n, code);
     stop_begin(&n->stop, p->enc);
-    tr = supervision_brake_torque(p->sum_s + p->sum_d, &n->sup);
-    tl = supervision_brake_torque(p->sum_s - p->sum_d, &n->sup);
+    tr = supervision_brake_torque(p->sum_s + p->sum_d, FW_SUP(n));
+    tl = supervision_brake_torque(p->sum_s - p->sum_d, FW_SUP(n));
     fault_row(n, tr, tl);
     output_torque_frame(n, echo, tr, tl);
     output_status_frames(n);
@@ -83,19 +83,19 @@ void stop_stop_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l, ui
     int late = (int64_t)(now_us - n->last_enc_us) > n->stale_us;
     int64_t dr, dl, mr, ml;
     n->last_enc_us = now_us;
-    if (!pose_encoder_step(p, enc_r, enc_l, &n->cal,
-                           (int64_t)n->config.max_counts_per_tick * periods, &dr, &dl) || late) {
+    if (!pose_encoder_step(p, enc_r, enc_l, FW_CAL(n),
+                           (int64_t)FW_CONFIG(n)->max_counts_per_tick * periods, &dr, &dl) || late) {
         stop_end(st, late ? FW_STOP_STALE : FW_STOP_JUMP);
         output_torque_frame(n, echo, 0, 0);
         return;
     }
-    pose_add_to_window(p, dr + dl, dr - dl, periods, n->config.speed_window);
+    pose_add_to_window(p, dr + dl, dr - dl, periods, FW_CONFIG(n)->speed_window);
     st->periods += (uint32_t)periods;
-    st->us += n->cal.period_us * periods;
+    st->us += FW_CAL(n)->period_us * periods;
     /* standstill: neither wheel more than one count (an edge it may sit on) away from
      * where it was STILL_TICKS periods ago */
-    mr = pose_counter_delta(enc_r, st->still_at[0], &n->cal);
-    ml = pose_counter_delta(enc_l, st->still_at[1], &n->cal);
+    mr = pose_counter_delta(enc_r, st->still_at[0], FW_CAL(n));
+    ml = pose_counter_delta(enc_l, st->still_at[1], FW_CAL(n));
     if (-1 <= mr && mr <= 1 && -1 <= ml && ml <= 1) {
         st->still += (uint32_t)periods;
     } else {
@@ -108,11 +108,11 @@ void stop_stop_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l, ui
         output_torque_frame(n, echo, 0, 0);
         return;
     }
-    if (st->us > n->sup.stop_us) {
+    if (st->us > FW_SUP(n)->stop_us) {
         stop_end(st, FW_STOP_TIMEOUT);
         output_torque_frame(n, echo, 0, 0);
         return;
     }
-    output_torque_frame(n, echo, supervision_brake_torque(p->sum_s + p->sum_d, &n->sup),
-                        supervision_brake_torque(p->sum_s - p->sum_d, &n->sup));
+    output_torque_frame(n, echo, supervision_brake_torque(p->sum_s + p->sum_d, FW_SUP(n)),
+                        supervision_brake_torque(p->sum_s - p->sum_d, FW_SUP(n)));
 }

@@ -15,8 +15,8 @@
 void tick_control_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l,
                        int64_t periods)
 {
-    const fw_calibration_t *c = &n->cal;
-    const fw_supervisor_t *sup = &n->sup;
+    const fw_calibration_t *c = FW_CAL(n);
+    const fw_supervisor_t *sup = FW_SUP(n);
     fw_pose_t *p = &n->pose;
     fw_reference_t *ref = &n->ref;
     int first = n->run_tick == 0, o1, o2, o3, o4;
@@ -32,12 +32,12 @@ void tick_control_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l,
         dr = dl = 0;
     } else {
         if (!pose_encoder_step(p, enc_r, enc_l, c,
-                               (int64_t)n->config.max_counts_per_tick * periods, &dr, &dl)) {
+                               (int64_t)FW_CONFIG(n)->max_counts_per_tick * periods, &dr, &dl)) {
             stop_fault_tick(n, echo, FW_FAULT_ENCODER_JUMP);
             return;
         }
         n->run_period += periods;
-        if (!reference_advance(ref, c->period_us * periods, n->config.ref_end)) {
+        if (!reference_advance(ref, c->period_us * periods, FW_CONFIG(n)->ref_end)) {
             stop_fault_tick(n, echo, FW_FAULT_REF_UNDERRUN);
             return;
         }
@@ -48,7 +48,7 @@ void tick_control_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l,
     /* measured speeds: the mean over the speed window */
     s1 = dr + dl;
     d1 = dr - dl;
-    pose_add_to_window(p, s1, d1, periods, n->config.speed_window);
+    pose_add_to_window(p, s1, d1, periods, FW_CONFIG(n)->speed_window);
     sum_s = p->sum_s;
     sum_d = p->sum_d;
     v = fx_mulsr(sum_s, c->kv, 32);
@@ -69,7 +69,7 @@ void tick_control_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l,
     eth = fx_bam_to_rad_q16((uint32_t)eth_bam);
 
     if (n->mode == FW_MODE_FUZZY)
-        lut_gains(&n->art, ex >= 0 ? ex : -ex, ey >= 0 ? ey : -ey, eth, g);
+        lut_gains(FW_ART(n), ex >= 0 ? ex : -ex, ey >= 0 ? ey : -ey, eth, g);
     else
         memcpy(g, c->classical, sizeof g);
 
@@ -140,7 +140,7 @@ void tick_control_tick(fw_node_t *n, uint8_t echo, int32_t enc_r, int32_t enc_l,
     if (o3 || o4)                 /* saturation, counted: the torque is clipped exactly */
         n->sat_count++;
     output_torque_frame(n, echo, tau_r, tau_l);
-    if ((n->run_tick - 1u) % (uint32_t)n->config.telemetry_every == 0)
+    if ((n->run_tick - 1u) % (uint32_t)FW_CONFIG(n)->telemetry_every == 0)
         output_telemetry(n);
     else if (ref->q_len != queued)
         output_ack_frame(n);      /* a segment started: a slot is free */

@@ -31,6 +31,7 @@ static const char *const FIELDS[] = {
 static fw_node_t node;
 
 #ifdef FW_FIXED_CHECK
+static const uint8_t fw_table_image_image[1];
 #include FW_FIXED_CHECK
 
 static int same(const char *what, const void *fixed, const void *parsed, size_t size)
@@ -45,14 +46,14 @@ static int check(const fw_config_t *cfg, uint32_t len, uint32_t crc)
 {
     fw_artifact_t art;
     memset(&art, 0, sizeof art);
-    memcpy(&art, &FW_FIXED_ART, sizeof art);
-    art.data = node.art.data;
-    return same("config", &FW_FIXED_CONFIG, cfg, sizeof *cfg)
+    memcpy(&art, &fw_fixed.art, sizeof art);
+    art.data = node.art.data;         /* the image's address, where it is compiled in */
+    return same("config", &fw_fixed.config, cfg, sizeof *cfg)
         && same("table", &art, &node.art, sizeof art)
-        && same("calibration", &FW_FIXED_CAL, &node.cal, sizeof node.cal)
-        && same("supervision", &FW_FIXED_SUP, &node.sup, sizeof node.sup)
-        && same("length", &(uint32_t){FW_FIXED_LEN}, &len, 4)
-        && same("CRC", &(uint32_t){FW_FIXED_CRC}, &crc, 4) ? 0 : 1;
+        && same("calibration", &fw_fixed.cal, &node.cal, sizeof node.cal)
+        && same("supervision", &fw_fixed.sup, &node.sup, sizeof node.sup)
+        && same("length", &fw_fixed.len, &len, 4)
+        && same("CRC", &fw_fixed.crc, &crc, 4) ? 0 : 1;
 }
 #endif
 
@@ -174,14 +175,14 @@ int main(int argc, char **argv)
            " * The node's config, its table as parsed, calibration and supervision, as the\n"
            " * node's start-up computes them (fw_node.h FW_FIXED). */\n", argv[1]);
     printf("#include \"fw_node.h\"\n\n");
-    printf("#define FW_FIXED_LEN %luu\n", (unsigned long)len);
-    printf("#define FW_FIXED_CRC 0x%08lxu\n\n", (unsigned long)lut_crc32(data, (uint32_t)len - 4));
-    printf("static const fw_config_t FW_FIXED_CONFIG = {");
+    printf("const fw_fixed_t fw_fixed = {\n.len = %luu, .crc = 0x%08lxu,\n.config = {",
+           (unsigned long)len, (unsigned long)lut_crc32(data, (uint32_t)len - 4));
     for (k = 0; k < (int)N_FIELDS; k++)
         printf("%s%ld", k ? ", " : "", (long)((const int32_t *)&cfg)[k]);
-    printf("};\n\nstatic const fw_artifact_t FW_FIXED_ART = {\n");
-    /* .data: the table's bytes, which the start-up is given (and checks) */
-    printf("    .len = %luu, .kind = %u,\n", (unsigned long)a->len, a->kind);
+    printf("},\n.art = {\n");
+    /* .data: export-c's image, in the same file (port/cortexm/fw_table.c) */
+    printf("    .data = fw_table_image_image, .len = %luu, .kind = %u,\n",
+           (unsigned long)a->len, a->kind);
     ARR("spec_sha256", a->spec_sha256, 32);
     ARR("mag", a->mag, 3);
     ARR("in_lo", a->in_lo, 3);
@@ -219,8 +220,8 @@ int main(int argc, char **argv)
                    (unsigned long)a->u.xshape[k].knot_off, (unsigned long)a->u.xshape[k].mu_off);
         printf("}},\n");
     }
-    printf("    .cal_off = %lu, .n_cal = %u};\n\n", (unsigned long)a->cal_off, a->n_cal);
-    printf("static const fw_calibration_t FW_FIXED_CAL = {\n");
+    printf("    .cal_off = %lu, .n_cal = %u},\n", (unsigned long)a->cal_off, a->n_cal);
+    printf(".cal = {\n");
     printf("    .enc_mask = INT64_C(%lld), .enc_half = INT64_C(%lld), .period_us = INT64_C(%lld),\n",
            (long long)c->enc_mask, (long long)c->enc_half, (long long)c->period_us);
     printf("    .kv = INT64_C(%lld), .kw = INT64_C(%lld), .th48_per_count = INT64_C(%lld),\n",
@@ -233,14 +234,14 @@ int main(int argc, char **argv)
            (long long)c->r_over_half_track_q24, (long long)c->tau_limit_q16);
     ints("classical", c->classical, 4);
     printf("    .max_wheel_q16 = INT64_C(%lld), .cpr = INT64_C(%lld), .dt = INT64_C(%lld), "
-           ".w = INT64_C(%lld)};\n\n", (long long)c->max_wheel_q16, (long long)c->cpr,
+           ".w = INT64_C(%lld)},\n", (long long)c->max_wheel_q16, (long long)c->cpr,
            (long long)c->dt, (long long)c->w);
-    printf("static const fw_supervisor_t FW_FIXED_SUP = {\n");
+    printf(".sup = {\n");
     printf("    .lim = INT64_C(%lld), .window2 = INT64_C(%lld), .window_us = INT64_C(%lld),\n",
            (long long)s->lim, (long long)s->window2, (long long)s->window_us);
     printf("    .top = INT64_C(%lld), .start = INT64_C(%lld), .shape_k = INT64_C(%lld),\n",
            (long long)s->top, (long long)s->start, (long long)s->shape_k);
-    printf("    .over = INT64_C(%lld), .brake_k = INT64_C(%lld), .stop_us = INT64_C(%lld)};\n",
+    printf("    .over = INT64_C(%lld), .brake_k = INT64_C(%lld), .stop_us = INT64_C(%lld)}};\n",
            (long long)s->over, (long long)s->brake_k, (long long)s->stop_us);
     free(data);
     return 0;
