@@ -244,22 +244,20 @@ typedef struct {
 
 /* The fixed build (-DFW_FIXED, cortexm.mk FIXED=1): what fw_node_init computes from the
  * config and the table, computed at build time by port/host/fixed_gen.c (fw_fixed.h, which
- * the port compiles once: port/cortexm/fw_table.c). fw_node_init takes it instead, refuses
- * any other config (FW_INIT_BAD_CONFIG) and any table but one of its length and CRC. */
-typedef struct {
-    uint32_t len, crc;            /* the table's bytes, its CRC (the file's last 4 bytes) */
-    fw_config_t config;
-    fw_artifact_t art;            /* .data 0: the bytes fw_node_init is given */
-    fw_calibration_t cal;
-    fw_supervisor_t sup;
-} fw_fixed_t;
-/* the node's config, table, calibration and supervision: its own, or fw_fixed's */
+ * the port compiles once: port/cortexm/fw_table.c), and read from flash instead of the
+ * node's own copies. fw_node_init refuses any other config (FW_INIT_BAD_CONFIG) and any
+ * table but fw_fixed_image (its bytes checked against fw_fixed_crc). */
 #ifdef FW_FIXED
-extern const fw_fixed_t fw_fixed;
-#define FW_CONFIG(n) (&fw_fixed.config)
-#define FW_ART(n) (&fw_fixed.art)
-#define FW_CAL(n) (&fw_fixed.cal)
-#define FW_SUP(n) (&fw_fixed.sup)
+extern const uint8_t fw_fixed_image[];   /* the table's bytes the tick reads, CRC excluded */
+extern const uint32_t fw_fixed_crc;      /* zlib.crc32 of them */
+extern const fw_config_t fw_fixed_config;
+extern const fw_artifact_t fw_fixed_art; /* .data fw_fixed_image, .len its length */
+extern const fw_calibration_t fw_fixed_cal;
+extern const fw_supervisor_t fw_fixed_sup;
+#define FW_CONFIG(n) (&fw_fixed_config)
+#define FW_ART(n) (&fw_fixed_art)
+#define FW_CAL(n) (&fw_fixed_cal)
+#define FW_SUP(n) (&fw_fixed_sup)
 #else
 #define FW_CONFIG(n) (&(n)->config)
 #define FW_ART(n) (&(n)->art)

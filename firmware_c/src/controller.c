@@ -354,18 +354,17 @@ int fw_node_init_expect(fw_node_t *n, const fw_config_t *cfg, const uint8_t *art
     memset(n, 0, sizeof *n);
 #ifdef FW_FIXED
     /* the fixed build: the config, the parsed table, calibration and supervision are
-     * the build's (fw_fixed, which fixed_gen computed with this code's reader and
+     * the build's (fw_fixed_*, which fixed_gen computed with this code's reader and
      * checked); any other config is refused, and any table but the one compiled in, whose
      * bytes are checked against their CRC as the reader would (flash that changed) */
-    if (cfg != 0 && memcmp(cfg, &fw_fixed.config, sizeof *cfg) != 0)
+    if (cfg != 0 && memcmp(cfg, &fw_fixed_config, sizeof *cfg) != 0)
         return FW_INIT_BAD_CONFIG;
     n->hal_ctx = hal_ctx;
     err = artifact == 0 ? TE_NO_TABLE
-        : artifact != fw_fixed.art.data || len != fw_fixed.len ? TE_CAPACITY
-        : lut_crc32(artifact, len - 4u) != fw_fixed.crc
-          || rd_u32(artifact + len - 4u) != fw_fixed.crc ? TE_CRC : TE_NONE;
+        : artifact != fw_fixed_art.data || len != fw_fixed_art.len ? TE_CAPACITY
+        : lut_crc32(artifact, len) != fw_fixed_crc ? TE_CRC : TE_NONE;
     if (err == TE_NONE && expect_spec_sha256 != 0
-        && memcmp(fw_fixed.art.spec_sha256, expect_spec_sha256, 32) != 0)
+        && memcmp(fw_fixed_art.spec_sha256, expect_spec_sha256, 32) != 0)
         err = TE_SPEC_SHA;
 #else
     if (cfg == 0)
