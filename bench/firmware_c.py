@@ -127,6 +127,38 @@ def core_figures(core: str, recs) -> dict:
         out["modes"][mode] = m
         print(f"  {core} {mode}: median {st['median']} max {st['max']} instructions per tick, "
               f"identical={not bad}", file=sys.stderr, flush=True)
+    out["fixed"] = fixed_figures(core, recs)
+    return out
+
+
+def fixed_figures(core: str, recs) -> dict:
+    """The fixed build (cortexm.mk FIXED=1): the recording's config, the parsed table and
+    its calibration compiled in; one image per mode, since the mode is part of the config
+    (its initial mode). Flash, RAM and stack of the fuzzy one, PIL of each."""
+    out = {"what": "cortexm.mk FIXED=1: config, parsed table, calibration and supervision "
+                   "computed at build time and compiled in; LTO; files at -O2: "
+                   + (" ".join(f"{h}" for h in cross.hot_fixed(core)) or "none (all -Os)"),
+           "modes": {}}
+    for mode, rec in recs.items():
+        b = cross.build(core, TABLE, fixed=rec.config)
+        if mode == "fuzzy":
+            fig = cross.figures(b)
+            out.update({"fixed_config": cross.fixed_args(rec.config),
+                        "flash_bytes": fig["flash_bytes"], "flash_by_part": fig["flash_by_part"],
+                        "ram_bytes": fig["ram_bytes"] - fig["pil_buffers_bytes"],
+                        "fw_node_t_bytes": fig.get("fw_node_t_bytes"),
+                        "stack_worst_bytes_static": fig["stack_worst_bytes"],
+                        "forbidden_symbols": fig["forbidden_symbols"]})
+        r = pil.run(rec, core, b.elf)
+        bad = pil.mismatches(rec, r)
+        st = pil.stats(r.tick_insns())
+        out["modes"][mode] = {"ticks": st["n"], "insns_per_tick_median": st["median"],
+                              "insns_per_tick_p99": st["p99"], "insns_per_tick_max": st["max"],
+                              "stack_used_bytes_measured": r.stack_bytes,
+                              "answers_identical": not bad, "first_mismatches": bad}
+        print(f"  {core} fixed {mode}: flash {out['flash_bytes']} B, median {st['median']} "
+              f"max {st['max']} instructions per tick, identical={not bad}", file=sys.stderr,
+              flush=True)
     return out
 
 
@@ -238,7 +270,8 @@ def main() -> int:
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
     ok = res.get("fuzz_twins", {}).get("identical", True) and all(
         h["answers_identical"] for h in res["host"].values()) and all(
-        m["answers_identical"] for c in res["cores"].values() for m in c["modes"].values())
+        m["answers_identical"] for c in res["cores"].values()
+        for m in list(c["modes"].values()) + list(c["fixed"]["modes"].values()))
     m4, m0 = res["cores"]["m4"], res["cores"]["m0plus"]
     print(f"host tick median: C {res['host']['fuzzy']['c']['median_us']} us, firmware_py "
           f"{res['host']['fuzzy']['firmware_py']['median_us']} us (fuzzy); M4 fuzzy "

@@ -10,6 +10,23 @@
 CORE    ?= m4
 TABLE   ?= build/paper.flut
 LUT_GEN ?= .venv/bin/lut-gen
+# FIXED=1: the fixed build. The config (FirmwareConfig's defaults, FIXED_CONFIG's
+# field=value pairs over them), the table as parsed, its calibration and supervision are
+# computed at build time by the core's own code on the build machine (port/host/fixed_gen.c,
+# with this build's capacities and kinds, checked by a second run against what the start-up
+# computes) and compiled in as const data (fw_fixed.h): the image links no .flut parser,
+# no calibration arithmetic, and refuses any other config or table (docs/deploy.md). It is
+# linked with LTO (which folds the fixed values into the code) and compiled at HOT_OPT only
+# for HOT_FIXED: under LTO, tick.c and lut_table.c at -Os take fewer instructions on the M4
+# than at -O2, and the M0+ build is -Os throughout (docs/deploy.md has the figures).
+FIXED   ?=
+FIXED_CONFIG ?=
+HOST_CC ?= gcc
+HOT_FIXED_m4     := fuzzy_rules fx laws wire
+HOT_FIXED_m0plus :=
+# and on the M0+ the sine table's sparse layout (fx.h FX_SIN_SPARSE: 768 B less)
+FIXED_CFLAGS_m4     :=
+FIXED_CFLAGS_m0plus := -DFX_SIN_SPARSE
 # speed where the tick spends its instructions, size everywhere else (start-up, the
 # table's checks, the commands, the frames): the files of HOT at HOT_OPT, the rest at OPT.
 # These HOT files hold nearly all of a fuzzy tick's instructions on the M4 (its plugin
@@ -18,9 +35,10 @@ LUT_GEN ?= .venv/bin/lut-gen
 OPT     ?= -Os
 # LTO=-flto: link-time optimisation (1.8 KiB smaller on the M4, 80 instructions a fuzzy
 # tick more: docs/deploy.md)
-LTO     ?=
+LTO     ?= $(if $(FIXED),-flto)
 HOT_OPT ?= -O2
 HOT     ?= fuzzy_rules lut_table tick fx laws wire
+HOT_USED := $(if $(FIXED),$(HOT_FIXED_$(CORE)),$(HOT))
 CROSS   ?= arm-none-eabi-
 # the MCU's capacities (fw_node.h): FirmwareConfig's defaults and no more (a reference
 # queue of 8 segments, a speed window of 4 ticks), the paper's table's 3 shapes and its 5
@@ -35,16 +53,6 @@ KIND_BIT_surface := FW_KINDS_SURFACE
 KIND_BIT_rules   := FW_KINDS_RULES
 KIND_BIT_exact   := FW_KINDS_EXACT
 FW_KINDS_DEF := '-DFW_KINDS=(0$(foreach k,$(KINDS),|$(KIND_BIT_$(k))))'
-
-# FIXED=1: the fixed build. The config (FirmwareConfig's defaults, FIXED_CONFIG's
-# field=value pairs over them), the table as parsed, its calibration and supervision are
-# computed at build time by the core's own code on the build machine (port/host/fixed_gen.c,
-# with this build's capacities and kinds, checked by a second run against what the start-up
-# computes) and compiled in as const data (fw_fixed.h): the image links no .flut parser,
-# no calibration arithmetic, and refuses any other config or table (docs/deploy.md).
-FIXED   ?=
-FIXED_CONFIG ?=
-HOST_CC ?= gcc
 
 ifeq ($(CORE),m4)
 CPU     := -mcpu=cortex-m4 -mthumb -mfloat-abi=soft
@@ -63,7 +71,7 @@ OUT      := build/firmware_c/$(CORE)
 CORE_SRC := $(filter-out $(SRC_DIR)/fw_hal_%.c,$(wildcard $(SRC_DIR)/*.c))
 PORT_SRC := $(PORT_DIR)/startup.c $(PORT_DIR)/semihost.c $(PORT_DIR)/fw_table.c $(PORT_DIR)/pil_main.c
 OBJS     := $(patsubst %.c,$(OUT)/obj/%.o,$(notdir $(CORE_SRC) $(PORT_SRC)))
-FIXED_DEF := $(if $(FIXED),-DFW_FIXED)
+FIXED_DEF := $(if $(FIXED),-DFW_FIXED $(FIXED_CFLAGS_$(CORE)))
 FIXED_HDR := $(if $(FIXED),$(OUT)/fw_fixed.h)
 CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) $(FW_KINDS_DEF) $(FIXED_DEF) \
             -ffunction-sections -fdata-sections -fno-common -fstack-usage -fcallgraph-info=su \
@@ -93,15 +101,21 @@ $(OUT)/host/fixed_gen: firmware_c/port/host/fixed_gen.c $(CORE_SRC) firmware_c/c
 
 $(OUT)/fw_fixed.h: $(OUT)/host/fixed_gen $(TABLE) $(OUT)/fixed.cfg
 	$(OUT)/host/fixed_gen $(TABLE) $(FIXED_CONFIG) > $@.tmp
-	$(HOST_CC) $(HOST_FLAGS) '-DFW_FIXED_CHECK="$(abspath $@.tmp)"' -o $(OUT)/host/fixed_check \
+	$(MAKE) -s -f firmware_c/cortexm.mk fixed-check FIXED_H=$@.tmp
+	mv $@.tmp $@
+
+# does the header FIXED_H hold what the start-up computes from TABLE and FIXED_CONFIG
+.PHONY: fixed-check
+fixed-check:
+	mkdir -p $(OUT)/host
+	$(HOST_CC) $(HOST_FLAGS) '-DFW_FIXED_CHECK="$(abspath $(FIXED_H))"' -o $(OUT)/host/fixed_check \
 	    firmware_c/port/host/fixed_gen.c $(CORE_SRC)
 	$(OUT)/host/fixed_check $(TABLE) $(FIXED_CONFIG)
-	mv $@.tmp $@
 endif
 
 $(OUT)/obj/%.o: %.c $(OUT)/fw_table_image.h $(FIXED_HDR) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h $(PORT_DIR)/*.h)
 	mkdir -p $(OUT)/obj
-	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(HOT)),$(HOT_OPT),$(OPT)) -c $< -o $@
+	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(HOT_USED)),$(HOT_OPT),$(OPT)) -c $< -o $@
 
 $(OUT)/pil.elf: $(OBJS) $(PORT_DIR)/$(LDS) $(PORT_DIR)/cortexm.ld
 	$(CROSS)gcc $(LDFLAGS) -o $@ $(OBJS)

@@ -66,10 +66,33 @@ def table_kind(table) -> str:
 OPTS = ("mixed", "-O2", "-Os")
 
 
-def build(core: str, table, opt: str = "mixed", out_root=None) -> Build:
+def fixed_args(config) -> list[str]:
+    """A firmware_py FirmwareConfig as cortexm.mk's FIXED_CONFIG: field=value for each
+    field off its default (fw_config_t's names; ref_end by its index)."""
+    from firmware_py.controller import REF_END_POLICIES, FirmwareConfig
+    default = FirmwareConfig()
+    out = []
+    for f in dataclasses.fields(config):
+        v, d = getattr(config, f.name), getattr(default, f.name)
+        if v != d:
+            out.append(f"{f.name}={REF_END_POLICIES.index(v) if f.name == 'ref_end' else int(v)}")
+    return out
+
+
+def hot_fixed(core: str) -> list[str]:
+    """The files the fixed build compiles at HOT_OPT (cortexm.mk HOT_FIXED_<core>)."""
+    mk = (ROOT / "firmware_c" / "cortexm.mk").read_text()
+    line = next(ln for ln in mk.splitlines() if ln.startswith(f"HOT_FIXED_{core} "))
+    return line.split(":=", 1)[1].split()
+
+
+def build(core: str, table, opt: str = "mixed", out_root=None, fixed=None) -> Build:
     """make -f firmware_c/cortexm.mk for `core` with `table` compiled in. opt "mixed": the
     makefile's split (the tick's files at -O2, the rest at -Os); "-O2" or "-Os": every
-    file so (each in a folder of its own: the objects do not remember their flags)."""
+    file so (each in a folder of its own: the objects do not remember their flags).
+    fixed: a FirmwareConfig for the fixed build (FIXED=1: that config, the parsed table
+    and its calibration compiled in; its own split of files and LTO), None for the
+    ordinary build."""
     missing = toolchain()
     if missing:
         raise CrossError(missing)
@@ -82,12 +105,14 @@ def build(core: str, table, opt: str = "mixed", out_root=None) -> Build:
         raise CrossError(f"table {table} not found (lut-gen build specs/paper_fis.toml -o {table})")
     lut_gen = Path(sys.executable).parent / "lut-gen"
     out = Path(out_root or ROOT / "build" / "firmware_c").resolve() / \
-        (core if opt == "mixed" else core + opt)
+        ((core if opt == "mixed" else core + opt) + ("-fixed" if fixed is not None else ""))
     argv = ["make", "-s", "-C", str(ROOT), "-f", "firmware_c/cortexm.mk", f"CORE={core}",
             f"TABLE={table}", f"OUT={out}", f"KINDS={table_kind(table)}",
             f"LUT_GEN={lut_gen if lut_gen.exists() else 'lut-gen'}"]
     if opt != "mixed":
         argv += [f"OPT={opt}", f"HOT_OPT={opt}"]
+    if fixed is not None:
+        argv += ["FIXED=1", "FIXED_CONFIG=" + " ".join(fixed_args(fixed))]
     p = subprocess.run(argv, capture_output=True, text=True)
     if p.returncode != 0:
         raise CrossError(f"cross build for {core} failed: " + (p.stderr or p.stdout).strip()[-2000:])

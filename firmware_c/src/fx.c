@@ -195,14 +195,33 @@ wide:
 #define FRAC_HALF (INT64_C(1) << (FRAC_BITS - 1))
 #define QUARTER 1024              /* table intervals in a quarter circle */
 
+/* the estimate of the entry between two stored ones a, b (gen_tables.py sin_between) */
+static inline int32_t sin_between(uint32_t a, uint32_t b, uint32_t k, int8_t res)
+{
+    uint32_t sum = a + b;
+    return (int32_t)((sum >> 1) + (((sum >> FX_SIN_ODD_SHIFT) * k) >> 16)) + res;
+}
+
+/* quarter-wave entry 2j (j in 0..512) */
+static inline uint32_t sin_even(uint32_t j)
+{
+#ifdef FX_SIN_SPARSE
+    uint32_t k = j >> 1, a = (uint32_t)FX_SIN_KNOT_Q30[k];
+    if (!(j & 1u))
+        return a;
+    return (uint32_t)sin_between(a, (uint32_t)FX_SIN_KNOT_Q30[k + 1u], FX_SIN_MID_K,
+                                 FX_SIN_MID_RES[k]);
+#else
+    return (uint32_t)FX_SIN_EVEN_Q30[j];
+#endif
+}
+
 /* quarter-wave entries b and b + 1 (b in 0..1023): one of them even, stored, the other odd,
  * rebuilt from the even pair around it (gen_tables.py sin_odd), in 32 bits */
 static inline void sin_pair(uint32_t b, int32_t *lo, int32_t *hi)
 {
-    uint32_t j = b >> 1, e0 = (uint32_t)FX_SIN_EVEN_Q30[j], e1 = (uint32_t)FX_SIN_EVEN_Q30[j + 1u];
-    uint32_t sum = e0 + e1;
-    int32_t odd = (int32_t)((sum >> 1) + (((sum >> FX_SIN_ODD_SHIFT) * FX_SIN_ODD_K) >> 16))
-        + FX_SIN_ODD_RES[j];
+    uint32_t j = b >> 1, e0 = sin_even(j), e1 = sin_even(j + 1u);
+    int32_t odd = sin_between(e0, e1, FX_SIN_ODD_K, FX_SIN_ODD_RES[j]);
     if (b & 1u) {
         *lo = odd;
         *hi = (int32_t)e1;

@@ -24,6 +24,13 @@ extern const int32_t FX_SIN_EVEN_Q30[513];
 extern const int8_t FX_SIN_ODD_RES[512];
 #define FX_SIN_ODD_SHIFT 12
 #define FX_SIN_ODD_K 158u
+/* FX_SIN_SPARSE (the M0+'s fixed build, cortexm.mk): of the even entries only every other
+ * one is stored (FX_SIN_KNOT_Q30: fx.SIN_TABLE_Q30[4k]), the ones between as the int8
+ * difference from the same estimate over two intervals (FX_SIN_MID_K: 1/cos(pi / 1024));
+ * 768 B less flash, a few instructions more a lookup */
+extern const int32_t FX_SIN_KNOT_Q30[257];
+extern const int8_t FX_SIN_MID_RES[256];
+#define FX_SIN_MID_K 632u
 
 /* does x fit an int32 (fx.fits_int32; the OVF_BIAS word of the laws, one value) */
 #define FX_FITS32(x) ((x) >= FX_INT32_MIN && (x) <= FX_INT32_MAX)
