@@ -84,14 +84,32 @@ def test_angles_are_pythons():
 def test_every_sine_table_entry_is_pythons():
     """Every interval of the table at both ends and inside: the C core keeps the quarter
     wave as knots and int16 differences, so each of its 1025 entries is checked."""
-    sincos = _fn("fx_sincos_q30", (ctypes.c_uint32, ctypes.POINTER(I64), ctypes.POINTER(I64)),
-                 None)
+    _every_interval(_fn("fx_sincos_q30",
+                        (ctypes.c_uint32, ctypes.POINTER(I64), ctypes.POINTER(I64)), None))
+
+
+def _every_interval(sincos):
     s, c = I64(), I64()
     for i in range(4096):
         for low in (0, 1, 1 << 19, (1 << 20) - 1):
             bam = (i << 20) | low
             sincos(bam, ctypes.byref(s), ctypes.byref(c))
             assert (s.value, c.value) == fx.sincos_q30(bam), bam
+
+
+def test_every_sine_table_entry_of_the_sparse_layout_is_pythons(tmp_path):
+    """The M0+'s fixed build keeps a quarter of the even entries (fx.h FX_SIN_SPARSE): fx.c
+    built so for the host, every interval checked as above."""
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is not installed")
+    lib = tmp_path / "fx_sparse.so"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror", "-O2",
+                    "-DFX_SIN_SPARSE", "-fPIC", "-shared", f"-I{SRC}", f"-I{ROOT / 'firmware_c' / 'include'}",
+                    "-o", str(lib), str(SRC / "fx.c"), str(SRC / "fx_tables.c")], check=True,
+                   capture_output=True)
+    sincos = ctypes.CDLL(str(lib)).fx_sincos_q30
+    sincos.argtypes, sincos.restype = (ctypes.c_uint32, ctypes.POINTER(I64), ctypes.POINTER(I64)), None
+    _every_interval(sincos)
 
 
 def test_the_core_uses_no_heap_float_or_other_libc():

@@ -24,10 +24,21 @@ def recording(paper_flut):
     return pil.record(SCENARIO, "fuzzy", paper_flut, duration_s=1.0)
 
 
-@pytest.fixture(scope="module", params=cross.CORES)
-def image(request, recording, paper_flut, tmp_path_factory):
-    return cross.build(request.param, paper_flut, out_root=tmp_path_factory.mktemp("fixed"),
-                       fixed=recording.config)
+@pytest.fixture(scope="module")
+def images(recording, paper_flut, tmp_path_factory):
+    """The fixed image of each core, built once when a test first needs it."""
+    root, built = tmp_path_factory.mktemp("fixed"), {}
+
+    def get(core):
+        if core not in built:
+            built[core] = cross.build(core, paper_flut, out_root=root, fixed=recording.config)
+        return built[core]
+    return get
+
+
+@pytest.fixture(params=cross.CORES)
+def image(request, images):
+    return images(request.param)
 
 
 def test_fixed_build_answers_equal_firmware_py(image, recording, tmp_path):
@@ -59,24 +70,22 @@ def test_fixed_build_refuses_another_config(image, recording, tmp_path):
         pil.run(rec, image.core, image.elf, workdir=tmp_path)
 
 
-def test_the_builds_check_of_the_generated_data_fails_on_a_changed_value(paper_flut, tmp_path):
-    """fixed-check compares the header with what the start-up computes: one number of the
-    calibration changed is caught; the generator refuses a field it does not know."""
-    require(cross.toolchain())
-    argv = ["make", "-s", "-C", str(cross.ROOT), "-f", "firmware_c/cortexm.mk", "FIXED=1",
-            f"OUT={tmp_path}", f"TABLE={paper_flut}", "KINDS=rules", "FIXED_CONFIG=lag_ticks=0"]
-    subprocess.run(argv + [f"{tmp_path}/fw_fixed.h"], check=True, capture_output=True)
-    header = (tmp_path / "fw_fixed.h").read_text()
-    ok = subprocess.run(argv + ["fixed-check", f"FIXED_H={tmp_path}/fw_fixed.h"],
-                        capture_output=True, text=True)
-    assert ok.returncode == 0, ok.stderr
-    assert ".lag_ticks" not in header and "{0, 50, 0, 1," in header   # lag_ticks=0 applied
+def test_the_builds_check_of_the_generated_data_fails_on_a_changed_value(images, recording,
+                                                                         paper_flut):
+    """fixed-check (which every fixed build runs) compares the header with what the
+    start-up computes: one number of the calibration changed is caught; the generator
+    refuses a field it does not know, in one line."""
+    b = images("m4")
+    header = (b.dir / "fw_fixed.h").read_text()
+    assert "{0, 4000, 0, 1," in header          # the recording's stale_ticks, lag_ticks
     bad = header.replace(".tau_limit_q16 = INT64_C(", ".tau_limit_q16 = INT64_C(1", 1)
     assert bad != header
-    (tmp_path / "bad.h").write_text(bad)
-    p = subprocess.run(argv + ["fixed-check", f"FIXED_H={tmp_path}/bad.h"],
-                       capture_output=True, text=True)
+    (b.dir / "bad.h").write_text(bad)
+    p = subprocess.run(["make", "-s", "-C", str(cross.ROOT), "-f", "firmware_c/cortexm.mk",
+                        "FIXED=1", f"OUT={b.dir}", f"TABLE={paper_flut}", "KINDS=rules",
+                        "FIXED_CONFIG=" + " ".join(cross.fixed_args(recording.config)),
+                        "fixed-check", f"FIXED_H={b.dir}/bad.h"], capture_output=True, text=True)
     assert p.returncode != 0 and "the generated calibration differs" in p.stderr
-    p = subprocess.run([str(tmp_path / "host" / "fixed_gen"), str(paper_flut), "lag=0"],
+    p = subprocess.run([str(b.dir / "host" / "fixed_gen"), str(paper_flut), "lag=0"],
                        capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "lag=0" in p.stderr

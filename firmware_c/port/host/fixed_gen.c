@@ -120,13 +120,17 @@ void fw_hal_send(void *ctx, uint32_t id, const uint8_t *data, uint8_t len)
     (void)ctx, (void)id, (void)data, (void)len;
 }
 
-static void ints(const char *name, const int64_t *v, int n)
+typedef struct {
+    const char *name;
+    int64_t v;
+} field_t;
+#define F(p, x) {#x, (p)->x}
+
+static void fields(const field_t *f, int n)
 {
     int k;
-    printf("    .%s = {", name);
     for (k = 0; k < n; k++)
-        printf("%sINT64_C(%lld)", k ? ", " : "", (long long)v[k]);
-    printf("},\n");
+        printf("    .%s = INT64_C(%lld),\n", f[k].name, (long long)f[k].v);
 }
 
 static void words(const char *name, const uint32_t *v, int n)
@@ -288,28 +292,22 @@ int main(int argc, char **argv)
         printf("}},\n");
     }
     printf("    .cal_off = %lu, .n_cal = %u};\n\n", (unsigned long)a->cal_off, a->n_cal);
-    printf("const fw_calibration_t fw_fixed_cal = {\n");
-    printf("    .enc_mask = INT64_C(%lld), .enc_half = INT64_C(%lld), .period_us = INT64_C(%lld),\n",
-           (long long)c->enc_mask, (long long)c->enc_half, (long long)c->period_us);
-    printf("    .kv = INT64_C(%lld), .kw = INT64_C(%lld), .th48_per_count = INT64_C(%lld),\n",
-           (long long)c->kv, (long long)c->kw, (long long)c->th48_per_count);
-    printf("    .m_per_count_q48 = INT64_C(%lld), .rate_q16 = INT64_C(%lld), .m_q16 = INT64_C(%lld),\n",
-           (long long)c->m_per_count_q48, (long long)c->rate_q16, (long long)c->m_q16);
-    printf("    .i_q16 = INT64_C(%lld), .md_q16 = INT64_C(%lld), .r_q24 = INT64_C(%lld),\n",
-           (long long)c->i_q16, (long long)c->md_q16, (long long)c->r_q24);
-    printf("    .r_over_half_track_q24 = INT64_C(%lld), .tau_limit_q16 = INT64_C(%lld),\n",
-           (long long)c->r_over_half_track_q24, (long long)c->tau_limit_q16);
-    ints("classical", c->classical, 4);
-    printf("    .max_wheel_q16 = INT64_C(%lld), .cpr = INT64_C(%lld), .dt = INT64_C(%lld), "
-           ".w = INT64_C(%lld)};\n\n", (long long)c->max_wheel_q16, (long long)c->cpr,
-           (long long)c->dt, (long long)c->w);
-    printf("const fw_supervisor_t fw_fixed_sup = {\n");
-    printf("    .lim = INT64_C(%lld), .window2 = INT64_C(%lld), .window_us = INT64_C(%lld),\n",
-           (long long)s->lim, (long long)s->window2, (long long)s->window_us);
-    printf("    .top = INT64_C(%lld), .start = INT64_C(%lld), .shape_k = INT64_C(%lld),\n",
-           (long long)s->top, (long long)s->start, (long long)s->shape_k);
-    printf("    .over = INT64_C(%lld), .brake_k = INT64_C(%lld), .stop_us = INT64_C(%lld)};\n",
-           (long long)s->over, (long long)s->brake_k, (long long)s->stop_us);
+    {
+        const field_t cal[] = {
+            F(c, enc_mask), F(c, enc_half), F(c, period_us), F(c, kv), F(c, kw),
+            F(c, th48_per_count), F(c, m_per_count_q48), F(c, rate_q16), F(c, m_q16),
+            F(c, i_q16), F(c, md_q16), F(c, r_q24), F(c, r_over_half_track_q24),
+            F(c, tau_limit_q16), F(c, max_wheel_q16), F(c, cpr), F(c, dt), F(c, w)};
+        const field_t sup[] = {
+            F(s, lim), F(s, window2), F(s, window_us), F(s, top), F(s, start), F(s, shape_k),
+            F(s, over), F(s, brake_k), F(s, stop_us)};
+        printf("const fw_calibration_t fw_fixed_cal = {\n");
+        fields(cal, (int)(sizeof cal / sizeof cal[0]));
+        ARR("classical", c->classical, 4);
+        printf("};\n\nconst fw_supervisor_t fw_fixed_sup = {\n");
+        fields(sup, (int)(sizeof sup / sizeof sup[0]));
+        printf("};\n");
+    }
     free(data);
     return 0;
 }
