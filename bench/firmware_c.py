@@ -19,6 +19,10 @@
 5. --fuzz N: hil.studies.fuzz's N frames into firmware_py and the C core side by side (fuzz_twins):
    the differences in answers, counters and fault codes (none expected).
 
+6. The fixed build of each core (cortexm.mk FIXED=1, cores.*.fixed): the recording's
+   config, the parsed table and its calibration compiled in; flash, RAM, stack and the PIL
+   run of each mode, as above.
+
 Targets (the project's, not tests): M4 fuzzy tick <= 5,000 instructions median, <= 8,000 max;
 M0+ <= 20,000 max; flash <= 24 KiB with the rules table, RAM <= 2 KiB, stack <= 1 KiB; host C
 tick <= 1/20 of firmware_py's.
@@ -267,6 +271,12 @@ def main() -> int:
         f["identical"] = not f["differences"]
         f["wall_s"] = round(time.monotonic() - t, 1)
         res["fuzz_twins"] = f
+    # what this run did not measure is kept from the results file, marked as such (the
+    # real-time run needs a quiet machine; the fuzzer takes minutes)
+    old = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
+    for key in ("realtime_1khz", "fuzz_twins"):
+        if key not in res and key in old:
+            res[key] = {**old[key], "kept_from_an_earlier_run": True}
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
     ok = res.get("fuzz_twins", {}).get("identical", True) and all(
         h["answers_identical"] for h in res["host"].values()) and all(
@@ -278,7 +288,12 @@ def main() -> int:
           f"{m4['modes']['fuzzy']['insns_per_tick_median']}/{m4['modes']['fuzzy']['insns_per_tick_max']} "
           f"instructions (median/max), M0+ max {m0['modes']['fuzzy']['insns_per_tick_max']}; "
           f"flash {m4['flash_bytes']} B, RAM {m4['ram_bytes']} B, stack "
-          f"{m4['stack_worst_bytes_static']} B (M4); identical answers: {ok} -> {a.out}")
+          f"{m4['stack_worst_bytes_static']} B (M4); fixed build: flash M4 "
+          f"{m4['fixed']['flash_bytes']} B, M0+ {m0['fixed']['flash_bytes']} B, M4 fuzzy "
+          f"{m4['fixed']['modes']['fuzzy']['insns_per_tick_median']}/"
+          f"{m4['fixed']['modes']['fuzzy']['insns_per_tick_max']}, M0+ max "
+          f"{m0['fixed']['modes']['fuzzy']['insns_per_tick_max']}; identical answers: {ok} "
+          f"-> {a.out}")
     return 0 if ok else 1
 
 

@@ -92,10 +92,12 @@ $(OUT)/fw_table_image.h: $(TABLE)
 # the fixed build's data: the generator and its check run on the build machine; the
 # config is kept in a file that changes only with it, so that a new FIXED_CONFIG remakes it
 ifneq ($(FIXED),)
-$(shell mkdir -p $(OUT) && (echo '$(FIXED_CONFIG)' | cmp -s - $(OUT)/fixed.cfg || echo '$(FIXED_CONFIG)' > $(OUT)/fixed.cfg))
+$(shell mkdir -p $(OUT) && (echo '$(FIXED_CONFIG)' | cmp -s - $(OUT)/fixed.cfg \
+    || echo '$(FIXED_CONFIG)' > $(OUT)/fixed.cfg))
 HOST_FLAGS := -std=c99 -Wall -Wextra -Wconversion -Werror -O1 $(FW_CAPS) $(FW_KINDS_DEF) \
               -I$(INC_DIR) -I$(SRC_DIR)
-$(OUT)/host/fixed_gen: firmware_c/port/host/fixed_gen.c $(CORE_SRC) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h)
+$(OUT)/host/fixed_gen: firmware_c/port/host/fixed_gen.c $(CORE_SRC) firmware_c/cortexm.mk \
+                       $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h)
 	mkdir -p $(OUT)/host
 	$(HOST_CC) $(HOST_FLAGS) -o $@ $< $(CORE_SRC)
 

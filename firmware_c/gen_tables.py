@@ -8,7 +8,8 @@ are stored (FX_SIN_EVEN_Q30) and each odd one as the small difference (FX_SIN_OD
 from what its two even neighbours give in 32-bit integers (fx.c sin_odd: the chord's
 midpoint scaled by 1/cos of one interval): 2.5 KiB of flash instead of 4 (16 for the whole
 table). The sparse layout (FX_SIN_SPARSE, the M0+'s fixed build) stores every fourth entry
-and rebuilds the even ones between the same way over two intervals: 1.75 KiB. render() refuses a difference that does not fit int8; the C reconstruction is
+and rebuilds the even ones between the same way over two intervals: 1.75 KiB. render()
+refuses a difference that does not fit int8; the C reconstruction is
 checked against firmware_py at every interval (tests/test_fwc_core.py).
 
     python3 firmware_c/gen_tables.py          # rewrites the file

@@ -243,7 +243,8 @@ int main(int argc, char **argv)
            " * node's start-up computes them, and the table's bytes that the tick reads (those\n"
            " * from offset %lu to the CRC; the offsets from there): fw_node.h FW_FIXED. */\n",
            argv[1], (unsigned long)base);
-    printf("#include \"fw_node.h\"\n\nconst uint8_t fw_fixed_image[%lu] = {", (unsigned long)art.len);
+    printf("#include \"fw_node.h\"\n\nconst uint8_t fw_fixed_image[%lu] = {",
+           (unsigned long)art.len);
     for (i = 0; i < art.len; i++)
         printf("%s%u", i % 16 ? ", " : i ? ",\n    " : "\n    ", data[base + i]);
     printf("};\n\nconst uint32_t fw_fixed_crc = 0x%08lxu;\n\n",
