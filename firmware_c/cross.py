@@ -299,9 +299,14 @@ def main(argv=None) -> int:
     p.add_argument("--opt", choices=OPTS, default="mixed",
                    help="mixed (default): the tick's files at -O2, the rest at -Os; or "
                         "every file at -O2 or -Os")
+    p.add_argument("--fixed", action="store_true",
+                   help="the fixed build (cortexm.mk FIXED=1) with FirmwareConfig's "
+                        "defaults compiled in")
     a = p.parse_args(argv)
     try:
-        b = build(a.core, a.table, a.opt)
+        if a.fixed:
+            from firmware_py.controller import FirmwareConfig
+        b = build(a.core, a.table, a.opt, fixed=FirmwareConfig() if a.fixed else None)
     except CrossError as exc:
         print(f"cross: error: {exc}", file=sys.stderr)
         return 2

@@ -274,10 +274,13 @@ def main(argv=None) -> int:
     p.add_argument("--core", choices=tuple(MACHINES), default="m4")
     p.add_argument("--duration-s", type=float, default=None,
                    help="only the scenario's first seconds (default: all of it)")
+    p.add_argument("--fixed", action="store_true",
+                   help="the fixed build (cortexm.mk FIXED=1): the run's config and the "
+                        "parsed table compiled in (docs/deploy.md)")
     a = p.parse_args(argv)
     try:
-        elf = cross.build(a.core, a.table).elf
         rec = record(a.scenario, a.mode, a.table, a.duration_s)
+        elf = cross.build(a.core, a.table, fixed=rec.config if a.fixed else None).elf
         res = run(rec, a.core, elf)
     except (UserError, cross.CrossError) as exc:
         print(f"pil: error: {exc}", file=sys.stderr)
