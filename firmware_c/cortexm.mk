@@ -24,9 +24,11 @@ FIXED_CONFIG ?=
 HOST_CC ?= gcc
 HOT_FIXED_m4     := fuzzy_rules fx laws wire
 HOT_FIXED_m0plus :=
-# and on the M0+ the sine table's sparse layout (fx.h FX_SIN_SPARSE: 768 B less)
+# and on the M0+ the sine table's sparse layout (fx.h FX_SIN_SPARSE: 768 B less), and no
+# function inlined only for being called once (its frame then adds to the caller's, which
+# under LTO took the M0+'s fw_node_on_frame over 1 KiB of stack; 180 B less code too)
 FIXED_CFLAGS_m4     :=
-FIXED_CFLAGS_m0plus := -DFX_SIN_SPARSE
+FIXED_CFLAGS_m0plus := -DFX_SIN_SPARSE -fno-inline-functions-called-once
 # speed where the tick spends its instructions, size everywhere else (start-up, the
 # table's checks, the commands, the frames): the files of HOT at HOT_OPT, the rest at OPT.
 # These HOT files hold nearly all of a fuzzy tick's instructions on the M4 (its plugin
@@ -73,12 +75,19 @@ PORT_SRC := $(PORT_DIR)/startup.c $(PORT_DIR)/semihost.c $(PORT_DIR)/fw_table.c 
 OBJS     := $(patsubst %.c,$(OUT)/obj/%.o,$(notdir $(CORE_SRC) $(PORT_SRC)))
 FIXED_DEF := $(if $(FIXED),-DFW_FIXED $(FIXED_CFLAGS_$(CORE)))
 FIXED_HDR := $(if $(FIXED),$(OUT)/fw_fixed.h)
-CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(LTO) $(FW_CAPS) $(FW_KINDS_DEF) $(FIXED_DEF) \
+CFLAGS   := -std=c99 -Wall -Wextra -Wconversion -Werror $(CPU) $(FW_CAPS) $(FW_KINDS_DEF) $(FIXED_DEF) \
             -ffunction-sections -fdata-sections -fno-common -fstack-usage -fcallgraph-info=su \
             -fno-tree-loop-distribute-patterns \
             -I$(INC_DIR) -I$(SRC_DIR) -I$(PORT_DIR) -I$(OUT)
 LDFLAGS  := $(CPU) $(LTO) -nostartfiles --specs=nano.specs -Wl,--gc-sections \
             -L$(PORT_DIR) -T$(LDS) -Wl,-Map=$(OUT)/pil.map
+# under LTO the code is generated at the link: its stack usage and call graph too. The PIL
+# program is no part of the firmware and stays out of it, so that the node's entry points
+# stay functions of their own (a port calls them from its own code) with their own bounds
+NO_LTO   := pil_main semihost startup
+ifneq ($(LTO),)
+LDFLAGS  += -fstack-usage -fcallgraph-info=su -dumpdir $(OUT)/obj/lto-
+endif
 
 vpath %.c $(SRC_DIR) $(PORT_DIR)
 
@@ -117,7 +126,8 @@ endif
 
 $(OUT)/obj/%.o: %.c $(OUT)/fw_table_image.h $(FIXED_HDR) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h $(PORT_DIR)/*.h)
 	mkdir -p $(OUT)/obj
-	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(HOT_USED)),$(HOT_OPT),$(OPT)) -c $< -o $@
+	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(NO_LTO)),,$(LTO)) \
+	    $(if $(filter $(basename $(notdir $<)),$(HOT_USED)),$(HOT_OPT),$(OPT)) -c $< -o $@
 
 $(OUT)/pil.elf: $(OBJS) $(PORT_DIR)/$(LDS) $(PORT_DIR)/cortexm.ld
 	$(CROSS)gcc $(LDFLAGS) -o $@ $(OBJS)

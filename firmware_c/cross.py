@@ -285,6 +285,10 @@ def worst_stack(b: Build, roots=ENTRY_POINTS) -> dict:
 
 def figures(b: Build) -> dict:
     st = worst_stack(b)
+    if not st:
+        # LTO inlined the entry points into the PIL program's main: the bound from the
+        # reset handler holds them all, the PIL program's own frames included
+        st = worst_stack(b, roots=("Reset_Handler",))
     return {"core": b.core, **memory(b), "stack": st,
             "stack_worst_bytes": max((v["bytes"] for v in st.values()), default=None),
             "forbidden_symbols": forbidden(b.elf)}
