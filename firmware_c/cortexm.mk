@@ -126,8 +126,7 @@ endif
 
 $(OUT)/obj/%.o: %.c $(OUT)/fw_table_image.h $(FIXED_HDR) firmware_c/cortexm.mk $(wildcard $(INC_DIR)/*.h $(SRC_DIR)/*.h $(PORT_DIR)/*.h)
 	mkdir -p $(OUT)/obj
-	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(NO_LTO)),,$(LTO)) \
-	    $(if $(filter $(basename $(notdir $<)),$(HOT_USED)),$(HOT_OPT),$(OPT)) -c $< -o $@
+	$(CROSS)gcc $(CFLAGS) $(if $(filter $(basename $(notdir $<)),$(NO_LTO)),,$(LTO)) $(if $(filter $(basename $(notdir $<)),$(HOT_USED)),$(HOT_OPT),$(OPT)) -c $< -o $@
 
 $(OUT)/pil.elf: $(OBJS) $(PORT_DIR)/$(LDS) $(PORT_DIR)/cortexm.ld
 	$(CROSS)gcc $(LDFLAGS) -o $@ $(OBJS)
