@@ -538,6 +538,9 @@ def _defuzz(out: _Output, cut: np.ndarray, method: str, term_set=None, imp: str 
     n = cut.shape[0]
     ts = list(range(cut.shape[1])) if term_set is None else term_set
     active = [t for t in range(cut.shape[1]) if not np.isnan(cut[0, t])]
+    if imp not in ("min", "prod") or agg not in ("max", "sum", "probor"):
+        from lut_gen.mamdani_general import defuzz_general
+        return defuzz_general(out, cut, method, ts, active, imp, agg, MAX_SET_EPS * out.var.span)
     if agg not in ("max", "sum"):
         out = out.refined(PROBOR_SPLIT)
     u = out.u

@@ -30,6 +30,39 @@ Q_ZERO = 1e-12
 ZOOM, ZOOM_ROUNDS = 17, 14  # a peak's window: this many points, shrunk 8x a round (2d -> 1e-16)
 METHODS = ("centroid", "bisector", "mom", "som", "lom")
 
+# the T-norms (implication of a set m by its level c) and S-norms (aggregation) by their
+# definitions (fuzzylite's, MATLAB's min / prod / max / probor / sum), written out here
+IMPLY = {
+    "min": np.minimum,
+    "prod": np.multiply,
+    "einstein_product": lambda c, m: c * m / (2.0 - (c + m - c * m)),
+    "hamacher_product": lambda c, m: np.divide(c * m, c + m - c * m, out=np.zeros(np.broadcast(c, m).shape),
+                                               where=(c + m - c * m) != 0),
+    "bounded_difference": lambda c, m: np.maximum(0.0, c + m - 1.0),
+    "drastic_product": lambda c, m: np.where(c == 1.0, m, np.where(m == 1.0, c, 0.0)),
+    "nilpotent_minimum": lambda c, m: np.where(c + m > 1.0, np.minimum(c, m), 0.0),
+}
+AGGREGATE = {
+    "max": np.maximum,
+    "sum": np.add,
+    "probor": lambda a, b: a + b - a * b,
+    "einstein_sum": lambda a, b: (a + b) / (1.0 + a * b),
+    "hamacher_sum": lambda a, b: np.divide(a + b - 2.0 * a * b, 1.0 - a * b, out=np.ones(np.broadcast(a, b).shape),
+                                           where=(1.0 - a * b) != 0),
+    "bounded_sum": lambda a, b: np.minimum(1.0, a + b),
+    "drastic_sum": lambda a, b: np.where(a == 0.0, b, np.where(b == 0.0, a, 1.0)),
+    "nilpotent_maximum": lambda a, b: np.where(a + b < 1.0, np.maximum(a, b), 1.0),
+}
+# near 1 these are smooth (many rules: within 1e-10 of 1): their maximum is taken on the
+# distance from 1, R, as a product of the implied sets' own distances q = 1 - g
+# (Einstein: R_a R_b / (1 + a b); Hamacher: R_a R_b / (R_a + R_b - R_a R_b))
+REST = {
+    "probor": lambda r, q, a, g: r * q,
+    "einstein_sum": lambda r, q, a, g: r * q / (1.0 + a * g),
+    "hamacher_sum": lambda r, q, a, g: np.divide(r * q, r + q - r * q, out=np.zeros(np.broadcast(r, q).shape),
+                                                 where=(r + q - r * q) > 0),
+}
+
 
 class Dense:
     """Output j of spec, its term -> set map and operators, on a grid of `grid` points."""
@@ -46,6 +79,10 @@ class Dense:
         self.x = np.linspace(0.0, 1.0, grid)
         self.d = self.x[1] - self.x[0]
         self.m = self.sets_at(self.x)
+        # where a set is 1 (its vertices are universe samples): a drastic product of a
+        # triangle is its cut there alone, a spike no grid point meets; looked at directly
+        mu = np.array([membership(var, s, u) for s in var.sets])
+        self.apex = np.unique((u[(mu >= 1.0).any(axis=0)] - var.lo) / var.span)
         # peaks this close to the top count as maximal (max / sum aggregation; probor's
         # maximum is taken on its distance from 1, _maxima_probor)
         self.peak_tie = PEAK_TIE
@@ -59,23 +96,23 @@ class Dense:
     def aggregate(self, cut, m) -> np.ndarray:
         """The aggregated set for rows of term levels cut (B, T) where the sets are m
         (n_sets, G) (the same points for every row) or (n_sets, B, P) (points per row)."""
-        f = 0.0
+        f = np.zeros((cut.shape[0], m.shape[-1]))
         for t, s in enumerate(self.term_set):
             c = np.nan_to_num(cut[:, t:t + 1], nan=0.0)
-            g = np.minimum(c, m[s]) if self.imp == "min" else c * m[s]
-            f = np.maximum(f, g) if self.agg == "max" else f + g if self.agg == "sum" else f + g - f * g
-        return np.broadcast_to(f, (cut.shape[0], m.shape[-1])) if np.ndim(f) < 2 else f
+            f = AGGREGATE[self.agg](f, IMPLY[self.imp](c, m[s]))
+        return f
 
     def rest(self, cut, m):
         """probor's 1 - aggregate as the product P = prod(1 - g) (full relative precision
         near 1), and its least factor; both (B, points) as aggregate's."""
-        p, q = 1.0, 1.0
+        shape = (cut.shape[0], m.shape[-1])
+        f, p, q = np.zeros(shape), np.ones(shape), np.ones(shape)
         for t, s in enumerate(self.term_set):
             c = np.nan_to_num(cut[:, t:t + 1], nan=0.0)
-            g = 1.0 - (np.minimum(c, m[s]) if self.imp == "min" else c * m[s])
-            p, q = p * g, np.minimum(q, g)
-        shape = (cut.shape[0], m.shape[-1])
-        return np.broadcast_to(p, shape), np.broadcast_to(q, shape)
+            g = IMPLY[self.imp](c, m[s])
+            p, q = REST[self.agg](p, 1.0 - g, f, g), np.minimum(q, 1.0 - g)
+            f = AGGREGATE[self.agg](f, g)
+        return p, q
 
     def defuzz(self, cut, slack=0.0, parts=("area", "max")) -> dict:
         """Every defuzzifier for each row of cut, with the bounds below (`slack`: an error
@@ -129,7 +166,7 @@ class Dense:
         if "area" in parts:
             out.update(self._areas(x, d, f, rows, slack))
         if "max" in parts:
-            out.update(self._maxima_probor(x, d, cut) if self.agg == "probor" else self._maxima(x, d, f))
+            out.update(self._maxima_probor(x, d, cut) if self.agg in REST else self._maxima(x, d, f, cut))
         return out
 
     def _areas(self, x, d, f, rows, slack) -> dict:
@@ -154,12 +191,13 @@ class Dense:
             out[key] = x[i - 1] + d * w
         return out
 
-    def _maxima(self, x, d, f) -> dict:
+    def _maxima(self, x, d, f, cut) -> dict:
         """mom, som, lom (see defuzz). Only the points near the top are looked at: they are
         gathered (row, column) first, everything after is on those."""
         n, p = f.shape
         slope = np.abs(np.diff(f, axis=1)).max(axis=1) / d
-        top = f.max(axis=1)
+        fa = self.aggregate(cut, self.sets_at(self.apex))
+        top = np.maximum(f.max(axis=1), fa.max(axis=1, initial=-np.inf))
         rs, s_, e_ = _run_ends(x, f, top)
         # candidates for a peak: above the point before it, and not below the top by more
         # than the steepest cell (no farther from a maximal point)
@@ -185,8 +223,8 @@ class Dense:
         top_h = top.copy()
         np.maximum.at(top_h, rp[peak], h[peak])
         peak &= h >= top_h[rp] - self.peak_tie
-        rp, cp = rp[peak], cp[peak]
-        return _max_set(n, d, rs, s_, e_, rp, x[cp])
+        ra, ia = np.nonzero(fa >= top_h[:, None] - self.peak_tie)
+        return _max_set(n, d, rs, s_, e_, *_with_apex(rp[peak], x[cp[peak]], ra, self.apex[ia], d))
 
 
     def _maxima_probor(self, x, d, cut) -> dict:
@@ -213,12 +251,22 @@ class Dense:
         p = np.where(q <= Q_ZERO, 0.0, p)
         hz = np.where(qk <= Q_ZERO, 0.0, hz) if rp.size else np.zeros(0)
         xz = xz if rp.size else np.zeros(0)
-        low = p.min(axis=1)
+        pa, qa = self.rest(cut, self.sets_at(self.apex))
+        pa = np.where(qa <= Q_ZERO, 0.0, pa)
+        low = np.minimum(p.min(axis=1), pa.min(axis=1, initial=np.inf))
         np.minimum.at(low, rp, hz)
         tie = low * P_TIE
         rs, s_, e_ = _run_ends(x, -p, -low, tie)
         keep = hz <= low[rp] + tie[rp]
-        return _max_set(n, d, rs, s_, e_, rp[keep], xz[keep])
+        ra, ia = np.nonzero(pa <= (low + tie)[:, None])
+        return _max_set(n, d, rs, s_, e_, *_with_apex(rp[keep], xz[keep], ra, self.apex[ia], d))
+
+
+def _with_apex(rp, xp, ra, xa, d):
+    """The maximal peaks found on the grid (row rp at xp) and the maximal apexes (ra, xa):
+    a grid peak within a cell of an apex is that apex."""
+    near = ((rp[:, None] == ra[None, :]) & (np.abs(xp[:, None] - xa[None, :]) <= d)).any(axis=1)
+    return np.concatenate([rp[~near], ra]), np.concatenate([xp[~near], xa])
 
 
 def _max_set(n, d, rs, s_, e_, rp, xp) -> dict:

@@ -22,6 +22,7 @@ import pytest
 from dense_defuzz import METHODS, Dense, cut_vectors
 from lut_gen.fis_io import read_fis
 from lut_gen.mamdani import FIS, PROBOR_SPLIT
+from lut_gen.mamdani_general import SPLIT
 from specfmt.fis_spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -42,6 +43,10 @@ CASES = [("paper", None, None), ("hvac_4in", None, None), ("mf_zoo", None, None)
 CASES += [("paper", imp, agg) for imp in ("min", "prod") for agg in ("max", "sum", "probor")
           if (imp, agg) != ("min", "max")]
 
+
+CURVED_AGG = ("probor", "einstein_sum", "hamacher_sum")
+CURVED_IMP = ("einstein_product", "hamacher_product")
+assert PROBOR_SPLIT == SPLIT
 
 _CACHE: dict = {}
 
@@ -64,11 +69,12 @@ def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
                  lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid))
     dn_max = _cached(("dense", id(spec), j, grid_max), spec,
                      lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid_max))
-    # probor is a product of edges between the evaluator's points, not a straight line: the
-    # evaluator splits its sample intervals (step h), so its areas are off by
+    # probor is a product of edges between the evaluator's points, not a straight line (so
+    # are the Einstein and Hamacher norms): the evaluator splits its sample intervals (step h,
+    # the same split for every curved aggregate), so its areas are off by
     # h^2 / 12 * integral |f''| (that integral from the dense second differences); its
     # maximum is exact (at its points, where log(1 - f) is concave between them)
-    if spec.aggregation == "probor":
+    if spec.aggregation in CURVED_AGG or spec.implication in CURVED_IMP:
         h = 1.0 / ((spec.output_samples - 1) * PROBOR_SPLIT)
         e_eval = h * h / 12 * np.abs(np.diff(dn.aggregate(cuts, dn.m), 2, axis=1)).sum(axis=1) / dn.d
     else:
@@ -88,7 +94,10 @@ def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
         else:
             dist = np.abs(v - dmax[method])
             out = dist - dmax["max_bound"]
-        res[method] = (np.nan_to_num(np.maximum(out - FLOAT, 0.0), nan=1.0), np.nan_to_num(dist, nan=1.0))
+        # no area (a drastic product of triangles is spikes alone): no centroid, no bisector
+        none = np.isnan(v) & np.isnan(dense["centroid"]) & (method in ("centroid", "bisector"))
+        res[method] = (np.where(none, 0.0, np.nan_to_num(np.maximum(out - FLOAT, 0.0), nan=1.0)),
+                       np.where(none, 0.0, np.nan_to_num(dist, nan=1.0)))
     return res
 
 

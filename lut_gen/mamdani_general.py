@@ -1,0 +1,285 @@
+"""The aggregate of any implication and aggregation the evaluator accepts, defuzzified.
+
+lut_gen.mamdani computes the min / prod implication under max, sum and probor aggregation
+from each piece's own geometry (cut crossings, clipped corners). The other T-norms and
+S-norms bend or jump where one of their comparisons flips: bounded_difference where
+c + m = 1, nilpotent_minimum there and where m = c, drastic_product where m leaves 1; the
+bounded sum where the running sum reaches 1, the nilpotent maximum where the running value
+and the next set reach 1, the drastic sum where a second set starts, the maximum where the
+sets cross. Einstein's and Hamacher's products and sums are smooth but curved.
+
+So here the aggregate is taken between points where none of those comparisons flips: the
+output universe with each sample interval split in SPLIT (the sets are linear between
+the samples), and every point where a comparison flips, found by bisection of the
+comparisons' values to adjacent floats. The two floats of a flip are both kept, so a jump
+is a step of zero width and a kink a corner. Between two points the aggregate is smooth:
+the centroid and bisector integrate it as straight lines through the points (trapezoid
+error h^2 / 12 * integral |f''| with h the split step); the maximum is refined inside the
+pieces around the top by golden-section search, since a curved piece (a Hamacher product,
+a sum of concave edges) may peak between its ends.
+
+Ties for mom / som / lom: probor, the Einstein and the Hamacher sum near 1 (many rules)
+are compared on their distance from 1, R = 1 - aggregate, computed as a product of the
+implied sets' own distances (full relative precision), within REST_TIE of its least
+value, as probor's maximum in lut_gen.mamdani; every other aggregation within MAX_TIE of
+its top (a bounded, drastic or nilpotent sum saturates at exactly 1).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SPLIT = 8               # sample intervals split in this many (curved pieces: trapezoid error / 64)
+BISECT = 64             # halvings of a flip's interval: down to adjacent floats
+ROUNDS = 4              # flips found in one interval per pass; another pass for a second one
+GOLDEN = 60             # golden-section steps of a peak's refinement (0.618^60 ~ 3e-13 of 2h)
+PEAKS = 8               # pieces refined per row, best first
+ROWS = 128              # rows per pass (memory: rows x points x terms)
+MAX_TIE = 1e-12
+REST_TIE = 1e-9
+RELATIVE = ("probor", "einstein_sum", "hamacher_sum")
+
+
+def _t_flips(imp, c, m):
+    """The comparisons inside the T-norm imp(c, m) (besides g > 0, always checked)."""
+    if imp == "min":
+        return (m >= c,)
+    if imp == "bounded_difference":
+        return (c + m > 1.0,)
+    if imp == "drastic_product":
+        return (m >= 1.0,)
+    if imp == "nilpotent_minimum":
+        return (c + m > 1.0, m >= c)
+    return ()
+
+
+def _s_step(agg, f, r, g):
+    """One step of the aggregation fold: (f, R = 1 - f with full relative precision where
+    the aggregation is one of RELATIVE, its comparisons)."""
+    q = 1.0 - g
+    if agg == "max":
+        return np.maximum(f, g), np.minimum(r, q), (g > f,)
+    if agg == "sum":
+        return f + g, r, ()
+    if agg == "probor":
+        return f + g - f * g, r * q, ()
+    if agg == "einstein_sum":
+        return (f + g) / (1.0 + f * g), r * q / (1.0 + f * g), ()
+    if agg == "hamacher_sum":
+        den = r + q - r * q
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rr = np.where(den > 0, r * q / np.where(den > 0, den, 1.0), 0.0)
+        return 1.0 - rr, rr, ()
+    if agg == "bounded_sum":
+        return np.minimum(1.0, f + g), r, (f + g >= 1.0,)
+    if agg == "drastic_sum":
+        low = np.minimum(f, g) == 0.0
+        return np.where(low, np.maximum(f, g), 1.0), r, ()
+    if agg == "nilpotent_maximum":
+        low = f + g < 1.0
+        return np.where(low, np.maximum(f, g), 1.0), r, (low, g > f)
+    raise ValueError(f"unknown aggregation {agg!r}")
+
+
+class _Aggregate:
+    """Rows of term levels c (N, T) on output `out`: the aggregate anywhere."""
+
+    def __init__(self, out, c, sets, imp, agg):
+        from lut_gen.mamdani import NORMS
+        self.u, self.m, self.c, self.sets = out.u, out.m, c, sets
+        self.imply, self.imp, self.agg = NORMS[imp], imp, agg
+
+    def at(self, x, rows=None):
+        """(f, R) at points x (n, P) of rows `rows` (default: every row)."""
+        return self._fold(x, rows)[:2]
+
+    def term_brackets(self, x):
+        """Every flip of a term's comparisons (its T-norm's and g > 0) between two points of
+        x (n, P), bracketed by adjacent floats: (rows, (k, 2) points). Terms on one set
+        share its memberships (one interpolation per set)."""
+        found = []
+        for s in sorted(set(self.sets)):
+            m = np.interp(x, self.u, self.m[s])
+            rows, k, c, h0 = [], [], [], []
+            for t in (t for t, s_ in enumerate(self.sets) if s_ == s):
+                ct = self.c[:, t:t + 1]
+                h = self._term_hash(ct, m)
+                r_, k_ = _changes(x, h)
+                rows.append(r_), k.append(k_), c.append(ct[r_, 0]), h0.append(h[r_, k_])
+            rows, k, c, h0 = (np.concatenate(v) for v in (rows, k, c, h0))
+            found.append((rows, _bisect(x[rows, k], x[rows, k + 1], h0, lambda z: self._term_hash(
+                c, np.interp(z, self.u, self.m[s])))))
+        return found
+
+    def _term_hash(self, c, m):
+        return _hash(_t_flips(self.imp, c, m) + (self.imply(c, m) > 0.0,), np.shape(m))
+
+    def agg_flips(self, x, rows=None):
+        """A hash of the aggregation's comparisons at points x."""
+        return self._fold(x, rows)[2]
+
+    def _fold(self, x, rows):
+        c = self.c if rows is None else self.c[rows]
+        f = np.zeros(x.shape)
+        r = np.ones(x.shape)
+        flips = []
+        for t, s in enumerate(self.sets):
+            g = self.imply(c[:, t:t + 1], np.interp(x, self.u, self.m[s]))
+            f, r, more = _s_step(self.agg, f, r, g)
+            flips += more
+        if self.agg not in RELATIVE:
+            r = 1.0 - f
+        return f, r, _hash(flips, x.shape)
+
+
+def _hash(bits, shape):
+    h = np.zeros(shape, dtype=np.int64)
+    for b in bits:
+        h = h * np.int64(1000003) + b
+    return h
+
+
+def _changes(x, h):
+    """(rows, k): the intervals of x (n, P) whose ends' hashes h differ (a flip already
+    bracketed by adjacent floats is done)."""
+    return np.nonzero((h[:, 1:] != h[:, :-1]) & (x[:, 1:] > np.nextafter(x[:, :-1], np.inf)))
+
+
+def _bisect(lo, hi, h0, flips):
+    """Intervals [lo, hi] with hash h0 at lo and another at hi, shrunk to adjacent floats by
+    bisection of flips(points): (k, 2)."""
+    for _ in range(BISECT):
+        mid = lo + (hi - lo) / 2
+        if not ((mid > lo) & (mid < hi)).any():
+            break
+        same = flips(mid) == h0
+        lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+    return np.stack([lo, hi], axis=1)
+
+
+def defuzz_general(out, cut, method, ts, active, imp, agg, eps):
+    res = np.empty(cut.shape[0])
+    for s in range(0, cut.shape[0], ROWS):
+        res[s:s + ROWS] = _defuzz_rows(out, cut[s:s + ROWS][:, active], [ts[t] for t in active],
+                                       method, imp, agg, eps)
+    return res
+
+
+def _defuzz_rows(out, c, sets, method, imp, agg, eps):
+    fine = out.refined(SPLIT)
+    ag = _Aggregate(fine, c, sets, imp, agg)
+    # the points of the last rows asked, kept for the next defuzzifier of the same rows
+    key = (imp, agg, tuple(sets), c.tobytes())
+    memo = getattr(fine, "_memo", None)
+    if memo is not None and memo[0] == key:
+        x = memo[1]
+    else:
+        x = _points(ag, fine.u, c.shape[0])
+        fine._memo = (key, x)
+    f, r = ag.at(x)
+    return _defuzz_points(ag, x, f, r, method, agg, eps)
+
+
+def _collapsed(x):
+    """x with each run of adjacent floats (a flip's bracket) at its first point: a jump
+    is a step of zero width, a spike (a drastic product's lone point) has no area."""
+    start = np.ones(x.shape, bool)
+    start[:, 1:] = x[:, 1:] > np.nextafter(x[:, :-1], np.inf)
+    idx = np.maximum.accumulate(np.where(start, np.arange(x.shape[1]), 0), axis=1)
+    return np.take_along_axis(x, idx, axis=1)
+
+
+def _points(ag, u, n):
+    """(n, P) points per row: u, and both floats of every flip between its points."""
+    x = np.broadcast_to(u, (n, u.size)).copy()
+    for _ in range(ROUNDS):
+        found = ag.term_brackets(x)
+        h = ag.agg_flips(x)
+        rows, k = _changes(x, h)
+        found.append((rows, _bisect(x[rows, k], x[rows, k + 1], h[rows, k],
+                                    lambda z: ag.agg_flips(z[:, None], rows)[:, 0])))
+        rows = np.concatenate([r_ for r_, _ in found])
+        if not rows.size:
+            break
+        x = _add(x, rows, np.concatenate([p_ for _, p_ in found]))
+    return x
+
+
+def _defuzz_points(ag, x, f, r, method, agg, eps):
+    from lut_gen.mamdani import _bisector, _maximum
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if method in ("mom", "som", "lom"):
+            x, f, r = _peaks(ag, x, f, r)
+            if agg in RELATIVE:
+                low = r.min(axis=1, keepdims=True)
+                tie = low * (1.0 + REST_TIE)
+                at = r <= tie
+                mid = ag.at((x[:, 1:] + x[:, :-1]) / 2)[1]
+                seg = at[:, 1:] & at[:, :-1] & (mid <= tie)
+            else:
+                tie = f.max(axis=1, keepdims=True) - MAX_TIE
+                at = f >= tie
+                mid = ag.at((x[:, 1:] + x[:, :-1]) / 2)[0]
+                seg = at[:, 1:] & at[:, :-1] & (mid >= tie)
+            return _maximum(_collapsed(x), f, method, eps, at=at, seg=seg)
+        x = _collapsed(x)
+        if method == "centroid":
+            w = np.diff(x, axis=1)
+            area = (w * (f[:, 1:] + f[:, :-1])).sum(axis=1) / 2
+            mom = (w * (f[:, :-1] * (2 * x[:, :-1] + x[:, 1:]) + f[:, 1:] * (x[:, :-1] + 2 * x[:, 1:]))).sum(axis=1) / 6
+            return np.where(area > 0, mom / area, np.nan)
+        if method == "bisector":
+            return _bisector(x, f)
+    raise ValueError(f"unknown defuzzifier {method!r}")
+
+
+def _add(x, rows, new):
+    """x (n, P) with the points new (k, w) of rows `rows` added, sorted (rows with fewer
+    new points padded by their first point, which is already there)."""
+    n, w = x.shape[0], new.shape[1]
+    if not rows.size:
+        return x
+    cnt = np.bincount(rows, minlength=n) * w
+    pad = np.repeat(x[:, :1], max(int(cnt.max()), 1), axis=1)
+    order = np.argsort(rows, kind="stable")
+    rows, new = rows[order], new[order].ravel()
+    rr = np.repeat(rows, w)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    col = np.arange(new.size) - start[rr]
+    pad[rr, col] = new
+    return np.sort(np.concatenate([x, pad], axis=1), axis=1)
+
+
+def _peaks(ag, x, f, r):
+    """The points with, per row, the best value inside each of the pieces around its PEAKS
+    best local maxima (golden-section search on each piece pair)."""
+    score = -r if ag.agg in RELATIVE else f
+    n, p = score.shape
+    left = np.concatenate([np.full((n, 1), -np.inf), score[:, :-1]], axis=1)
+    right = np.concatenate([score[:, 1:], np.full((n, 1), -np.inf)], axis=1)
+    peak = (score >= left) & (score >= right) & ((score > left) | (score > right))
+    cand = np.where(peak, score, -np.inf)
+    k = np.argsort(-cand, axis=1)[:, :PEAKS]
+    ok = np.take_along_axis(cand, k, axis=1) > -np.inf
+    rows = np.repeat(np.arange(n), k.shape[1])[ok.ravel()]
+    k = k.ravel()[ok.ravel()]
+    a, b = x[rows, np.maximum(k - 1, 0)], x[rows, np.minimum(k + 1, p - 1)]
+    phi = (np.sqrt(5.0) - 1) / 2
+
+    def val(z):
+        f_, r_ = ag.at(z[:, None], rows)
+        return (-r_ if ag.agg in RELATIVE else f_)[:, 0]
+
+    c1, c2 = b - phi * (b - a), a + phi * (b - a)
+    v1, v2 = val(c1), val(c2)
+    for _ in range(GOLDEN):
+        go_left = v1 >= v2
+        a, b = np.where(go_left, a, c1), np.where(go_left, c2, b)
+        n1 = np.where(go_left, b - phi * (b - a), c2)
+        n2 = np.where(go_left, c1, a + phi * (b - a))
+        nv = val(np.where(go_left, n1, n2))
+        v1, v2 = np.where(go_left, nv, v2), np.where(go_left, v1, nv)
+        c1, c2 = n1, n2
+    best = np.where(v1 >= v2, c1, c2)
+    x = _add(x, rows, best[:, None])
+    f, r = ag.at(x)
+    return x, f, r
