@@ -31,7 +31,7 @@ import numpy as np
 SPLIT = 8               # sample intervals split in this many (curved pieces: trapezoid error / 64)
 BISECT = 64             # halvings of a flip's interval: down to adjacent floats
 ROUNDS = 4              # flips found in one interval per pass; another pass for a second one
-GOLDEN = 60             # golden-section steps of a peak's refinement (0.618^60 ~ 3e-13 of 2h)
+GOLDEN = 48             # golden-section steps of a peak's refinement (0.618^48 ~ 1e-10 of 2h)
 PEAKS = 8               # pieces refined per row, best first
 ROWS = 128              # rows per pass (memory: rows x points x terms)
 MAX_TIE = 1e-12
@@ -209,17 +209,27 @@ def _defuzz_points(ag, x, f, r, method, agg, eps):
     with np.errstate(divide="ignore", invalid="ignore"):
         if method in ("mom", "som", "lom"):
             x, f, r = _peaks(ag, x, f, r)
-            if agg in RELATIVE:
-                low = r.min(axis=1, keepdims=True)
-                tie = low * (1.0 + REST_TIE)
-                at = r <= tie
-                mid = ag.at((x[:, 1:] + x[:, :-1]) / 2)[1]
-                seg = at[:, 1:] & at[:, :-1] & (mid <= tie)
-            else:
-                tie = f.max(axis=1, keepdims=True) - MAX_TIE
-                at = f >= tie
-                mid = ag.at((x[:, 1:] + x[:, :-1]) / 2)[0]
-                seg = at[:, 1:] & at[:, :-1] & (mid >= tie)
+            rel = agg in RELATIVE
+
+            def score(f_, r_):
+                return -r_ if rel else f_
+
+            s = score(f, r)
+            top = s.max(axis=1)
+            level = (top - np.abs(top) * REST_TIE if rel else top - MAX_TIE)[:, None]
+            # where the aggregate crosses the tie level inside a piece (a curved side near
+            # the top: a Hamacher product of a small cut is within 1e-9 of its cut over
+            # stretches), that crossing too: the maximum set's ends are there
+            at = s >= level
+            rows, k = _changes(x, at.astype(np.int64))
+            lv = level[rows, 0]
+            brk = _bisect(x[rows, k], x[rows, k + 1], at[rows, k].astype(np.int64),
+                          lambda z: (score(*ag.at(z[:, None], rows))[:, 0] >= lv).astype(np.int64))
+            x = _add(x, rows, brk)
+            f, r = ag.at(x)
+            at = score(f, r) >= level
+            mid = score(*ag.at((x[:, 1:] + x[:, :-1]) / 2)) >= level
+            seg = at[:, 1:] & at[:, :-1] & mid
             return _maximum(_collapsed(x), f, method, eps, at=at, seg=seg)
         x = _collapsed(x)
         if method == "centroid":
@@ -250,8 +260,8 @@ def _add(x, rows, new):
 
 
 def _peaks(ag, x, f, r):
-    """The points with, per row, the best value inside each of the pieces around its PEAKS
-    best local maxima (golden-section search on each piece pair)."""
+    """The points with, per row, the best value inside the two pieces around each of its
+    PEAKS best local maxima (golden-section search), where that is above the maximum's own."""
     score = -r if ag.agg in RELATIVE else f
     n, p = score.shape
     left = np.concatenate([np.full((n, 1), -np.inf), score[:, :-1]], axis=1)
@@ -279,7 +289,12 @@ def _peaks(ag, x, f, r):
         nv = val(np.where(go_left, n1, n2))
         v1, v2 = np.where(go_left, nv, v2), np.where(go_left, v1, nv)
         c1, c2 = n1, n2
-    best = np.where(v1 >= v2, c1, c2)
-    x = _add(x, rows, best[:, None])
+    best, v = np.where(v1 >= v2, c1, c2), np.maximum(v1, v2)
+    # kept only where the piece rises above its point by more than a tie: an apex flat to
+    # rounding (a sampled gbellmf is 1e-10 below 1 beside it) stays one point, as it is
+    # at the points alone
+    s0 = score[rows, k]
+    keep = v > (s0 * (1.0 - REST_TIE) if ag.agg in RELATIVE else s0 + MAX_TIE)
+    x = _add(x, rows[keep], best[keep][:, None])
     f, r = ag.at(x)
     return x, f, r

@@ -21,14 +21,18 @@ GRID_MAX = 200_001      # and for mom / som / lom (their bound is d itself): d =
 TIE = 1e-12             # the evaluator's convention: within 1e-12 of the top counts as maximal
 PEAK_TIE = 1e-9         # a peak's height from its edges is exact to rounding: ties within this
 COLLINEAR = 1e-15       # a grid point this close to the line through two others is on it (rounding)
-# probor: the maximum is taken on P = prod(1 - g), the aggregate's distance from 1, with the
-# evaluator's tie relative to P's least value; P is 0 where a factor is (a set cut at 1 at its
-# peak), which a grid point beside it reads as that factor's slope times x's resolution: a
-# factor below Q_ZERO is a zero
+# probor (and the Einstein / Hamacher sums): the maximum is taken on P, the aggregate's
+# distance from 1 (a product of the implied sets' own), with the evaluator's tie relative to
+# P's least value; P is 0 only where a set cut at 1 is 1, at its apex or top, which the
+# apexes (exact at the universe's values) give
 P_TIE = 1e-9
-Q_ZERO = 1e-12
 ZOOM, ZOOM_ROUNDS = 17, 14  # a peak's window: this many points, shrunk 8x a round (2d -> 1e-16)
 METHODS = ("centroid", "bisector", "mom", "som", "lom")
+
+def _ratio(num, den, at_zero):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den == 0, at_zero, num / den)
+
 
 # the T-norms (implication of a set m by its level c) and S-norms (aggregation) by their
 # definitions (fuzzylite's, MATLAB's min / prod / max / probor / sum), written out here
@@ -36,8 +40,7 @@ IMPLY = {
     "min": np.minimum,
     "prod": np.multiply,
     "einstein_product": lambda c, m: c * m / (2.0 - (c + m - c * m)),
-    "hamacher_product": lambda c, m: np.divide(c * m, c + m - c * m, out=np.zeros(np.broadcast(c, m).shape),
-                                               where=(c + m - c * m) != 0),
+    "hamacher_product": lambda c, m: _ratio(c * m, c + m - c * m, 0.0),
     "bounded_difference": lambda c, m: np.maximum(0.0, c + m - 1.0),
     "drastic_product": lambda c, m: np.where(c == 1.0, m, np.where(m == 1.0, c, 0.0)),
     "nilpotent_minimum": lambda c, m: np.where(c + m > 1.0, np.minimum(c, m), 0.0),
@@ -47,8 +50,7 @@ AGGREGATE = {
     "sum": np.add,
     "probor": lambda a, b: a + b - a * b,
     "einstein_sum": lambda a, b: (a + b) / (1.0 + a * b),
-    "hamacher_sum": lambda a, b: np.divide(a + b - 2.0 * a * b, 1.0 - a * b, out=np.ones(np.broadcast(a, b).shape),
-                                           where=(1.0 - a * b) != 0),
+    "hamacher_sum": lambda a, b: _ratio(a + b - 2.0 * a * b, 1.0 - a * b, 1.0),
     "bounded_sum": lambda a, b: np.minimum(1.0, a + b),
     "drastic_sum": lambda a, b: np.where(a == 0.0, b, np.where(b == 0.0, a, 1.0)),
     "nilpotent_maximum": lambda a, b: np.where(a + b < 1.0, np.maximum(a, b), 1.0),
@@ -59,8 +61,7 @@ AGGREGATE = {
 REST = {
     "probor": lambda r, q, a, g: r * q,
     "einstein_sum": lambda r, q, a, g: r * q / (1.0 + a * g),
-    "hamacher_sum": lambda r, q, a, g: np.divide(r * q, r + q - r * q, out=np.zeros(np.broadcast(r, q).shape),
-                                                 where=(r + q - r * q) > 0),
+    "hamacher_sum": lambda r, q, a, g: _ratio(r * q, r + q - r * q, 0.0),
 }
 
 
@@ -81,8 +82,10 @@ class Dense:
         self.m = self.sets_at(self.x)
         # where a set is 1 (its vertices are universe samples): a drastic product of a
         # triangle is its cut there alone, a spike no grid point meets; looked at directly
-        mu = np.array([membership(var, s, u) for s in var.sets])
-        self.apex = np.unique((u[(mu >= 1.0).any(axis=0)] - var.lo) / var.span)
+        # (their memberships taken at the universe's own values: exactly 1 there)
+        mu = np.array([membership(var, s, u) if smp is None else smp[1] for s, smp in zip(var.sets, self._sampled)])
+        top = (mu >= 1.0).any(axis=0)
+        self.apex, self.apex_m = (u[top] - var.lo) / var.span, mu[:, top]
         # peaks this close to the top count as maximal (max / sum aggregation; probor's
         # maximum is taken on its distance from 1, _maxima_probor)
         self.peak_tie = PEAK_TIE
@@ -140,7 +143,8 @@ class Dense:
         through the two grid points before it reaches the top (_run_ends: extrapolated
         across the cells where the edge is within TIE of the top already, exact unless a
         bend is that close, off by at most d then); mom is the length-weighted middle
-        sum(e^2 - s^2) / 2 / sum(e - s). Elsewhere M is peaks (a cut of 1 on triangles) or
+        sum(e^2 - s^2) / 2 / sum(e - s) (its bound 2d times sum |end - mom| / length, at
+        least 1: plateaus far apart weigh each end's error by its lever). Elsewhere M is peaks (a cut of 1 on triangles) or
         shorter than two cells: each within d of a grid point that is a local maximum whose
         height (where its two edges meet) is within PEAK_TIE of the highest, outside the
         runs; mom is their mean. som / lom: the first / last of the ends and peaks. Bound
@@ -196,7 +200,7 @@ class Dense:
         gathered (row, column) first, everything after is on those."""
         n, p = f.shape
         slope = np.abs(np.diff(f, axis=1)).max(axis=1) / d
-        fa = self.aggregate(cut, self.sets_at(self.apex))
+        fa = self.aggregate(cut, self.apex_m)
         top = np.maximum(f.max(axis=1), fa.max(axis=1, initial=-np.inf))
         rs, s_, e_ = _run_ends(x, f, top)
         # candidates for a peak: above the point before it, and not below the top by more
@@ -223,7 +227,8 @@ class Dense:
         top_h = top.copy()
         np.maximum.at(top_h, rp[peak], h[peak])
         peak &= h >= top_h[rp] - self.peak_tie
-        ra, ia = np.nonzero(fa >= top_h[:, None] - self.peak_tie)
+        # (an apex is the aggregate itself, not an extrapolated height: the plain tie)
+        ra, ia = np.nonzero(fa >= top_h[:, None] - TIE)
         return _max_set(n, d, rs, s_, e_, *_with_apex(rp[peak], x[cp[peak]], ra, self.apex[ia], d))
 
 
@@ -242,17 +247,14 @@ class Dense:
         t = np.linspace(0.0, 1.0, ZOOM)
         for _ in range(ZOOM_ROUNDS):
             pts = lo[:, None] + (hi - lo)[:, None] * t
-            pz, qz = self.rest(cut[rp], self.sets_at(pts))
+            pz, _ = self.rest(cut[rp], self.sets_at(pts))
             k = np.argmin(pz, axis=1)
-            xz, hz, qk = (a[np.arange(rp.size), k] for a in (pts, pz, qz))
+            xz, hz = (a[np.arange(rp.size), k] for a in (pts, pz))
             w = (hi - lo) / (ZOOM - 1)
             lo, hi = np.maximum(xz - w, lo), np.minimum(xz + w, hi)
-        # zeros: where a factor vanishes, P is 0
-        p = np.where(q <= Q_ZERO, 0.0, p)
-        hz = np.where(qk <= Q_ZERO, 0.0, hz) if rp.size else np.zeros(0)
+        hz = hz if rp.size else np.zeros(0)
         xz = xz if rp.size else np.zeros(0)
-        pa, qa = self.rest(cut, self.sets_at(self.apex))
-        pa = np.where(qa <= Q_ZERO, 0.0, pa)
+        pa, _ = self.rest(cut, self.apex_m)
         low = np.minimum(p.min(axis=1), pa.min(axis=1, initial=np.inf))
         np.minimum.at(low, rp, hz)
         tie = low * P_TIE
@@ -293,8 +295,14 @@ def _max_set(n, d, rs, s_, e_, rp, xp) -> dict:
     with np.errstate(divide="ignore", invalid="ignore"):
         mom = np.where(plateau, mid / np.where(plateau, length, 1), np.bincount(rp, xp, minlength=n) / cnt)
     some = plateau | (cnt > 0)
+    # each end within 2d moves the middle by length, sum(e^2 - s^2) / 2 / sum(e - s), by
+    # |end - mom| / length times that: more than 2d where plateaus lie far apart
+    lever = np.bincount(rl, np.abs(el - mom[rl]) + np.abs(sl - mom[rl]), minlength=n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mom_bound = np.where(plateau, 2 * d * np.maximum(1.0, lever / np.where(plateau, length, 1)), 2 * d)
     return {"mom": mom, "som": np.where(some, np.minimum(s_first, p_min), np.nan),
-            "lom": np.where(some, np.maximum(e_last, p_max), np.nan), "max_bound": np.full(n, 2 * d)}
+            "lom": np.where(some, np.maximum(e_last, p_max), np.nan), "max_bound": np.full(n, 2 * d),
+            "mom_bound": mom_bound}
 
 
 def _run_ends(x, f, top, tie=TIE):

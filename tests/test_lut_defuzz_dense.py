@@ -23,7 +23,7 @@ from dense_defuzz import METHODS, Dense, cut_vectors
 from lut_gen.fis_io import read_fis
 from lut_gen.mamdani import FIS, PROBOR_SPLIT
 from lut_gen.mamdani_general import SPLIT
-from specfmt.fis_spec import load_spec
+from specfmt.fis_spec import METHODS as METHODS_OF, T_NORMS, load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = 1e-5           # of the output range
@@ -59,9 +59,11 @@ def _cached(key, spec, make):
     return _CACHE[key][1]
 
 
-def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
+def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX, methods=METHODS) -> dict:
     """Per method, per row: how far the evaluator is outside the dense value's bound (0 if
-    inside), and its plain distance from the dense value (fractions of the range)."""
+    inside), its plain distance from the dense value, and that bound (fractions of the
+    range; the bisector's bound is the width of the interval where the dense running area
+    may reach half)."""
     fis = _cached(("fis", id(spec)), spec, lambda: FIS.from_spec(spec))
     o = spec.outputs[j]
     ts = fis._term_set[j]
@@ -69,35 +71,40 @@ def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX) -> dict:
                  lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid))
     dn_max = _cached(("dense", id(spec), j, grid_max), spec,
                      lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid_max))
+    areas = {"centroid", "bisector"} & set(methods)
     # probor is a product of edges between the evaluator's points, not a straight line (so
     # are the Einstein and Hamacher norms): the evaluator splits its sample intervals (step h,
     # the same split for every curved aggregate), so its areas are off by
     # h^2 / 12 * integral |f''| (that integral from the dense second differences); its
     # maximum is exact (at its points, where log(1 - f) is concave between them)
-    if spec.aggregation in CURVED_AGG or spec.implication in CURVED_IMP:
+    if (spec.aggregation in CURVED_AGG or spec.implication in CURVED_IMP) and areas:
         h = 1.0 / ((spec.output_samples - 1) * PROBOR_SPLIT)
         e_eval = h * h / 12 * np.abs(np.diff(dn.aggregate(cuts, dn.m), 2, axis=1)).sum(axis=1) / dn.d
     else:
         e_eval = np.zeros(cuts.shape[0])
-    dense = dn.defuzz(cuts, slack=2 * e_eval, parts=("area",))
-    dmax = dn_max.defuzz(cuts, parts=("max",))
+    dense = dn.defuzz(cuts, slack=2 * e_eval, parts=("area",)) if areas else {}
+    dmax = dn_max.defuzz(cuts, parts=("max",)) if set(methods) - areas else {}
     res = {}
-    for method in METHODS:
+    for method in methods:
         v = (fis.defuzz(j, cuts, method) - o.lo) / o.span
         if method == "centroid":
             dist = np.abs(v - dense["centroid"])
-            out = dist - dense["centroid_bound"]
+            bound = dense["centroid_bound"]
+            out = dist - bound
         elif method == "bisector":
             lo, hi = dense["bisector_lo"], dense["bisector_hi"]
             out = np.maximum(lo - v, v - hi)
             dist = np.maximum(out, 0.0)
+            bound = hi - lo
         else:
             dist = np.abs(v - dmax[method])
-            out = dist - dmax["max_bound"]
-        # no area (a drastic product of triangles is spikes alone): no centroid, no bisector
-        none = np.isnan(v) & np.isnan(dense["centroid"]) & (method in ("centroid", "bisector"))
+            bound = dmax["mom_bound"] if method == "mom" else dmax["max_bound"]
+            out = dist - bound
+        # no area (a drastic product of triangles is spikes alone): no centroid, no bisector;
+        # the dense area of a spike on a grid point is within its own bound of none
+        none = np.isnan(v) & ~(dense["centroid_bound"] < 1) if method in areas else False
         res[method] = (np.where(none, 0.0, np.nan_to_num(np.maximum(out - FLOAT, 0.0), nan=1.0)),
-                       np.where(none, 0.0, np.nan_to_num(dist, nan=1.0)))
+                       np.where(none, 0.0, np.nan_to_num(dist, nan=1.0)), np.where(none, 0.0, bound))
     return res
 
 
@@ -113,7 +120,7 @@ def test_every_defuzzifier_matches_dense_integration(name, imp, agg):
         cuts = cut_vectors(spec, j, fis._term_set[j], 6, rng)
         if cuts.shape[0] > 40:          # a sample of the constructed ones
             cuts = cuts[np.r_[0:8, rng.choice(np.arange(8, cuts.shape[0]), 32, replace=False)]]
-        for method, (outside, dist) in errors(spec, j, cuts).items():
+        for method, (outside, dist, _) in errors(spec, j, cuts).items():
             k = int(np.argmax(outside))
             assert outside[k] == 0, (f"{spec.outputs[j].name} {method}: {dist[k]:.2e} from the dense value, "
                                      f"outside its bound, at cuts {np.round(cuts[k], 6).tolist()}")
@@ -129,7 +136,7 @@ def test_clipped_corners_meeting_do_not_move_the_bisector():
     cut = np.array([[0.02495, 0.97505, 0.0]])
     got = FIS.from_spec(spec).defuzz(j, cut, "bisector")[0]
     assert got == pytest.approx(7.46801446, abs=1e-6)
-    (outside, dist), = [errors(spec, j, cut)["bisector"]]
+    (outside, dist, _), = [errors(spec, j, cut)["bisector"]]
     assert outside[0] == 0 and dist[0] <= TARGET
 
 
@@ -139,7 +146,7 @@ def test_a_gap_in_the_set_keeps_the_running_area():
     # halves any point of the gap bisects
     spec = _spec("hvac_4in")
     cut = np.array([[0.3, 0.0, 0.9], [0.9, 0.0, 0.3], [0.5, 0.0, 0.5], [1.0, 0.0, 1.0]])
-    for method, (outside, dist) in errors(spec, 0, cut).items():
+    for method, (outside, dist, _) in errors(spec, 0, cut).items():
         assert outside.max() == 0 and dist.max() <= TARGET, method
     got = FIS.from_spec(spec).defuzz(0, cut[2:], "bisector")
     assert ((got >= 40 - 1e-5 * 100) & (got <= 60 + 1e-5 * 100)).all()
@@ -169,7 +176,7 @@ def test_a_peak_flat_to_rounding_has_no_length():
     assert fis.defuzz(0, cut[:1], "mom")[0] == pytest.approx(0.95, abs=1e-12)
     assert fis.defuzz(0, cut[1:], "som")[0] == pytest.approx(0.5, abs=1e-12)
     assert fis.defuzz(0, cut[1:], "lom")[0] == pytest.approx(0.5, abs=1e-12)
-    for method, (outside, dist) in errors(spec, 0, cut).items():
+    for method, (outside, dist, _) in errors(spec, 0, cut).items():
         assert outside.max() == 0 and dist.max() <= TARGET, (method, dist)
 
 
@@ -183,5 +190,44 @@ def test_probor_tops_near_one_keep_their_maximum(imp):
     t_n = len(FIS.from_spec(spec)._term_set[j])
     cut = np.array([np.full(t_n, v) for v in (0.5, 0.9, 0.99, 1.0)])
     for method in ("mom", "som", "lom"):
-        outside, dist = errors(spec, j, cut)[method]
+        outside, dist, _ = errors(spec, j, cut)[method]
+        assert outside.max() == 0, (method, dist)
+
+
+IMPLICATIONS = T_NORMS
+AGGREGATIONS = METHODS_OF["aggregation"]
+
+
+@pytest.mark.parametrize("agg", AGGREGATIONS)
+def test_every_implication_under_every_aggregation_matches_dense_integration(agg):
+    # every T-norm the evaluator accepts as implication x this S-norm (or sum) x every
+    # defuzzifier, on two small systems (hvac's fan: triangles that overlap, with shoulders;
+    # the tipper's: triangles with gaps between): their kinks, jumps (bounded / drastic /
+    # nilpotent norms), curved pieces (Einstein, Hamacher) and spikes (a drastic product of
+    # a triangle is its cut at the apex alone)
+    for name in ("hvac_4in", "tipper"):
+        for imp in IMPLICATIONS:
+            spec = dataclasses.replace(_spec(name), implication=imp, aggregation=agg)
+            fis = FIS.from_spec(spec)
+            rng = np.random.default_rng(zlib.crc32(f"{name} {imp} {agg}".encode()) + SEED)
+            cuts = cut_vectors(spec, 0, fis._term_set[0], 2, rng)
+            cuts = cuts[np.r_[0:3, rng.choice(np.arange(3, cuts.shape[0]), 9, replace=False)]]
+            for method, (outside, dist, bound) in errors(spec, 0, cuts).items():
+                k = int(np.argmax(outside))
+                assert outside[k] == 0, (f"{name} {imp}/{agg} {method}: {dist[k]:.2e} from the dense value, "
+                                         f"outside its bound {bound[k]:.2e}, at cuts {np.round(cuts[k], 6).tolist()}")
+                # where the dense value is that sharp, the target itself
+                sharp = bound <= TARGET / 2
+                assert (dist[sharp] <= TARGET).all(), f"{name} {imp}/{agg} {method}: {dist[sharp].max():.2e}"
+
+
+@pytest.mark.parametrize("agg", ["einstein_sum", "hamacher_sum"])
+def test_smooth_sums_near_one_keep_their_maximum(agg):
+    # as probor's: every rule of k_theta at one cut puts the Einstein / Hamacher sum within
+    # 1e-10 of 1 or at it, where an absolute tie would take stretches of its sides for a top
+    spec = dataclasses.replace(_spec("paper"), implication="min", aggregation=agg)
+    j = [o.name for o in spec.outputs].index("kth")
+    t_n = len(FIS.from_spec(spec)._term_set[j])
+    cut = np.array([np.full(t_n, v) for v in (0.5, 0.9, 1.0)])
+    for method, (outside, dist, _) in errors(spec, j, cut, methods=("mom", "som", "lom")).items():
         assert outside.max() == 0, (method, dist)
