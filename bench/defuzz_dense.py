@@ -13,9 +13,11 @@ mom / som / lom are held to the dense value's bound 2d (a flat top shorter than 
 is read as a peak): where that exceeds the target, --recheck measures the values further
 than half the target again on a finer grid.
 
---variant IMP/AGG runs only the paper's spec with that implication and aggregation (e.g.
-min/probor, prod/probor; --outputs to name some of its outputs), merged into --out under
-'variants' beside the rest.
+--variant IMP/AGG runs only the paper's spec (or --system PATH) with that implication and
+aggregation (e.g. min/probor, prod/probor; `all`: every implication x aggregation the
+evaluator accepts; --outputs to name some of its outputs), merged into --out under
+'variants' beside the rest. Each entry has, per defuzzifier, the worst distance, the dense
+bound at that vector and the largest bound (what the grid spacing justifies).
 
 Run: .venv/bin/python bench/defuzz_dense.py [--count N] [--grid G] [--grid-max G] [--seed S]
      .venv/bin/python bench/defuzz_dense.py --grid-max G --recheck SPEC:OUTPUT ... [--grid-fine G]
@@ -40,7 +42,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from dense_defuzz import GRID, GRID_MAX, METHODS, Dense, cut_vectors  # noqa: E402
 from lut_gen.fis_io import read_fis  # noqa: E402
 from lut_gen.mamdani import FIS  # noqa: E402
-from specfmt.fis_spec import load_spec  # noqa: E402
+from specfmt.fis_spec import METHODS as METHODS_OF, T_NORMS, load_spec  # noqa: E402
 from test_lut_defuzz_dense import errors  # noqa: E402
 
 TARGET = 1e-5
@@ -64,6 +66,8 @@ def main(argv=None) -> int:
                     help="only the paper's spec with this implication / aggregation (e.g. min/probor), "
                          "merged into --out under 'variants'")
     ap.add_argument("--outputs", nargs="+", default=None, metavar="NAME", help="with --variant: these outputs only")
+    ap.add_argument("--system", default=None, metavar="PATH",
+                    help="with --variant: this .fis or spec (a path under the repository) instead of the paper's")
     a = ap.parse_args(argv)
     if a.variant is not None:
         return _variants(a, argv)
@@ -96,11 +100,18 @@ def main(argv=None) -> int:
 
 
 def _measure(spec, j, cuts, a) -> dict:
-    rec = {m: {"max_err": 0.0, "outside_bound": 0} for m in METHODS}
+    """Per defuzzifier: the worst distance from the dense value (fraction of the range), the
+    dense bound at that vector (what the grid spacing justifies there: a distance within
+    it is the grid's, not the evaluator's), the largest bound over the vectors, and how
+    many fell outside their bound."""
+    rec = {m: {"max_err": 0.0, "bound_at_max_err": 0.0, "max_bound": 0.0, "outside_bound": 0} for m in METHODS}
     for s in range(0, cuts.shape[0], BATCH):
-        for m, (outside, dist) in errors(spec, j, cuts[s:s + BATCH], a.grid, a.grid_max).items():
-            rec[m]["max_err"] = max(rec[m]["max_err"], float(dist.max()))
-            rec[m]["outside_bound"] += int((outside > 0).sum())
+        for m, (outside, dist, bound) in errors(spec, j, cuts[s:s + BATCH], a.grid, a.grid_max).items():
+            r, k = rec[m], int(np.argmax(dist))
+            if dist[k] >= r["max_err"]:
+                r["max_err"], r["bound_at_max_err"] = float(dist[k]), float(bound[k])
+            r["max_bound"] = max(r["max_bound"], float(np.max(bound)))
+            r["outside_bound"] += int((outside > 0).sum())
     for m in METHODS:
         rec[m]["meets"] = rec[m]["max_err"] <= TARGET
     return rec
@@ -108,12 +119,14 @@ def _measure(spec, j, cuts, a) -> dict:
 
 def _variants(a, argv) -> int:
     """The paper's spec under other implications / aggregations (each its own random draws)."""
-    base = load_spec(ROOT / "specs" / "paper_fis.toml")
+    base = load_spec(ROOT / "specs" / "paper_fis.toml") if a.system is None else _system(a.system)
+    if a.variant == ["all"]:
+        a.variant = [f"{i}/{g}" for g in METHODS_OF["aggregation"] for i in T_NORMS]
     for v in a.variant:
         imp, _, agg = v.partition("/")
         spec = dataclasses.replace(base, implication=imp, aggregation=agg)
         rng = np.random.default_rng(a.seed + zlib.crc32(v.encode()))
-        for name, spec, fis, j, o, ts, special, cuts in _vectors({"specs/paper_fis.toml": spec}, a.count, rng):
+        for name, spec, fis, j, o, ts, special, cuts in _vectors({a.system or "specs/paper_fis.toml": spec}, a.count, rng):
             if a.outputs and o.name not in a.outputs:
                 continue
             t0 = time.time()
@@ -129,6 +142,11 @@ def _variants(a, argv) -> int:
             print(f"{name}[{v}]:{o.name} {cuts.shape[0]} vectors "
                   + " ".join(f"{m} {rec[m]['max_err']:.1e}/{rec[m]['outside_bound']}" for m in METHODS), flush=True)
     return 0
+
+
+def _system(path: str):
+    p = ROOT / path
+    return read_fis(p) if p.suffix == ".fis" else load_spec(p)
 
 
 def _vectors(specs, count, rng):

@@ -15,7 +15,7 @@ comparisons' values to adjacent floats. The two floats of a flip are both kept, 
 is a step of zero width and a kink a corner. Between two points the aggregate is smooth:
 the centroid and bisector integrate it as straight lines through the points (trapezoid
 error h^2 / 12 * integral |f''| with h the split step); the maximum is refined inside the
-pieces around the top by golden-section search, since a curved piece (a Hamacher product,
+pieces around the top by a search by sections, since a curved piece (a Hamacher product,
 a sum of concave edges) may peak between its ends.
 
 Ties for mom / som / lom: probor, the Einstein and the Hamacher sum near 1 (many rules)
@@ -29,9 +29,10 @@ from __future__ import annotations
 import numpy as np
 
 SPLIT = 8               # sample intervals split in this many (curved pieces: trapezoid error / 64)
-BISECT = 64             # halvings of a flip's interval: down to adjacent floats
+SECTIONS = 16           # a flip's interval cut in this many a pass ...
+BISECT = 16             # ... for at most this many passes: down to adjacent floats
 ROUNDS = 4              # flips found in one interval per pass; another pass for a second one
-GOLDEN = 48             # golden-section steps of a peak's refinement (0.618^48 ~ 1e-10 of 2h)
+GOLDEN = 14             # passes of a peak's refinement, each 8x narrower (8^-14 ~ 2e-13 of 2h)
 PEAKS = 8               # pieces refined per row, best first
 ROWS = 128              # rows per pass (memory: rows x points x terms)
 MAX_TIE = 1e-12
@@ -107,7 +108,7 @@ class _Aggregate:
                 rows.append(r_), k.append(k_), c.append(ct[r_, 0]), h0.append(h[r_, k_])
             rows, k, c, h0 = (np.concatenate(v) for v in (rows, k, c, h0))
             found.append((rows, _bisect(x[rows, k], x[rows, k + 1], h0, lambda z: self._term_hash(
-                c, np.interp(z, self.u, self.m[s])))))
+                c[:, None], np.interp(z, self.u, self.m[s])))))
         return found
 
     def _term_hash(self, c, m):
@@ -145,14 +146,24 @@ def _changes(x, h):
 
 
 def _bisect(lo, hi, h0, flips):
-    """Intervals [lo, hi] with hash h0 at lo and another at hi, shrunk to adjacent floats by
-    bisection of flips(points): (k, 2)."""
+    """Intervals [lo, hi] with hash h0 at lo and another at hi, shrunk to adjacent floats:
+    (k, 2). Each pass looks at SECTIONS - 1 points inside (flips of points (k, S - 1))
+    and keeps the interval where the hash first changes."""
+    frac = np.arange(1, SECTIONS) / SECTIONS
     for _ in range(BISECT):
-        mid = lo + (hi - lo) / 2
-        if not ((mid > lo) & (mid < hi)).any():
+        pts = lo[:, None] + (hi - lo)[:, None] * frac
+        inner = (pts > lo[:, None]) & (pts < hi[:, None])
+        if not inner.any():
             break
-        same = flips(mid) == h0
-        lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+        pts = np.where(inner, pts, lo[:, None])
+        moved = flips(pts) != h0[:, None]
+        first = np.argmax(moved, axis=1)
+        any_ = moved.any(axis=1)
+        k = np.arange(lo.size)
+        new_hi = np.where(any_, pts[k, first], hi)
+        # (the last point inside, where none flips: the sections' far end may round to hi)
+        new_lo = np.where(any_, np.where(first > 0, pts[k, np.maximum(first - 1, 0)], lo), pts.max(axis=1))
+        lo, hi = np.maximum(new_lo, lo), new_hi
     return np.stack([lo, hi], axis=1)
 
 
@@ -170,13 +181,27 @@ def _defuzz_rows(out, c, sets, method, imp, agg, eps):
     # the points of the last rows asked, kept for the next defuzzifier of the same rows
     key = (imp, agg, tuple(sets), c.tobytes())
     memo = getattr(fine, "_memo", None)
-    if memo is not None and memo[0] == key:
-        x = memo[1]
-    else:
-        x = _points(ag, fine.u, c.shape[0])
-        fine._memo = (key, x)
-    f, r = ag.at(x)
-    return _defuzz_points(ag, x, f, r, method, agg, eps)
+    if memo is None or memo[0] != key:
+        memo = fine._memo = (key, {"points": _points(ag, fine.u, c.shape[0])})
+    got = memo[1]
+    from lut_gen.mamdani import _bisector, _maximum
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if method in ("mom", "som", "lom"):
+            if "max" not in got:
+                got["max"] = _max_set(ag, got["points"])
+            xm, fm, at, seg = got["max"]
+            return _maximum(xm, fm, method, eps, at=at, seg=seg)
+        x = got["points"]
+        f, _ = ag.at(x)
+        x = _collapsed(x)
+        if method == "centroid":
+            w = np.diff(x, axis=1)
+            area = (w * (f[:, 1:] + f[:, :-1])).sum(axis=1) / 2
+            mom = (w * (f[:, :-1] * (2 * x[:, :-1] + x[:, 1:]) + f[:, 1:] * (x[:, :-1] + 2 * x[:, 1:]))).sum(axis=1) / 6
+            return np.where(area > 0, mom / area, np.nan)
+        if method == "bisector":
+            return _bisector(x, f)
+    raise ValueError(f"unknown defuzzifier {method!r}")
 
 
 def _collapsed(x):
@@ -196,7 +221,7 @@ def _points(ag, u, n):
         h = ag.agg_flips(x)
         rows, k = _changes(x, h)
         found.append((rows, _bisect(x[rows, k], x[rows, k + 1], h[rows, k],
-                                    lambda z: ag.agg_flips(z[:, None], rows)[:, 0])))
+                                    lambda z: ag.agg_flips(z, rows))))
         rows = np.concatenate([r_ for r_, _ in found])
         if not rows.size:
             break
@@ -204,42 +229,32 @@ def _points(ag, u, n):
     return x
 
 
-def _defuzz_points(ag, x, f, r, method, agg, eps):
-    from lut_gen.mamdani import _bisector, _maximum
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if method in ("mom", "som", "lom"):
-            x, f, r = _peaks(ag, x, f, r)
-            rel = agg in RELATIVE
+def _max_set(ag, x):
+    """(points, aggregate, maximal points, maximal pieces) for lut_gen.mamdani._maximum:
+    the points with the peaks refined and where the aggregate crosses its tie level."""
+    f, r = ag.at(x)
+    x, f, r = _peaks(ag, x, f, r)
+    rel = ag.agg in RELATIVE
 
-            def score(f_, r_):
-                return -r_ if rel else f_
+    def score(f_, r_):
+        return -r_ if rel else f_
 
-            s = score(f, r)
-            top = s.max(axis=1)
-            level = (top - np.abs(top) * REST_TIE if rel else top - MAX_TIE)[:, None]
-            # where the aggregate crosses the tie level inside a piece (a curved side near
-            # the top: a Hamacher product of a small cut is within 1e-9 of its cut over
-            # stretches), that crossing too: the maximum set's ends are there
-            at = s >= level
-            rows, k = _changes(x, at.astype(np.int64))
-            lv = level[rows, 0]
-            brk = _bisect(x[rows, k], x[rows, k + 1], at[rows, k].astype(np.int64),
-                          lambda z: (score(*ag.at(z[:, None], rows))[:, 0] >= lv).astype(np.int64))
-            x = _add(x, rows, brk)
-            f, r = ag.at(x)
-            at = score(f, r) >= level
-            mid = score(*ag.at((x[:, 1:] + x[:, :-1]) / 2)) >= level
-            seg = at[:, 1:] & at[:, :-1] & mid
-            return _maximum(_collapsed(x), f, method, eps, at=at, seg=seg)
-        x = _collapsed(x)
-        if method == "centroid":
-            w = np.diff(x, axis=1)
-            area = (w * (f[:, 1:] + f[:, :-1])).sum(axis=1) / 2
-            mom = (w * (f[:, :-1] * (2 * x[:, :-1] + x[:, 1:]) + f[:, 1:] * (x[:, :-1] + 2 * x[:, 1:]))).sum(axis=1) / 6
-            return np.where(area > 0, mom / area, np.nan)
-        if method == "bisector":
-            return _bisector(x, f)
-    raise ValueError(f"unknown defuzzifier {method!r}")
+    s = score(f, r)
+    top = s.max(axis=1)
+    level = (top - np.abs(top) * REST_TIE if rel else top - MAX_TIE)[:, None]
+    # where the aggregate crosses the tie level inside a piece (a curved side near the top:
+    # a Hamacher product of a small cut is within 1e-9 of its cut over stretches), that
+    # crossing too: the maximum set's ends are there
+    at = s >= level
+    rows, k = _changes(x, at.astype(np.int64))
+    lv = level[rows, 0]
+    brk = _bisect(x[rows, k], x[rows, k + 1], at[rows, k].astype(np.int64),
+                  lambda z: (score(*ag.at(z, rows)) >= lv[:, None]).astype(np.int64))
+    x = _add(x, rows, brk)
+    f, r = ag.at(x)
+    at = score(f, r) >= level
+    mid = score(*ag.at((x[:, 1:] + x[:, :-1]) / 2)) >= level
+    return _collapsed(x), f, at, at[:, 1:] & at[:, :-1] & mid
 
 
 def _add(x, rows, new):
@@ -261,7 +276,7 @@ def _add(x, rows, new):
 
 def _peaks(ag, x, f, r):
     """The points with, per row, the best value inside the two pieces around each of its
-    PEAKS best local maxima (golden-section search), where that is above the maximum's own."""
+    PEAKS best local maxima (a search by sections), where that is above the maximum's own."""
     score = -r if ag.agg in RELATIVE else f
     n, p = score.shape
     left = np.concatenate([np.full((n, 1), -np.inf), score[:, :-1]], axis=1)
@@ -273,23 +288,23 @@ def _peaks(ag, x, f, r):
     rows = np.repeat(np.arange(n), k.shape[1])[ok.ravel()]
     k = k.ravel()[ok.ravel()]
     a, b = x[rows, np.maximum(k - 1, 0)], x[rows, np.minimum(k + 1, p - 1)]
-    phi = (np.sqrt(5.0) - 1) / 2
+    frac = np.arange(SECTIONS + 1) / SECTIONS
 
     def val(z):
-        f_, r_ = ag.at(z[:, None], rows)
-        return (-r_ if ag.agg in RELATIVE else f_)[:, 0]
+        f_, r_ = ag.at(z, rows)
+        return -r_ if ag.agg in RELATIVE else f_
 
-    c1, c2 = b - phi * (b - a), a + phi * (b - a)
-    v1, v2 = val(c1), val(c2)
+    # the best of SECTIONS + 1 points, then the two sections beside it, GOLDEN passes
     for _ in range(GOLDEN):
-        go_left = v1 >= v2
-        a, b = np.where(go_left, a, c1), np.where(go_left, c2, b)
-        n1 = np.where(go_left, b - phi * (b - a), c2)
-        n2 = np.where(go_left, c1, a + phi * (b - a))
-        nv = val(np.where(go_left, n1, n2))
-        v1, v2 = np.where(go_left, nv, v2), np.where(go_left, v1, nv)
-        c1, c2 = n1, n2
-    best, v = np.where(v1 >= v2, c1, c2), np.maximum(v1, v2)
+        pts = a[:, None] + (b - a)[:, None] * frac
+        i = np.argmax(val(pts), axis=1)
+        kk = np.arange(a.size)
+        a, b = pts[kk, np.maximum(i - 1, 0)], pts[kk, np.minimum(i + 1, SECTIONS)]
+    pts = a[:, None] + (b - a)[:, None] * frac
+    vals = val(pts)
+    i = np.argmax(vals, axis=1)
+    kk = np.arange(a.size)
+    best, v = pts[kk, i], vals[kk, i]
     # kept only where the piece rises above its point by more than a tie: an apex flat to
     # rounding (a sampled gbellmf is 1e-10 below 1 beside it) stays one point, as it is
     # at the points alone

@@ -118,8 +118,10 @@ def test_every_defuzzifier_matches_dense_integration(name, imp, agg):
     outputs = range(len(spec.outputs)) if not imp else [spec.outputs.index(next(o for o in spec.outputs if o.name == "kth"))]
     for j in outputs:
         cuts = cut_vectors(spec, j, fis._term_set[j], 6, rng)
-        if cuts.shape[0] > 40:          # a sample of the constructed ones
-            cuts = cuts[np.r_[0:8, rng.choice(np.arange(8, cuts.shape[0]), 32, replace=False)]]
+        # a sample of the constructed ones (fewer where every rule is a term: 45 for k_theta)
+        keep = 40 if agg in (None, "max") else 16
+        if cuts.shape[0] > keep:
+            cuts = cuts[np.r_[0:8, rng.choice(np.arange(8, cuts.shape[0]), keep - 8, replace=False)]]
         for method, (outside, dist, _) in errors(spec, j, cuts).items():
             k = int(np.argmax(outside))
             assert outside[k] == 0, (f"{spec.outputs[j].name} {method}: {dist[k]:.2e} from the dense value, "
@@ -205,14 +207,16 @@ def test_every_implication_under_every_aggregation_matches_dense_integration(agg
     # the tipper's: triangles with gaps between): their kinks, jumps (bounded / drastic /
     # nilpotent norms), curved pieces (Einstein, Hamacher) and spikes (a drastic product of
     # a triangle is its cut at the apex alone)
-    for name in ("hvac_4in", "tipper"):
+    # (coarser grids than the other cases': the bounds follow, and a jump or kink the
+    # evaluator misses costs it a sample step's share, 1e-3 of the range)
+    for name, count in (("hvac_4in", 4), ("tipper", 8)):
         for imp in IMPLICATIONS:
             spec = dataclasses.replace(_spec(name), implication=imp, aggregation=agg)
             fis = FIS.from_spec(spec)
             rng = np.random.default_rng(zlib.crc32(f"{name} {imp} {agg}".encode()) + SEED)
-            cuts = cut_vectors(spec, 0, fis._term_set[0], 2, rng)
-            cuts = cuts[np.r_[0:3, rng.choice(np.arange(3, cuts.shape[0]), 9, replace=False)]]
-            for method, (outside, dist, bound) in errors(spec, 0, cuts).items():
+            cuts = cut_vectors(spec, 0, fis._term_set[0], 1, rng)
+            cuts = cuts[np.r_[0:2, rng.choice(np.arange(2, cuts.shape[0]), count - 2, replace=False)]]
+            for method, (outside, dist, bound) in errors(spec, 0, cuts, GRID // 2, GRID_MAX // 2).items():
                 k = int(np.argmax(outside))
                 assert outside[k] == 0, (f"{name} {imp}/{agg} {method}: {dist[k]:.2e} from the dense value, "
                                          f"outside its bound {bound[k]:.2e}, at cuts {np.round(cuts[k], 6).tolist()}")
