@@ -27,7 +27,9 @@ weights, prod and-method or implication, sum / probor aggregation) takes the sam
 with MATLAB's definitions: a rule's firing is the and-method (or-method) over its named
 inputs' memberships (1 - mu for NOT), times its weight; each rule implies its output set
 (min: clipped, prod: scaled), and the implied sets are aggregated over the rules (max,
-sum, probor). With max aggregation that is the per-set cut of step 2 again. Input sets
+sum, probor). With max aggregation that is the per-set cut of step 2 again. Any other
+implication or aggregation (the Einstein, Hamacher, bounded, drastic and nilpotent norms) is
+defuzzified by lut_gen.mamdani_general, between the points where its comparisons flip. Input sets
 that are not piecewise linear (or are degenerate, e.g. trimf [0 0 0]) are evaluated by
 their formula at the point, as MATLAB does; the output universe is sampled as above.
 """
@@ -40,8 +42,7 @@ import numpy as np
 from specfmt.fis_spec import PIECEWISE_LINEAR, Spec, membership, universe
 
 CHUNK = 4096
-# an aggregation other than max and sum (probor, the Einstein / Hamacher / bounded sums) is
-# not piecewise linear between the bends (probor: a product of the implied sets' edges):
+# probor is not piecewise linear between the bends (a product of the implied sets' edges):
 # its sample intervals are split in this many (trapezoid error / 64)
 PROBOR_SPLIT = 8
 # mom / som / lom: how far below its top the aggregate still counts as maximal (rounding of

@@ -8,7 +8,9 @@ others); bench/defuzz_dense.py runs --count per output and records them in
 bench/results/defuzz_dense.json. Under probor aggregation mom / som / lom are taken on
 P = 1 - aggregate = prod(1 - g), ties relative to its least value, by the evaluator and by
 the yardstick alike (tests/dense_defuzz.py): with many rules the top is within 1e-10 of 1,
-where an absolute tie would take a stretch of a smooth top for a plateau."""
+where an absolute tie would take a stretch of a smooth top for a plateau (the Einstein and
+Hamacher sums likewise). Every implication x aggregation the evaluator accepts is held on
+two small systems (hvac's fan, the tipper's), a few vectors each."""
 from __future__ import annotations
 
 import dataclasses
