@@ -53,32 +53,23 @@ def _t_flips(imp, c, m):
     return ()
 
 
-def _s_step(agg, f, r, g):
-    """One step of the aggregation fold: (f, R = 1 - f with full relative precision where
-    the aggregation is one of RELATIVE, its comparisons)."""
+def _s_step(agg, norm, f, r, g):
+    """One step of the aggregation fold (norm: lut_gen.mamdani.NORMS[agg]): (f, R = 1 - f
+    with full relative precision where the aggregation is one of RELATIVE, its comparisons)."""
     q = 1.0 - g
-    if agg == "max":
-        return np.maximum(f, g), np.minimum(r, q), (g > f,)
-    if agg == "sum":
-        return f + g, r, ()
     if agg == "probor":
-        return f + g - f * g, r * q, ()
-    if agg == "einstein_sum":
-        return (f + g) / (1.0 + f * g), r * q / (1.0 + f * g), ()
-    if agg == "hamacher_sum":
+        r = r * q
+    elif agg == "einstein_sum":
+        r = r * q / (1.0 + f * g)
+    elif agg == "hamacher_sum":
         den = r + q - r * q
         with np.errstate(divide="ignore", invalid="ignore"):
-            rr = np.where(den > 0, r * q / np.where(den > 0, den, 1.0), 0.0)
-        return 1.0 - rr, rr, ()
-    if agg == "bounded_sum":
-        return np.minimum(1.0, f + g), r, (f + g >= 1.0,)
-    if agg == "drastic_sum":
-        low = np.minimum(f, g) == 0.0
-        return np.where(low, np.maximum(f, g), 1.0), r, ()
-    if agg == "nilpotent_maximum":
-        low = f + g < 1.0
-        return np.where(low, np.maximum(f, g), 1.0), r, (low, g > f)
-    raise ValueError(f"unknown aggregation {agg!r}")
+            r = np.where(den > 0, r * q / np.where(den > 0, den, 1.0), 0.0)
+    flips = {"max": lambda: (g > f,), "bounded_sum": lambda: (f + g >= 1.0,),
+             "nilpotent_maximum": lambda: (f + g < 1.0, g > f)}.get(agg, tuple)()
+    # (the Hamacher sum's own formula cancels near 1: (a + b - 2ab) / (1 - ab) with ab
+    # rounding to 1 is noise; 1 - R is the same value without it)
+    return (1.0 - r if agg == "hamacher_sum" else norm(f, g)), r, flips
 
 
 class _Aggregate:
@@ -87,7 +78,7 @@ class _Aggregate:
     def __init__(self, out, c, sets, imp, agg):
         from lut_gen.mamdani import NORMS
         self.u, self.m, self.c, self.sets = out.u, out.m, c, sets
-        self.imply, self.imp, self.agg = NORMS[imp], imp, agg
+        self.imply, self.imp, self.agg, self.norm = NORMS[imp], imp, agg, NORMS[agg]
 
     def at(self, x, rows=None):
         """(f, R) at points x (n, P) of rows `rows` (default: every row)."""
@@ -125,7 +116,7 @@ class _Aggregate:
         flips = []
         for t, s in enumerate(self.sets):
             g = self.imply(c[:, t:t + 1], np.interp(x, self.u, self.m[s]))
-            f, r, more = _s_step(self.agg, f, r, g)
+            f, r, more = _s_step(self.agg, self.norm, f, r, g)
             flips += more
         if self.agg not in RELATIVE:
             r = 1.0 - f
