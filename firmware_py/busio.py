@@ -41,6 +41,14 @@ class BusIO:
 POLL_MS = 2                   # longest wait before the timer work runs again
 
 
+def not_a_frame(can, exc) -> bool:
+    """True for what python-can's udp_multicast bus raises on a datagram that is no frame
+    (CanOperationError caused by its unpacker's error): one such datagram on the group must
+    not stop the node, as fw-node-c skips it. A failing socket's cause is an OSError."""
+    return (isinstance(exc, can.CanOperationError) and exc.__cause__ is not None
+            and not isinstance(exc.__cause__, OSError))
+
+
 def run(bus, node, should_stop, clock_us) -> dict:
     """Frames from `bus` into `node`, its answers back onto `bus`, its timer work at least
     every POLL_MS and never later than its next deadline, until should_stop() (or the
@@ -57,14 +65,19 @@ def run(bus, node, should_stop, clock_us) -> dict:
         if wait_us > 0:
             poller.poll(min(POLL_MS, (wait_us + 999) // 1000))
         batch = []
-        try:
-            while limit is None or len(batch) < limit:
+        while limit is None or len(batch) < limit:
+            try:
                 msg = bus.recv(timeout=0)
-                if msg is None:
-                    break
-                batch.append(msg)
-        except io._can.CanError as exc:     # the interface went away (link down, adapter gone)
-            stats["bus_error"] = str(exc)
+            except io._can.CanError as exc:
+                if not_a_frame(io._can, exc):
+                    stats["skipped"] += 1
+                    continue
+                stats["bus_error"] = str(exc)   # the interface went away (link down, adapter gone)
+                break
+            if msg is None:
+                break
+            batch.append(msg)
+        if stats["bus_error"] is not None:
             break
         stats["rx"] += len(batch)
         newest = -1

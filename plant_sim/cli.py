@@ -228,8 +228,9 @@ def _main(args, stop) -> int:
             return True
         return False
 
+    skipped = 0
     try:
-        run(node, bus, time.monotonic, should_stop)
+        skipped = run(node, bus, time.monotonic, should_stop)
         if stop["sig"] == "gone":
             n = node.safe_stop()
             print(f"plant-sim: controller gone: the drive watchdog zeroed the torque after "
@@ -238,7 +239,8 @@ def _main(args, stop) -> int:
         bus.shutdown()
         if trace:
             trace.close()
-    print(node.summary_line(), file=sys.stderr)
+    print(node.summary_line() + (f", {skipped} datagrams skipped as no frame" if skipped else ""),
+          file=sys.stderr)
     if node.state == 2:
         return 0
     if stop["sig"] == "idle":

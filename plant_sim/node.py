@@ -209,9 +209,19 @@ class PlantNode:
 
 # --- the I/O loop -----------------------------------------------------------------------
 
-def run(node: PlantNode, bus, clock, should_stop=lambda: False, max_wait_s: float = 0.05) -> None:
-    """Drive node on a python-can bus until it is done or should_stop() is true."""
+def not_a_frame(can, exc) -> bool:
+    """True for what python-can's udp_multicast bus raises on a datagram that is no frame
+    (CanOperationError caused by its unpacker's error), which the node skips as fw-node
+    does; a failing socket's cause is an OSError."""
+    return (isinstance(exc, can.CanOperationError) and exc.__cause__ is not None
+            and not isinstance(exc.__cause__, OSError))
+
+
+def run(node: PlantNode, bus, clock, should_stop=lambda: False, max_wait_s: float = 0.05) -> int:
+    """Drive node on a python-can bus until it is done or should_stop() is true. Returns
+    the number of datagrams skipped as no frame."""
     import can
+    skipped = 0
 
     def send(frames):
         for can_id, data in frames:
@@ -221,8 +231,15 @@ def run(node: PlantNode, bus, clock, should_stop=lambda: False, max_wait_s: floa
     while not node.done and not should_stop():
         now = clock()
         wait = min(max_wait_s, max(0.0, node.next_deadline(now) - now))
-        msg = bus.recv(timeout=wait)
+        try:
+            msg = bus.recv(timeout=wait)
+        except can.CanError as exc:
+            if not not_a_frame(can, exc):
+                raise
+            skipped += 1
+            msg = None
         now = clock()
         if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
             send(node.handle(msg.arbitration_id, bytes(msg.data), now))
         send(node.poll(now))
+    return skipped
