@@ -102,3 +102,41 @@ def test_a_keyed_run_tracks_as_the_unkeyed_one(paper_flut):
     with pytest.raises(RuntimeError, match="did not (arm|finish)"):
         inprocess.lockstep_run(sc, fw, "fuzzy", key=KEY, max_steps=3000).run()
     assert fw.state == 0 and fw.ticks == 0 and fw.auth.accepted == 0 and fw.auth.failed > 0
+
+
+# `hil attack` whose second attack blocks until a signal comes (the first has ended and is
+# announced): the SIGINT then always lands mid-run, however slow the machine.
+BLOCKED = r"""
+import sys, time
+from hil import cli
+from hil.studies import attack
+real = attack.attack
+def attack_(name, *a, **kw):
+    if name == "random_mac":
+        print("blocked", flush=True)
+        time.sleep(120)
+    return real(name, *a, **kw)
+attack.attack = attack_
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_ctrl_c_keeps_the_attacks_that_ended(paper_flut, tmp_path):
+    import signal
+    argv = [sys.executable, "-c", BLOCKED, "attack", "--scenario", str(SCENARIO), "--table",
+            str(paper_flut), "--frames", "50", "--out", str(tmp_path), "--attack", "replay",
+            "--attack", "random_mac", "--attack", "flood"]
+    p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    try:
+        assert p.stdout.readline().strip() == "blocked"
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+        p.wait()
+    res = json.loads((tmp_path / "attacks.json").read_text())
+    assert p.returncode == 130 and "Traceback" not in err, err
+    assert list(res["attacks"]) == ["replay"] and res["tried"] == res["attacks"]["replay"]["tried"]
+    assert res["interrupted"] == {"signal": "SIGINT", "during": "random_mac", "not_run": ["flood"]}
+    assert "interrupted during random_mac" in err and "replay" in out

@@ -2,11 +2,13 @@
 random and bit-flipped MACs, forged ARM, forged segments, a flood, a replay across a
 restart), in process against firmware_py or the C twin, or over a CAN socket against
 fw-node / fw-node-c processes (hil/studies/vcan_attack.py). Writes attacks.json; exit status 1
-when the firmware accepted any attacker frame."""
+when the firmware accepted any attacker frame, 130 on Ctrl-C (attacks.json then holds the
+attacks that ended, with an `interrupted` record naming the one cut short)."""
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -50,7 +52,7 @@ def run(args) -> int:
     from specfmt.specfile import SpecError
 
     from ..run import fw_config
-    from ..studies.attack import ATTACKS, run_attacks
+    from ..studies.attack import ATTACKS, run_attacks, totals
     from ..bus.secoc import read_key_file
     try:
         sc = load_scenario(args.scenario)
@@ -68,15 +70,25 @@ def run(args) -> int:
                         "`lut-gen build specs/paper_fis.toml -o build/paper.flut`)") from None
     attacks = tuple(args.attack) if args.attack else ATTACKS
     t0 = time.monotonic()
-    if args.interface == "virtual":
-        res = run_attacks(table, key, frames=args.frames, firmware=args.firmware,
-                          config=fw_config.firmware_config(sc, "fuzzy", "lockstep"),
-                          attacks=attacks, seed=args.seed)
-    else:
-        from ..studies.vcan_attack import run_over_can
-        res = run_over_can(sc, args.table, key, channel=args.channel, frames=args.frames,
-                           firmware=args.firmware, attacks=attacks, seed=args.seed,
-                           out=args.out)
+    done: dict = {}
+    cut = None
+    try:
+        if args.interface == "virtual":
+            run_attacks(table, key, frames=args.frames, firmware=args.firmware,
+                        config=fw_config.firmware_config(sc, "fuzzy", "lockstep"),
+                        attacks=attacks, seed=args.seed, done=done)
+        else:
+            from ..studies.vcan_attack import run_over_can
+            run_over_can(sc, args.table, key, channel=args.channel, frames=args.frames,
+                         firmware=args.firmware, attacks=attacks, seed=args.seed,
+                         out=args.out, done=done)
+    except KeyboardInterrupt:
+        # the attacks that ended are kept; the one under way when Ctrl-C came is not
+        cut = {"signal": "SIGINT", "during": attacks[len(done)],
+               "not_run": list(attacks[len(done) + 1:])}
+    res = totals(args.firmware, done)
+    if cut is not None:
+        res["interrupted"] = cut
     res["interface"] = args.interface
     res["wall_time_s"] = round(time.monotonic() - t0, 2)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -87,4 +99,8 @@ def run(args) -> int:
         print(f"{name:15s} tried {a['tried']:7d}  accepted {a['accepted']}  ({det})")
     print(f"hil attack: {res['tried']} attacker frames, {res['accepted']} accepted "
           f"({args.firmware}, {args.interface}) -> {path}")
+    if cut is not None:
+        print(f"hil attack: interrupted during {cut['during']}: {path} holds the "
+              f"{len(done)} attacks that ended, marked interrupted", file=sys.stderr, flush=True)
+        raise KeyboardInterrupt
     return 1 if res["accepted"] or res["state_changed"] else 0

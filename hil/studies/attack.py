@@ -302,12 +302,21 @@ def _resync_round_trips(v: Victim, owner: Owner) -> int:
 
 
 def run_attacks(table: bytes | None, key: bytes, *, frames: int = 1000, firmware: str = "py",
-                config=None, attacks=ATTACKS, seed: int = 1, **auth) -> dict:
-    """Every attack in `attacks`, about `frames` attacker frames each, on fresh victims."""
+                config=None, attacks=ATTACKS, seed: int = 1, done: dict | None = None,
+                **auth) -> dict:
+    """Every attack in `attacks`, about `frames` attacker frames each, on fresh victims.
+    `done` (name -> result) fills as each attack ends: what an interrupt leaves."""
     def factory(**kw):
         return Victim(table, key, firmware=firmware, config=config, **{**auth, **kw})
-    out = {name: attack(name, factory, key, frames, seed + i) for i, name in enumerate(attacks)}
-    return {"firmware": firmware, "attacks": out,
-            "tried": sum(a["tried"] for a in out.values()),
-            "accepted": sum(a["accepted"] for a in out.values()),
-            "state_changed": any(a["state_changed"] for a in out.values())}
+    done = {} if done is None else done
+    for i, name in enumerate(attacks):
+        done[name] = attack(name, factory, key, frames, seed + i)
+    return totals(firmware, done)
+
+
+def totals(firmware: str, done: dict) -> dict:
+    """attacks.json's body: each attack's result and the sums over them."""
+    return {"firmware": firmware, "attacks": done,
+            "tried": sum(a["tried"] for a in done.values()),
+            "accepted": sum(a["accepted"] for a in done.values()),
+            "state_changed": any(a["state_changed"] for a in done.values())}

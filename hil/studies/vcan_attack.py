@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 
 from ..bus import wire
-from .attack import ATTACKS, attack
+from .attack import ATTACKS, attack, totals
 from ..errors import UserError
 
 LOCKOUT_MS = 200
@@ -152,8 +152,9 @@ class ProcVictim:
 
 
 def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: str,
-                 attacks=ATTACKS, seed: int = 1, out: Path) -> dict:
-    """Every attack on a fresh firmware process (its own freshness file), over `channel`."""
+                 attacks=ATTACKS, seed: int = 1, out: Path, done: dict | None = None) -> dict:
+    """Every attack on a fresh firmware process (its own freshness file), over `channel`.
+    `done` (name -> result) fills as each attack ends: what an interrupt leaves."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if firmware == "c":
@@ -169,7 +170,7 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
     except Exception as exc:
         raise UserError(f"cannot open CAN channel {channel!r}: {exc} (a kernel without CAN "
                         "needs `hil sandbox -- hil attack ...`)") from None
-    results = {}
+    results = {} if done is None else done
     try:
         for i, name in enumerate(attacks):
             fresh = out / f"{name}.freshness"
@@ -205,7 +206,4 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
             results[name] = res
     finally:
         bus.shutdown()
-    return {"firmware": firmware, "attacks": results,
-            "tried": sum(a["tried"] for a in results.values()),
-            "accepted": sum(a["accepted"] for a in results.values()),
-            "state_changed": any(a["state_changed"] for a in results.values())}
+    return totals(firmware, results)
