@@ -271,3 +271,18 @@ def test_a_sandbox_run_that_left_no_results_is_named_with_where_the_other_ones_a
     assert f"the classical run's results are in {out / 'classical'}" in msg
     res = bus_runs.result(p, "classical", out)
     assert bus_runs.cut_short(res) is None and len(res["trace"]["tick"]) == 1
+
+
+def test_a_run_cut_before_a_tick_in_both_traces_is_cut_mid_run_once_the_plant_ticked(tmp_path):
+    """A firmware silent or faulted before its first traced tick (a starved real-time run,
+    either twin) while the plant ticked on: cut short (exit 3), not a mistake before the
+    run (exit 2); a node that never let the plant tick stays exit 2."""
+    from hil.errors import RunCut, UserError
+    from hil.run import partial
+    cut = {"reason": "node died", "node": "plant-sim", "why": "plant-sim died, exit status 5"}
+    with pytest.raises(RunCut, match="cut short after 1684 plant ticks") as got:
+        partial.conclude(cut, None, tmp_path, "the run produced no ticks", plant_ticks=1684)
+    assert got.value.exit_status == 3
+    with pytest.raises(UserError) as got:
+        partial.conclude(cut, None, tmp_path, "the run produced no ticks", plant_ticks=0)
+    assert got.value.exit_status == 2 and "plant-sim died" in str(got.value)

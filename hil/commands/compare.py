@@ -123,6 +123,8 @@ def _compare_with(args, live) -> int:
                                            firmware=args.firmware,
                                            live=live.open_run(sc, sub, mode, False), **kw)
             except RunCut as exc:
+                if not (sub / "metrics.json").is_file():     # no tick in both traces
+                    raise RunCut(f"the {mode} run: {exc}") from None
                 print(f"hil compare: the {mode} run: {exc}", file=sys.stderr, flush=True)
                 res = bus_runs.load_run(sub)
             except UserError as exc:

@@ -5,7 +5,11 @@ Whatever stops a run early (Ctrl-C or SIGTERM of the harness, a node process dyi
 run stalling), the runner writes the merged trace and metrics of the ticks both nodes
 traced, marked interrupted with one of these records, then ends as the cause asks:
 KeyboardInterrupt for a stop that was asked for (`hil` exits 130), RunCut naming the cause
-for a failure (exit 3), or, when nothing ran, the plain error (exit 2)."""
+for a failure (exit 3), or, when nothing ran (the plant never ticked: a node that failed to
+start), the plain error (exit 2). A run the plant ticked in is cut short mid-run (exit 3)
+even when no tick of it is in both traces: a firmware that went silent or faulted before
+its first traced tick, which on a starved real-time run is a matter of timing, fw-node's
+and fw-node-c's alike."""
 from __future__ import annotations
 
 import sys
@@ -29,9 +33,11 @@ def failed(exc: Exception) -> dict:
     return {"reason": "run failed", "why": str(exc)}
 
 
-def conclude(cut: dict, metrics: dict | None, out, why_no_metrics: str = "") -> None:
+def conclude(cut: dict, metrics: dict | None, out, why_no_metrics: str = "",
+             plant_ticks: int = 0) -> None:
     """Raise what ends a cut run. metrics: the partial run's metrics.json as written, None
-    when there was nothing to merge (why_no_metrics says why)."""
+    when there was nothing to merge (why_no_metrics says why); plant_ticks: the ticks the
+    plant traced (0: the run never started)."""
     if metrics is not None:
         kept = (f"{out}/trace.csv and metrics.json hold the {metrics['ticks']} ticks both "
                 "nodes ran, marked interrupted")
@@ -41,6 +47,9 @@ def conclude(cut: dict, metrics: dict | None, out, why_no_metrics: str = "") -> 
         if metrics is not None:
             print(f"hil run: {metrics['end']['summary']}; {kept}", file=sys.stderr, flush=True)
         raise KeyboardInterrupt
+    if metrics is None and plant_ticks > 0:
+        raise RunCut(f"{cut['why']}; the run is cut short after {plant_ticks} plant ticks: "
+                     f"{kept}")
     if metrics is None:
         if cut["reason"] == "node died":
             raise UserError(f"{cut['why']} (see {out}/{cut['node']}.out)")

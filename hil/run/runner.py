@@ -159,7 +159,7 @@ def finish_cut(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, cut:
     try:
         res = finish(out, sc, fw, plant, messages, extra, spec, transient_s, cut=cut)
     except Exception as exc:    # noqa: BLE001 - too little ran to merge: the raw files stay
-        partial.conclude(cut, None, out, str(exc))
+        partial.conclude(cut, None, out, str(exc), plant_ticks=len(plant.get("tick", ())))
     partial.conclude(cut, res["metrics"], out)
 
 
