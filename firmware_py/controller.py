@@ -132,7 +132,10 @@ class Firmware:
         any id or byte content (bad frames are dropped and counted)."""
         self.row_ready = False
         it = self.intake
-        if arb_id == _WHEEL_ENC and len(data) == 8:
+        if arb_id == _WHEEL_ENC:
+            if len(data) != 8:
+                it.drop("length")
+                return []
             enc = wheel_enc(data)
             if enc is None:
                 it.drop("crc")

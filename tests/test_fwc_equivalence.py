@@ -279,3 +279,18 @@ def test_rule_bases_off_the_grid_get_the_same_answers(kind, tables):
         assert ctl.Firmware(data).table_error is None and CFirmware(data).table_error is None
         res = fuzz_twins(5, 3000, data)
         assert res["differences"] == [] and res["ticks"] > 0
+
+
+def test_a_wheel_enc_of_the_wrong_length_is_a_counted_length_drop_in_both(tables):
+    """As every other malformed frame: dropped with reason "length", not "ignored"."""
+    from hil.bus import wire
+    cfg = ctl.FirmwareConfig(stale_ticks=1000)
+    twins = {"py": ctl.Firmware(tables["rules"], cfg), "c": CFirmware(tables["rules"], cfg)}
+    good = wire.Encoder().encode("WHEEL_ENC", ENC_R=5, ENC_L=7)
+    for name, fw in twins.items():
+        answers = [fw.on_frame(good.arbitration_id, bytes(good.data)[:n], 1000 * n)
+                   for n in range(8)]
+        k = firmware_counters(fw) if name == "py" else fw.counters()
+        assert answers == [[]] * 8 and k["drop_reasons"]["length"] == 8, name
+        assert k["drops"] == 8 and k["ignored"] == 0 and k["foreign"] == 0, name
+    assert firmware_counters(twins["py"]) == twins["c"].counters()

@@ -222,9 +222,13 @@ void fw_node_on_frame(fw_node_t *n, uint32_t id, const uint8_t *data, uint8_t le
     int slot = intake_slot(id);
     int64_t step;
     n->row_ready = 0;
-    if (id == WIRE_WHEEL_ENC && len == 8) {
+    if (id == WIRE_WHEEL_ENC) {
         uint8_t cnt;
         int32_t enc_r, enc_l;
+        if (len != 8) {
+            intake_drop(&n->intake, FW_DROP_LENGTH);
+            return;
+        }
         if (!intake_wheel_enc(data, &cnt, &enc_r, &enc_l)) {
             intake_drop(&n->intake, FW_DROP_CRC);
             return;
@@ -234,9 +238,8 @@ void fw_node_on_frame(fw_node_t *n, uint32_t id, const uint8_t *data, uint8_t le
             on_enc(n, cnt, enc_r, enc_l, now_us, step);
         return;
     }
-    if (slot == RX_NONE || slot == RX_ENC || (slot == RX_AUTH && !n->auth.on)) {
-        /* no handler (firmware_py's _HANDLERS has none for WHEEL_ENC, decoded above only
-         * at its 8 bytes: one of another length is not ours either; SEC_AUTH has one only
+    if (slot == RX_NONE || (slot == RX_AUTH && !n->auth.on)) {
+        /* no handler (WHEEL_ENC, of any length, is handled above; SEC_AUTH has one only
          * with a key) */
         intake_not_ours(&n->intake, id);
         return;
