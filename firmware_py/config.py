@@ -102,6 +102,9 @@ CONFIG_BOUNDS = {
 }
 
 
+_LIM47 = 1 << 47            # |calibration value| in its Q format, as firmware_c bounds it
+
+
 class CalibrationError(ValueError):
     pass
 
@@ -124,6 +127,9 @@ class Calibration:
             if not isinstance(have, int) or not 0 <= have <= 62:
                 raise CalibrationError(f"calibration field {name}: bad Q format {have!r}")
             c[name] = fx.rshift_round(v, have - q) if have > q else v << (q - have)
+            if not -_LIM47 < c[name] < _LIM47:
+                # beyond any vehicle, and beyond what the C twin derives its factors from
+                raise CalibrationError(f"calibration field {name} is too wide: {c[name]}")
         self.values = c
         r, half_track, d = c["wheel_radius_m"], c["half_track_m"], c["com_offset_m"]
         cpr, bits, dt = c["counts_per_rev"], c["counter_bits"], c["control_period_us"]

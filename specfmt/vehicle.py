@@ -40,6 +40,15 @@ _SECTIONS = {
 }
 
 
+# The firmware holds the calibration as int32 in the Q formats of firmware_py.config's
+# CALIBRATION_Q (mass and inertia Q16, lengths Q24) and derives m d (Q16) and r / R (Q24)
+# from it for the tick's products: the largest values an int32 holds there, rounded down,
+# bound them here so that a vehicle out of the firmware's range is refused at load, not an
+# OVERFLOW fault at run time. (tests/test_vehicle_bounds.py checks them against the formats.)
+Q16_MAX = 32767.0                 # < (2**31 - 1) / 2**16
+Q24_MAX = 127.0                   # < (2**31 - 1) / 2**24
+
+
 def load_vehicle(path=DEFAULT_VEHICLE) -> Vehicle:
     doc = read_toml(path)
     reject_unknown(doc, _SECTIONS, path)
@@ -53,8 +62,9 @@ def load_vehicle(path=DEFAULT_VEHICLE) -> Vehicle:
         wheel_radius_m=number(g, "wheel_radius_m", path, lo=0, lo_open=True, hi=10, prefix="geometry."),
         half_track_m=number(g, "half_track_m", path, lo=0, lo_open=True, hi=10, prefix="geometry."),
         com_offset_m=number(g, "com_offset_m", path, lo=-10, hi=10, prefix="geometry."),
-        mass_kg=number(i, "mass_kg", path, lo=0, lo_open=True, hi=1e5, prefix="inertia."),
-        inertia_kgm2=number(i, "inertia_kgm2", path, lo=0, lo_open=True, hi=1e5, prefix="inertia."),
+        mass_kg=number(i, "mass_kg", path, lo=0, lo_open=True, hi=Q16_MAX, prefix="inertia."),
+        inertia_kgm2=number(i, "inertia_kgm2", path, lo=0, lo_open=True, hi=Q16_MAX,
+                            prefix="inertia."),
         torque_limit_nm=number(dr, "torque_limit_nm", path, lo=0, lo_open=True, hi=32.0, prefix="drive."),
         lag_s=number(dr, "lag_s", path, default=0.0, lo=0, hi=1.0, prefix="drive."),
         deadband_nm=number(dr, "deadband_nm", path, default=0.0, lo=0, hi=32.0, prefix="drive."),
@@ -66,4 +76,12 @@ def load_vehicle(path=DEFAULT_VEHICLE) -> Vehicle:
     )
     if v.deadband_nm >= v.torque_limit_nm:
         raise SpecError(path, "drive.deadband_nm", "must be below drive.torque_limit_nm")
+    if v.mass_kg * abs(v.com_offset_m) > Q16_MAX:
+        raise SpecError(path, "geometry.com_offset_m", f"times inertia.mass_kg (m d, which the "
+                        f"firmware holds in Q16) must be <= {Q16_MAX:g}, got "
+                        f"{v.mass_kg * abs(v.com_offset_m):g}")
+    if v.wheel_radius_m / v.half_track_m > Q24_MAX:
+        raise SpecError(path, "geometry.half_track_m", f"too small for geometry.wheel_radius_m: "
+                        f"r / R (which the firmware holds in Q24) must be <= {Q24_MAX:g}, got "
+                        f"{v.wheel_radius_m / v.half_track_m:g}")
     return v

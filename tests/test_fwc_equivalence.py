@@ -294,3 +294,16 @@ def test_a_wheel_enc_of_the_wrong_length_is_a_counted_length_drop_in_both(tables
         assert answers == [[]] * 8 and k["drop_reasons"]["length"] == 8, name
         assert k["drops"] == 8 and k["ignored"] == 0 and k["foreign"] == 0, name
     assert firmware_counters(twins["py"]) == twins["c"].counters()
+
+
+def test_a_calibration_value_beyond_the_firmwares_range_is_refused_by_both(tables):
+    """2**34 kg (2**50 in Q16): firmware_c bounds every calibration value by 2**47 in its Q
+    format; firmware_py refuses it too, so both stay DISARMED with BAD_TABLE."""
+    b = bytearray(tables["rules"])
+    at = bytes(b).index(b"mass_kg\0") + 32           # lut.CALIB: name[24], Q, pad[7], int64
+    for raw, refused in ((30 << 16, False), (1 << 50, True), (-(1 << 50), True)):
+        b[at:at + 8] = struct.pack("<q", raw)
+        data = _reseal(b)
+        py, c = ctl.Firmware(data), CFirmware(data)
+        assert (py.table_error is not None) == (c.table_error is not None) == refused, raw
+        assert py.fault == c.fault == (ctl.FAULT_BAD_TABLE if refused else 0)
