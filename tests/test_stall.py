@@ -255,3 +255,23 @@ def test_a_wait_for_a_busy_node_outlasts_its_timeout_and_a_sleeping_one_does_not
     except session.UserError:
         pass
     assert time.monotonic() - t0 < 10 * 0.2 + 2
+
+
+# a node whose start-up keeps its CPU busy for 1.5 s (a loaded machine's slow start) before
+# it says READY; and one that sleeps without a word (a hung one)
+SLOW_START = ("import time\nt = time.monotonic()\nwhile time.monotonic() - t < 1.5:\n    pass\n"
+              "print('READY', flush=True)\ntime.sleep(60)\n")
+HUNG = "import time\ntime.sleep(60)\n"
+
+
+def test_a_slow_start_is_waited_for_a_hung_one_is_not(tmp_path):
+    import pytest
+
+    from hil.errors import UserError
+    from hil.run import procs, runner
+    with procs.Children() as children:
+        children.start("slow", [sys.executable, "-c", SLOW_START], tmp_path / "slow.out")
+        runner._wait_ready(children, "slow", tmp_path / "slow.out", timeout_s=0.5)
+        children.start("hung", [sys.executable, "-c", HUNG], tmp_path / "hung.out")
+        with pytest.raises(UserError, match="hung did not start"):
+            runner._wait_ready(children, "hung", tmp_path / "hung.out", timeout_s=0.5)

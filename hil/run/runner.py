@@ -495,16 +495,20 @@ def _node_trace(path: Path) -> dict:
 
 
 def _wait_ready(children, name, log_path, timeout_s: float | None = None, check=None) -> None:
+    """Until the child prints READY. A child that exits is reported at once; the timeout
+    counts only while it sleeps (stall.Patience): a start slowed by a loaded machine is
+    not taken for a hung one."""
     timeout_s = startup_timeout() if timeout_s is None else timeout_s
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
+    pid = children.procs[name].pid
+    patience = stall.Patience(timeout_s, lambda: stall.runnable([pid]))
+    while b"READY" not in Path(log_path).read_bytes():
         children.check_alive()
         if check is not None:
             check()
-        if b"READY" in Path(log_path).read_bytes():
-            return
+        if patience.expired():
+            raise UserError(f"{name} did not start: no READY within {timeout_s:g} s in which "
+                            "it was not busy")
         time.sleep(0.05)
-    raise UserError(f"{name} did not start within {timeout_s:g} s")
 
 
 def _killer(children, at_ticks: dict):

@@ -14,7 +14,7 @@ import can
 
 from ..bus import wire
 from ..errors import UserError
-from .stall import StallClock
+from .stall import Patience, StallClock
 
 Q12 = 4096.0
 
@@ -57,9 +57,6 @@ def origin_frame(enc: wire.Encoder, origin) -> can.Message:
     return enc.encode(wire.REF_ORIGIN, X=x, Y=y, TH=th)
 
 
-# A wait for a node's answer ends after this many times its timeout of wall clock even if
-# the node seemed busy all along (a node spinning without answering)
-WAIT_WALL_FACTOR = 10
 
 
 class Session:
@@ -167,12 +164,12 @@ class Session:
         """Handle frames until until() is true; UserError naming `what` on timeout. check():
         called between frames, raises to end the wait early. The timeout counts as the
         stall watchdog does (hil.run.stall: not while a node wants a CPU or the harness was not
-        scheduled), within WAIT_WALL_FACTOR times it of wall clock whatever happens."""
-        clock = StallClock(self.busy)
+        scheduled), within stall.WAIT_WALL_FACTOR times it of wall clock whatever happens."""
+        patience = Patience(timeout_s, self.busy)
         while not until():
             if check is not None:
                 check()
-            if clock.advance() > timeout_s or clock.wall_s > WAIT_WALL_FACTOR * timeout_s:
+            if patience.expired():
                 raise UserError(f"timed out after {timeout_s:g} s waiting for {what}")
             msg = self.recv(0.1)
             if msg is not None:

@@ -76,3 +76,23 @@ class StallClock:
         if not self._busy:
             self.stalled_s += min(dt, self.step_cap_s)
         return self.stalled_s
+
+
+# A wait for a node ends after this many times its timeout of wall clock even if the node
+# seemed busy all along (a node spinning without answering)
+WAIT_WALL_FACTOR = 10
+
+
+class Patience:
+    """The timeout of a wait for a node (its first answer, its READY line), counted as the
+    stall clock counts: a node that wants a CPU is slow to start, not dead, and a harness
+    that was not scheduled saw nothing; within WAIT_WALL_FACTOR times the timeout of wall
+    clock whatever happens. `expired()` at every step of the wait."""
+
+    def __init__(self, timeout_s: float, busy=lambda: False, *, clock=time.monotonic):
+        self.timeout_s = timeout_s
+        self.clock = StallClock(busy, clock=clock)
+
+    def expired(self) -> bool:
+        c = self.clock
+        return c.advance() > self.timeout_s or c.wall_s > WAIT_WALL_FACTOR * self.timeout_s

@@ -23,11 +23,13 @@ import can
 from ..bus import wire
 from .attack import ATTACKS, attack, totals
 from ..errors import UserError
+from ..run import stall
 
 LOCKOUT_MS = 200
 COUNTER_TIMEOUT_US = 250_000
 FAIL_LIMIT = 8
 SETTLE_S = 0.25                 # longer than the 10 Hz status period: a fresh SEC_STATUS
+START_TIMEOUT_S = 60.0          # a firmware process silent (asleep) this long at start-up: hung
 _SUMMARY = re.compile(r"auth: accepted=(\d+) failed=(\d+) refused=(\d+) "
                       r"unauthenticated=(\d+) lockouts=(\d+) floor=(\d+)")
 
@@ -60,13 +62,15 @@ class ProcVictim:
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
         self.sec_status = None
-        deadline = time.monotonic() + 60
+        pid = self.proc.pid
+        patience = stall.Patience(START_TIMEOUT_S, lambda: stall.runnable([pid]))
         while self.sec_status is None or self.state is None:
             if self.proc.poll() is not None:
                 raise UserError(f"the firmware exited at start-up: see {self.log_path}")
-            if time.monotonic() > deadline:
+            if patience.expired():
                 self.stop()
-                raise UserError("no SEC_STATUS from the firmware within 60 s")
+                raise UserError(f"no SEC_STATUS from the firmware within {START_TIMEOUT_S:g} s "
+                                "in which it was not busy")
             self._read(0.05)
 
     def stop(self) -> dict | None:
