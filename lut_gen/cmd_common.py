@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+# the argument types the verbs take, shared with hil's command line
+from specfmt.cli_types import finite, named_value, positive_float, positive_int  # noqa: F401
+
 
 class UserError(Exception):
     """A problem with what the user gave us: one line on stderr, exit status 2."""
@@ -13,43 +16,6 @@ class UserError(Exception):
 
 def progress(msg: str) -> None:
     print(f"lut-gen: {msg}", file=sys.stderr, flush=True)
-
-
-def positive_float(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
-    if not (v > 0 and v < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {s!r}")
-    return v
-
-
-def positive_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {s!r}")
-    return v
-
-
-def finite(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
-    if v != v or v in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"must be finite, got {s!r}")
-    return v
-
-
-def named_value(s: str) -> tuple:
-    k, eq, v = s.partition("=")
-    if not eq or not k.strip():
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {s!r}")
-    return k.strip(), finite(v)
 
 
 def gains(s: str) -> dict:

@@ -7,6 +7,8 @@ the project (so that neither the compiler nor the harness stands on the simulato
     specfmt.scenario    scenarios/*.toml -> Scenario (docs/scenarios.md)
     specfmt.reference   the reference trajectory a scenario describes (segments, shapes)
     specfmt.dbc         protocol/robot.dbc through cantools: frame ids, VAL_ enums
+    specfmt.outputs     output folders checked before any work
+    specfmt.cli_types   the argparse types lut-gen's and hil's command lines share
 
 firmware_py reads none of them: it gets its numbers from the table artifact and the bus.
 """

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from specfmt.cli_types import nonnegative_int
 from specfmt.outputs import output_dir
 
 from ..report import analysis
@@ -56,16 +57,6 @@ def _start_client(args):
     cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                            dashboard_address=":0", silence_logs=40)
     return Client(cluster), cluster
-
-
-def _positive_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 _DESCRIPTION = """\
@@ -124,7 +115,7 @@ def add_parser(sub) -> None:
                         "the same absolute paths)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for --scheduler (default 10)")
-    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, metavar="N",
+    p.add_argument("--workers", type=nonnegative_int, default=os.cpu_count() or 1, metavar="N",
                    help=f"local Dask worker processes, 1 thread each (default: one per core, "
                         f"{os.cpu_count()}); 0 = serial")
     p.add_argument("--serial", action="store_true", help="run in a plain loop in this process")

@@ -6,9 +6,10 @@ import os
 import sys
 from pathlib import Path
 
+from specfmt.cli_types import nonnegative_int
 from specfmt.outputs import output_dir
 
-from .sweep import _positive_int, _start_client, parse_scales
+from .sweep import _start_client, parse_scales
 from ..errors import UserError
 
 # hil.studies.tune's SAMPLERS and OBJECTIVES (not imported here: the CLI starts without numpy)
@@ -103,7 +104,7 @@ def add_parser(sub) -> None:
                    help="an existing Dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for --scheduler (default 10)")
-    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, metavar="N",
+    p.add_argument("--workers", type=nonnegative_int, default=os.cpu_count() or 1, metavar="N",
                    help=f"local Dask worker processes (default one per core, {os.cpu_count()}); "
                         "0 = a loop in this process")
     p.add_argument("--out", required=True, metavar="DIR", help="output and storage folder")
