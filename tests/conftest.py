@@ -53,6 +53,16 @@ def pytest_runtest_setup(item):
     pytest.skip(f"no CAN socket: {why}")
 
 
+def pytest_configure(config):
+    """A pytest started with SIGINT ignored (a background job of a non-interactive shell, and
+    so its xdist workers) hands that on to every process a test starts, and a Ctrl-C test's
+    SIGINT then does nothing: the child runs on to its end or the test's timeout. Ignored
+    here, it is Python's KeyboardInterrupt again, and a child starts with the default."""
+    import signal
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -98,7 +98,7 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert load_scenario(tmp_path / "cases" / "case-0.toml").run.duration_s == 0.3
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
     import signal
     import time
@@ -108,14 +108,14 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
                           "--quiet", "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:      # wait for a few rows on disk
-            runs = out / "runs.csv"
-            if runs.exists() and len(runs.read_text().splitlines()) >= 4:
-                break
+        # a few rows on disk, however long a loaded machine takes to get there (the test's
+        # timeout bounds it); the sweep of 200 cases is still running then
+        runs = out / "runs.csv"
+        while not (runs.exists() and len(runs.read_text().splitlines()) >= 4):
+            assert p.poll() is None, p.communicate()[1][-2000:]
             time.sleep(0.2)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
+        _, err = p.communicate(timeout=100)
     finally:
         if p.poll() is None:
             p.kill()
