@@ -84,8 +84,8 @@ def run(args) -> int:
                          out=args.out, done=done)
     except KeyboardInterrupt:
         # the attacks that ended are kept; the one under way when Ctrl-C came is not
-        cut = {"signal": "SIGINT", "during": attacks[len(done)],
-               "not_run": list(attacks[len(done) + 1:])}
+        during = attacks[len(done)] if len(done) < len(attacks) else None
+        cut = {"signal": "SIGINT", "during": during, "not_run": list(attacks[len(done) + 1:])}
     res = totals(args.firmware, done)
     if cut is not None:
         res["interrupted"] = cut
@@ -100,7 +100,8 @@ def run(args) -> int:
     print(f"hil attack: {res['tried']} attacker frames, {res['accepted']} accepted "
           f"({args.firmware}, {args.interface}) -> {path}")
     if cut is not None:
-        print(f"hil attack: interrupted during {cut['during']}: {path} holds the "
-              f"{len(done)} attacks that ended, marked interrupted", file=sys.stderr, flush=True)
+        print(f"hil attack: interrupted{' during ' + during if during else ''}: {path} holds "
+              f"the {len(done)} attacks that ended, marked interrupted", file=sys.stderr,
+              flush=True)
         raise KeyboardInterrupt
     return 1 if res["accepted"] or res["state_changed"] else 0
