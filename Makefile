@@ -12,8 +12,9 @@ SANDBOX_FALLBACK := $(if $(filter true 1 yes,$(CI)),none,host)
 # number of workers `auto` gives: tests/conftest.py)
 WORKERS ?= auto
 VCAN_CHANNELS ?= vcan0,vcan1,vcan2,vcan3,vcan4,vcan5,vcan6,vcan7
-ON_VCAN := PYTHONUNBUFFERED=1 $(VENV)/bin/hil sandbox --fallback $(SANDBOX_FALLBACK) \
-	--channels $(VCAN_CHANNELS) --
+SANDBOX_BACKEND ?= auto
+ON_VCAN := PYTHONUNBUFFERED=1 $(VENV)/bin/hil sandbox --backend $(SANDBOX_BACKEND) \
+	--fallback $(SANDBOX_FALLBACK) --channels $(VCAN_CHANNELS) --
 SCENARIO ?= scenarios/paper_mixed.toml
 PYTEST_ARGS ?=
 
@@ -46,9 +47,14 @@ test-host: $(STAMP) sysdeps fw-node-c
 	$(PY) -m pytest -m "serial and not vcan" -q --timeout=600 --durations=25 $(PYTEST_ARGS); \
 		$(PYTEST_OK5)
 
+# The paper table the vcan tests use is built here on the host, where it takes seconds, not
+# in the guest (an emulated CPU takes minutes): tests/conftest.py takes it when it is the
+# spec's (HIL_TEST_PAPER_TABLE).
+VCAN_TABLE := build/test-vcan/paper.flut
 test-vcan: $(STAMP) sysdeps
-	$(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=1200 -n $(WORKERS) --dist loadscope \
-		--durations=25 $(PYTEST_ARGS)
+	$(VENV)/bin/lut-gen build specs/paper_fis.toml -o $(VCAN_TABLE)
+	HIL_TEST_PAPER_TABLE=$(VCAN_TABLE) $(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=1200 \
+		-n $(WORKERS) --dist loadscope --durations=25 $(PYTEST_ARGS)
 
 bench: $(STAMP) sysdeps
 	$(PY) bench/sandbox.py

@@ -36,6 +36,21 @@ def pytest_xdist_auto_num_workers(config):
     return n if n > 1 else 0       # one worker is the plain run with a process more
 
 
+def pytest_ignore_collect(collection_path, config):
+    """`-m vcan` alone (the vcan suite) imports only the test files that can hold a vcan
+    test: a file marks its tests with the word, and importing the other ~80 files (numpy,
+    scipy, skfuzzy, matplotlib) would cost every xdist worker of an emulated guest minutes."""
+    if config.getoption("markexpr", "") != "vcan" or not collection_path.is_file():
+        return None
+    if not (collection_path.name.startswith("test_") and collection_path.suffix == ".py"):
+        return None
+    return None if _may_hold_vcan_tests(collection_path) else True
+
+
+def _may_hold_vcan_tests(path: Path) -> bool:
+    return "vcan" in path.read_text(errors="replace")
+
+
 def _vcan():
     if "vcan" not in _state:
         _state["vcan"] = can_available(CHANNEL)
@@ -75,9 +90,33 @@ def paper_flut(tmp_path_factory) -> Path:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not out.is_file():
             tmp = shared / f"building-{os.getpid()}.flut"
-            assert lut_main(["build", str(spec), "-o", str(tmp)]) == 0
+            if not _prebuilt_table(spec, tmp):
+                assert lut_main(["build", str(spec), "-o", str(tmp)]) == 0
             tmp.replace(out)
     return out
+
+
+PREBUILT_TABLE = "HIL_TEST_PAPER_TABLE"
+
+
+def _prebuilt_table(spec: Path, dest: Path) -> bool:
+    """Copy $HIL_TEST_PAPER_TABLE to dest when it is a table of this spec: `make test-vcan`
+    builds it on the host just before the boot, so that a guest (an emulated CPU builds it
+    in minutes) does not. A table of another spec is not taken: the fixture builds anew."""
+    import hashlib
+
+    from firmware_py.lut import TableError, load_artifact
+    given = os.environ.get(PREBUILT_TABLE)
+    if not given:
+        return False
+    try:
+        data = Path(given).read_bytes()
+        ok = load_artifact(data).spec_sha256 == hashlib.sha256(spec.read_bytes()).digest()
+    except (OSError, TableError):
+        ok = False
+    if ok:
+        dest.write_bytes(data)
+    return ok
 
 
 @pytest.fixture(scope="session")
