@@ -7,7 +7,7 @@ Phases:
   - host: the host suite as `make test-host` runs it (in parallel on every core, then the
     tests marked serial);
   - smoke: the QEMU fallback smoke test alone (one TCG boot), also part of the host suite;
-  - vcan/BACKEND: the vcan suite in one boot of BACKEND (`-n auto`: the guest's CPUs);
+  - vcan/BACKEND: `make test-vcan` in one boot of BACKEND (`-n auto`: the guest's CPUs);
     vcan/uml-Nw: in User-Mode Linux with N pytest-xdist workers on the one CPU
     ($HIL_UML_WORKERS, --uml-workers; each worker its own vcan pair), to see whether
     overlapping the tests' waits is worth their contention;
@@ -146,11 +146,11 @@ def main(argv=None) -> int:
     if "vcan" in phases:
         for name in guests:
             for w in ([int(x) for x in args.uml_workers.split(",")] if name == "uml" else [0]):
+                # as `make test` runs it (the paper table built on the host first)
                 rows.append(timed(f"vcan/{name}" + (f"-{w}w" if w else ""), [
-                    PY, "-m", "hil", "sandbox", "--backend", name, "--channels",
-                    ",".join(f"vcan{i}" for i in range(8)), "--", PY, "-m", "pytest", "-m",
-                    "vcan", "-q", "-p", "no:cacheprovider", "--timeout=1200", "-n", "auto",
-                    "--dist", "loadscope", "--durations=25"], env=dict(env, HIL_UML_WORKERS=str(w)), log=log))
+                    "make", "test-vcan", f"SANDBOX_BACKEND={name}",
+                    "PYTEST_ARGS=-p no:cacheprovider"],
+                    env=dict(env, HIL_UML_WORKERS=str(w)), log=log))
     if "demo" in phases:
         table = logpath.parent / "paper.flut"
         rows.append(timed("demo/table", [PY, "-m", "lut_gen", "build", "specs/paper_fis.toml",

@@ -257,17 +257,32 @@ def boot_tmpdir(monkeypatch):
     shutil.rmtree(d, ignore_errors=True)
 
 
+def _running(pid):
+    """The start time (clock ticks after boot) of pid when it runs (not gone, not a zombie or
+    dead), else None: with the start time, a pid the kernel has given to a new process
+    since is not taken for the old one."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return None if fields[0] in ("Z", "X", "x") else fields[19]
+
+
 def _alive(pids) -> set:
     """Those of pids still running (not gone, not a zombie)."""
-    alive = set()
-    for pid in pids:
-        try:
-            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z":
-            alive.add(pid)
-    return alive
+    return {pid for pid in pids if _running(pid) is not None}
+
+
+def _outliving(procs: dict, seconds: float) -> set:
+    """Those of procs ({pid: start time}) still running after up to `seconds`: a process
+    SIGKILLed has still to be scheduled to exit and free its memory (seconds for an
+    emulated guest's gigabytes on a loaded host); one never killed stays."""
+    deadline = time.monotonic() + seconds
+    while True:
+        left = {pid for pid, start in procs.items() if _running(pid) == start}
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.1)
 
 
 def test_each_guest_brings_back_status_output_cwd_env_and_vcan(guests, tmp_path, monkeypatch,
@@ -302,11 +317,12 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch, boot_tmpdir):
                                 f"touch {started}; sleep 300"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
     try:
-        deadline = time.monotonic() + 300
+        deadline = time.monotonic() + 600          # an emulated guest boots slowly when loaded
         while not started.exists():
             assert time.monotonic() < deadline, "guest never started the command"
             time.sleep(0.2)
-        ours = _guest_pids(boot_tmpdir) - before
+        ours = {pid: _running(pid) for pid in _guest_pids(boot_tmpdir) - before}
+        ours = {pid: start for pid, start in ours.items() if start is not None}
         assert ours, "no guest process while the command runs"
         p.send_signal(signal.SIGINT)
         p.wait(timeout=60)
@@ -314,9 +330,8 @@ def test_interrupt_leaves_no_guest(guests, tmp_path, monkeypatch, boot_tmpdir):
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode != 0
-    time.sleep(1)
-    assert not _alive(ours), "a guest process outlived the sandbox"
+    assert p.returncode == 130
+    assert not _outliving(ours, 30), "a guest process outlived the sandbox"
 
 
 @pytest.mark.timeout(1200)   # the guest's own limit is 900 s: a loaded host boots TCG slowly
@@ -433,3 +448,26 @@ def test_qemu_initramfs_holds_the_init_busybox_and_modules_in_load_order(tmp_pat
     # QEMU's option syntax doubles a comma in a path
     argv = qemu.argv(kernel, tmp_path / "initrd", work, [str(rw)], kvm=False, mem="1G", cpus=1)
     assert any(f"path={str(rw).replace(',', ',,')}," in a for a in argv)
+
+
+def test_qemu_guest_reads_the_venv_in_a_writable_share_through_the_cached_root(tmp_path):
+    """The venv of the harness inside the current directory (as `make` builds it) is bound
+    from the cached read-only root share over the uncached writable one: held before that
+    share is mounted over it, bound after."""
+    from pathlib import Path
+
+    from hil.sandbox import qemu
+    env = os.path.realpath(sys.prefix)
+    in_venv = env != os.path.realpath(sys.base_prefix)
+    assert qemu.read_only_views([os.path.dirname(env)]) == ([env] if in_venv else [])
+    assert qemu.read_only_views([str(tmp_path)]) == []
+    proj = tmp_path / "proj"
+    venv = proj / ".venv"
+    init = qemu.init_script([], tmp_path / "w", tmp_path / "w" / "run.sh", [str(proj)],
+                            [str(venv)])
+    lines = init.splitlines()
+    hold = next(i for i, ln in enumerate(lines) if f"bind /newroot{venv} /v0" in ln)
+    share = next(i for i, ln in enumerate(lines) if "-t 9p" in ln and f" /newroot{proj}" in ln)
+    bind = next(i for i, ln in enumerate(lines) if f"bind /v0 /newroot{venv}" in ln)
+    assert hold < share < bind < len(lines) - 1
+    assert Path(lines[-1].split()[-1]) == tmp_path / "w" / "run.sh"

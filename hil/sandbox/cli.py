@@ -18,8 +18,10 @@ nested virtualization works, else TCG (a few seconds' boot, guest code ~14x slow
 The backend is chosen by booting each in that order under a timeout (not by looking for
 binaries); the verdicts are cached per machine, and the chosen one is named on stderr with
 the reason each earlier one was skipped. In a QEMU guest the root filesystem is read-only
-except the current directory, /tmp (a guest-private overlay) and --rwdir directories.
-No guest process outlives the command."""
+except the current directory, /tmp (a guest-private overlay) and --rwdir directories; the
+venv running hil stays read-only there even inside the current directory (it is read
+through the guest's cache of the root: an emulated CPU pays dearly for each file access
+that goes to the host). No guest process outlives the command."""
 
 EPILOG = """\
 examples:

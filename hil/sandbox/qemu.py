@@ -6,7 +6,8 @@ started directly: the kernel, a small initramfs written for each boot (busybox-s
 virtio/9p/overlay/CAN modules from /lib/modules and an /init script), and the host's root
 shared read-only over virtio-9p. The /init loads the modules, mounts the host root, gives
 /tmp, /var/tmp and /root guest-private overlays, mounts the work dir, the current directory
-and each --rwdir writable at their host paths, and hands PID 1 to the wrapper script
+and each --rwdir writable at their host paths (the harness's venv among them read-only from
+the cached root: read_only_views), and hands PID 1 to the wrapper script
 (guest.py), which brings up vcan and runs the command. Nothing runs that the command does
 not need.
 """
@@ -15,9 +16,10 @@ from __future__ import annotations
 import os
 import shlex
 import struct
+import sys
 from pathlib import Path
 
-INIT_VERSION = 1      # part of the probe cache's key: a changed init is probed anew
+INIT_VERSION = 2      # part of the probe cache's key: a changed init is probed anew
 BUSYBOX = ("/bin/busybox", "/usr/bin/busybox")
 # mounting the host root, the private overlays and vcan; their dependencies come from
 # modules.dep
@@ -30,6 +32,19 @@ BUSYBOX_IN_GUEST = "/run/hil/busybox"      # for the wrapper's poweroff
 # under a boot's feet in any way the guest must see), the writable shares not (the host
 # reads the command's output as it grows)
 _9P = "trans=virtio,version=9p2000.L,msize=524288"
+
+
+def read_only_views(rwdirs) -> list[str]:
+    """Directories inside a writable share that the guest sees through the cached read-only
+    root instead: the Python environment running the harness (a venv in the current
+    directory, as `make` builds it). Under TCG every uncached 9p round trip costs
+    milliseconds of emulated kernel work, and an import from an uncached venv makes a few
+    (a stat per path entry, an open, a close): python-can alone makes ~360, every process."""
+    env = os.path.realpath(sys.prefix)
+    if env == os.path.realpath(sys.base_prefix):
+        return []
+    inside = [os.path.realpath(d) for d in rwdirs]
+    return [env] if any(env.startswith(d.rstrip("/") + "/") for d in inside) else []
 
 
 def static_busybox() -> str | None:
@@ -85,8 +100,9 @@ def module_files(release: str) -> list[str]:
     return [str(base / m) for m in order]
 
 
-def init_script(modules: list[str], workdir: Path, script: Path, rwdirs) -> str:
-    """The initramfs's /init: PID 1 until it hands over to the wrapper script."""
+def init_script(modules: list[str], workdir: Path, script: Path, rwdirs, views=()) -> str:
+    """The initramfs's /init: PID 1 until it hands over to the wrapper script. views:
+    read_only_views(), bound from the root share over the writable ones."""
     b = "/bin/busybox"
     shares = _shares(workdir, rwdirs)
     lines = [
@@ -116,10 +132,17 @@ def init_script(modules: list[str], workdir: Path, script: Path, rwdirs) -> str:
         lines.append(f"[ -d $R{d} ] && {{ $B mkdir -p {ov}/u {ov}/w && $B mount -t overlay "
                      f"overlay -o lowerdir=$R{d},upperdir={ov}/u,workdir={ov}/w $R{d}"
                      f" || fail 'overlay on {d}'; }}")
+    # each view held by a bind in the initramfs while the writable share is mounted over it
+    for i, path in enumerate(views):
+        lines.append(f"$B mkdir -p /v{i} && $B mount -o bind {shlex.quote('/newroot' + path)} /v{i}"
+                     f" || fail {shlex.quote('hold ' + path)}")
     for tag, path in shares:
         q = shlex.quote("/newroot" + path)
         lines.append(f"$B mkdir -p {q} 2>/dev/null; $B mount -t 9p -o {_9P} {tag} {q}"
                      f" || fail {shlex.quote('mount ' + path)}")
+    for i, path in enumerate(views):
+        lines.append(f"$B mount -o bind /v{i} {shlex.quote('/newroot' + path)}"
+                     f" || fail {shlex.quote('bind ' + path)}")
     lines.append(f"exec $B switch_root $R /bin/sh {shlex.quote(str(script))}")
     return "\n".join(lines) + "\n"
 
@@ -134,7 +157,8 @@ def _shares(workdir: Path, rwdirs) -> list[tuple[str, str]]:
 def write_initramfs(out: Path, workdir: Path, script: Path, rwdirs, kernel: str,
                     busybox: str) -> None:
     modules = module_files(kernel_release(kernel))
-    files = [("init", init_script(modules, workdir, script, rwdirs).encode(), 0o755),
+    init = init_script(modules, workdir, script, rwdirs, read_only_views(rwdirs))
+    files = [("init", init.encode(), 0o755),
              ("bin/busybox", Path(busybox).read_bytes(), 0o755)]
     files += [(f"m/{i:02d}.ko", Path(m).read_bytes(), 0o644) for i, m in enumerate(modules)]
     with open(out, "wb") as f:
