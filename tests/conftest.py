@@ -9,6 +9,7 @@ skipped.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -38,17 +39,33 @@ def pytest_xdist_auto_num_workers(config):
 
 def pytest_ignore_collect(collection_path, config):
     """`-m vcan` alone (the vcan suite) imports only the test files that can hold a vcan
-    test: a file marks its tests with the word, and importing the other ~80 files (numpy,
-    scipy, skfuzzy, matplotlib) would cost every xdist worker of an emulated guest minutes."""
+    test: importing the other ~80 (numpy, scipy, skfuzzy, matplotlib) would cost every
+    xdist worker of an emulated guest minutes. A file can when it names vcan, or imports a
+    module of tests/ that can (tests/two_buses.py's parameters carry the mark)."""
     if config.getoption("markexpr", "") != "vcan" or not collection_path.is_file():
         return None
     if not (collection_path.name.startswith("test_") and collection_path.suffix == ".py"):
         return None
-    return None if _may_hold_vcan_tests(collection_path) else True
+    return None if _may_hold_vcan_tests(Path(collection_path)) else True
 
 
-def _may_hold_vcan_tests(path: Path) -> bool:
-    return "vcan" in path.read_text(errors="replace")
+_IMPORT = re.compile(r"^\s*(?:from\s+(\w+)|import\s+(\w+))", re.MULTILINE)
+
+
+def _may_hold_vcan_tests(path: Path, seen=None) -> bool:
+    seen = set() if seen is None else seen
+    seen.add(path)
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return True
+    if "vcan" in text:
+        return True
+    for m in _IMPORT.finditer(text):
+        helper = path.parent / f"{m.group(1) or m.group(2)}.py"
+        if helper not in seen and helper.is_file() and _may_hold_vcan_tests(helper, seen):
+            return True
+    return False
 
 
 def _vcan():

@@ -23,10 +23,20 @@ def test_the_vcan_suite_skips_only_test_files_that_never_name_vcan(tmp_path):
     plain.write_text("import numpy\ndef test_y(): pass\n")
     helper = tmp_path / "helpers.py"
     helper.write_text("X = 1\n")
+    # a module of tests/ whose parameters carry the mark, imported by a file that never
+    # names it (through another helper)
+    (tmp_path / "buses.py").write_text("import pytest\nBUSES = [pytest.param('v', "
+                                       "marks=pytest.mark.vcan)]\n")
+    (tmp_path / "runs.py").write_text("from buses import BUSES\n")
+    indirect = tmp_path / "test_d.py"
+    indirect.write_text("import pytest\nfrom runs import BUSES\n\n"
+                        "@pytest.mark.parametrize('bus', BUSES)\ndef test_z(bus): pass\n")
+    other = tmp_path / "test_e.py"
+    other.write_text("import helpers\nimport numpy\nfrom os import path\n")
     vcan = _config("vcan")
-    assert [conftest.pytest_ignore_collect(p, vcan) for p in (marked, param, plain, helper,
-                                                              tmp_path)] \
-        == [None, None, True, None, None]
+    got = [conftest.pytest_ignore_collect(p, vcan)
+           for p in (marked, param, plain, helper, tmp_path, indirect, other)]
+    assert got == [None, None, True, None, None, None, True]
     # any other selection collects everything as pytest would
     for expr in ("", "not vcan", "vcan and not slow"):
         assert conftest.pytest_ignore_collect(plain, _config(expr)) is None
