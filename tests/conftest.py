@@ -9,6 +9,7 @@ skipped.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -34,6 +35,37 @@ def pytest_xdist_auto_num_workers(config):
     pairs = len(list(Path("/sys/class/net").glob("vcan*"))) // 2
     n = min(UML_WORKERS if backend == "uml" else cpus, pairs)
     return n if n > 1 else 0       # one worker is the plain run with a process more
+
+
+def pytest_ignore_collect(collection_path, config):
+    """`-m vcan` alone (the vcan suite) imports only the test files that can hold a vcan
+    test: importing the other ~80 (numpy, scipy, skfuzzy, matplotlib) would cost every
+    xdist worker of an emulated guest minutes. A file can when it names vcan, or imports a
+    module of tests/ that can (tests/two_buses.py's parameters carry the mark)."""
+    if config.getoption("markexpr", "") != "vcan" or not collection_path.is_file():
+        return None
+    if not (collection_path.name.startswith("test_") and collection_path.suffix == ".py"):
+        return None
+    return None if _may_hold_vcan_tests(Path(collection_path)) else True
+
+
+_IMPORT = re.compile(r"^\s*(?:from\s+(\w+)|import\s+(\w+))", re.MULTILINE)
+
+
+def _may_hold_vcan_tests(path: Path, seen=None) -> bool:
+    seen = set() if seen is None else seen
+    seen.add(path)
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return True
+    if "vcan" in text:
+        return True
+    for m in _IMPORT.finditer(text):
+        helper = path.parent / f"{m.group(1) or m.group(2)}.py"
+        if helper not in seen and helper.is_file() and _may_hold_vcan_tests(helper, seen):
+            return True
+    return False
 
 
 def _vcan():
@@ -85,9 +117,33 @@ def paper_flut(tmp_path_factory) -> Path:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not out.is_file():
             tmp = shared / f"building-{os.getpid()}.flut"
-            assert lut_main(["build", str(spec), "-o", str(tmp)]) == 0
+            if not _prebuilt_table(spec, tmp):
+                assert lut_main(["build", str(spec), "-o", str(tmp)]) == 0
             tmp.replace(out)
     return out
+
+
+PREBUILT_TABLE = "HIL_TEST_PAPER_TABLE"
+
+
+def _prebuilt_table(spec: Path, dest: Path) -> bool:
+    """Copy $HIL_TEST_PAPER_TABLE to dest when it is a table of this spec: `make test-vcan`
+    builds it on the host just before the boot, so that a guest (an emulated CPU builds it
+    in minutes) does not. A table of another spec is not taken: the fixture builds anew."""
+    import hashlib
+
+    from firmware_py.lut import TableError, load_artifact
+    given = os.environ.get(PREBUILT_TABLE)
+    if not given:
+        return False
+    try:
+        data = Path(given).read_bytes()
+        ok = load_artifact(data).spec_sha256 == hashlib.sha256(spec.read_bytes()).digest()
+    except (OSError, TableError):
+        ok = False
+    if ok:
+        dest.write_bytes(data)
+    return ok
 
 
 @pytest.fixture(scope="session")
