@@ -67,6 +67,74 @@ def _advance(seg: Segment, x0: float, y0: float, th0: float, s: float) -> tuple[
             y0 + float(np.sum(w * v * np.sin(ang))), th)
 
 
+def _advance_many(seg: Segment, x0: float, y0: float, th0: float, s: np.ndarray):
+    """_advance(seg, x0, y0, th0, s[k]) for every k, bit for bit: its float operations on
+    the same numbers in the same order, ticks of one piece count as the rows of one array
+    (in chunks of at most _CHUNK numbers: small arrays stay in the cache, big ones cost
+    a fresh mapping each)."""
+    x, y = np.full(s.shape, x0), np.full(s.shape, y0)
+    th = th0 + seg.omega_r * s + 0.5 * seg.alpha_r * s * s
+    th[s <= 0.0] = th0
+    n = np.where(s > 0.0, np.maximum(1, np.ceil(s / _PIECE_S)), 0)
+    for lo, hi in _runs(n):                    # s ascends: ticks of one piece count are a run
+        if n[lo] == 0:                         # s <= 0: the start pose
+            continue
+        count = int(n[lo])
+        per = max(1, _CHUNK // (len(_GL_X) * count))
+        for k in range(lo, hi, per):
+            r = slice(k, min(k + per, hi))
+            x[r], y[r] = _integrate(seg, x0, y0, th0, s[r], count)
+    return x, y, th
+
+
+def _runs(a: np.ndarray):
+    """(start, end) of each run of equal values in a."""
+    cut = np.flatnonzero(a[1:] != a[:-1]) + 1
+    edges = [0, *cut.tolist(), len(a)]
+    return [(edges[j], edges[j + 1]) for j in range(len(edges) - 1) if edges[j] < edges[j + 1]]
+
+
+_CHUNK = 16384
+
+
+def _nodes(half: np.ndarray, c: np.ndarray, mid: np.ndarray | None = None) -> np.ndarray:
+    """Row by row, (mid[:, None] +) half[:, None] * c[None, :], raveled: _advance's node
+    numbers, one pass over the pieces per Gauss node (a product of two numbers is the same
+    whichever comes first)."""
+    out = np.empty(half.shape + c.shape)
+    for j, cj in enumerate(c):
+        np.multiply(half, cj, out=out[:, :, j])
+        if mid is not None:
+            np.add(mid, out[:, :, j], out=out[:, :, j])
+    return out.reshape(half.shape[0], -1)
+
+
+def _integrate(seg: Segment, x0: float, y0: float, th0: float, s: np.ndarray, n: int):
+    """The x, y of _advance for ticks whose s all cut into n pieces (one row a tick)."""
+    step = s / n                       # np.linspace(0.0, s, n + 1), row by row
+    if not np.all(s > 1e-300):         # linspace's zero-step branch, subnormal nodes
+        return tuple(np.array(c) for c in zip(*(_advance(seg, x0, y0, th0, float(v))[:2]
+                                                 for v in s)))
+    edges = np.arange(n + 1, dtype=float)[None, :] * step[:, None]
+    edges += 0.0
+    edges[:, -1] = s
+    half = 0.5 * (edges[:, 1:] - edges[:, :-1])
+    w = _nodes(half, _GL_W)
+    turning = seg.omega_r != 0.0 or seg.alpha_r != 0.0
+    if turning or seg.a_r != 0.0:
+        mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+        u = _nodes(half, _GL_X, mid)
+    if turning:
+        ang = th0 + seg.omega_r * u + 0.5 * seg.alpha_r * u * u
+    else:
+        # every node u > 0, so omega_r * u and 0.5 * alpha_r * u * u are omega_r's and
+        # alpha_r's own signed zeros: one heading for all nodes, one cos and one sin
+        ang = np.array([th0 + seg.omega_r + seg.alpha_r])
+    v = seg.v_r + seg.a_r * u if seg.a_r != 0.0 else seg.v_r + seg.a_r
+    wv = w * v
+    return x0 + np.sum(wv * np.cos(ang), axis=1), y0 + np.sum(wv * np.sin(ang), axis=1)
+
+
 class Reference:
     """The reference of a scenario: segments placed at a world origin pose.
 
@@ -115,6 +183,27 @@ class Reference:
             else:
                 hi = mid - 1
         return lo
+
+    def tick_poses(self, dt: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, theta) arrays of at(k * dt) for k = 0..n-1, the same bits as those n calls
+        for a fraction of their cost: the ticks of one segment with the same piece count
+        are integrated together, row by row (a row's sum is np.sum's pairwise sum of that
+        tick's own terms, in the same order), and where every node's heading is the same
+        number (a straight segment) its cosine and sine are taken once."""
+        t = np.arange(n) * float(dt)
+        xs, ys, ths = np.empty(n), np.empty(n), np.empty(n)
+        t0s = np.array([st[0] for st in self.starts])
+        inside = t < self.duration_s
+        idx = np.where(inside, np.searchsorted(t0s, t, side="right") - 1, len(self.segments))
+        v_end, w_end = self.segments[-1].end_velocities()
+        for lo, hi in _runs(idx):              # t ascends, so each segment's ticks are a run
+            i = int(idx[lo])
+            if i < len(self.segments):
+                seg, (t0, x0, y0, th0) = self.segments[i], self.starts[i]
+            else:                              # after the end: the final velocities held
+                seg, (t0, x0, y0, th0) = Segment(0.0, v_end, w_end), self.end
+            xs[lo:hi], ys[lo:hi], ths[lo:hi] = _advance_many(seg, x0, y0, th0, t[lo:hi] - t0)
+        return xs, ys, ths
 
     def sample(self, dt: float, n: int) -> dict[str, np.ndarray]:
         """The reference at t = k*dt, k = 0..n-1, as arrays t, x, y, theta, v, omega."""

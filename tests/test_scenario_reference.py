@@ -85,3 +85,34 @@ def test_scenario_reference_origin_applies():
     assert (st.x, st.y) == pytest.approx((1.0, 0.5))
     sample = sc.reference().sample(0.5, 5)
     assert np.allclose(sample["x"], [0, 0.25, 0.5, 0.75, 1.0])
+
+
+def _bits(a):
+    return np.asarray(a, dtype=float).view(np.int64)
+
+
+@pytest.mark.parametrize("segments, origin, dt, n", [
+    # straight, at constant speed and accelerating, zeros of both signs; then the tail
+    ([Segment(0.7, 0.4, 0.0), Segment(0.5, -0.3, -0.0, 0.2, -0.0), Segment(0.3, 0.0, 0.0)],
+     (-0.0, 0.0, -0.0), 0.001, 1700),
+    # turning, ramped, a segment shorter than a tick, then the tail (a turn held)
+    ([Segment(0.4, 0.5, 0.3, 0.1, -0.4), Segment(0.0005, 0.2, -1.0), Segment(0.6, 0.6, 0.0, 0.0, 2.0)],
+     (0.3, -1.2, 2.9), 0.0013, 1100),
+])
+def test_tick_poses_are_the_at_calls_bit_for_bit(segments, origin, dt, n):
+    ref = Reference(segments, origin)
+    got = ref.tick_poses(dt, n)
+    want = [ref.at(k * dt) for k in range(n)]
+    for arr, name in zip(got, ("x", "y", "theta")):
+        assert np.array_equal(_bits(arr), _bits([getattr(w, name) for w in want])), name
+
+
+def test_tick_poses_of_a_long_straight_scenario():
+    """lateral_offset's one 15 s straight, where the poses cost the most (at(t) integrates
+    from the segment's start): the same bits as at() for a stretch far into it."""
+    sc = load_scenario("scenarios/lateral_offset.toml")
+    ref, dt = sc.reference(), sc.control_period_s
+    got = ref.tick_poses(dt, 9000)
+    for k in range(8000, 9000, 7):
+        st = ref.at(k * dt)
+        assert (got[0][k], got[1][k], got[2][k]) == (st.x, st.y, st.theta)

@@ -84,9 +84,9 @@ def body_error(x, y, th, xr, yr, thr):
 def reference_poses(reference, t: np.ndarray, dt: float):
     """(xr, yr, thr) of reference.at(t) at every t. Where t are whole ticks of dt (every
     run's trace) and the reference is a specfmt Reference, from the poses at every tick
-    computed once per reference (the quadrature of Reference.at costs ~40 us a call, more
-    than a tick of the fast engine; a sweep's or tune's runs of one case share the
-    reference): the same values, each from the same at() call."""
+    computed once per reference (Reference.tick_poses: the same bits as at() at each tick,
+    batched; one at() call costs more than a tick of the fast engine, and a sweep's or
+    tune's runs of one case share the reference)."""
     from specfmt.reference import Reference
     t = np.asarray(t, dtype=float)
     if isinstance(reference, Reference) and t.size:
@@ -104,9 +104,7 @@ def reference_poses(reference, t: np.ndarray, dt: float):
 def _tick_poses(segments, origin, dt: float, n: int):
     """The reference's (x, y, theta) at t = k * dt, k < n."""
     from specfmt.reference import Reference
-    ref = Reference(segments, origin)
-    states = [ref.at(k * dt) for k in range(n)]
-    out = tuple(np.array([getattr(s, c) for s in states], dtype=float) for c in ("x", "y", "theta"))
+    out = Reference(segments, origin).tick_poses(dt, n)
     for a in out:
         a.flags.writeable = False
     return out
