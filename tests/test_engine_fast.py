@@ -141,3 +141,63 @@ def test_reference_poses_are_the_at_calls():
         assert np.array_equal(thr, [w.theta for w in want])
     odd = t + dt / 3                                    # not whole ticks: at() itself
     assert np.array_equal(reference_poses(ref, odd, dt)[0], [ref.at(float(x)).x for x in odd])
+
+
+class _MutedTorque:
+    """The firmware, but from plant tick `since` on its TORQUE_CMDs never reach the bus:
+    what native.run's mute_torque_from does to the C core (tests only)."""
+
+    def __init__(self, fw, since):
+        self._fw, self._since, self.run = fw, since, None
+
+    def __getattr__(self, name):
+        return getattr(self._fw, name)
+
+    def _out(self, frames):
+        from firmware_py import wire
+        if self.run is None or self.run.plant.plant.tick < self._since:
+            return frames
+        return [f for f in frames if f[0] != wire.TORQUE_CMD]
+
+    def on_frame(self, *a):
+        return self._out(self._fw.on_frame(*a))
+
+    def on_timer(self, *a):
+        return self._out(self._fw.on_timer(*a))
+
+
+def test_a_firmware_that_stops_answering_ends_the_same(artifact, monkeypatch):
+    """From tick 300 on no TORQUE_CMD reaches the plant: every tick after it is the plant's
+    lockstep timeout (a miss; the drive's watchdog trips), with the firmware's timer run in
+    the wait. Both engines run it to the same end, with the same traces, frames and
+    counters."""
+    import functools
+
+    from hil.run import setup
+    since = 300
+    sc = shortened(runner.load_scenario(ROOT / "scenarios/short_smoke.toml"), 0.8)
+    made = []
+    make_fw, make_run = setup.make_firmware, setup.make_run
+
+    def muted_fw(*a, **kw):
+        fw, key = make_fw(*a, **kw)
+        made.append(_MutedTorque(fw, since))
+        return made[-1], key
+
+    def bound_run(sc, fw, *a, **kw):
+        fw.run = make_run(sc, fw, *a, **kw)
+        return fw.run
+
+    with monkeypatch.context() as m:
+        m.setattr(setup, "make_firmware", muted_fw)
+        m.setattr(setup, "make_run", bound_run)
+        ref = runner.simulate(sc, "fuzzy", artifact=artifact, engine="reference")
+    with monkeypatch.context() as m:
+        m.setattr(native, "run", functools.partial(native.run, mute_torque_from=since))
+        fast = runner.simulate(sc, "fuzzy", artifact=artifact, engine="fast")
+    assert made and isinstance(fast[0], engine.FastRun)
+    assert _same(ref, fast) == []
+    counts = fast[0].result.counts
+    assert counts["ticks"] == sc.n_ticks and counts["misses"] == sc.n_ticks - since
+    assert counts["watchdog_trips"] == 1 and len(fast[0].torque_frames()) == since
+    assert np.all(fast[2]["missed"][since + 1:] == 1) and not np.any(fast[2]["missed"][:since])

@@ -70,6 +70,9 @@ typedef struct {
     field_t ack_next, ack_free;
     int32_t plant_idle, plant_running, plant_finished, fw_armed;
     int64_t max_steps;
+    /* tests only, -1 otherwise: from this plant tick on the firmware's TORQUE_CMDs are lost
+     * before the bus (a firmware that does not answer: the plant's timeout path) */
+    int64_t mute_torque_from;
 } eng_params_t;
 
 typedef struct { uint32_t id; uint8_t len; uint8_t data[8]; } frame_t;
@@ -250,6 +253,9 @@ static void fw_out(eng_t *e)
         f.len = o->len[i];
         memset(f.data, 0, 8);
         memcpy(f.data, o->data[i], f.len);
+        if (f.id == e->p.id_torque && e->p.mute_torque_from >= 0
+            && e->tick >= e->p.mute_torque_from)
+            continue;
         from_fw(e, &f);
     }
     if (o->lost)

@@ -67,7 +67,7 @@ class _Params(ctypes.Structure):
                 + [(n, _Field) for n in _FIELDS]
                 + [(n, _I32) for n in ("plant_idle", "plant_running", "plant_finished",
                                        "fw_armed")]
-                + [("max_steps", _I64)])
+                + [("max_steps", _I64), ("mute_torque_from", _I64)])
 
 
 class _Frame(ctypes.Structure):
@@ -224,6 +224,7 @@ def params(sc, node, max_steps: int) -> _Params:
     p.plant_idle, p.plant_running, p.plant_finished = pw.PLANT_IDLE, pw.PLANT_RUNNING, pw.PLANT_FINISHED
     p.fw_armed = pw.FW_ARMED
     p.max_steps = max_steps
+    p.mute_torque_from = -1
     return p
 
 
@@ -268,9 +269,11 @@ class Result:
         self.counts, self.fw_counters, self.fault_history = counts, fw_counters, fault_history
 
 
-def run(sc, mode: str, table: bytes, config) -> Result:
+def run(sc, mode: str, table: bytes, config, *, mute_torque_from: int | None = None) -> Result:
     """One lockstep run of scenario sc, the C core (from `table`, config a FirmwareConfig)
-    against the C plant, the harness's segment stream as hil.run.inprocess's."""
+    against the C plant, the harness's segment stream as hil.run.inprocess's.
+    mute_torque_from (tests only): from that plant tick on, the firmware's TORQUE_CMDs are
+    lost before the bus, so the plant's "firmware did not answer" timeout path runs."""
     from hil.run import session as session_mod
     from hil.bus import wire as hw
     from plant_sim.node import PlantNode
@@ -278,6 +281,8 @@ def run(sc, mode: str, table: bytes, config) -> Result:
     node = PlantNode(sc, mode="lockstep")
     max_steps = 50 * (sc.n_ticks + 1000)            # the lockstep run's bound (hil.run.inprocess)
     prm = params(sc, node, max_steps)
+    if mute_torque_from is not None:
+        prm.mute_torque_from = mute_torque_from
     normals, uniforms = draws(sc, node.plant)
     fw_mem = (ctypes.c_uint64 * (lib.fw_node_sizeof() // 8 + 1))()
     frames = binding._Frames()
