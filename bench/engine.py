@@ -1,19 +1,24 @@
-"""The in-process engines side by side (hil.engine): closed-loop ticks per CPU second of the
-reference engine (firmware_py, or the C core through its binding, with plant_sim in
-Python, frame by frame) and of the fast engine (one C call a run), in one run of this
-script; the fast engine's throughput on 1 and 2 Dask worker processes; one 30 s
-paper_mixed closed loop's CPU time; the wall time of `hil sweep --mc 60` of lateral_offset
-over 8 s; and, with --tune, the wall time of the 300 trials x 4 cases x 30 s `hil tune`
-(measured, minutes: run it when the machine is quiet-ish; the load average is recorded
-before and after every timed part).
+"""The in-process engines side by side (hil.engine), in one run of this script so that both
+see the same machine: closed-loop ticks per CPU second of the reference engine
+(firmware_py, or the C core through its binding, with plant_sim in Python, frame by frame)
+and of the fast engine (one C call a run); both engines' throughput on 1 and 2 Dask worker
+processes; one 30 s paper_mixed closed loop's CPU time; `hil sweep --mc 60` of
+lateral_offset over 8 s (and the same sweep's first cases on both engines: the ratio,
+and the same rows); and, with --tune, the 300 trials x 4 cases x 30 s `hil tune` (measured, minutes).
+
+The machine is shared: every timed part records the load average before and after it and
+is labelled "quiet" (load at most QUIET per core at both ends) or "loaded"; wall times
+come with the CPU seconds of the command and its workers, which the load disturbs far
+less. `targets` puts every target of the project beside its figure.
 
     .venv/bin/python bench/engine.py [--tune]      # -> bench/results/engine.json
 
 Targets (the project's): 30 s closed loop <= 0.15 s CPU; the sweep <= 30 s; the tune
-<= 10 min on 2 cores."""
+<= 10 min on 2 cores; the fast engine >= 50x the reference's ticks per CPU second."""
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
@@ -36,8 +41,21 @@ SWEEP_VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3"
 TUNE_VARY = "noise.amplitude=0.02:0.08,noise.period=1:4,mismatch.m=0.8:1.2"
 
 
+QUIET = 1.0        # load average per core at or below which a part counts as quiet
+
+
 def _load():
     return os.getloadavg()[0]
+
+
+def _machine(before: float, after: float) -> str:
+    return "quiet" if max(before, after) <= QUIET * (os.cpu_count() or 1) else "loaded"
+
+
+def _timed(part: dict) -> dict:
+    """part with its load label (part has load_before and load_after)."""
+    part["machine"] = _machine(part["load_before"], part["load_after"])
+    return part
 
 
 def _cpu_per_run(sc, art, n, **kw) -> float:
@@ -67,35 +85,50 @@ def ticks_per_s(art) -> dict:
         "speedup_vs_reference_firmware_py": (ref_py / sc_short.n_ticks) / (fast / sc_full.n_ticks),
         "speedup_vs_reference_firmware_c": (ref_c / sc_short.n_ticks) / (fast / sc_full.n_ticks),
         "load_after": _load()})
-    return out
+    return _timed(out)
 
 
-def _one_fast_run(seed: int) -> int:
+def _one_run(seed: int, engine: str, duration_s: float) -> int:
     import dataclasses
 
     from hil.run import runner as r
-    sc = r.load_scenario(str(PAPER))
+    sc = shortened(r.load_scenario(str(PAPER)), duration_s)
     sc = dataclasses.replace(sc, pose_sensor=dataclasses.replace(sc.pose_sensor, seed=seed))
-    r.simulate(sc, "fuzzy", artifact=r.load_artifact(str(TABLE)), engine="fast")
+    r.simulate(sc, "fuzzy", artifact=r.load_artifact(str(TABLE)), engine=engine)
     return sc.n_ticks
 
 
-def dask_rates(runs: int) -> dict:
-    """Wall-clock ticks/s of `runs` fast 30 s runs on 1 and 2 worker processes."""
+# (runs, seconds a run) per engine: the reference engine is ~50x slower a tick
+DASK_RUNS = {"fast": (16, 30.0), "reference": (4, 3.0)}
+
+
+def dask_rates(fast_runs: int) -> dict:
+    """Wall-clock ticks/s of paper_mixed runs on 1 and 2 worker processes, each engine (the
+    reference engine with firmware_py, as `--engine reference` runs it)."""
     from distributed import Client, LocalCluster
     out = {}
+    for engine, (runs, seconds) in DASK_RUNS.items():
+        runs = fast_runs if engine == "fast" else runs
+        for workers in (1, 2):
+            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                              dashboard_address=":0", silence_logs=40) as cluster, \
+                    Client(cluster) as client:
+                client.wait_for_workers(workers)
+                client.gather(client.map(_one_run, range(workers), [engine] * workers,
+                                         [0.5] * workers, pure=False))      # warm up
+                load = _load()
+                t = time.perf_counter()
+                ticks = sum(client.gather(client.map(
+                    _one_run, range(100, 100 + runs), [engine] * runs, [seconds] * runs,
+                    pure=False)))
+                wall = time.perf_counter() - t
+            out[f"{engine}_{workers}_workers"] = _timed({
+                "runs": runs, "run_s": seconds, "wall_s": wall, "ticks_per_s": ticks / wall,
+                "load_before": load, "load_after": _load()})
     for workers in (1, 2):
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          dashboard_address=":0", silence_logs=40) as cluster, \
-                Client(cluster) as client:
-            client.wait_for_workers(workers)
-            client.gather(client.map(_one_fast_run, range(workers), pure=False))   # warm up
-            load = _load()
-            t = time.perf_counter()
-            ticks = sum(client.gather(client.map(_one_fast_run, range(100, 100 + runs), pure=False)))
-            wall = time.perf_counter() - t
-        out[f"{workers}_workers"] = {"runs": runs, "wall_s": wall, "ticks_per_s": ticks / wall,
-                                     "load_before": load}
+        out[f"fast_over_reference_{workers}_workers"] = (
+            out[f"fast_{workers}_workers"]["ticks_per_s"]
+            / out[f"reference_{workers}_workers"]["ticks_per_s"])
     return out
 
 
@@ -111,17 +144,28 @@ def _hil(args: list[str]) -> tuple[float, float]:
     return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
 
 
-def sweep_wall(engine: str) -> dict:
+def sweep_wall(engine: str, cases: int = 60) -> dict:
     with tempfile.TemporaryDirectory(prefix="engine-sweep-") as d:
         load = _load()
-        cmd = ["sweep", "--scenario", "scenarios/lateral_offset.toml", "--mc", "60",
+        cmd = ["sweep", "--scenario", "scenarios/lateral_offset.toml", "--mc", str(cases),
                "--duration", "8", "--vary", SWEEP_VARY, "--table", str(TABLE), "--workers", "2",
                "--quiet", "--engine", engine, "--out", d]
         wall, cpu = _hil(cmd)
-        rows = len((Path(d) / "runs.csv").read_text().splitlines()) - 1
-    return {"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall, "cpu_s": cpu,
-            "runs": rows,
-            "target_s": 30.0, "load_before": load, "load_after": _load()}
+        rows = (Path(d) / "runs.csv").read_bytes()
+    return _timed({"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall,
+                   "cpu_s": cpu, "runs": len(rows.splitlines()) - 1,
+                   "runs_csv_sha256": hashlib.sha256(rows).hexdigest(),
+                   "target_s": 30.0 if cases == 60 else None, "load_before": load,
+                   "load_after": _load()})
+
+
+def sweep_both(cases: int) -> dict:
+    """The same small sweep on each engine: the ratio, and whether the rows are the same."""
+    ref, fast = sweep_wall("reference", cases), sweep_wall("fast", cases)
+    return {"reference": ref, "fast": fast,
+            "cpu_ratio_reference_over_fast": ref["cpu_s"] / fast["cpu_s"],
+            "wall_ratio_reference_over_fast": ref["wall_s"] / fast["wall_s"],
+            "same_rows": ref["runs_csv_sha256"] == fast["runs_csv_sha256"]}
 
 
 TUNE_CMD = ["tune", "--scenario", "scenarios/paper_mixed.toml", "--mc", "4", "--seed", "1",
@@ -157,22 +201,49 @@ def tune_wall() -> dict:
         cmd = [*TUNE_CMD, "--out", d]
         wall, cpu = _hil(cmd)
         trials = trial_figures(d)
-    return {"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall, "cpu_s": cpu,
-            **trials,
-            "target_s": 600.0, "load_before": load, "load_after": _load()}
+    return _timed({"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall,
+                   "cpu_s": cpu, **trials,
+                   "target_s": 600.0, "load_before": load, "load_after": _load()})
+
+
+def targets(res: dict) -> list[dict]:
+    """Every target of the project beside its figure (None where not measured)."""
+    eng, sw, tune = res.get("engines", {}), res.get("sweep_mc60_lateral_offset_8s", {}), \
+        res.get("tune_300x4x30s", {})
+
+    def row(what, figure, target, unit, part, cpu=None):
+        return {"target": what, "figure": figure, "limit": target, "unit": unit,
+                "met": None if figure is None else figure <= target,
+                "cpu_s": cpu, "machine": part.get("machine")}
+    speed = eng.get("speedup_vs_reference_firmware_py")
+    return [
+        row("one 30 s paper_mixed closed loop, CPU", eng.get("closed_loop_30s_paper_mixed_cpu_s"),
+            0.15, "s", eng),
+        row("hil tune 300 trials x 4 cases x 30 s, 2 workers, wall", tune.get("wall_s"), 600.0,
+            "s", tune, tune.get("cpu_s")),
+        row("hil sweep --mc 60 lateral_offset 8 s, 2 workers, wall", sw.get("wall_s"), 30.0,
+            "s", sw, sw.get("cpu_s")),
+        {"target": "a tick of the fast engine <= 1/50 of the reference's (firmware_py), CPU",
+         "figure": None if speed is None else 1.0 / speed, "limit": 1 / 50, "unit": "ratio",
+         "met": None if speed is None else speed >= 50, "speedup": speed,
+         "machine": eng.get("machine")},
+    ]
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tune", action="store_true", help="also time the 300-trial tune (minutes)")
     ap.add_argument("--dask-runs", type=int, default=16, help="runs per Dask measurement")
-    ap.add_argument("--no-sweep", action="store_true", help="skip the 60-case sweep")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the sweeps")
+    ap.add_argument("--both-cases", type=int, default=2,
+                    help="cases of the sweep run on both engines (the reference is ~50x slower)")
     ap.add_argument("--tune-only", action="store_true",
                     help="time the tune only, the other figures kept from the last run")
     a = ap.parse_args()
     if a.tune_only:
         res = json.loads(RESULT.read_text()) if RESULT.exists() else {}
         res["tune_300x4x30s"] = tune_wall()
+        res["targets"] = targets(res)
         RESULT.parent.mkdir(parents=True, exist_ok=True)
         RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
         print(json.dumps(res["tune_300x4x30s"], indent=2))
@@ -183,16 +254,19 @@ def main() -> int:
     art = runner.load_artifact(TABLE)
     res = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                        "platform": platform.platform()},
-           "note": "CPU and wall times on a shared 2-core machine; load averages recorded",
-           "engines": ticks_per_s(art), "dask_fast": dask_rates(a.dask_runs)}
+           "note": ("CPU and wall times on a shared 2-core machine; each part's 1-min load "
+                    f"average before and after it; 'quiet' = at most {QUIET:g} per core"),
+           "engines": ticks_per_s(art), "dask": dask_rates(a.dask_runs)}
     if not a.no_sweep:
         res["sweep_mc60_lateral_offset_8s"] = sweep_wall("fast")
+        res["sweep_both_engines"] = sweep_both(a.both_cases)
     if a.tune:
         res["tune_300x4x30s"] = tune_wall()
     elif RESULT.exists():       # keep the last measured tune: it is not re-run every time
         old = json.loads(RESULT.read_text()).get("tune_300x4x30s")
         if old:
             res["tune_300x4x30s"] = old
+    res["targets"] = targets(res)
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
     print(json.dumps(res, indent=2, sort_keys=True))

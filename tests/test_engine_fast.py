@@ -201,3 +201,30 @@ def test_a_firmware_that_stops_answering_ends_the_same(artifact, monkeypatch):
     assert counts["ticks"] == sc.n_ticks and counts["misses"] == sc.n_ticks - since
     assert counts["watchdog_trips"] == 1 and len(fast[0].torque_frames()) == since
     assert np.all(fast[2]["missed"][since + 1:] == 1) and not np.any(fast[2]["missed"][:since])
+
+
+def test_a_supervision_stop_ends_the_same(artifact):
+    """heading_opp's fuzzy run loses its path (TRACKING_LOST at ~3.5 s), then brakes to a
+    controlled stop: the same fault, stop and traces on both engines."""
+    from firmware_py.codes import FAULT_TRACKING_LOST
+    sc = shortened(runner.load_scenario(ROOT / "scenarios/heading_opp.toml"), 4.5)
+    ref, fast = _both(sc, "fuzzy", artifact)
+    assert _same(ref, fast) == []
+    assert ref[0].fw.fault_history[:1] == [FAULT_TRACKING_LOST]
+    assert ref[0].fw.stop_result or ref[0].fw.stopping        # the controlled stop ran
+
+
+def test_compare_matched_effort_search_is_the_same_on_both_engines(artifact):
+    """hil compare's in-process classical runs at other scales (its matched-effort search;
+    the front runs the same calls): the same scales, efforts and trace on both engines."""
+    from hil.report import metrics
+    from hil.studies.compare import matched_effort
+    sc = shortened(runner.load_scenario(ROOT / "scenarios/short_smoke.toml"), 0.4)
+    fz = runner.simulate_trace(sc, artifact=artifact, engine="fast")
+    target = metrics.effort(fz["tau_r"], fz["tau_l"], sc.control_period_s)["effort_int_tau2"]
+    got = {}
+    for eng in ("reference", "fast"):
+        s, tr, e, history = matched_effort(sc, target, artifact, engine=eng)
+        got[eng] = (s, e, history, {k: np.asarray(tr[k]).tobytes() for k in tr})
+    assert got["reference"] == got["fast"]
+    assert got["fast"][0] is not None and len(got["fast"][2]) >= 2

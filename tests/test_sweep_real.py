@@ -150,8 +150,10 @@ def test_compare_front_plot(table, tmp_path):
 
 @pytest.mark.timeout(120)
 def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
+    """--scheduler ADDRESS: a local cluster of 2 workers runs the sweep's tasks (that Dask
+    gives the serial loop's rows: test_fast_engine_on_two_dask_workers_...)."""
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=":0") as cluster:
         rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--mc", "1",
                        "--classical-scale", "0.5:2:2", "--duration", "0.3", "--quiet",
@@ -159,7 +161,8 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
         assert rc == 0
         # the command closed its client, not the cluster it was given
         assert cluster.scheduler.status.name == "running"
-    assert "5 runs (0 failed)" in capsys.readouterr().out
+        ran = sum(w.state.executed_count for w in cluster.workers.values())
+    assert ran == 5 and "5 runs (0 failed)" in capsys.readouterr().out
 
 
 def test_hil_compare_writes_the_classical_front(tmp_path):

@@ -168,6 +168,22 @@ def test_dask_workers_give_the_loops_trials(tmp_path, loop_search):
     _same(_rows(dask), loop_search[1][:2])
 
 
+@pytest.mark.timeout(300)
+def test_a_search_on_a_scheduler_of_two_workers(tmp_path, loop_search):
+    """--scheduler ADDRESS: the trials run on a local cluster of 2 workers, and are the
+    loop's."""
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "sched"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0", silence_logs=40) as cluster:
+        assert cli.main(["tune", *TINY, "--budget", "2", "--out", str(out),
+                         "--scheduler", cluster.scheduler_address]) == 0
+        assert cluster.scheduler.status.name == "running"
+        ran = sum(w.state.executed_count for w in cluster.workers.values())
+    assert ran >= 2
+    _same(_rows(out), loop_search[1][:2])
+
+
 def test_best_spec_is_checked_against_real_matched_runs(tmp_path):
     argv = [a for a in TINY if a != "--no-check"]
     assert cli.main(["tune", *argv, "--budget", "1", "--out", str(tmp_path)]) == 0
