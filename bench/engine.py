@@ -11,7 +11,7 @@ is labelled "quiet" (load at most QUIET per core at both ends) or "loaded"; wall
 come with the CPU seconds of the command and its workers, which the load disturbs far
 less. `targets` puts every target of the project beside its figure.
 
-    .venv/bin/python bench/engine.py [--tune]      # -> bench/results/engine.json
+    .venv/bin/python bench/engine.py [--tune] [--only PARTS]   # -> bench/results/engine.json
 
 Targets (the project's): 30 s closed loop <= 0.15 s CPU; the sweep <= 30 s; the tune
 <= 10 min on 2 cores; the fast engine >= 50x the reference's ticks per CPU second."""
@@ -230,46 +230,52 @@ def targets(res: dict) -> list[dict]:
     ]
 
 
+PARTS = ("engines", "sweep", "dask", "both", "tune")
+
+
+def _save(res: dict) -> None:
+    """Written after every part: a run stopped part-way keeps what it measured."""
+    res["targets"] = targets(res)
+    RESULT.parent.mkdir(parents=True, exist_ok=True)
+    RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tune", action="store_true", help="also time the 300-trial tune (minutes)")
-    ap.add_argument("--dask-runs", type=int, default=16, help="runs per Dask measurement")
-    ap.add_argument("--no-sweep", action="store_true", help="skip the sweeps")
+    ap.add_argument("--only", default=",".join(p for p in PARTS if p != "tune"),
+                    help=f"the parts to measure, of {','.join(PARTS)} (default all but tune); "
+                         "the others are kept from the last results file, each with its "
+                         "own date and load")
+    ap.add_argument("--dask-runs", type=int, default=16, help="fast runs per Dask measurement")
     ap.add_argument("--both-cases", type=int, default=2,
                     help="cases of the sweep run on both engines (the reference is ~50x slower)")
-    ap.add_argument("--tune-only", action="store_true",
-                    help="time the tune only, the other figures kept from the last run")
     a = ap.parse_args()
-    if a.tune_only:
-        res = json.loads(RESULT.read_text()) if RESULT.exists() else {}
-        res["tune_300x4x30s"] = tune_wall()
-        res["targets"] = targets(res)
-        RESULT.parent.mkdir(parents=True, exist_ok=True)
-        RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
-        print(json.dumps(res["tune_300x4x30s"], indent=2))
-        return 0
+    parts = set(a.only.split(",")) | ({"tune"} if a.tune else set())
+    if parts - set(PARTS):
+        ap.error(f"--only: unknown part {min(parts - set(PARTS))!r}")
     if not TABLE.exists():
         subprocess.run([sys.executable, "-m", "lut_gen", "build", "specs/paper_fis.toml",
                         "-o", str(TABLE)], check=True, cwd=ROOT, capture_output=True)
     art = runner.load_artifact(TABLE)
-    res = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                       "platform": platform.platform()},
-           "note": ("CPU and wall times on a shared 2-core machine; each part's 1-min load "
-                    f"average before and after it; 'quiet' = at most {QUIET:g} per core"),
-           "engines": ticks_per_s(art), "dask": dask_rates(a.dask_runs)}
-    if not a.no_sweep:
-        res["sweep_mc60_lateral_offset_8s"] = sweep_wall("fast")
-        res["sweep_both_engines"] = sweep_both(a.both_cases)
-    if a.tune:
-        res["tune_300x4x30s"] = tune_wall()
-    elif RESULT.exists():       # keep the last measured tune: it is not re-run every time
-        old = json.loads(RESULT.read_text()).get("tune_300x4x30s")
-        if old:
-            res["tune_300x4x30s"] = old
-    res["targets"] = targets(res)
-    RESULT.parent.mkdir(parents=True, exist_ok=True)
-    RESULT.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
-    print(json.dumps(res, indent=2, sort_keys=True))
+    res = json.loads(RESULT.read_text()) if RESULT.exists() else {}
+    res.pop("dask_fast", None)           # the old name of "dask"
+    res.update({"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                            "platform": platform.platform()},
+                "note": ("CPU and wall times on a shared 2-core machine; each part's 1-min "
+                         "load average before and after it; 'quiet' = at most "
+                         f"{QUIET:g} per core; 'measured' is the part's date")})
+    todo = [("engines", "engines", lambda: ticks_per_s(art)),
+            ("sweep", "sweep_mc60_lateral_offset_8s", lambda: sweep_wall("fast")),
+            ("dask", "dask", lambda: dask_rates(a.dask_runs)),
+            ("both", "sweep_both_engines", lambda: sweep_both(a.both_cases)),
+            ("tune", "tune_300x4x30s", tune_wall)]
+    for part, key, fn in todo:
+        if part in parts:
+            res[key] = {**fn(), "measured": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+            _save(res)
+            print(f"{key}: {json.dumps(res[key], sort_keys=True)}", flush=True)
+    _save(res)
     return 0
 
 
