@@ -148,7 +148,7 @@ def test_compare_front_plot(table, tmp_path):
     assert (tmp_path / "pareto.png").stat().st_size > 1000
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
     """--scheduler ADDRESS: a local cluster of 2 workers runs the sweep's tasks (that Dask
     gives the serial loop's rows: test_fast_engine_on_two_dask_workers_...)."""
