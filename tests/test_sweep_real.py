@@ -98,7 +98,7 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
     assert load_scenario(tmp_path / "cases" / "case-0.toml").run.duration_s == 0.3
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
     import signal
     import time
@@ -108,14 +108,14 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
                           "--quiet", "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:      # wait for a few rows on disk
-            runs = out / "runs.csv"
-            if runs.exists() and len(runs.read_text().splitlines()) >= 4:
-                break
+        # a few rows on disk, however long a loaded machine takes to get there (the test's
+        # timeout bounds it); the sweep of 200 cases is still running then
+        runs = out / "runs.csv"
+        while not (runs.exists() and len(runs.read_text().splitlines()) >= 4):
+            assert p.poll() is None, p.communicate()[1][-2000:]
             time.sleep(0.2)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
+        _, err = p.communicate(timeout=100)
     finally:
         if p.poll() is None:
             p.kill()
@@ -148,10 +148,12 @@ def test_compare_front_plot(table, tmp_path):
     assert (tmp_path / "pareto.png").stat().st_size > 1000
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
+    """--scheduler ADDRESS: a local cluster of 2 workers runs the sweep's tasks (that Dask
+    gives the serial loop's rows: test_fast_engine_on_two_dask_workers_...)."""
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=":0") as cluster:
         rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--mc", "1",
                        "--classical-scale", "0.5:2:2", "--duration", "0.3", "--quiet",
@@ -159,7 +161,8 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
         assert rc == 0
         # the command closed its client, not the cluster it was given
         assert cluster.scheduler.status.name == "running"
-    assert "5 runs (0 failed)" in capsys.readouterr().out
+        ran = sum(w.state.executed_count for w in cluster.workers.values())
+    assert ran == 5 and "5 runs (0 failed)" in capsys.readouterr().out
 
 
 def test_hil_compare_writes_the_classical_front(tmp_path):

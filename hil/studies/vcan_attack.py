@@ -21,13 +21,15 @@ from pathlib import Path
 import can
 
 from ..bus import wire
-from .attack import ATTACKS, attack
+from .attack import ATTACKS, attack, totals
 from ..errors import UserError
+from ..run import stall
 
 LOCKOUT_MS = 200
 COUNTER_TIMEOUT_US = 250_000
 FAIL_LIMIT = 8
 SETTLE_S = 0.25                 # longer than the 10 Hz status period: a fresh SEC_STATUS
+START_TIMEOUT_S = 60.0          # a firmware process silent (asleep) this long at start-up: hung
 _SUMMARY = re.compile(r"auth: accepted=(\d+) failed=(\d+) refused=(\d+) "
                       r"unauthenticated=(\d+) lockouts=(\d+) floor=(\d+)")
 
@@ -60,13 +62,15 @@ class ProcVictim:
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
         self.sec_status = None
-        deadline = time.monotonic() + 60
+        pid = self.proc.pid
+        patience = stall.Patience(START_TIMEOUT_S, lambda: stall.runnable([pid]))
         while self.sec_status is None or self.state is None:
             if self.proc.poll() is not None:
                 raise UserError(f"the firmware exited at start-up: see {self.log_path}")
-            if time.monotonic() > deadline:
+            if patience.expired():
                 self.stop()
-                raise UserError("no SEC_STATUS from the firmware within 60 s")
+                raise UserError(f"no SEC_STATUS from the firmware within {START_TIMEOUT_S:g} s "
+                                "in which it was not busy")
             self._read(0.05)
 
     def stop(self) -> dict | None:
@@ -152,8 +156,9 @@ class ProcVictim:
 
 
 def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: str,
-                 attacks=ATTACKS, seed: int = 1, out: Path) -> dict:
-    """Every attack on a fresh firmware process (its own freshness file), over `channel`."""
+                 attacks=ATTACKS, seed: int = 1, out: Path, done: dict | None = None) -> dict:
+    """Every attack on a fresh firmware process (its own freshness file), over `channel`.
+    `done` (name -> result) fills as each attack ends: what an interrupt leaves."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if firmware == "c":
@@ -169,7 +174,7 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
     except Exception as exc:
         raise UserError(f"cannot open CAN channel {channel!r}: {exc} (a kernel without CAN "
                         "needs `hil sandbox -- hil attack ...`)") from None
-    results = {}
+    results = {} if done is None else done
     try:
         for i, name in enumerate(attacks):
             fresh = out / f"{name}.freshness"
@@ -205,7 +210,4 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
             results[name] = res
     finally:
         bus.shutdown()
-    return {"firmware": firmware, "attacks": results,
-            "tried": sum(a["tried"] for a in results.values()),
-            "accepted": sum(a["accepted"] for a in results.values()),
-            "state_changed": any(a["state_changed"] for a in results.values())}
+    return totals(firmware, results)
