@@ -1,14 +1,25 @@
 """Authenticated commands over a real CAN socket: a keyed `hil run` (the harness's session
-signing its commands to fw-node and to fw-node-c processes), and every attack of
-hil/studies/attack.py against each process. Needs SocketCAN:
-`hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_auth_vcan.py`."""
+signing its commands to fw-node and to fw-node-c processes), and the attacks of
+hil/studies/attack.py against each process. The vcan cases need SocketCAN:
+`hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_auth_vcan.py`.
+
+That an attack is refused does not depend on the bus: every attack runs against each
+process over python-can's udp_multicast in a private network namespace (hil/sandbox/netns.py,
+on every machine, at native speed); over vcan, where each process start costs seconds of
+an emulated guest, two of them show the processes under attack on SocketCAN: the flood (a
+full transmit queue is SocketCAN's) and the forged ARM (the never-authenticated path)."""
 from __future__ import annotations
 
+import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from vcan_channels import CHANNEL
+
+from hil.sandbox import netns
 
 from hil.bus import wire
 from hil.report import buslog
@@ -16,8 +27,6 @@ from hil.run import runner
 from hil.studies.attack import ATTACKS
 from hil.bus.secoc import SEC_AUTH, read_key_file
 from specfmt.scenario import load_scenario
-
-pytestmark = pytest.mark.vcan
 
 ROOT = Path(__file__).resolve().parent.parent
 SECURED = ROOT / "scenarios" / "secured_smoke.toml"
@@ -32,6 +41,7 @@ def _need_c(firmware):
             pytest.skip(str(exc))
 
 
+@pytest.mark.vcan
 @pytest.mark.parametrize("firmware", ["py", "c"])
 def test_a_keyed_run_over_vcan_is_authenticated(firmware, paper_flut, tmp_path):
     _need_c(firmware)
@@ -56,14 +66,39 @@ def test_a_keyed_run_over_vcan_is_authenticated(firmware, paper_flut, tmp_path):
     assert m["bus"]["bus_load"] < 0.35
 
 
+VCAN_ATTACKS = ("forged_arm", "flood")
+
+
+def _attacks_over_udp(sc, table, firmware: str, out: Path) -> dict:
+    """`hil attack --interface udp_multicast` in a network namespace of its own."""
+    ok, why = netns.usable()
+    if not ok:
+        pytest.skip(f"no network namespace here: {why}")
+    argv = [sys.executable, "-m", "hil", "attack", "--scenario", str(SECURED), "--table",
+            str(table), "--firmware", firmware, "--interface", netns.INTERFACE, "--channel",
+            netns.GROUP, "--frames", "40", "--out", str(out)]
+    r = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True,
+                       timeout=600, check=False)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    return json.loads((out / "attacks.json").read_text())
+
+
+@pytest.mark.parametrize("bus", [pytest.param("vcan", marks=pytest.mark.vcan),
+                                 pytest.param("udp", id="udp_multicast")])
 @pytest.mark.parametrize("firmware", ["py", "c"])
-def test_every_attack_over_vcan_is_refused(firmware, paper_flut, tmp_path):
+def test_every_attack_over_the_bus_is_refused(firmware, bus, paper_flut, tmp_path):
     _need_c(firmware)
-    from hil.studies.vcan_attack import run_over_can
     sc = load_scenario(SECURED)
-    res = run_over_can(sc, paper_flut, read_key_file(sc.key_file), channel=CHANNEL,
-                       frames=40, firmware=firmware, out=tmp_path)
-    assert set(res["attacks"]) == set(ATTACKS)
+    if bus == "vcan":
+        from hil.studies.vcan_attack import run_over_can
+        attacks = VCAN_ATTACKS
+        res = run_over_can(sc, paper_flut, read_key_file(sc.key_file), channel=CHANNEL,
+                           frames=40, firmware=firmware, attacks=attacks, out=tmp_path)
+    else:
+        attacks = ATTACKS
+        res = _attacks_over_udp(sc, paper_flut, firmware, tmp_path)
+        assert res["interface"] == netns.INTERFACE
+    assert set(res["attacks"]) == set(attacks)
     assert res["accepted"] == 0 and not res["state_changed"]
     for name, a in res["attacks"].items():
         assert a["floor_moved"] == 0, name
@@ -73,5 +108,6 @@ def test_every_attack_over_vcan_is_refused(firmware, paper_flut, tmp_path):
             assert det["auth_unauthenticated"] >= a["tried"] - 1
         else:
             assert det["auth_failed"] > 0, name
-    assert res["attacks"]["restart_replay"]["resync_round_trips"] == 1
+    if "restart_replay" in attacks:
+        assert res["attacks"]["restart_replay"]["resync_round_trips"] == 1
     assert res["attacks"]["flood"]["detected"]["auth_lockouts"] >= 1

@@ -3,8 +3,10 @@ Each still writes the merged trace and metrics up to the last tick both nodes tr
 marked interrupted with the cause, keeps a readable bus log, and `hil run` exits 130 or 3
 with one line naming the cause.
 
-Each case runs over vcan (`-m vcan`, inside `hil sandbox`) and, so that every machine tests
-it, over python-can's udp_multicast in a private network namespace (hil/sandbox/netns.py)."""
+Each case runs over python-can's udp_multicast in a private network namespace
+(hil/sandbox/netns.py), so that every machine tests it, and over vcan (`-m vcan`, inside
+`hil sandbox`), where it is cut sooner: each tick of Python nodes costs milliseconds of a
+one-CPU guest, and what a cut leaves shows after any tick."""
 import csv
 import json
 import os
@@ -16,45 +18,20 @@ from pathlib import Path
 
 import can
 import pytest
-from vcan_channels import CHANNEL, PEER
+from two_buses import BUSES
+from two_buses import hil_run as _hil_run
+from two_buses import need_netns
+from two_buses import run as _run
 
 from hil.bus import wire
-from hil.sandbox import netns
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = "scenarios/short_smoke.toml"        # 2000 ticks
 LONG = "scenarios/paper_mixed.toml"         # 30000 ticks: still running when Ctrl-C comes
-
-_ns = {}
-
-
-def _netns_ok():
-    if "ok" not in _ns:
-        _ns["ok"] = netns.usable()
-    return _ns["ok"]
-
-
-BUSES = [pytest.param("vcan", marks=pytest.mark.vcan, id="vcan"),
-         pytest.param("udp", id="udp_multicast")]
-
-
-def _hil_run(bus: str, scenario: str, out: Path, table, *extra) -> tuple[list[str], dict]:
-    """argv and environment of `hil run` over `bus` (udp: in a network namespace of its own)."""
-    argv = [sys.executable, "-m", "hil", "run", "--scenario", scenario, "--table", str(table),
-            "--out", str(out), "--no-progress", *extra]
-    env = dict(os.environ)
-    if bus == "vcan":
-        return argv + ["--interface", "socketcan", "--channel", CHANNEL, "--plant-channel", PEER], env
-    ok, why = _netns_ok()
-    if not ok:
-        pytest.skip(f"no network namespace here: {why}")
-    env.update(netns.env("test"))
-    return netns.argv(argv + ["--interface", netns.INTERFACE, "--channel", netns.GROUP]), env
-
-
-def _run(argv, env, timeout=900) -> subprocess.CompletedProcess:
-    return subprocess.run(argv, env=env, cwd=ROOT, capture_output=True, text=True, check=False,
-                          timeout=timeout)
+# Ctrl-C once the plant trace holds this much (~130 bytes a tick: ~750 and ~110 ticks)
+CTRL_C_AT_BYTES = {"udp": 100_000, "vcan": 15_000}
+# a node is killed when the plant's clock passes this (tick 500 and tick 200 of 2000)
+KILL_AT_S = {"udp": 0.5, "vcan": 0.2}
 
 
 def _rows(path: Path) -> list[dict]:
@@ -99,7 +76,7 @@ def test_ctrl_c_writes_what_ran_marked_interrupted_and_exits_130(bus, paper_flut
     try:
         deadline = time.monotonic() + 600       # a node's start-up in an emulated guest
         trace = out / "plant_trace.csv"
-        while not (trace.exists() and trace.stat().st_size > 100_000):
+        while not (trace.exists() and trace.stat().st_size > CTRL_C_AT_BYTES[bus]):
             assert p.poll() is None, p.communicate()[1]
             assert time.monotonic() < deadline, "the run never got going"
             time.sleep(0.05)
@@ -121,7 +98,8 @@ def test_ctrl_c_writes_what_ran_marked_interrupted_and_exits_130(bus, paper_flut
 def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(bus, paper_flut,
                                                                              tmp_path):
     out = tmp_path / "run"
-    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault", "kill_fw_at_s=0.5", "--mcap"))
+    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault", f"kill_fw_at_s={KILL_AT_S[bus]}",
+                       "--mcap"))
     assert r.returncode == 3, r.stderr
     m = _check_partial(out, r.stderr)
     cut = m["end"]["cut"]
@@ -134,9 +112,9 @@ def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(bu
     assert len(msgs["/fuzzy/can/raw"]) == len(list(can.LogReader(str(out / "bus.log"))))
     assert f"hil run: wrote {out / 'run.mcap'} (what ran)" in r.stderr
     assert meta["fuzzy"]["end"] == m["end"]["summary"]
-    # killed once the harness has seen plant tick 500 (later on a loaded guest, where the
-    # harness reads the bus behind the nodes)
-    assert m["end"]["at_tick"] >= 490
+    # killed once the harness has seen plant tick 500 (200; later on a loaded guest, where
+    # the harness reads the bus behind the nodes)
+    assert m["end"]["at_tick"] >= KILL_AT_S[bus] * 1000 - 10
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("hil: error: fw-node died, killed by SIGKILL; the run is cut short "
                            f"after tick {m['end']['at_tick']} of 2000")
@@ -154,12 +132,13 @@ def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(bu
 def test_a_killed_plant_ends_the_run_with_its_name_and_the_firmware_disarmed(bus, paper_flut,
                                                                             tmp_path):
     out = tmp_path / "run"
-    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault", "kill_plant_at_s=0.5"))
+    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault",
+                       f"kill_plant_at_s={KILL_AT_S[bus]}"))
     assert r.returncode == 3, r.stderr
     m = _check_partial(out, r.stderr)
     cut = m["end"]["cut"]
     assert (cut["reason"], cut["node"], cut["exit_status"]) == ("node died", "plant-sim", -9)
-    assert m["end"]["at_tick"] >= 490
+    assert m["end"]["at_tick"] >= KILL_AT_S[bus] * 1000 - 10
     assert r.stderr.strip().splitlines()[-1].startswith(
         "hil: error: plant-sim died, killed by SIGKILL; the run is cut short")
     # the harness disarmed the firmware at once: it never saw a stale encoder
@@ -172,9 +151,7 @@ def test_a_run_that_dies_before_its_first_tick_is_a_one_line_error(tmp_path, pap
     (fw-node refuses a bad flag at start-up; the bus is never reached, so any bus will do.)"""
     sc = tmp_path / "s.toml"
     sc.write_text((ROOT / SMOKE).read_text() + "\n[firmware]\nstale_ticks = 0\n")
-    ok, why = _netns_ok()
-    if not ok:
-        pytest.skip(f"no network namespace here: {why}")
+    need_netns()
     out = tmp_path / "run"
     (out).mkdir()
     (out / "metrics.json").write_text("{}")      # an earlier run's: must not survive
@@ -205,9 +182,7 @@ def test_compare_over_udp_names_the_cut_run_and_compares_what_ran(tmp_path, pape
     mid-run; the compare still writes compare.md over what ran, says which run was cut and
     why, keeps both run folders, and exits 3."""
     from hil.sandbox import backends
-    ok, why = _netns_ok()
-    if not ok:
-        pytest.skip(f"no network namespace here: {why}")
+    need_netns()
     if backends.host_can_socket()[0]:
         pytest.skip("this kernel has CAN: --backend host takes the host's vcan, not the fallback")
     out = tmp_path / "cmp"

@@ -1,19 +1,21 @@
 """A sample of sweep cases gives the same torque bytes through the sweep's in-process path as
-the same case run by `hil run` over a real vcan0 (fw-node and plant-sim as processes).
-Needs SocketCAN: `.venv/bin/hil sandbox -- .venv/bin/python -m pytest -m vcan
-tests/test_sweep_vcan.py`. tests/test_hil_vcan.py proves it for the plain smoke scenario;
-this covers what a sweep changes: drawn start offsets, noise, plant mismatch, pose seed, and
-the classical gains put into the artifact."""
+the same case run by `hil run` over a bus (fw-node and plant-sim as processes).
+tests/test_hil_vcan.py proves it for the plain smoke scenario; this covers what a sweep
+changes: drawn start offsets, noise, plant mismatch, pose seed, and the classical gains put
+into the artifact. That equality is the processes', not the bus's: both cases run over
+python-can's udp_multicast in a network namespace (tests/two_buses.py), and the fuzzy one
+over a real vcan too, which needs SocketCAN: `.venv/bin/hil sandbox -- .venv/bin/python -m
+pytest -m vcan tests/test_sweep_vcan.py`."""
+import json
 
 import pytest
+from two_buses import hil_run, run
 from vcan_channels import CHANNEL
 
 from hil.report import buslog
 from hil.run import classical, runner
 from hil.studies import sweep_cases
 from specfmt.scenario import load_scenario
-
-pytestmark = pytest.mark.vcan
 
 SMOKE = "scenarios/short_smoke.toml"
 VARY = "start.e_y=-0.1:0.1,start.e_theta=-0.3:0.3,noise.amplitude=0:0.04,mismatch.m=0.9:1.1"
@@ -27,14 +29,25 @@ def table(paper_flut):
     return paper_flut
 
 
+def _over_processes(bus: str, path, mode: str, table, out) -> dict:
+    """The case's run by fw-node and plant-sim as processes over `bus`: its metrics."""
+    if bus == "vcan":
+        return runner.run_processes(path, mode, channel=CHANNEL, interface="socketcan",
+                                    table=table, out=out, progress=False)["metrics"]
+    r = run(*hil_run("udp", path, out, table, "--mode", mode), timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads((out / "metrics.json").read_text())
+
+
 @pytest.mark.timeout(1200)   # an emulated (TCG) guest on a loaded host is slow
-@pytest.mark.parametrize("index, mode", [(0, "fuzzy"), (1, "classical")])
-def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
+@pytest.mark.parametrize("index, mode, bus", [
+    pytest.param(0, "fuzzy", "vcan", marks=pytest.mark.vcan),
+    (0, "fuzzy", "udp"), (1, "classical", "udp")])
+def test_sweep_case_torques_in_process_equal_over_processes(index, mode, bus, table, tmp_path):
     case = sweep_cases.make_cases(2, 3, sweep_cases.parse_vary(VARY))[index]
     path = sweep_cases.write_case_scenario(SMOKE, case, tmp_path / "case.toml",
                                            duration_s=DURATION_S)
-    res = runner.run_processes(path, mode, channel=CHANNEL, interface="socketcan",
-                               table=table, out=tmp_path / "run", progress=False)
+    m = _over_processes(bus, path, mode, table, tmp_path / "run")
     msgs = buslog.read_log(tmp_path / "run" / "bus.log")
     # the loop's torques: one per WHEEL_ENC. After FINISHED a firmware still armed when
     # its stale-encoder guard runs out (the harness reads the bus seconds behind the nodes
@@ -47,7 +60,7 @@ def test_sweep_case_torques_in_process_equal_vcan(index, mode, table, tmp_path):
     if mode == "classical":           # what simulate_inprocess does for scale 1
         art = classical.at_scale(art, 1.0)
     r, _, _ = runner.simulate(sc, mode, artifact=art, link="direct")
-    faults = res["metrics"]["firmware_faults_seen"]
-    assert faults == [] and res["metrics"]["ticks"] == sc.n_ticks, (faults, res["metrics"]["ticks"])
+    faults = m["firmware_faults_seen"]
+    assert faults == [] and m["ticks"] == sc.n_ticks, (faults, m["ticks"])
     assert len(over_vcan) == sc.n_ticks
     assert over_vcan == r.torque_frames()

@@ -1,8 +1,8 @@
 """`hil attack`: an attacker on the bus of a firmware with a key (hil/studies/attack.py: replay,
 random and bit-flipped MACs, forged ARM, forged segments, a flood, a replay across a
-restart), in process against firmware_py or the C twin, or over a CAN socket against
-fw-node / fw-node-c processes (hil/studies/vcan_attack.py). Writes attacks.json; exit status 1
-when the firmware accepted any attacker frame."""
+restart), in process against firmware_py or the C twin, or over a CAN socket (or python-can's
+udp_multicast) against fw-node / fw-node-c processes (hil/studies/vcan_attack.py). Writes
+attacks.json; exit status 1 when the firmware accepted any attacker frame."""
 from __future__ import annotations
 
 import argparse
@@ -30,11 +30,15 @@ def add_parser(sub) -> None:
                    help="the firmware's table (default: %(default)s)")
     p.add_argument("--firmware", choices=("py", "c"), default="py",
                    help="firmware_py or the C twin (default: %(default)s)")
-    p.add_argument("--interface", choices=("virtual", "socketcan"), default="virtual",
+    p.add_argument("--interface", choices=("virtual", "socketcan", "udp_multicast"),
+                   default="virtual",
                    help="virtual: the firmware core in process on simulated time (default); "
-                        "socketcan: fw-node processes on --channel, real time")
-    p.add_argument("--channel", default="vcan0", help="CAN channel for socketcan "
-                                                      "(default: %(default)s)")
+                        "socketcan: fw-node processes on --channel, real time; udp_multicast: "
+                        "the same over python-can's multicast group --channel (run it in a "
+                        "network namespace of its own, e.g. under unshare --net)")
+    p.add_argument("--channel", default=None,
+                   help="CAN channel for socketcan (default: vcan0), multicast group for "
+                        "udp_multicast (default: python-can's, 239.74.163.2)")
     p.add_argument("--attack", action="append", choices=ATTACKS, default=None,
                    help="one attack, repeatable (default: all)")
     p.add_argument("--frames", type=int, default=2000,
@@ -74,9 +78,11 @@ def run(args) -> int:
                           attacks=attacks, seed=args.seed)
     else:
         from ..studies.vcan_attack import run_over_can
-        res = run_over_can(sc, args.table, key, channel=args.channel, frames=args.frames,
+        from ..sandbox import netns
+        channel = args.channel or (netns.GROUP if args.interface == "udp_multicast" else "vcan0")
+        res = run_over_can(sc, args.table, key, channel=channel, frames=args.frames,
                            firmware=args.firmware, attacks=attacks, seed=args.seed,
-                           out=args.out)
+                           out=args.out, interface=args.interface)
     res["interface"] = args.interface
     res["wall_time_s"] = round(time.monotonic() - t0, 2)
     args.out.mkdir(parents=True, exist_ok=True)

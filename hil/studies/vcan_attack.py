@@ -1,5 +1,6 @@
-"""`hil attack --interface socketcan`: the attacks of hil/studies/attack.py against an fw-node (or
-fw-node-c) process with a key, over a CAN socket, in real time. The firmware is watched
+"""`hil attack --interface socketcan` (or udp_multicast): the attacks of hil/studies/attack.py
+against an fw-node (or fw-node-c) process with a key, over a CAN socket (or python-can's
+udp_multicast, in a network namespace), in real time. The firmware is watched
 from the bus only: its state and mode (FW_STATUS), its queue (REF_ACK), its freshness floor
 and failed authentications (SEC_STATUS); the counters it alone knows (refused, never
 authenticated, lockouts) come from its summary when it is stopped. An attacker frame
@@ -152,8 +153,10 @@ class ProcVictim:
 
 
 def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: str,
-                 attacks=ATTACKS, seed: int = 1, out: Path) -> dict:
-    """Every attack on a fresh firmware process (its own freshness file), over `channel`."""
+                 attacks=ATTACKS, seed: int = 1, out: Path, interface: str = "socketcan") -> dict:
+    """Every attack on a fresh firmware process (its own freshness file), over `channel` of
+    `interface` (socketcan, or udp_multicast: what the firmware's defences do does not
+    depend on the bus, only how fast the attack runs)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if firmware == "c":
@@ -165,16 +168,16 @@ def run_over_can(sc, table, key: bytes, *, channel: str, frames: int, firmware: 
     else:
         cmd = [sys.executable, "-P", "-m", "firmware_py"]
     try:
-        bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
+        bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
     except Exception as exc:
-        raise UserError(f"cannot open CAN channel {channel!r}: {exc} (a kernel without CAN "
-                        "needs `hil sandbox -- hil attack ...`)") from None
+        raise UserError(f"cannot open {interface} channel {channel!r}: {exc} (a kernel without "
+                        "CAN needs `hil sandbox -- hil attack ...`)") from None
     results = {}
     try:
         for i, name in enumerate(attacks):
             fresh = out / f"{name}.freshness"
             fresh.unlink(missing_ok=True)
-            argv = [*cmd, "--channel", channel, "--interface", "socketcan", "--table",
+            argv = [*cmd, "--channel", channel, "--interface", interface, "--table",
                     str(table), "--key-file", sc.key_file, "--freshness-file", str(fresh),
                     "--auth-fail-limit", str(FAIL_LIMIT), "--auth-lockout-ms",
                     str(LOCKOUT_MS), "--counter-timeout-us", str(COUNTER_TIMEOUT_US),
