@@ -1,13 +1,15 @@
-"""Authenticated commands over a real CAN socket: a keyed `hil run` (the harness's session
-signing its commands to fw-node and to fw-node-c processes), and the attacks of
+"""Authenticated commands over a bus between processes: a keyed `hil run` (the harness's
+session signing its commands to fw-node and to fw-node-c processes), and the attacks of
 hil/studies/attack.py against each process. The vcan cases need SocketCAN:
 `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_auth_vcan.py`.
 
-That an attack is refused does not depend on the bus: every attack runs against each
-process over python-can's udp_multicast in a private network namespace (hil/sandbox/netns.py,
-on every machine, at native speed); over vcan, where each process start costs seconds of
-an emulated guest, two of them show the processes under attack on SocketCAN: the flood (a
-full transmit queue is SocketCAN's) and the forged ARM (the never-authenticated path)."""
+That a keyed run is authenticated and an attack refused does not depend on the bus: the
+whole keyed run, and every attack against each process, runs over python-can's
+udp_multicast in a private network namespace (hil/sandbox/netns.py, on every machine, at
+native speed). Over vcan, where each tick and each process start costs an emulated guest
+dearly, the keyed run's first 500 ticks, and two attacks that show the processes under
+attack on SocketCAN: the flood (a full transmit queue is SocketCAN's) and the forged ARM
+(the never-authenticated path)."""
 from __future__ import annotations
 
 import json
@@ -17,15 +19,16 @@ import sys
 from pathlib import Path
 
 import pytest
+import two_buses
+from short_runs import smoke_copy
 from vcan_channels import CHANNEL
 
-from hil.sandbox import netns
-
 from hil.bus import wire
+from hil.bus.secoc import SEC_AUTH, read_key_file
 from hil.report import buslog
 from hil.run import runner
+from hil.sandbox import netns
 from hil.studies.attack import ATTACKS
-from hil.bus.secoc import SEC_AUTH, read_key_file
 from specfmt.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -41,20 +44,33 @@ def _need_c(firmware):
             pytest.skip(str(exc))
 
 
-@pytest.mark.vcan
+BUSES = [pytest.param("vcan", marks=pytest.mark.vcan), pytest.param("udp", id="udp_multicast")]
+VCAN_RUN_S = 0.5        # of secured_smoke's 2 s: a keyed start, then signed segments
+
+
+@pytest.mark.parametrize("bus", BUSES)
 @pytest.mark.parametrize("firmware", ["py", "c"])
-def test_a_keyed_run_over_vcan_is_authenticated(firmware, paper_flut, tmp_path):
+def test_a_keyed_run_over_the_bus_is_authenticated(firmware, bus, paper_flut, tmp_path):
+    """The whole secured_smoke run over udp_multicast; its first 500 ticks over vcan."""
     _need_c(firmware)
-    sc = load_scenario(SECURED)
-    res = runner.run_processes(str(SECURED), "fuzzy", channel=CHANNEL, interface="socketcan",
-                               table=paper_flut, out=tmp_path, progress=False,
-                               firmware=firmware)
-    m = res["metrics"]
+    out = tmp_path / "run"
+    if bus == "vcan":
+        scenario = smoke_copy(tmp_path, VCAN_RUN_S, SECURED)
+        m = runner.run_processes(str(scenario), "fuzzy", channel=CHANNEL,
+                                 interface="socketcan", table=paper_flut, out=out,
+                                 progress=False, firmware=firmware)["metrics"]
+    else:
+        scenario = SECURED
+        r = two_buses.run(*two_buses.hil_run("udp", SECURED, out, paper_flut, "--firmware",
+                                             firmware), timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        m = json.loads((out / "metrics.json").read_text())
+    sc = load_scenario(scenario)
     assert m["ticks"] == sc.n_ticks and m["firmware_faults_seen"] == []
-    msgs = buslog.read_log(tmp_path / "bus.log")
+    msgs = buslog.read_log(out / "bus.log")
     n_auth = sum(x.arbitration_id == wire.frame_id(SEC_AUTH) for x in msgs)
     assert n_auth > 0
-    log = (tmp_path / "fw-node.out").read_text()
+    log = (out / "fw-node.out").read_text()
     assert "commands are authenticated" in log
     got = re.search(r"auth: accepted=(\d+) failed=(\d+) refused=(\d+)", log)
     # every authenticator on the bus verified (the stop's own may come after the node was
@@ -62,7 +78,7 @@ def test_a_keyed_run_over_vcan_is_authenticated(firmware, paper_flut, tmp_path):
     assert got and n_auth - 1 <= int(got.group(1)) <= n_auth
     assert got.group(2) == got.group(3) == "0"
     assert read_key_file(sc.key_file).hex() not in log
-    assert int((tmp_path / "fw.freshness").read_text()) == 65536
+    assert int((out / "fw.freshness").read_text()) == 65536
     assert m["bus"]["bus_load"] < 0.35
 
 
@@ -83,8 +99,7 @@ def _attacks_over_udp(sc, table, firmware: str, out: Path) -> dict:
     return json.loads((out / "attacks.json").read_text())
 
 
-@pytest.mark.parametrize("bus", [pytest.param("vcan", marks=pytest.mark.vcan),
-                                 pytest.param("udp", id="udp_multicast")])
+@pytest.mark.parametrize("bus", BUSES)
 @pytest.mark.parametrize("firmware", ["py", "c"])
 def test_every_attack_over_the_bus_is_refused(firmware, bus, paper_flut, tmp_path):
     _need_c(firmware)

@@ -1,18 +1,25 @@
-"""hil run end to end over a real vcan0 with fw-node and plant-sim as separate processes.
-Needs SocketCAN: `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_hil_vcan.py`."""
+"""hil run end to end with fw-node and plant-sim as separate processes: over a real vcan
+(SocketCAN: `hil sandbox -- .venv/bin/python -m pytest -m vcan tests/test_hil_vcan.py`), and
+over python-can's udp_multicast in a network namespace (tests/two_buses.py), which every
+machine has. The whole short_smoke run, whose tracking converges, goes over udp_multicast
+at native speed; over vcan, where each tick of the Python nodes costs milliseconds of a
+one-CPU guest, its first 500 ticks: what is SocketCAN's (the recorder's log of the run,
+the torques as in process) shows in those. The real-time run is vcan's alone."""
+import json
 import re
 
 import numpy as np
 import pytest
+from short_runs import smoke_copy
+from two_buses import BUSES, hil_run, run
 from vcan_channels import CHANNEL
 
 from hil.report import buslog, trace as trace_mod
 from hil.run import runner
 from specfmt.scenario import load_scenario
 
-pytestmark = pytest.mark.vcan
-
 SMOKE = "scenarios/short_smoke.toml"
+VCAN_RUN_S = 0.5
 
 
 @pytest.fixture(scope="module")
@@ -21,27 +28,35 @@ def table(paper_flut):
     return paper_flut
 
 
-@pytest.fixture(scope="module")
-def lockstep_run(table, tmp_path_factory):
+@pytest.fixture(scope="module", params=BUSES)
+def lockstep_run(request, table, tmp_path_factory):
+    """(scenario, out, metrics) of a fuzzy lockstep run over processes on the bus."""
     out = tmp_path_factory.mktemp("run")
-    res = runner.run_processes(SMOKE, "fuzzy", channel=CHANNEL, interface="socketcan",
-                               table=table, out=out, progress=False)
-    return out, res
+    if request.param == "vcan":
+        scenario = smoke_copy(out, VCAN_RUN_S)
+        res = runner.run_processes(str(scenario), "fuzzy", channel=CHANNEL,
+                                   interface="socketcan", table=table, out=out / "run",
+                                   progress=False)
+        return scenario, out / "run", res["metrics"]
+    r = run(*hil_run("udp", SMOKE, out / "run", table), timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return SMOKE, out / "run", json.loads((out / "run" / "metrics.json").read_text())
 
 
-def test_lockstep_over_vcan_tracks_and_the_bus_log_matches_the_trace(lockstep_run):
-    out, res = lockstep_run
-    sc = load_scenario(SMOKE)
-    m = res["metrics"]
+def test_lockstep_over_processes_tracks_and_the_bus_log_matches_the_trace(lockstep_run):
+    scenario, out, m = lockstep_run
+    sc = load_scenario(scenario)
     assert m["ticks"] == sc.n_ticks
     assert m["timing"]["deadline_misses"] == 0
     assert m["firmware_faults_seen"] == []
     assert m["bus_log"]["complete"]          # the recorder saw every tick
-    tr = res["trace"]
-    # tracking converges: the start-up error is pulled back and e_y stays small
-    peak = m["tracking"]["e_x"]["peak"]
-    assert 0.005 < peak < 0.05
-    assert np.abs(tr["ex"][-200:]).max() < 0.3 * peak
+    tr = trace_mod.read_csv(out / "trace.csv")
+    if sc.n_ticks == load_scenario(SMOKE).n_ticks:
+        # the whole run: tracking converges, the start-up error is pulled back and e_y
+        # stays small
+        peak = m["tracking"]["e_x"]["peak"]
+        assert 0.005 < peak < 0.05
+        assert np.abs(tr["ex"][-200:]).max() < 0.3 * peak
     assert np.abs(tr["ey"]).max() < 0.005
     for name in ("bus.log", "bus.blf", "trace.csv", "metrics.json"):
         assert (out / name).stat().st_size > 0
@@ -54,13 +69,14 @@ def test_lockstep_over_vcan_tracks_and_the_bus_log_matches_the_trace(lockstep_ru
     assert m["bus"]["bus_load"] < 0.35
 
 
-def test_vcan_processes_give_the_in_process_virtual_bus_torque_bytes(lockstep_run, table):
-    out, _ = lockstep_run
-    over_vcan = buslog.loop_torque_frames(buslog.read_log(out / "bus.log"))
-    r, _, _ = runner.simulate(load_scenario(SMOKE), "fuzzy", table=table, link="virtual")
-    assert over_vcan == r.torque_frames()
+def test_processes_give_the_in_process_virtual_bus_torque_bytes(lockstep_run, table):
+    scenario, out, _ = lockstep_run
+    over_bus = buslog.loop_torque_frames(buslog.read_log(out / "bus.log"))
+    r, _, _ = runner.simulate(load_scenario(scenario), "fuzzy", table=table, link="virtual")
+    assert over_bus == r.torque_frames()
 
 
+@pytest.mark.vcan
 def test_realtime_run_reports_its_misses(table, tmp_path):
     """On the wall clock at 1 kHz: how many ticks the Python nodes miss depends on the
     machine (a UML guest on a shared host misses most). What must hold: the run completes,

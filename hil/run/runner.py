@@ -258,10 +258,11 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
     fw_trace, plant_trace = out / "fw_trace.csv", out / "plant_trace.csv"
     _clear_results(out)
 
-    # udp_multicast cannot hand a sender its own frames: the harness logs what it sends
-    # itself (through the same lock as the notifier's thread)
-    own_echo = record and interface != "udp_multicast"
-    bus = open_bus(channel, interface, receive_own_messages=own_echo, record_all=True)
+    # the recorder hears the harness's own frames back: socketcan when asked to, and
+    # udp_multicast always (python-can cannot be asked, but the kernel loops a multicast
+    # datagram back to every member socket of the group, the sender's own among them)
+    bus = open_bus(channel, interface, record_all=True,
+                   receive_own_messages=record and interface != "udp_multicast")
     reader = can.BufferedReader()
     writers = []
     if record:
@@ -326,15 +327,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
         return ch is not None and stall.runnable(p.pid for p in ch.procs.values()
                                                  if p.poll() is None)
 
-    send = bus.send
-    if record and not own_echo:
-        def send(msg):
-            bus.send(msg)
-            msg.timestamp = time.time()
-            for w in writers:
-                w.on_message_received(msg)
-
-    sess = session.Session(send, reader.get_message, sc.segments, sc.reference_origin(), mode,
+    sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
                            node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks,
                            plant_done=plant_done, alive=alive, busy=busy,
                            stall_timeout_s=stall_timeout_s,
@@ -372,7 +365,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
                                        PLANT_GIVE_UP_S + lockstep_timeout_ms / 1e3 + 2.0,
                                        give_up=lambda: stop.requested is not None)
                 if record:
-                    sess.drain(echoed=own_echo, timeout_s=30.0 if armed else 1.0)
+                    sess.drain(echoed=True, timeout_s=30.0 if armed else 1.0)
         finally:
             bar.close()
             notifier.stop()     # also stops (flushes and closes) the log writers
