@@ -5,18 +5,17 @@ processes under hil run. Same plant trajectory as the in-process run, byte for b
 from __future__ import annotations
 
 import pytest
-from short_runs import smoke_copy
 from test_cia402_support import NodeRig, Pump
-from test_cia402_vcan import PROCESS_RUN_S, SLACK
+from test_cia402_vcan import SLACK, hil_cia402_run
+from two_buses import BUSES
 from vcan_channels import CHANNEL
 
 from firmware_py import cia402 as p
 from firmware_py import controller as ctl
 from firmware_py import wire
 from plant_sim import cia402_profile as dp
-from specfmt.scenario import load_scenario
 
-pytestmark = pytest.mark.vcan
+vcan = pytest.mark.vcan
 
 N = 500              # ticks compared: the machine may be loaded, keep the runs short
 SYNC, RPDO1, RPDO2, TPDO1, TPDO2, EMCY = 0x080, 0x202, 0x302, 0x182, 0x282, 0x082
@@ -30,6 +29,7 @@ def words(d):
     return d[0] | d[1] << 8, d[2] | d[3] << 8
 
 
+@vcan
 def test_dual_axis_run_over_vcan_matches_in_process_with_one_pdo_each_way_per_sync():
     with Rig(**SLACK) as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= N, 240)
@@ -57,6 +57,7 @@ def test_dual_axis_run_over_vcan_matches_in_process_with_one_pdo_each_way_per_sy
         [(r.x, r.y, r.theta, r.tau_r, r.tau_l) for r in ref.rows[:N]]
 
 
+@vcan
 def test_emcy_of_axis_b_over_vcan_faults_the_firmware_with_zero_torque():
     with Rig(faults={300: (1, p.EMCY_OVERTEMPERATURE)}, **SLACK) as rig:
         assert rig.record_until(lambda: rig.frames(EMCY), 240)
@@ -72,6 +73,7 @@ def test_emcy_of_axis_b_over_vcan_faults_the_firmware_with_zero_torque():
                                                        if c == RPDO2]
 
 
+@vcan
 def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
     # the SYNC watchdog at 1 s: an emulated guest's threads leave gaps of tens of ms anyway
     with Rig(plant_kw={"sync_timeout_ms": 1000}, tpdo_timeout_us=2000000,
@@ -84,27 +86,23 @@ def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
     assert rig.p.plant.sync_losses == 1
 
 
-def test_hil_run_with_a_dual_axis_drive(tmp_path, paper_flut):
+@pytest.mark.parametrize("bus", BUSES)
+def test_hil_run_with_a_dual_axis_drive(bus, tmp_path, paper_flut):
     """fw-node and plant-sim with --profile cia402 --axes-per-node 2 as processes under hil
     run: the whole run, no fault, no miss, a complete log, one RPDO and one TPDO a tick."""
     from hil.report import buslog
-    from hil.run import runner
-    scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
-    n = load_scenario(scenario).n_ticks
-    res = runner.run_processes(str(scenario), "classical", profile="cia402", axes_per_node=2,
-                               channel=CHANNEL, out=tmp_path / "run", table=paper_flut,
-                               progress=False)
-    m = res["metrics"]
-    assert (m["profile"], m["axes_per_node"], m["ticks"]) == ("cia402", 2, n)
+    m, out = hil_cia402_run(bus, tmp_path, paper_flut, axes_per_node=2)
+    n = m["ticks"]
+    assert (m["profile"], m["axes_per_node"]) == ("cia402", 2)
     assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
     assert m["bus_log"]["complete"]
     # SYNC + RPDO1 + TPDO2 = 285 bits a tick, plus the harness frames
     assert 0.285 < m["bus"]["bus_load"] < 0.36
     assert m["tracking"]["e_y"]["peak"] < 0.01
-    msgs = buslog.read_log(tmp_path / "run" / "bus.log")
+    msgs = buslog.read_log(out / "bus.log")
     loop = buslog.cia402_loop_syncs(msgs)
     assert len(loop) == n
     counts = {c: sum(1 for x in msgs if x.arbitration_id == c) for c in (SYNC, RPDO1, TPDO2)}
     assert abs(counts[RPDO1] - counts[SYNC]) <= 2 and abs(counts[TPDO2] - counts[SYNC]) <= 2
-    out = (tmp_path / "run" / "fw-node.out").read_text()
-    assert "cia402: operational" in out and "missed=0" in out and "drive 3" not in out
+    log = (out / "fw-node.out").read_text()
+    assert "cia402: operational" in log and "missed=0" in log and "drive 3" not in log

@@ -3,11 +3,14 @@ node loop and the emulated drives each on their own socket, the harness on a thi
 recorder on a fourth. Same plant trajectory as the in-process run, byte for byte."""
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import pytest
 from short_runs import smoke_copy
 from test_cia402_support import NodeRig, Pump, node_bus
+from two_buses import BUSES, hil_run, run
 from vcan_channels import CHANNEL
 
 from firmware_py import cia402 as p
@@ -16,7 +19,7 @@ from firmware_py import wire
 from plant_sim import cia402_profile as dp
 from specfmt.scenario import load_scenario
 
-pytestmark = pytest.mark.vcan
+vcan = pytest.mark.vcan
 
 # Four threads share one GIL here (in use the nodes are separate processes): generous
 # timeouts, so that only the missing-SYNC test sees the 20 ms SYNC watchdog; in lockstep the
@@ -28,6 +31,9 @@ N = 500              # ticks compared: the machine may be loaded, keep the runs 
 # (its 2000 took half a minute each in a one-CPU guest); enabling the drives, every SYNC
 # answered, the bus load per tick and the tracking show in those
 PROCESS_RUN_S = 1.0
+# hil run of both processes: those 1000 ticks over udp_multicast in a network namespace on
+# the host (tests/two_buses.py); over vcan, where a tick costs a one-CPU guest dearly, 500
+HIL_RUN_S = {"udp": PROCESS_RUN_S, "vcan": 0.5}
 
 
 def bus():
@@ -39,6 +45,7 @@ def Rig(**kw):
     return NodeRig("socketcan", CHANNEL, **kw)
 
 
+@vcan
 def test_run_over_vcan_enables_the_drives_commands_every_sync_and_matches_in_process():
     with Rig(**SLACK) as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= N, 240)
@@ -70,6 +77,7 @@ def test_run_over_vcan_enables_the_drives_commands_every_sync_and_matches_in_pro
         [(r.x, r.y, r.theta, r.tau_r, r.tau_l) for r in ref.rows[:N]]
 
 
+@vcan
 def test_emcy_over_vcan_faults_the_firmware_with_zero_torque():
     with Rig(faults={300: (0, p.EMCY_OVERTEMPERATURE)}, **SLACK) as rig:
         assert rig.record_until(lambda: rig.frames(0x82), 240)
@@ -83,6 +91,7 @@ def test_emcy_over_vcan_faults_the_firmware_with_zero_torque():
     assert after and all(d[2:4] == b"\0\0" for d in after)
 
 
+@vcan
 def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
     # the drives' SYNC watchdog at 1 s: on an emulated guest the nodes' threads can leave a
     # gap of tens of ms between SYNCs anyway, which the 20 ms default would take for a loss
@@ -96,6 +105,7 @@ def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
     assert rig.p.plant.sync_losses == 2
 
 
+@vcan
 def test_plant_sim_process_with_the_cia402_profile(tmp_path):
     """plant-sim --profile cia402 as its own process against the firmware loop: its trace
     equals the in-process run's. (Lockstep: wall-clock gaps are not plant time, so the SYNC
@@ -133,19 +143,35 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
         [(r.x, r.y, r.tau_r) for r in ref.rows]
 
 
-def test_hil_run_with_the_cia402_profile(tmp_path, paper_flut):
+def hil_cia402_run(bus: str, tmp_path, table, axes_per_node: int = 1) -> tuple[dict, Path]:
+    """`hil run --profile cia402` (classical) of short_smoke's first HIL_RUN_S[bus] seconds
+    over `bus`: its metrics and its folder."""
+    from hil.run import runner
+    scenario = smoke_copy(tmp_path, HIL_RUN_S[bus])
+    out = tmp_path / "run"
+    if bus == "vcan":
+        m = runner.run_processes(str(scenario), "classical", profile="cia402", channel=CHANNEL,
+                                 axes_per_node=axes_per_node, out=out, table=table,
+                                 progress=False)["metrics"]
+    else:
+        r = run(*hil_run("udp", scenario, out, table, "--mode", "classical", "--profile",
+                         "cia402", "--axes-per-node", str(axes_per_node)), timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        m = json.loads((out / "metrics.json").read_text())
+    assert m["ticks"] == load_scenario(scenario).n_ticks
+    return m, out
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_hil_run_with_the_cia402_profile(bus, tmp_path, paper_flut):
     """fw-node --profile cia402 and plant-sim --profile cia402 as processes under hil run:
     the whole run, no fault, no miss, a complete log and the bus load of the profile."""
-    from hil.run import runner
-    scenario = smoke_copy(tmp_path, PROCESS_RUN_S)
-    res = runner.run_processes(str(scenario), "classical", profile="cia402", channel=CHANNEL,
-                               out=tmp_path / "run", table=paper_flut, progress=False)
-    m = res["metrics"]
-    assert m["profile"] == "cia402" and m["ticks"] == load_scenario(scenario).n_ticks
+    m, out = hil_cia402_run(bus, tmp_path, paper_flut)
+    assert m["profile"] == "cia402"
     assert m["firmware_faults_seen"] == [] and m["timing"]["deadline_misses"] == 0
     assert m["bus_log"]["complete"]
     # SYNC + 2 TPDO1 + 2 RPDO1 = 475 bits a tick at least, plus TPDO2 and the harness frames
     assert 0.50 < m["bus"]["bus_load"] < 0.60
     assert m["tracking"]["e_y"]["peak"] < 0.01
-    out = (tmp_path / "run" / "fw-node.out").read_text()
-    assert "cia402: operational" in out and "missed=0" in out
+    log = (out / "fw-node.out").read_text()
+    assert "cia402: operational" in log and "missed=0" in log
