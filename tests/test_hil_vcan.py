@@ -7,6 +7,7 @@ one-CPU guest, its first 500 ticks: what is SocketCAN's (the recorder's log of t
 the torques as in process) shows in those. The real-time run is vcan's alone."""
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from hil.report import buslog, trace as trace_mod
 from hil.run import runner
 from specfmt.scenario import load_scenario
 
+ROOT = Path(__file__).resolve().parent.parent
 SMOKE = "scenarios/short_smoke.toml"
 VCAN_RUN_S = 0.5
 
@@ -76,21 +78,35 @@ def test_processes_give_the_in_process_virtual_bus_torque_bytes(lockstep_run, ta
     assert over_bus == r.torque_frames()
 
 
+# The real-time run's firmware with its wall-clock guards out of reach: on a starved machine
+# (a one-CPU guest beside other work) the WHEEL_ENC stream falls 50 periods behind fw-node's
+# clock within a few ticks, and it faulted ENCODER_LAG (the guard doing its job, tested in
+# test_fw_controller), sometimes before its first traced tick ("the run produced no ticks"),
+# and went silent, so that a plant still catching up on the wall clock gave up on it after
+# 5 s ("no valid TORQUE_CMD"). What this test is about is the plant's count of its misses:
+# with the guards off the firmware answers every WHEEL_ENC it takes, late or not, and the
+# plant ticks on the wall clock to its end whatever the machine's load.
+REALTIME_FIRMWARE = "\n[firmware]\nlag_ticks = 0\nstale_ticks = 1000000\n"
+
+
 @pytest.mark.vcan
 def test_realtime_run_reports_its_misses(table, tmp_path):
     """On the wall clock at 1 kHz: how many ticks the Python nodes miss depends on the
     machine (a UML guest on a shared host misses most). What must hold: the run completes,
     and metrics.json counts exactly the misses the plant itself reported."""
-    sc = load_scenario(SMOKE)
-    res = runner.run_processes(SMOKE, "fuzzy", clock="realtime", channel=CHANNEL,
-                               interface="socketcan", table=table, out=tmp_path, progress=False)
+    scenario = tmp_path / "realtime.toml"
+    scenario.write_text((ROOT / SMOKE).read_text() + REALTIME_FIRMWARE)
+    sc = load_scenario(scenario)
+    res = runner.run_processes(str(scenario), "fuzzy", clock="realtime", channel=CHANNEL,
+                               interface="socketcan", table=table, out=tmp_path / "run",
+                               progress=False)
     m = res["metrics"]
     misses = m["timing"]["deadline_misses"]
     print(f"realtime: {misses} misses in {m['plant_ticks']} ticks (firmware ran "
           f"{m['firmware_ticks']}, faults {m['firmware_faults_seen']}), round trip p50 "
           f"{m['timing']['latency_p50_s']} s, p99 {m['timing']['latency_p99_s']} s")
     assert m["plant_ticks"] == sc.n_ticks
-    said = re.search(r"(\d+) misses", (tmp_path / "plant-sim.out").read_text())
+    said = re.search(r"(\d+) misses", (tmp_path / "run" / "plant-sim.out").read_text())
     assert said is not None and int(said.group(1)) == misses
     # every tick was either answered in time or counted (the latencies are the answered ones)
     assert m["timing"]["n"] + misses >= m["plant_ticks"] - 1
