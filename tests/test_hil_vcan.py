@@ -83,20 +83,24 @@ def test_processes_give_the_in_process_virtual_bus_torque_bytes(lockstep_run, ta
 # clock within a few ticks, and it faulted ENCODER_LAG (the guard doing its job, tested in
 # test_fw_controller), sometimes before its first traced tick ("the run produced no ticks"),
 # and went silent, so that a plant still catching up on the wall clock gave up on it after
-# 5 s ("no valid TORQUE_CMD"). What this test is about is the plant's count of its misses:
-# with the guards off the firmware answers every WHEEL_ENC it takes, late or not, and the
-# plant ticks on the wall clock to its end whatever the machine's load.
+# 5 s ("no valid TORQUE_CMD"), as it would on a firmware starved that long before its
+# first tick (a load average of 28 beside the guest). What this test is about is the plant's count
+# of its misses: with the guards off the firmware answers every WHEEL_ENC it takes, late or
+# not, the plant waits a minute for a silent one (the give-up itself is
+# test_partial_runs's), and ticks on the wall clock to its end whatever the machine's load.
 REALTIME_FIRMWARE = "\n[firmware]\nlag_ticks = 0\nstale_ticks = 1000000\n"
+REALTIME_GIVE_UP_S = 60.0
 
 
 @pytest.mark.vcan
-def test_realtime_run_reports_its_misses(table, tmp_path):
+def test_realtime_run_reports_its_misses(table, tmp_path, monkeypatch):
     """On the wall clock at 1 kHz: how many ticks the Python nodes miss depends on the
     machine (a UML guest on a shared host misses most). What must hold: the run completes,
     and metrics.json counts exactly the misses the plant itself reported."""
     scenario = tmp_path / "realtime.toml"
     scenario.write_text((ROOT / SMOKE).read_text() + REALTIME_FIRMWARE)
     sc = load_scenario(scenario)
+    monkeypatch.setattr(runner, "PLANT_GIVE_UP_S", REALTIME_GIVE_UP_S)
     res = runner.run_processes(str(scenario), "fuzzy", clock="realtime", channel=CHANNEL,
                                interface="socketcan", table=table, out=tmp_path / "run",
                                progress=False)
