@@ -19,6 +19,10 @@
 5. --fuzz N: hil.studies.fuzz's N frames into firmware_py and the C core side by side (fuzz_twins):
    the differences in answers, counters and fault codes (none expected).
 
+6. The fixed build of each core (cortexm.mk FIXED=1, cores.*.fixed): the recording's
+   config, the parsed table and its calibration compiled in; flash, RAM, stack and the PIL
+   run of each mode, as above.
+
 Targets (the project's, not tests): M4 fuzzy tick <= 5,000 instructions median, <= 8,000 max;
 M0+ <= 20,000 max; flash <= 24 KiB with the rules table, RAM <= 2 KiB, stack <= 1 KiB; host C
 tick <= 1/20 of firmware_py's.
@@ -127,6 +131,38 @@ def core_figures(core: str, recs) -> dict:
         out["modes"][mode] = m
         print(f"  {core} {mode}: median {st['median']} max {st['max']} instructions per tick, "
               f"identical={not bad}", file=sys.stderr, flush=True)
+    out["fixed"] = fixed_figures(core, recs)
+    return out
+
+
+def fixed_figures(core: str, recs) -> dict:
+    """The fixed build (cortexm.mk FIXED=1): the recording's config, the parsed table and
+    its calibration compiled in; one image per mode, since the mode is part of the config
+    (its initial mode). Flash, RAM and stack of the fuzzy one, PIL of each."""
+    out = {"what": "cortexm.mk FIXED=1: config, parsed table, calibration and supervision "
+                   "computed at build time and compiled in; LTO; files at -O2: "
+                   + (" ".join(f"{h}" for h in cross.hot_fixed(core)) or "none (all -Os)"),
+           "modes": {}}
+    for mode, rec in recs.items():
+        b = cross.build(core, TABLE, fixed=rec.config)
+        if mode == "fuzzy":
+            fig = cross.figures(b)
+            out.update({"fixed_config": cross.fixed_args(rec.config),
+                        "flash_bytes": fig["flash_bytes"], "flash_by_part": fig["flash_by_part"],
+                        "ram_bytes": fig["ram_bytes"] - fig["pil_buffers_bytes"],
+                        "fw_node_t_bytes": fig.get("fw_node_t_bytes"),
+                        "stack_worst_bytes_static": fig["stack_worst_bytes"],
+                        "forbidden_symbols": fig["forbidden_symbols"]})
+        r = pil.run(rec, core, b.elf)
+        bad = pil.mismatches(rec, r)
+        st = pil.stats(r.tick_insns())
+        out["modes"][mode] = {"ticks": st["n"], "insns_per_tick_median": st["median"],
+                              "insns_per_tick_p99": st["p99"], "insns_per_tick_max": st["max"],
+                              "stack_used_bytes_measured": r.stack_bytes,
+                              "answers_identical": not bad, "first_mismatches": bad}
+        print(f"  {core} fixed {mode}: flash {out['flash_bytes']} B, median {st['median']} "
+              f"max {st['max']} instructions per tick, identical={not bad}", file=sys.stderr,
+              flush=True)
     return out
 
 
@@ -235,17 +271,29 @@ def main() -> int:
         f["identical"] = not f["differences"]
         f["wall_s"] = round(time.monotonic() - t, 1)
         res["fuzz_twins"] = f
+    # what this run did not measure is kept from the results file, marked as such (the
+    # real-time run needs a quiet machine; the fuzzer takes minutes)
+    old = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
+    for key in ("realtime_1khz", "fuzz_twins"):
+        if key not in res and key in old:
+            res[key] = {**old[key], "kept_from_an_earlier_run": True}
     Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
     ok = res.get("fuzz_twins", {}).get("identical", True) and all(
         h["answers_identical"] for h in res["host"].values()) and all(
-        m["answers_identical"] for c in res["cores"].values() for m in c["modes"].values())
+        m["answers_identical"] for c in res["cores"].values()
+        for m in list(c["modes"].values()) + list(c["fixed"]["modes"].values()))
     m4, m0 = res["cores"]["m4"], res["cores"]["m0plus"]
     print(f"host tick median: C {res['host']['fuzzy']['c']['median_us']} us, firmware_py "
           f"{res['host']['fuzzy']['firmware_py']['median_us']} us (fuzzy); M4 fuzzy "
           f"{m4['modes']['fuzzy']['insns_per_tick_median']}/{m4['modes']['fuzzy']['insns_per_tick_max']} "
           f"instructions (median/max), M0+ max {m0['modes']['fuzzy']['insns_per_tick_max']}; "
           f"flash {m4['flash_bytes']} B, RAM {m4['ram_bytes']} B, stack "
-          f"{m4['stack_worst_bytes_static']} B (M4); identical answers: {ok} -> {a.out}")
+          f"{m4['stack_worst_bytes_static']} B (M4); fixed build: flash M4 "
+          f"{m4['fixed']['flash_bytes']} B, M0+ {m0['fixed']['flash_bytes']} B, M4 fuzzy "
+          f"{m4['fixed']['modes']['fuzzy']['insns_per_tick_median']}/"
+          f"{m4['fixed']['modes']['fuzzy']['insns_per_tick_max']}, M0+ max "
+          f"{m0['fixed']['modes']['fuzzy']['insns_per_tick_max']}; identical answers: {ok} "
+          f"-> {a.out}")
     return 0 if ok else 1
 
 

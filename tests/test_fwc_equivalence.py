@@ -279,3 +279,31 @@ def test_rule_bases_off_the_grid_get_the_same_answers(kind, tables):
         assert ctl.Firmware(data).table_error is None and CFirmware(data).table_error is None
         res = fuzz_twins(5, 3000, data)
         assert res["differences"] == [] and res["ticks"] > 0
+
+
+def test_a_wheel_enc_of_the_wrong_length_is_a_counted_length_drop_in_both(tables):
+    """As every other malformed frame: dropped with reason "length", not "ignored"."""
+    from hil.bus import wire
+    cfg = ctl.FirmwareConfig(stale_ticks=1000)
+    twins = {"py": ctl.Firmware(tables["rules"], cfg), "c": CFirmware(tables["rules"], cfg)}
+    good = wire.Encoder().encode("WHEEL_ENC", ENC_R=5, ENC_L=7)
+    for name, fw in twins.items():
+        answers = [fw.on_frame(good.arbitration_id, bytes(good.data)[:n], 1000 * n)
+                   for n in range(8)]
+        k = firmware_counters(fw) if name == "py" else fw.counters()
+        assert answers == [[]] * 8 and k["drop_reasons"]["length"] == 8, name
+        assert k["drops"] == 8 and k["ignored"] == 0 and k["foreign"] == 0, name
+    assert firmware_counters(twins["py"]) == twins["c"].counters()
+
+
+def test_a_calibration_value_beyond_the_firmwares_range_is_refused_by_both(tables):
+    """2**34 kg (2**50 in Q16): firmware_c bounds every calibration value by 2**47 in its Q
+    format; firmware_py refuses it too, so both stay DISARMED with BAD_TABLE."""
+    b = bytearray(tables["rules"])
+    at = bytes(b).index(b"mass_kg\0") + 32           # lut.CALIB: name[24], Q, pad[7], int64
+    for raw, refused in ((30 << 16, False), (1 << 50, True), (-(1 << 50), True)):
+        b[at:at + 8] = struct.pack("<q", raw)
+        data = _reseal(b)
+        py, c = ctl.Firmware(data), CFirmware(data)
+        assert (py.table_error is not None) == (c.table_error is not None) == refused, raw
+        assert py.fault == c.fault == (ctl.FAULT_BAD_TABLE if refused else 0)

@@ -242,14 +242,39 @@ typedef struct {
     uint32_t window_fails;
 } fw_auth_t;
 
+/* The fixed build (-DFW_FIXED, cortexm.mk FIXED=1): what fw_node_init computes from the
+ * config and the table, computed at build time by port/host/fixed_gen.c (fw_fixed.h, which
+ * the port compiles once: port/cortexm/fw_table.c), and read from flash instead of the
+ * node's own copies. fw_node_init refuses any other config (FW_INIT_BAD_CONFIG) and any
+ * table but fw_fixed_image (its bytes checked against fw_fixed_crc). */
+#ifdef FW_FIXED
+extern const uint8_t fw_fixed_image[];   /* the table's bytes the tick reads, CRC excluded */
+extern const uint32_t fw_fixed_crc;      /* zlib.crc32 of them */
+extern const fw_config_t fw_fixed_config;
+extern const fw_artifact_t fw_fixed_art; /* .data fw_fixed_image, .len its length */
+extern const fw_calibration_t fw_fixed_cal;
+extern const fw_supervisor_t fw_fixed_sup;
+#define FW_CONFIG(n) (&fw_fixed_config)
+#define FW_ART(n) (&fw_fixed_art)
+#define FW_CAL(n) (&fw_fixed_cal)
+#define FW_SUP(n) (&fw_fixed_sup)
+#else
+#define FW_CONFIG(n) (&(n)->config)
+#define FW_ART(n) (&(n)->art)
+#define FW_CAL(n) (&(n)->cal)
+#define FW_SUP(n) (&(n)->sup)
+#endif
+
 typedef struct {
+#ifndef FW_FIXED                  /* the fixed build's are fw_fixed's, in flash */
     fw_config_t config;
-    void *hal_ctx;
     fw_artifact_t art;
-    int has_table;                /* Firmware.cal is not None */
-    uint8_t table_error;          /* why the table was refused (fw_table_error_text) */
     fw_calibration_t cal;
     fw_supervisor_t sup;
+#endif
+    void *hal_ctx;
+    int has_table;                /* Firmware.cal is not None */
+    uint8_t table_error;          /* why the table was refused (fw_table_error_text) */
     int64_t lag_due_us, lag_limit_us, stale_us;
     int32_t state, fault, mode;
     uint32_t sat_count;           /* fx.Saturator.count (FW_STATUS.OVERFLOWS) */

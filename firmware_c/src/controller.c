@@ -135,7 +135,7 @@ static void on_pose(fw_node_t *n, const uint8_t *data)
     n->pose.last_fix[2] = m.th;
     n->pose.have_fix = 1;
     if (n->state == FW_STATE_ARMED && n->run_tick > 0
-        && pose_on_fix(&n->pose, &n->config, n->pose.last_fix))
+        && pose_on_fix(&n->pose, FW_CONFIG(n), n->pose.last_fix))
         stop_enter_fault(n, FW_FAULT_POSE_LOST);
 }
 
@@ -150,7 +150,7 @@ static void on_origin(fw_node_t *n, const uint8_t *data)
 
 static void on_seg_b(fw_node_t *n, const uint8_t *data)
 {
-    if (!reference_on_seg_b(&n->ref, data, n->config.queue_depth))
+    if (!reference_on_seg_b(&n->ref, data, FW_CONFIG(n)->queue_depth))
         intake_drop(&n->intake, FW_DROP_CONTENT);
     output_ack_frame(n);              /* tells the sender what is expected next */
 }
@@ -222,21 +222,24 @@ void fw_node_on_frame(fw_node_t *n, uint32_t id, const uint8_t *data, uint8_t le
     int slot = intake_slot(id);
     int64_t step;
     n->row_ready = 0;
-    if (id == WIRE_WHEEL_ENC && len == 8) {
+    if (id == WIRE_WHEEL_ENC) {
         uint8_t cnt;
         int32_t enc_r, enc_l;
+        if (len != 8) {
+            intake_drop(&n->intake, FW_DROP_LENGTH);
+            return;
+        }
         if (!intake_wheel_enc(data, &cnt, &enc_r, &enc_l)) {
             intake_drop(&n->intake, FW_DROP_CRC);
             return;
         }
-        step = intake_counter_step(&n->intake, &n->config, RX_ENC, cnt, now_us);
+        step = intake_counter_step(&n->intake, FW_CONFIG(n), RX_ENC, cnt, now_us);
         if (step)
             on_enc(n, cnt, enc_r, enc_l, now_us, step);
         return;
     }
-    if (slot == RX_NONE || slot == RX_ENC || (slot == RX_AUTH && !n->auth.on)) {
-        /* no handler (firmware_py's _HANDLERS has none for WHEEL_ENC, decoded above only
-         * at its 8 bytes: one of another length is not ours either; SEC_AUTH has one only
+    if (slot == RX_NONE || (slot == RX_AUTH && !n->auth.on)) {
+        /* no handler (WHEEL_ENC, of any length, is handled above; SEC_AUTH has one only
          * with a key) */
         intake_not_ours(&n->intake, id);
         return;
@@ -249,7 +252,7 @@ void fw_node_on_frame(fw_node_t *n, uint32_t id, const uint8_t *data, uint8_t le
         intake_drop(&n->intake, FW_DROP_CRC);
         return;
     }
-    if (!intake_counter_step(&n->intake, &n->config, slot, (uint8_t)(data[1] & 0xFu), now_us))
+    if (!intake_counter_step(&n->intake, FW_CONFIG(n), slot, (uint8_t)(data[1] & 0xFu), now_us))
         return;
     if (slot == RX_AUTH) {
         on_auth(n, data, now_us);
@@ -285,7 +288,7 @@ void fw_node_on_timer(fw_node_t *n, uint64_t now_us)
     /* 10 Hz status while not running: DISARMED, FAULT, and ARMED before tick 0 */
     if ((n->state != FW_STATE_ARMED || n->run_tick == 0)
         && (!n->have_status_us
-            || (int64_t)(now_us - n->last_status_us) >= n->config.status_period_us)) {
+            || (int64_t)(now_us - n->last_status_us) >= FW_CONFIG(n)->status_period_us)) {
         n->have_status_us = 1;
         n->last_status_us = now_us;
         output_status_frames(n);
@@ -352,6 +355,21 @@ int fw_node_init_expect(fw_node_t *n, const fw_config_t *cfg, const uint8_t *art
     int err;
     int64_t p;
     memset(n, 0, sizeof *n);
+#ifdef FW_FIXED
+    /* the fixed build: the config, the parsed table, calibration and supervision are
+     * the build's (fw_fixed_*, which fixed_gen computed with this code's reader and
+     * checked); any other config is refused, and any table but the one compiled in, whose
+     * bytes are checked against their CRC as the reader would (flash that changed) */
+    if (cfg != 0 && memcmp(cfg, &fw_fixed_config, sizeof *cfg) != 0)
+        return FW_INIT_BAD_CONFIG;
+    n->hal_ctx = hal_ctx;
+    err = artifact == 0 ? TE_NO_TABLE
+        : artifact != fw_fixed_art.data || len != fw_fixed_art.len ? TE_CAPACITY
+        : lut_crc32(artifact, len) != fw_fixed_crc ? TE_CRC : TE_NONE;
+    if (err == TE_NONE && expect_spec_sha256 != 0
+        && memcmp(fw_fixed_art.spec_sha256, expect_spec_sha256, 32) != 0)
+        err = TE_SPEC_SHA;
+#else
     if (cfg == 0)
         fw_config_default(&n->config);
     else
@@ -367,22 +385,25 @@ int fw_node_init_expect(fw_node_t *n, const fw_config_t *cfg, const uint8_t *art
         err = calibration_init(&n->cal, &n->art, n->config.speed_window);
     if (err == TE_NONE && supervision_init(&n->sup, &n->cal, &n->config) != 0)
         err = TE_CAL_WIDE;
+#endif
     n->has_table = err == TE_NONE;
     n->table_error = (uint8_t)err;
+#ifndef FW_FIXED
     if (!n->has_table) {          /* a bad table must never crash the node: report it */
         memset(&n->art, 0, sizeof n->art);
         memset(&n->cal, 0, sizeof n->cal);
         memset(&n->sup, 0, sizeof n->sup);
     }
+#endif
     /* the encoder-lag guard in whole microseconds: what one period may take, the lag that
      * is a fault; and the stale guard */
-    p = n->has_table ? n->cal.period_us : 0;
-    n->lag_due_us = p + p * n->config.lag_tolerance_pct / 100;
-    n->lag_limit_us = (int64_t)n->config.lag_ticks * p;
-    n->stale_us = (int64_t)n->config.stale_ticks * p;
+    p = n->has_table ? FW_CAL(n)->period_us : 0;
+    n->lag_due_us = p + p * FW_CONFIG(n)->lag_tolerance_pct / 100;
+    n->lag_limit_us = (int64_t)FW_CONFIG(n)->lag_ticks * p;
+    n->stale_us = (int64_t)FW_CONFIG(n)->stale_ticks * p;
     n->state = FW_STATE_DISARMED;
     n->fault = n->has_table ? FW_FAULT_NONE : FW_FAULT_BAD_TABLE;
-    n->mode = n->config.mode;
+    n->mode = FW_CONFIG(n)->mode;
     n->ref.origin_set = 1;        /* the world origin until a RESET_REF asks for a new one */
     n->stop.result = FW_STOP_NONE;
     reset_run(n);
