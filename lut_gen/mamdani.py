@@ -541,7 +541,8 @@ def _defuzz(out: _Output, cut: np.ndarray, method: str, term_set=None, imp: str 
     active = [t for t in range(cut.shape[1]) if not np.isnan(cut[0, t])]
     if imp not in ("min", "prod") or agg not in ("max", "sum", "probor"):
         from lut_gen.mamdani_general import defuzz_general
-        return defuzz_general(out, cut, method, ts, active, imp, agg, MAX_SET_EPS * out.var.span)
+        return defuzz_general(out, cut, method, ts, active, imp, agg, MAX_SET_EPS * out.var.span,
+                              (NORMS, _bisector, _maximum))
     if agg not in ("max", "sum"):
         out = out.refined(PROBOR_SPLIT)
     u = out.u

@@ -54,7 +54,7 @@ def _t_flips(imp, c, m):
 
 
 def _s_step(agg, norm, f, r, g):
-    """One step of the aggregation fold (norm: lut_gen.mamdani.NORMS[agg]): (f, R = 1 - f
+    """One step of the aggregation fold (norm: the evaluator's NORMS[agg]): (f, R = 1 - f
     with full relative precision where the aggregation is one of RELATIVE, its comparisons)."""
     q = 1.0 - g
     if agg == "probor":
@@ -75,10 +75,9 @@ def _s_step(agg, norm, f, r, g):
 class _Aggregate:
     """Rows of term levels c (N, T) on output `out`: the aggregate anywhere."""
 
-    def __init__(self, out, c, sets, imp, agg):
-        from lut_gen.mamdani import NORMS
+    def __init__(self, out, c, sets, imp, agg, norms):
         self.u, self.m, self.c, self.sets = out.u, out.m, c, sets
-        self.imply, self.imp, self.agg, self.norm = NORMS[imp], imp, agg, NORMS[agg]
+        self.imply, self.imp, self.agg, self.norm = norms[imp], imp, agg, norms[agg]
 
     def at(self, x, rows=None):
         """(f, R) at points x (n, P) of rows `rows` (default: every row)."""
@@ -158,24 +157,26 @@ def _bisect(lo, hi, h0, flips):
     return np.stack([lo, hi], axis=1)
 
 
-def defuzz_general(out, cut, method, ts, active, imp, agg, eps):
+def defuzz_general(out, cut, method, ts, active, imp, agg, eps, kit):
+    """kit: lut_gen.mamdani's (NORMS, _bisector, _maximum), passed in rather than imported
+    so that the evaluator and this module do not import each other."""
     res = np.empty(cut.shape[0])
     for s in range(0, cut.shape[0], ROWS):
         res[s:s + ROWS] = _defuzz_rows(out, cut[s:s + ROWS][:, active], [ts[t] for t in active],
-                                       method, imp, agg, eps)
+                                       method, imp, agg, eps, kit)
     return res
 
 
-def _defuzz_rows(out, c, sets, method, imp, agg, eps):
+def _defuzz_rows(out, c, sets, method, imp, agg, eps, kit):
+    norms, _bisector, _maximum = kit
     fine = out.refined(SPLIT)
-    ag = _Aggregate(fine, c, sets, imp, agg)
+    ag = _Aggregate(fine, c, sets, imp, agg, norms)
     # the points of the last rows asked, kept for the next defuzzifier of the same rows
     key = (imp, agg, tuple(sets), c.tobytes())
     memo = getattr(fine, "_memo", None)
     if memo is None or memo[0] != key:
         memo = fine._memo = (key, {"points": _points(ag, fine.u, c.shape[0])})
     got = memo[1]
-    from lut_gen.mamdani import _bisector, _maximum
     with np.errstate(divide="ignore", invalid="ignore"):
         if method in ("mom", "som", "lom"):
             if "max" not in got:

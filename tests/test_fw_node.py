@@ -82,7 +82,9 @@ def test_node_loop_over_a_virtual_bus(tmp_path):
     node_bus = can.Bus(interface="virtual", channel=channel)
     peer = can.Bus(interface="virtual", channel=channel)
     # the peer paces the ticks (lockstep), not the clock: no encoder-lag guard
-    fw = ctl.Firmware(None, ctl.FirmwareConfig(lag_ticks=0), artifact=FakeArtifact())
+    # nor the stale guard: on a starved machine 50 periods pass between two frames
+    fw = ctl.Firmware(None, ctl.FirmwareConfig(lag_ticks=0, stale_ticks=1000000),
+                      artifact=FakeArtifact())
     trace = node.TraceWriter(tmp_path / "t.csv")
     stop = threading.Event()
     t = threading.Thread(target=node.run_node, args=(node_bus, fw, stop.is_set, trace))
