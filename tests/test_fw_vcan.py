@@ -25,8 +25,10 @@ def test_fw_node_over_vcan0(tmp_path, paper_flut):
     peer = can.Bus(interface="socketcan", channel=CHANNEL)
     # the peer paces the ticks (an answer, then the next frame), as a lockstep plant does:
     # not the clock, so no encoder-lag guard (in an emulated guest a round trip is ~2.4 ms)
+    # and no stale guard (a starved guest let 50 periods pass between two frames)
     p = subprocess.Popen([sys.executable, "-m", "firmware_py", "--channel", CHANNEL,
-                          "--table", str(table), "--trace", str(trace), "--lag-ticks", "0"],
+                          "--table", str(table), "--trace", str(trace), "--lag-ticks", "0",
+                          "--stale-ticks", "1000000"],
                          cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     s = Sender()
