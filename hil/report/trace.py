@@ -111,7 +111,7 @@ def _tick_poses(segments, origin, dt: float, n: int):
 
 
 def merge(fw: dict, plant: dict, reference, dt: float, *,
-          through_plant_end: bool = True) -> dict[str, np.ndarray]:
+          through_plant_end: bool = True, faults_seen=()) -> dict[str, np.ndarray]:
     """Join the two node traces on tick and add the analytic reference, the true error and
     the Lyapunov monitor's V0, V0'. `reference` has .at(t) -> (x, y, theta, ...) as
     specfmt.reference.Reference.
@@ -119,7 +119,9 @@ def merge(fw: dict, plant: dict, reference, dt: float, *,
     The plant is the run's clock: a tick is a plant tick. The merged trace has one row per
     plant tick from the firmware's first traced tick to its last, and on to the plant's end
     when `through_plant_end` (a run that was not cut short) and the firmware did not fault
-    (a faulted firmware stops tracing at its fault). A tick the firmware did not trace (its
+    (a faulted firmware stops tracing at its fault; `faults_seen`, the fault codes the
+    firmware reported, covers a fault it raised without a trace row, between ticks, where
+    the trace ends at its last row as at a traced fault). A tick the firmware did not trace (its
     sensor frame lost, duplicated or late on the bus: it ran no control step) holds the
     firmware's last row: its estimate, gains and command are what was in force. A tick
     traced twice keeps its first row, unless a later one is a fault's: a frame that faults
@@ -138,7 +140,7 @@ def merge(fw: dict, plant: dict, reference, dt: float, *,
         keep = np.zeros(pt.size, dtype=bool)
     else:
         end = int(uniq[-1])
-        faulted = bool(np.any(np.asarray(fw["fault"], dtype=float) != 0))
+        faulted = bool(np.any(faulty)) or bool(len(faults_seen))
         if through_plant_end and not faulted:
             end = max(end, int(pt.max()))
         keep = (pt >= uniq[0]) & (pt <= end)

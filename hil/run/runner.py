@@ -119,8 +119,8 @@ def finish(out: Path, sc, fw: dict, plant: dict, messages, extra: dict, spec=DEF
     # the trace ends at its last row, as at a traced fault
     seen = list(extra.get("firmware_faults_seen") or ())
     untraced = bool(seen) and not np.any(np.asarray(fw["fault"], dtype=float) != 0)
-    tr = trace_mod.merge(fw, plant, sc.reference(), dt,
-                         through_plant_end=cut is None and not untraced)
+    tr = trace_mod.merge(fw, plant, sc.reference(), dt, through_plant_end=cut is None,
+                         faults_seen=seen)
     trace_mod.write_csv(tr, out / "trace.csv")
     m = analysis.run_metrics(tr, dt, sc.vehicle.torque_limit_nm, messages,
                              bounds=gain_bounds(spec), transient_s=transient_s)

@@ -236,9 +236,8 @@ def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
     n = sc.n_ticks if n_ticks is None else min(n_ticks, sc.n_ticks)
     r, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
     seen = {"fuzzy": list(r.fw.fault_history)}
-    untraced = bool(seen["fuzzy"]) and not np.any(np.asarray(fw["fault"]) != 0)
-    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt,
-                                       through_plant_end=not untraced), n)
+    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt, faults_seen=seen["fuzzy"]),
+                       n)
     flt, seen["oracle"] = oracle_mod.simulate(sc, gains_fn, n_ticks=n)
     traces = {"fuzzy": fixed, "oracle": flt}
     ends = {k: analysis.run_end(tr, n, dt, faults_seen=_within(seen[k], tr, n))

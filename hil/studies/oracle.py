@@ -384,10 +384,9 @@ def simulate(scenario, gains_fn, est: EstimatorConfig | None = None, n_ticks=Non
           for c in fw_rows[0]}
     fw["mode"] = np.zeros(len(fw_rows))
     pl = {c: np.array([getattr(r, c) for r in plant_rows], dtype=float) for c in plant_rows[0].COLUMNS}
-    untraced = bool(ctl.fault) and not np.any(fw["fault"] != 0)
+    faults = [ctl.fault] if ctl.fault else []
     return (trace_mod.merge(fw, pl, scenario.reference(), scenario.control_period_s,
-                            through_plant_end=not untraced),
-            [ctl.fault] if ctl.fault else [])
+                            faults_seen=faults), faults)
 
 
 FAULTS_KEY = "faults_seen"    # main()'s npz: the fault codes beside the trace's columns
