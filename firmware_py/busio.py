@@ -41,6 +41,7 @@ class BusIO:
 POLL_MS = 2                   # longest wait before the timer work runs again
 
 
+# plant_sim.node.not_a_frame is the same test (the firmware imports no other package)
 def not_a_frame(can, exc) -> bool:
     """True for what python-can's udp_multicast bus raises on a datagram that is no frame
     (CanOperationError caused by its unpacker's error): one such datagram on the group must

@@ -209,6 +209,8 @@ class PlantNode:
 
 # --- the I/O loop -----------------------------------------------------------------------
 
+# firmware_py.busio.not_a_frame is the same test: the two sides of the bus keep their own
+# copies, as they import nothing of each other
 def not_a_frame(can, exc) -> bool:
     """True for what python-can's udp_multicast bus raises on a datagram that is no frame
     (CanOperationError caused by its unpacker's error), which the node skips as fw-node
