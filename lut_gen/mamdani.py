@@ -470,6 +470,15 @@ def _safe_div(num, den, where_zero):
         return np.where(den == 0, where_zero, num / np.where(den == 0, 1.0, den))
 
 
+def _hamacher_sum(a, b):
+    # (a + b - 2ab) / (1 - ab) rewritten with the rests qa = 1 - a, qb = 1 - b as
+    # (a qb + b qa) / (qa + a qb): sums of non-negative products, no cancellation. Its own
+    # form loses every digit near 1 (both differences go to 0 as ab rounds to 1: a cut of 1
+    # gave anything in [0, 2]); here a or b = 1 gives exactly 1 (and both 1, den 0: 1)
+    qa, qb = 1.0 - a, 1.0 - b
+    return _safe_div(a * qb + b * qa, qa + a * qb, 1.0)
+
+
 # T-norms and S-norms by their .fis names, as fuzzylite defines them
 NORMS = {
     "min": np.minimum, "prod": np.multiply, "max": np.maximum, "probor": _probor,
@@ -477,7 +486,7 @@ NORMS = {
     "einstein_product": lambda a, b: a * b / (2.0 - (a + b - a * b)),
     "einstein_sum": lambda a, b: (a + b) / (1.0 + a * b),
     "hamacher_product": lambda a, b: _safe_div(a * b, a + b - a * b, 0.0),
-    "hamacher_sum": lambda a, b: _safe_div(a + b - 2.0 * a * b, 1.0 - a * b, 1.0),
+    "hamacher_sum": lambda a, b: _hamacher_sum(a, b),
     "bounded_difference": lambda a, b: np.maximum(0.0, a + b - 1.0),
     "bounded_sum": lambda a, b: np.minimum(1.0, a + b),
     "drastic_product": lambda a, b: np.where(np.maximum(a, b) == 1.0, np.minimum(a, b), 0.0),

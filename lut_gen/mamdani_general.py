@@ -67,9 +67,7 @@ def _s_step(agg, norm, f, r, g):
             r = np.where(den > 0, r * q / np.where(den > 0, den, 1.0), 0.0)
     flips = {"max": lambda: (g > f,), "bounded_sum": lambda: (f + g >= 1.0,),
              "nilpotent_maximum": lambda: (f + g < 1.0, g > f)}.get(agg, tuple)()
-    # (the Hamacher sum's own formula cancels near 1: (a + b - 2ab) / (1 - ab) with ab
-    # rounding to 1 is noise; 1 - R is the same value without it)
-    return (1.0 - r if agg == "hamacher_sum" else norm(f, g)), r, flips
+    return norm(f, g), r, flips
 
 
 class _Aggregate:

@@ -50,7 +50,9 @@ AGGREGATE = {
     "sum": np.add,
     "probor": lambda a, b: a + b - a * b,
     "einstein_sum": lambda a, b: (a + b) / (1.0 + a * b),
-    "hamacher_sum": lambda a, b: _ratio(a + b - 2.0 * a * b, 1.0 - a * b, 1.0),
+    # (a + b - 2ab) / (1 - ab) is 1 - (1 - a)(1 - b) / (1 - ab), 1 - ab = (1 - a) + a (1 - b):
+    # no difference of near values (the first form's two go to 0 together near 1)
+    "hamacher_sum": lambda a, b: 1.0 - _ratio((1.0 - a) * (1.0 - b), (1.0 - a) + a * (1.0 - b), 0.0),
     "bounded_sum": lambda a, b: np.minimum(1.0, a + b),
     "drastic_sum": lambda a, b: np.where(a == 0.0, b, np.where(b == 0.0, a, 1.0)),
     "nilpotent_maximum": lambda a, b: np.where(a + b < 1.0, np.maximum(a, b), 1.0),
