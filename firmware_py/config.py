@@ -102,7 +102,8 @@ CONFIG_BOUNDS = {
 }
 
 
-_LIM47 = 1 << 47            # |calibration value| in its Q format, as firmware_c bounds it
+CALIBRATION_LIMIT = 1 << 47  # |calibration value| in its Q format, as firmware_c bounds it
+CONTROL_PERIOD_US = (50, 1000000)   # the control periods the firmware runs at (20 kHz .. 1 Hz)
 
 
 class CalibrationError(ValueError):
@@ -127,7 +128,7 @@ class Calibration:
             if not isinstance(have, int) or not 0 <= have <= 62:
                 raise CalibrationError(f"calibration field {name}: bad Q format {have!r}")
             c[name] = fx.rshift_round(v, have - q) if have > q else v << (q - have)
-            if not -_LIM47 < c[name] < _LIM47:
+            if not -CALIBRATION_LIMIT < c[name] < CALIBRATION_LIMIT:
                 # beyond any vehicle, and beyond what the C twin derives its factors from
                 raise CalibrationError(f"calibration field {name} is too wide: {c[name]}")
         self.values = c
@@ -137,7 +138,7 @@ class Calibration:
                          ("mass_kg", c["mass_kg"] > 0), ("inertia_kgm2", c["inertia_kgm2"] > 0),
                          ("torque_limit_nm", 0 < c["torque_limit_nm"] <= 32767 * 65536 // 1000),
                          ("counts_per_rev", cpr > 0), ("counter_bits", 2 <= bits <= 24),
-                         ("control_period_us", 50 <= dt <= 1000000),
+                         ("control_period_us", CONTROL_PERIOD_US[0] <= dt <= CONTROL_PERIOD_US[1]),
                          ("max_wheel_speed_rad_s", 0 <= c.get("max_wheel_speed_rad_s", 0)
                           <= 1000 << 16)):
             if not ok:

@@ -121,7 +121,9 @@ sys.exit(cli.main(sys.argv[1:]))
 """
 
 
-def test_ctrl_c_keeps_the_attacks_that_ended(paper_flut, tmp_path):
+@pytest.mark.parametrize("sig,status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_keeps_the_attacks_that_ended(paper_flut, tmp_path, sig, status):
+    # Ctrl-C, and SIGTERM alike (a service manager, `timeout`, a CI job cancelled)
     import signal
     argv = [sys.executable, "-c", BLOCKED, "attack", "--scenario", str(SCENARIO), "--table",
             str(paper_flut), "--frames", "50", "--out", str(tmp_path), "--attack", "replay",
@@ -130,13 +132,13 @@ def test_ctrl_c_keeps_the_attacks_that_ended(paper_flut, tmp_path):
                          text=True)
     try:
         assert p.stdout.readline().strip() == "blocked"
-        p.send_signal(signal.SIGINT)
+        p.send_signal(getattr(signal, sig))
         out, err = p.communicate(timeout=60)
     finally:
         p.kill()
         p.wait()
     res = json.loads((tmp_path / "attacks.json").read_text())
-    assert p.returncode == 130 and "Traceback" not in err, err
+    assert p.returncode == status and "Traceback" not in err, err
     assert list(res["attacks"]) == ["replay"] and res["tried"] == res["attacks"]["replay"]["tried"]
-    assert res["interrupted"] == {"signal": "SIGINT", "during": "random_mac", "not_run": ["flood"]}
-    assert "interrupted during random_mac" in err and "replay" in out
+    assert res["interrupted"] == {"signal": sig, "during": "random_mac", "not_run": ["flood"]}
+    assert f"interrupted during random_mac ({sig})" in err and "replay" in out

@@ -99,7 +99,10 @@ def test_cli_serial_sweep(table, tmp_path, capsys):
 
 
 @pytest.mark.timeout(300)
-def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
+def test_sigterm_leaves_rows_and_summary(table, tmp_path):
+    # SIGTERM (a service manager, `timeout`, a cancelled job) stops the sweep as Ctrl-C does,
+    # through the same KeyboardInterrupt: the rows so far and their report are kept, exit 143
+    # (Ctrl-C's 130: tests/test_hil_attack.py, tests/test_partial_runs.py)
     import signal
     import time
     out = tmp_path / "sw"
@@ -114,13 +117,13 @@ def test_ctrl_c_leaves_rows_and_summary(table, tmp_path):
         while not (runs.exists() and len(runs.read_text().splitlines()) >= 4):
             assert p.poll() is None, p.communicate()[1][-2000:]
             time.sleep(0.2)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(signal.SIGTERM)
         _, err = p.communicate(timeout=100)
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
+    assert p.returncode == 143, err
+    assert "terminated (SIGTERM)" in err and "Traceback" not in err
     rows = sweep_rows.read_rows(out / "runs.csv")
     assert 3 <= len(rows) < 200 * 5
     assert "Interrupted" in (out / "summary.md").read_text()

@@ -2,8 +2,8 @@
 random and bit-flipped MACs, forged ARM, forged segments, a flood, a replay across a
 restart), in process against firmware_py or the C twin, or over a CAN socket (or python-can's
 udp_multicast) against fw-node / fw-node-c processes (hil/studies/vcan_attack.py). Writes attacks.json; exit status 1
-when the firmware accepted any attacker frame, 130 on Ctrl-C (attacks.json then holds the
-attacks that ended, with an `interrupted` record naming the one cut short)."""
+when the firmware accepted any attacker frame, 130 on Ctrl-C and 143 on SIGTERM (attacks.json
+then holds the attacks that ended, with an `interrupted` record naming the one cut short)."""
 from __future__ import annotations
 
 import argparse
@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import UserError, stop_signal
 
 EPILOG = """\
 The scenario must name the firmware's key (key_file = "robot.key", 32 hex digits, relative
@@ -52,16 +52,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from specfmt.scenario import load_scenario
-    from specfmt.specfile import SpecError
-
     from ..run import fw_config
+    from ..scenarios import load_scenario
     from ..studies.attack import ATTACKS, run_attacks, totals
     from ..bus.secoc import read_key_file
-    try:
-        sc = load_scenario(args.scenario)
-    except SpecError as exc:
-        raise UserError(str(exc)) from None
+    sc = load_scenario(args.scenario)
     if sc.key_file is None:
         raise UserError(f"{args.scenario}: no key_file: the firmware attacked needs a key")
     if args.frames < 1:
@@ -89,10 +84,12 @@ def run(args) -> int:
             run_over_can(sc, args.table, key, channel=channel, frames=args.frames,
                          firmware=args.firmware, attacks=attacks, seed=args.seed,
                          out=args.out, done=done, interface=args.interface)
-    except KeyboardInterrupt:
-        # the attacks that ended are kept; the one under way when Ctrl-C came is not
+    except KeyboardInterrupt as exc:
+        # the attacks that ended are kept; the one under way when Ctrl-C (or SIGTERM) came
+        # is not
+        stopped_by = exc
         during = attacks[len(done)] if len(done) < len(attacks) else None
-        cut = {"signal": "SIGINT", "during": during, "not_run": list(attacks[len(done) + 1:])}
+        cut = {"signal": stop_signal(exc), "during": during, "not_run": list(attacks[len(done) + 1:])}
     res = totals(args.firmware, done)
     if cut is not None:
         res["interrupted"] = cut
@@ -107,8 +104,8 @@ def run(args) -> int:
     print(f"hil attack: {res['tried']} attacker frames, {res['accepted']} accepted "
           f"({args.firmware}, {args.interface}) -> {path}")
     if cut is not None:
-        print(f"hil attack: interrupted{' during ' + during if during else ''}: {path} holds "
-              f"the {len(done)} attacks that ended, marked interrupted", file=sys.stderr,
-              flush=True)
-        raise KeyboardInterrupt
+        print(f"hil attack: interrupted{' during ' + during if during else ''} ({cut['signal']}): "
+              f"{path} holds the {len(done)} attacks that ended, marked interrupted",
+              file=sys.stderr, flush=True)
+        raise stopped_by
     return 1 if res["accepted"] or res["state_changed"] else 0

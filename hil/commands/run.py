@@ -24,7 +24,7 @@ the `end` record marked interrupted and saying why (docs/safety.md). Exit status
 ended by itself (completed, or with a firmware fault it reported); 2 a mistake to fix
 before a run (flags, files, channel, a node that fails to start); 3 the run was cut short
 by a node that died mid-run (the message names it, its exit status and last line of
-output) or by a stall; 130 interrupted by Ctrl-C (SIGINT) or SIGTERM.
+output) or by a stall; 130 interrupted by Ctrl-C (SIGINT), 143 by SIGTERM.
 
 Where the kernel has no CAN (containers), run inside the sandbox:
   hil sandbox -- hil run --scenario scenarios/short_smoke.toml

@@ -15,7 +15,7 @@ from specfmt.cli_types import nonnegative_int
 from specfmt.outputs import output_dir
 
 from ..report import analysis
-from ..run.classical import MATCH_TOL, gains_of
+from ..run.classical import MATCH_TOL, check_scales, gains_of
 from ..errors import UserError
 from ..studies.sweep import Settings, _artifact, simulate_inprocess, sweep
 from ..studies.sweep_cases import (VARY_FIELDS, apply_case, make_cases, parse_vary,
@@ -152,8 +152,11 @@ def _cmd(args) -> int:
     from specfmt.scenario import load_scenario
     from specfmt.specfile import SpecError
 
+    from ..scenarios import check_firmware_rate
+
     try:
         scenario = load_scenario(args.scenario)
+        check_firmware_rate(scenario, args.scenario)
     except SpecError as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:
@@ -182,6 +185,7 @@ def _cmd(args) -> int:
     client, cluster = _start_client(args)
     try:
         base = gains_of(_artifact(str(table)))      # the table's [classical] gains, scale 1
+        check_scales(base, scales)                  # (before any run)
         settings = Settings(scenario_path=str(Path(args.scenario).resolve()),
                             simulate=functools.partial(simulate_inprocess, table_path=str(table),
                                                        link=args.link, engine=args.engine),

@@ -118,10 +118,13 @@ def add_parser(sub) -> None:
 def _scenarios(paths, what: str):
     from specfmt.scenario import load_scenario
     from specfmt.specfile import SpecError
+
+    from ..scenarios import check_firmware_rate
     out = []
     for s in paths:
         try:
             out.append((str(Path(s).resolve()), load_scenario(s)))
+            check_firmware_rate(out[-1][1], s)
         except SpecError as exc:
             raise UserError(f"{what}: {exc}") from None
         except OSError as exc:
@@ -161,6 +164,11 @@ def make_search(args):
         spec = load_spec(args.spec)
     except SpecError as exc:
         raise UserError(str(exc)) from None
+    if spec.classical:
+        from firmware_py.lut_table import GAIN_NAMES
+
+        from ..run.classical import check_scales
+        check_scales([spec.classical[g] for g in GAIN_NAMES if g in spec.classical], scales)
     names = {v.name for v in (*spec.inputs, *spec.outputs)}
     free = [n.strip() for n in args.free.split(",") if n.strip()]
     bad = [n for n in free if n not in names]

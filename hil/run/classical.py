@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from firmware_py.config import CALIBRATION_Q
+from firmware_py.config import CALIBRATION_LIMIT, CALIBRATION_Q
 from firmware_py.config import CLASSICAL_GAINS as GAIN_FIELDS   # the classical mode's fields
 from lut_gen.artifact import calibration, to_fixed
 
@@ -31,6 +31,19 @@ def gains_of(artifact) -> tuple[float, float, float, float]:
 
 def scaled(base, scale: float) -> tuple[float, float, float, float]:
     return tuple(g * scale for g in base)
+
+
+def check_scales(base, scales, flag: str = "--classical-scale") -> None:
+    """A UserError where the largest scale takes a gain beyond what the firmware's
+    calibration holds (every run at it would fail, one by one, after the sweep started)."""
+    from ..errors import UserError
+    top = max(scales)
+    for name, g in zip(GAIN_FIELDS, base):
+        room = CALIBRATION_LIMIT / (1 << CALIBRATION_Q[name])
+        if abs(g) * top >= room:
+            raise UserError(f"{flag}: HI {top:g} takes {name} {g:g} to {g * top:g}, beyond the "
+                            f"firmware's calibration (|{name}| < {room:.6g}): HI below "
+                            f"{room / abs(g) * (1 - 1e-6):.6g} for this table")
 
 
 class ScaledClassical:

@@ -4,7 +4,7 @@ writing what ran.
 Whatever stops a run early (Ctrl-C or SIGTERM of the harness, a node process dying, the
 run stalling), the runner writes the merged trace and metrics of the ticks both nodes
 traced, marked interrupted with one of these records, then ends as the cause asks:
-KeyboardInterrupt for a stop that was asked for (`hil` exits 130), RunCut naming the cause
+KeyboardInterrupt for a stop that was asked for (`hil` exits 130; 143 for SIGTERM), RunCut naming the cause
 for a failure (exit 3), or, when nothing ran (the plant never ticked: a node that failed to
 start), the plain error (exit 2). A run the plant ticked in is cut short mid-run (exit 3)
 even when no tick of it is in both traces: a firmware that went silent or faulted before
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 
-from ..errors import RunCut, UserError
+from ..errors import RunCut, UserError, interrupt_for
 from .procs import ChildDied, exit_text
 
 
@@ -46,7 +46,7 @@ def conclude(cut: dict, metrics: dict | None, out, why_no_metrics: str = "",
     if cut["reason"] == "interrupted":
         if metrics is not None:
             print(f"hil run: {metrics['end']['summary']}; {kept}", file=sys.stderr, flush=True)
-        raise KeyboardInterrupt
+        raise interrupt_for(cut.get("signal"))
     if metrics is None and plant_ticks > 0:
         raise RunCut(f"{cut['why']}; the run is cut short after {plant_ticks} plant ticks: "
                      f"{kept}")

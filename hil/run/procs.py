@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..errors import interrupt_for
+
 _PR_SET_PDEATHSIG = 1
 # Where the packages this process runs live: a child (python -P -m NAME) gets it first on its
 # PYTHONPATH and not the current directory, so it runs the same code as the harness, never
@@ -140,8 +142,8 @@ class ChildDied(RuntimeError):
 class StopRequest:
     """Ctrl-C (SIGINT) and SIGTERM inside the block ask the run to stop instead of raising
     wherever the main thread happens to be (half-way through a log record, say): `requested`
-    names the first signal, and check() raises KeyboardInterrupt where the caller can stop
-    cleanly (between frames). A second signal raises at once. Outside the main thread the
+    names the first signal, and check() raises KeyboardInterrupt (hil.errors.Terminated for
+    SIGTERM) where the caller can stop cleanly (between frames). A second signal raises at once. Outside the main thread the
     signals stay as they were."""
 
     SIGNALS = ("SIGINT", "SIGTERM")
@@ -164,12 +166,12 @@ class StopRequest:
 
     def _on_signal(self, signum, frame):
         if self.requested is not None:
-            raise KeyboardInterrupt
+            raise interrupt_for(self.requested)
         self.requested = signal.Signals(signum).name
 
     def check(self) -> None:
         if self.requested is not None:
-            raise KeyboardInterrupt
+            raise interrupt_for(self.requested)
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():

@@ -27,7 +27,7 @@ import numpy as np
 from ..bus import wire
 from ..report import analysis, buslog, lyapunov, metrics, trace as trace_mod
 from . import fw_config, partial, procs, session, stall
-from ..errors import UserError
+from ..errors import UserError, interrupt_for, stop_signal
 # runner.load_scenario: the harness's one reader
 from ..scenarios import load_scenario  # noqa: F401
 from .fw_config import LOCKSTEP_TIMEOUT_MS
@@ -387,7 +387,7 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
             finish_cut(out, sc, fw, plant, messages, extra, cut, spec, transient_s)
         res = finish(out, sc, fw, plant, messages, extra, spec, transient_s)
     if stop.requested is not None:
-        raise KeyboardInterrupt         # asked to stop as the run ended: written, complete
+        raise interrupt_for(stop.requested)  # asked to stop as the run ended: written, complete
     return res
 
 
@@ -603,11 +603,11 @@ def simulate(sc, mode: str, *, artifact=None, table=DEFAULT_TABLE, link: str = "
         if live is not None:
             live.stop()
         raise UserError(str(exc)) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         r.link.close()
         if not keep_partial:
             raise
-        r.interrupted = True          # the caller writes what ran, then re-raises
+        r.interrupted = stop_signal(exc)  # the caller writes what ran, then re-raises
     import numpy as np
     fw_tr = {c: np.array([row[i] for row in r.fw_rows], dtype=float)
              for i, c in enumerate(TRACE_COLUMNS)}
@@ -666,7 +666,7 @@ def run_inprocess(scenario_path, mode: str, *, table=DEFAULT_TABLE, artifact=Non
         # Ctrl-C: the log and both node traces up to here are written; the merged trace and
         # metrics too where the partial run allows, marked as interrupted
         extra["interrupted_at_tick"] = r.plant.plant.tick
-        finish_cut(out, sc, fw, plant, r.messages, extra, partial.interrupted("SIGINT"), spec,
+        finish_cut(out, sc, fw, plant, r.messages, extra, partial.interrupted(r.interrupted), spec,
                    transient_s)
     return finish(out, sc, fw, plant, r.messages, extra, spec, transient_s)
 
