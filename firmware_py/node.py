@@ -499,8 +499,10 @@ def main(argv=None) -> int:
         if node.error:
             print(f"{PROG}: error: the drives' configuration: {node.error}", file=sys.stderr)
             return 2
+    # skipped: udp_multicast datagrams that were no frame (fw-node-c's summary alike)
     print(f"{PROG}: {fw.summary()} rx={stats['rx']} tx={stats['tx']} "
-          f"tx_errors={stats['tx_errors']} superseded={stats['superseded']}", flush=True)
+          f"tx_errors={stats['tx_errors']} superseded={stats['superseded']} "
+          f"skipped={stats['skipped']}", flush=True)
     return 1 if stats["bus_error"] else 0
 
 

@@ -90,6 +90,8 @@ def test_its_datagrams_are_python_cans_framing_and_garbage_does_not_stop_it(exe,
                            is_extended_id=False, dlc=msg.dlc, data=msg.data)
         assert pack_message(same) == raw
     assert res["rc"] == 0 and "ticks=0" in res["summary"], res
+    # the two datagrams and the extended frame, counted in its summary as fw-node counts them
+    assert res["summary"].endswith(" skipped=3"), res
 
 
 @needs_netns
@@ -107,3 +109,56 @@ def test_a_lockstep_run_over_udp_multicast_is_fw_nodes_run(exe, paper_flut, tmp_
         c, py = (tmp_path / "c" / name).read_bytes(), (tmp_path / "py" / name).read_bytes()
         assert c == py and len(c.splitlines()) > 1000, name
     assert "fw-node-c: ticks=" in (tmp_path / "c" / "fw-node.out").read_text()
+
+
+# fw-node on the group, as PROBE has fw-node-c: two datagrams that are no frame and an
+# extended frame, between two FW_STATUS; the summary it prints at SIGTERM counts the three as
+# skipped, as fw-node-c's does.
+SKIP_PROBE = r"""
+import json, subprocess, sys, time
+import can
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+from firmware_py import wire
+group, argv = sys.argv[1], sys.argv[2:]
+raw = GeneralPurposeUdpMulticastBus(group, 43113, 1)
+bus = can.Bus(interface="udp_multicast", channel=group)
+node = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+def status(deadline):
+    while time.monotonic() < deadline:
+        try:
+            m = bus.recv(0.5)
+        except can.CanError:        # our own garbage, echoed by the group
+            continue
+        if m is not None and m.arbitration_id == wire.FW_STATUS and not m.is_extended_id:
+            return True
+    return False
+
+try:
+    up = status(time.monotonic() + 60)          # FW_STATUS at 10 Hz once it is up
+    raw.send(b"\xc1 not msgpack")
+    raw.send(b"\x93\x01\x02\x03")
+    bus.send(can.Message(arbitration_id=0x10, is_extended_id=True, data=b"\0" * 8))
+    # two more FW_STATUS: the three went through its loop before the second
+    after = status(time.monotonic() + 20) and status(time.monotonic() + 20)
+finally:
+    bus.shutdown()
+    node.terminate()
+    out, err = node.communicate(timeout=20)
+print(json.dumps({"up": up, "after": after, "rc": node.returncode, "summary": out.strip(),
+                  "stderr": err.strip()[-2000:]}))
+"""
+
+
+@needs_netns
+def test_fw_node_prints_the_datagrams_it_skipped_as_fw_node_c_does(paper_flut):
+    argv = [sys.executable, "-c", SKIP_PROBE, netns.GROUP, sys.executable, "-m", "firmware_py",
+            "--interface", "udp_multicast",
+            "--channel", netns.GROUP, "--table", str(paper_flut)]
+    r = subprocess.run(netns.argv(argv), cwd=ROOT, capture_output=True, text=True, timeout=120,
+                       check=False)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["up"] and res["after"] and res["rc"] == 0, res
+    last = res["summary"].splitlines()[-1]
+    assert last.endswith(" skipped=3") and "superseded=0" in last, res

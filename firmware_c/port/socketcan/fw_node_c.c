@@ -712,8 +712,8 @@ static void print_summary(const bus_t *bus)
         printf(" auth: accepted=%u failed=%u refused=%u unauthenticated=%u lockouts=%u floor=%u",
                a.accepted, a.failed, a.refused, a.unauthenticated, a.lockouts, a.floor);
     }
-    printf(" rx=%lu tx=%lu tx_errors=%lu superseded=%lu\n", bus->rx, bus->tx, bus->tx_errors,
-           bus->superseded);
+    printf(" rx=%lu tx=%lu tx_errors=%lu superseded=%lu skipped=%lu\n", bus->rx, bus->tx,
+           bus->tx_errors, bus->superseded, bus->skipped);
     fflush(stdout);
 }
 
