@@ -262,7 +262,8 @@ def test_both_nodes_on_their_loops_over_the_virtual_bus_match_the_in_order_run()
     n = 300
     with NodeRig("virtual", f"dual-{uuid.uuid4().hex}", axes_per_node=2,
                  plant_kw={"sync_timeout_ms": 2000}, tpdo_timeout_us=2_000_000,
-                 core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0)) as rig:
+                 core_config=ctl.FirmwareConfig(stale_ticks=1_000_000, lag_ticks=0)) as rig:
+        # (the firmware's wall-clock guards off: its loop runs on a machine that may be starved)
         assert rig.record_until(lambda: len(rig.p.rows) >= n, 120)
     ref = dual()
     ref.start()

@@ -77,7 +77,7 @@ def test_emcy_of_axis_b_over_vcan_faults_the_firmware_with_zero_torque():
 def test_missing_sync_over_vcan_faults_both_axes_of_the_drive():
     # the SYNC watchdog at 1 s: an emulated guest's threads leave gaps of tens of ms anyway
     with Rig(plant_kw={"sync_timeout_ms": 1000}, tpdo_timeout_us=2000000,
-             core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0)) as rig:
+             core_config=SLACK["core_config"]) as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= 100, 240)
         rig.fw_bus.send = lambda *a, **k: None     # its cable is cut: no SYNC any more
         assert rig.record_until(lambda: len(rig.frames(EMCY)) >= 2, 30)

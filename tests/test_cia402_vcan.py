@@ -23,9 +23,10 @@ vcan = pytest.mark.vcan
 
 # Four threads share one GIL here (in use the nodes are separate processes): generous
 # timeouts, so that only the missing-SYNC test sees the 20 ms SYNC watchdog; in lockstep the
-# answers pace the SYNCs, so no encoder-lag guard (as hil passes --lag-ticks 0).
+# answers pace the SYNCs, so no encoder-lag guard (as hil passes --lag-ticks 0), and no stale
+# guard either: the nodes run on the wall clock of a machine that may starve them for seconds.
 SLACK = dict(plant_kw={"sync_timeout_ms": 2000}, tpdo_timeout_us=2000000,
-             core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0))
+             core_config=ctl.FirmwareConfig(stale_ticks=1_000_000, lag_ticks=0))
 N = 500              # ticks compared: the machine may be loaded, keep the runs short
 # the runs of fw-node and plant-sim as processes: 1000 ticks of short_smoke's straight start
 # (its 2000 took half a minute each in a one-CPU guest); enabling the drives, every SYNC
@@ -96,7 +97,7 @@ def test_missing_sync_over_vcan_is_caught_by_the_drive_emulation():
     # the drives' SYNC watchdog at 1 s: on an emulated guest the nodes' threads can leave a
     # gap of tens of ms between SYNCs anyway, which the 20 ms default would take for a loss
     with Rig(plant_kw={"sync_timeout_ms": 1000}, tpdo_timeout_us=2000000,
-             core_config=ctl.FirmwareConfig(stale_ticks=5000, lag_ticks=0)) as rig:
+             core_config=ctl.FirmwareConfig(stale_ticks=1_000_000, lag_ticks=0)) as rig:
         assert rig.record_until(lambda: len(rig.p.rows) >= 100, 240)
         rig.fw_bus.send = lambda *a, **k: None     # its cable is cut: no SYNC any more
         assert rig.record_until(lambda: rig.frames(0x82) and rig.frames(0x83), 30)
@@ -122,8 +123,7 @@ def test_plant_sim_process_with_the_cia402_profile(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(1.0)                            # its imports; it boots its drives then
-        rig = Rig(scenario=scenario, core_config=ctl.FirmwareConfig(stale_ticks=5000,
-                                                                    lag_ticks=0))
+        rig = Rig(scenario=scenario, core_config=SLACK["core_config"])
         rig.threads = rig.threads[:1] + rig.threads[2:]     # no in-process plant
         with rig:
             out, _ = proc.communicate(timeout=1200)

@@ -187,10 +187,14 @@ class ListBus:
 
 
 def test_a_backlog_of_encoder_frames_runs_one_tick():
-    fw = ctl.Firmware(None, artifact=FakeArtifact())
+    # the wall-clock guards off, as in test_node_loop_over_a_virtual_bus: on a loaded machine
+    # more than 50 periods may pass between the arming and the loop's first read, and the
+    # firmware would rightly fault STALE_ENCODER (or ENCODER_LAG) before the backlog's tick
+    fw = ctl.Firmware(None, ctl.FirmwareConfig(lag_ticks=0, stale_ticks=1000000),
+                      artifact=FakeArtifact())
     s = Sender()
     from test_fw_support import arm
-    # armed on the loop's own clock: the stale guard runs from arming
+    # armed on the loop's own clock
     arm(fw, s, segments=((60000, 0.5, 0.0),), now_us=node.monotonic_us())
     frames = [can.Message(arbitration_id=wire.WHEEL_ENC, is_extended_id=False,
                           data=s.frame(wire.WHEEL_ENC, ENC_R=10 * k, ENC_L=10 * k))
