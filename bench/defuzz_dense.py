@@ -63,8 +63,11 @@ def main(argv=None) -> int:
                          "measured again on --grid-fine points; merged into --out under 'recheck'")
     ap.add_argument("--grid-fine", type=int, default=1_000_001, help="grid points of --recheck (default 1000001)")
     ap.add_argument("--variant", nargs="+", default=None, metavar="IMP/AGG",
-                    help="only the paper's spec with this implication / aggregation (e.g. min/probor), "
-                         "merged into --out under 'variants'")
+                    help="only the paper's spec (or --system) with this implication / aggregation "
+                         "(e.g. min/probor), merged into --out under 'variants'; `all`: every "
+                         f"implication x aggregation the evaluator accepts ({len(T_NORMS)} x "
+                         f"{len(METHODS_OF['aggregation'])}), --count vectors each, merged under "
+                         "'matrix' (one entry per pair, and the worst of them)")
     ap.add_argument("--outputs", nargs="+", default=None, metavar="NAME", help="with --variant: these outputs only")
     ap.add_argument("--system", default=None, metavar="PATH",
                     help="with --variant: this .fis or spec (a path under the repository) instead of the paper's")
@@ -120,8 +123,10 @@ def _measure(spec, j, cuts, a) -> dict:
 def _variants(a, argv) -> int:
     """The paper's spec under other implications / aggregations (each its own random draws)."""
     base = load_spec(ROOT / "specs" / "paper_fis.toml") if a.system is None else _system(a.system)
+    section = "variants"
     if a.variant == ["all"]:
         a.variant = [f"{i}/{g}" for g in METHODS_OF["aggregation"] for i in T_NORMS]
+        section = "matrix"
     for v in a.variant:
         imp, _, agg = v.partition("/")
         spec = dataclasses.replace(base, implication=imp, aggregation=agg)
@@ -136,12 +141,28 @@ def _variants(a, argv) -> int:
                        seconds=round(time.time() - t0, 1),
                        command="bench/defuzz_dense.py " + " ".join(argv if argv is not None else sys.argv[1:]))
             res = json.loads(a.out.read_text()) if a.out.exists() else {}
-            res.setdefault("variants", {})[f"{name}[{v}]:{o.name}"] = rec
+            res.setdefault(section, {})[f"{name}[{v}]:{o.name}"] = rec
+            if section == "matrix":
+                res["matrix_worst"] = _worst(res["matrix"])
             a.out.parent.mkdir(parents=True, exist_ok=True)
             a.out.write_text(json.dumps(res, indent=1) + "\n")
             print(f"{name}[{v}]:{o.name} {cuts.shape[0]} vectors "
                   + " ".join(f"{m} {rec[m]['max_err']:.1e}/{rec[m]['outside_bound']}" for m in METHODS), flush=True)
     return 0
+
+
+def _worst(entries: dict) -> dict:
+    """Over entries: per defuzzifier the largest distance (and where), and every value
+    outside its dense bound (entry, count)."""
+    out = {}
+    for m in METHODS:
+        key = max(entries, key=lambda k: entries[k][m]["max_err"])
+        out[m] = {"max_err": entries[key][m]["max_err"], "at": key,
+                  "bound_at_max_err": entries[key][m]["bound_at_max_err"],
+                  "outside_bound": {k: e[m]["outside_bound"] for k, e in entries.items()
+                                    if e[m]["outside_bound"]}}
+    out["entries"] = len(entries)
+    return out
 
 
 def _system(path: str):
