@@ -53,9 +53,14 @@ def _t_flips(imp, c, m):
     return ()
 
 
-def _s_step(agg, norm, f, r, g):
+_S_FLIPS = {"max": lambda f, g: (g > f,), "bounded_sum": lambda f, g: (f + g >= 1.0,),
+            "nilpotent_maximum": lambda f, g: (f + g < 1.0, g > f)}
+
+
+def _s_step(agg, norm, f, r, g, want_flips=True):
     """One step of the aggregation fold (norm: the evaluator's NORMS[agg]): (f, R = 1 - f
-    with full relative precision where the aggregation is one of RELATIVE, its comparisons)."""
+    with full relative precision where the aggregation is one of RELATIVE, its comparisons,
+    () unless want_flips)."""
     q = 1.0 - g
     if agg == "probor":
         r = r * q
@@ -65,8 +70,7 @@ def _s_step(agg, norm, f, r, g):
         den = r + q - r * q
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.where(den > 0, r * q / np.where(den > 0, den, 1.0), 0.0)
-    flips = {"max": lambda: (g > f,), "bounded_sum": lambda: (f + g >= 1.0,),
-             "nilpotent_maximum": lambda: (f + g < 1.0, g > f)}.get(agg, tuple)()
+    flips = _S_FLIPS[agg](f, g) if want_flips and agg in _S_FLIPS else ()
     return norm(f, g), r, flips
 
 
@@ -79,7 +83,7 @@ class _Aggregate:
 
     def at(self, x, rows=None):
         """(f, R) at points x (n, P) of rows `rows` (default: every row)."""
-        return self._fold(x, rows)[:2]
+        return self._fold(x, rows, want_flips=False)[:2]
 
     def term_brackets(self, x):
         """Every flip of a term's comparisons (its T-norm's and g > 0) between two points of
@@ -106,18 +110,19 @@ class _Aggregate:
         """A hash of the aggregation's comparisons at points x."""
         return self._fold(x, rows)[2]
 
-    def _fold(self, x, rows):
+    def _fold(self, x, rows, want_flips=True):
         c = self.c if rows is None else self.c[rows]
         f = np.zeros(x.shape)
         r = np.ones(x.shape)
         flips = []
+        m = {s: np.interp(x, self.u, self.m[s]) for s in set(self.sets)}   # (terms share sets)
         for t, s in enumerate(self.sets):
-            g = self.imply(c[:, t:t + 1], np.interp(x, self.u, self.m[s]))
-            f, r, more = _s_step(self.agg, self.norm, f, r, g)
+            g = self.imply(c[:, t:t + 1], m[s])
+            f, r, more = _s_step(self.agg, self.norm, f, r, g, want_flips)
             flips += more
         if self.agg not in RELATIVE:
             r = 1.0 - f
-        return f, r, _hash(flips, x.shape)
+        return f, r, (_hash(flips, x.shape) if want_flips else None)
 
 
 def _hash(bits, shape):

@@ -10,6 +10,7 @@ value and bound is a fraction of the range.
 """
 from __future__ import annotations
 
+import copy
 import warnings
 
 import numpy as np
@@ -102,24 +103,33 @@ class Dense:
         """The aggregated set for rows of term levels cut (B, T) where the sets are m
         (n_sets, G) (the same points for every row) or (n_sets, B, P) (points per row)."""
         f = np.zeros((cut.shape[0], m.shape[-1]))
+        cut = np.nan_to_num(cut, nan=0.0)
         for t, s in enumerate(self.term_set):
-            c = np.nan_to_num(cut[:, t:t + 1], nan=0.0)
-            f = AGGREGATE[self.agg](f, IMPLY[self.imp](c, m[s]))
+            f = AGGREGATE[self.agg](f, IMPLY[self.imp](cut[:, t:t + 1], m[s]))
         return f
 
     def rest(self, cut, m):
-        """probor's 1 - aggregate as the product P = prod(1 - g) (full relative precision
-        near 1), and its least factor; both (B, points) as aggregate's."""
+        """1 - aggregate for probor and the Einstein / Hamacher sums, with full relative
+        precision near 1 (probor's: the product P = prod(1 - g)); (B, points) as
+        aggregate's, and None (once its least factor, which nothing read)."""
         shape = (cut.shape[0], m.shape[-1])
-        f, p, q = np.zeros(shape), np.ones(shape), np.ones(shape)
+        f, p = np.zeros(shape), np.ones(shape)
+        cut = np.nan_to_num(cut, nan=0.0)
         for t, s in enumerate(self.term_set):
-            c = np.nan_to_num(cut[:, t:t + 1], nan=0.0)
-            g = IMPLY[self.imp](c, m[s])
-            p, q = REST[self.agg](p, 1.0 - g, f, g), np.minimum(q, 1.0 - g)
-            f = AGGREGATE[self.agg](f, g)
-        return p, q
+            g = IMPLY[self.imp](cut[:, t:t + 1], m[s])
+            p = REST[self.agg](p, 1.0 - g, f, g)
+            if self.agg == "einstein_sum":      # (the one rest that needs the aggregate)
+                f = AGGREGATE[self.agg](f, g)
+        return p, None
 
-    def defuzz(self, cut, slack=0.0, parts=("area", "max")) -> dict:
+    def with_operators(self, imp: str, agg: str) -> "Dense":
+        """The same output, sets and grid under other operators (the memberships on the
+        grid are the expensive part, and do not depend on them)."""
+        other = copy.copy(self)
+        other.imp, other.agg = imp, agg
+        return other
+
+    def defuzz(self, cut, slack=0.0, parts=("area", "max"), f=None) -> dict:
         """Every defuzzifier for each row of cut, with the bounds below (`slack`: an error
         of the compared value's own areas, per row, to widen them by). Derivation:
 
@@ -161,18 +171,20 @@ class Dense:
         """
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)       # all-NaN rows of nanmin
-            return self._defuzz(cut, slack, parts)
+            return self._defuzz(cut, slack, parts, f)
 
-    def _defuzz(self, cut, slack, parts) -> dict:
+    def _defuzz(self, cut, slack, parts, f) -> dict:
         x, d = self.x, self.d
-        f = self.aggregate(cut, self.m)
-        n = f.shape[0]
-        rows = np.arange(n)
+        if "area" in parts and f is None:
+            f = self.aggregate(cut, self.m)
         out = {}
         if "area" in parts:
-            out.update(self._areas(x, d, f, rows, slack))
+            out.update(self._areas(x, d, f, np.arange(f.shape[0]), slack))
         if "max" in parts:
-            out.update(self._maxima_probor(x, d, cut) if self.agg in REST else self._maxima(x, d, f, cut))
+            if self.agg in REST:
+                out.update(self._maxima_probor(x, d, cut))
+            else:
+                out.update(self._maxima(x, d, self.aggregate(cut, self.m) if f is None else f, cut))
         return out
 
     def _areas(self, x, d, f, rows, slack) -> dict:

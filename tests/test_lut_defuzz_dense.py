@@ -14,6 +14,7 @@ two small systems (hvac's fan, the tipper's), a few vectors each."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import zlib
 from pathlib import Path
@@ -36,7 +37,9 @@ GRID, GRID_MAX = 20_001, 50_001
 SEED = int(os.environ.get("DENSE_SEED", "0"))   # another seed: other random cut vectors
 
 
+@functools.lru_cache(maxsize=None)
 def _spec(name):
+    # (a spec is frozen: the cases share one reading)
     return load_spec(ROOT / "specs" / "paper_fis.toml") if name == "paper" else read_fis(ROOT / "tests" / "data" / "fis" / f"{name}.fis")
 
 
@@ -61,30 +64,42 @@ def _cached(key, spec, make):
     return _CACHE[key][1]
 
 
+def _fis(spec):
+    return _cached(("fis", id(spec)), spec, lambda: FIS.from_spec(spec))
+
+
+def _dense(spec, j, ts, grid):
+    # the memberships on the grid are shared by every implication x aggregation of one
+    # output (dataclasses.replace keeps the output's own object): only the operators differ
+    o = spec.outputs[j]
+    base = _cached(("dense", id(o), tuple(ts), spec.output_samples, grid), o,
+                   lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid))
+    return base.with_operators(spec.implication, spec.aggregation)
+
+
 def errors(spec, j, cuts, grid=GRID, grid_max=GRID_MAX, methods=METHODS) -> dict:
     """Per method, per row: how far the evaluator is outside the dense value's bound (0 if
     inside), its plain distance from the dense value, and that bound (fractions of the
     range; the bisector's bound is the width of the interval where the dense running area
     may reach half)."""
-    fis = _cached(("fis", id(spec)), spec, lambda: FIS.from_spec(spec))
+    fis = _fis(spec)
     o = spec.outputs[j]
     ts = fis._term_set[j]
-    dn = _cached(("dense", id(spec), j, grid), spec,
-                 lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid))
-    dn_max = _cached(("dense", id(spec), j, grid_max), spec,
-                     lambda: Dense(spec, j, ts, spec.implication, spec.aggregation, grid_max))
+    dn = _dense(spec, j, ts, grid)
+    dn_max = _dense(spec, j, ts, grid_max)
     areas = {"centroid", "bisector"} & set(methods)
     # probor is a product of edges between the evaluator's points, not a straight line (so
     # are the Einstein and Hamacher norms): the evaluator splits its sample intervals (step h,
     # the same split for every curved aggregate), so its areas are off by
     # h^2 / 12 * integral |f''| (that integral from the dense second differences); its
     # maximum is exact (at its points, where log(1 - f) is concave between them)
+    f = dn.aggregate(cuts, dn.m) if areas else None
     if (spec.aggregation in CURVED_AGG or spec.implication in CURVED_IMP) and areas:
         h = 1.0 / ((spec.output_samples - 1) * PROBOR_SPLIT)
-        e_eval = h * h / 12 * np.abs(np.diff(dn.aggregate(cuts, dn.m), 2, axis=1)).sum(axis=1) / dn.d
+        e_eval = h * h / 12 * np.abs(np.diff(f, 2, axis=1)).sum(axis=1) / dn.d
     else:
         e_eval = np.zeros(cuts.shape[0])
-    dense = dn.defuzz(cuts, slack=2 * e_eval, parts=("area",)) if areas else {}
+    dense = dn.defuzz(cuts, slack=2 * e_eval, parts=("area",), f=f) if areas else {}
     dmax = dn_max.defuzz(cuts, parts=("max",)) if set(methods) - areas else {}
     res = {}
     for method in methods:
@@ -115,7 +130,7 @@ def test_every_defuzzifier_matches_dense_integration(name, imp, agg):
     spec = _spec(name)
     if imp:
         spec = dataclasses.replace(spec, implication=imp, aggregation=agg)
-    fis = FIS.from_spec(spec)
+    fis = _fis(spec)
     rng = np.random.default_rng(zlib.crc32(f"{name} {imp} {agg}".encode()) + SEED)
     outputs = range(len(spec.outputs)) if not imp else [spec.outputs.index(next(o for o in spec.outputs if o.name == "kth"))]
     for j in outputs:
@@ -138,7 +153,7 @@ def test_clipped_corners_meeting_do_not_move_the_bisector():
     spec = _spec("paper")
     j = [o.name for o in spec.outputs].index("kth")
     cut = np.array([[0.02495, 0.97505, 0.0]])
-    got = FIS.from_spec(spec).defuzz(j, cut, "bisector")[0]
+    got = _fis(spec).defuzz(j, cut, "bisector")[0]
     assert got == pytest.approx(7.46801446, abs=1e-6)
     (outside, dist, _), = [errors(spec, j, cut)["bisector"]]
     assert outside[0] == 0 and dist[0] <= TARGET
@@ -152,7 +167,7 @@ def test_a_gap_in_the_set_keeps_the_running_area():
     cut = np.array([[0.3, 0.0, 0.9], [0.9, 0.0, 0.3], [0.5, 0.0, 0.5], [1.0, 0.0, 1.0]])
     for method, (outside, dist, _) in errors(spec, 0, cut).items():
         assert outside.max() == 0 and dist.max() <= TARGET, method
-    got = FIS.from_spec(spec).defuzz(0, cut[2:], "bisector")
+    got = _fis(spec).defuzz(0, cut[2:], "bisector")
     assert ((got >= 40 - 1e-5 * 100) & (got <= 60 + 1e-5 * 100)).all()
 
 
@@ -161,7 +176,7 @@ def test_two_tied_plateaus_weigh_by_length():
     # by length (as MATLAB's and skfuzzy's mean over a fine even universe), som / lom ends
     spec = _spec("paper")
     j = [o.name for o in spec.outputs].index("kth")
-    fis = FIS.from_spec(spec)
+    fis = _fis(spec)
     cut = np.array([[0.5, 0.0, 0.5]])
     mom = (2.5 * 5.0 + 3.5 * 11.0) / 6.0
     assert fis.defuzz(j, cut, "mom")[0] == pytest.approx(mom, abs=1e-9)
@@ -175,7 +190,7 @@ def test_a_peak_flat_to_rounding_has_no_length():
     # either side of 0.5; the maximum set there is the one point 0.5 (the yardstick once read
     # it as that long a plateau, and pulled mom 1.8e-4 off `high`'s [0.9, 1])
     spec = _spec("mf_zoo")
-    fis = FIS.from_spec(spec)
+    fis = _fis(spec)
     cut = np.array([[1.0, 1.0, 1.0, 1.0], [0.0, 1.0, 0.0, 0.0]])
     assert fis.defuzz(0, cut[:1], "mom")[0] == pytest.approx(0.95, abs=1e-12)
     assert fis.defuzz(0, cut[1:], "som")[0] == pytest.approx(0.5, abs=1e-12)
@@ -214,7 +229,7 @@ def test_every_implication_under_every_aggregation_matches_dense_integration(agg
     for name, count in (("hvac_4in", 4), ("tipper", 8)):
         for imp in IMPLICATIONS:
             spec = dataclasses.replace(_spec(name), implication=imp, aggregation=agg)
-            fis = FIS.from_spec(spec)
+            fis = _fis(spec)
             rng = np.random.default_rng(zlib.crc32(f"{name} {imp} {agg}".encode()) + SEED)
             cuts = cut_vectors(spec, 0, fis._term_set[0], 1, rng)
             cuts = cuts[np.r_[0:2, rng.choice(np.arange(2, cuts.shape[0]), count - 2, replace=False)]]
