@@ -379,7 +379,12 @@ def test_qemu_fallback_gets_a_vcan_smoke_run_where_uml_boots(tmp_path, paper_flu
                        # an emulated CPU on a loaded host imports a node for minutes
                        env=dict(env, SANDBOX_SMOKE_MARKER="it's $HOME",
                                 HIL_STARTUP_TIMEOUT_S="600"))
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    if r.returncode != 0:
+        # the nodes' own output says what they saw: a failure on CI's machine is read in its
+        # log, the guest's files are gone with the clone
+        tails = "".join(f"\n--- {f.name} (tail) ---\n{f.read_text(errors='replace')[-1500:]}"
+                        for f in sorted((out / "run").glob("*.out")))
+        pytest.fail(r.stdout[-2000:] + r.stderr[-2000:] + tails, pytrace=False)
     # what test_each_guest_... checks of the other guests (this boot is QEMU's only one)
     facts = json.loads((out / "facts.json").read_text())
     assert facts["cwd"] == str(tmp_path) and facts["marker"] == "it's $HOME" and facts["shm"]

@@ -246,14 +246,15 @@ def test_a_wait_for_a_busy_node_outlasts_its_timeout_and_a_sleeping_one_does_not
         raise AssertionError("no timeout")
     except session.UserError as exc:
         assert "timed out after 1 s waiting for the plant" in str(exc)
+        assert "with no node wanting a CPU" in str(exc)     # idle nodes, not the wall limit
     assert time.monotonic() - t0 < 5
     s = _session(lambda t: time.sleep(t), lambda: True, 0.2)           # busy for ever
     t0 = time.monotonic()
     try:
         s._pump(lambda: False, 0.2, "the plant")
         raise AssertionError("no timeout")
-    except session.UserError:
-        pass
+    except session.UserError as exc:
+        assert "the wall-clock limit" in str(exc)
     assert time.monotonic() - t0 < 10 * 0.2 + 2
 
 

@@ -170,7 +170,8 @@ class Session:
             if check is not None:
                 check()
             if patience.expired():
-                raise UserError(f"timed out after {timeout_s:g} s waiting for {what}")
+                raise UserError(f"timed out after {timeout_s:g} s waiting for {what} "
+                                f"({patience.why()})")
             msg = self.recv(0.1)
             if msg is not None:
                 self._handle(msg)

@@ -96,3 +96,12 @@ class Patience:
     def expired(self) -> bool:
         c = self.clock
         return c.advance() > self.timeout_s or c.wall_s > WAIT_WALL_FACTOR * self.timeout_s
+
+    def why(self) -> str:
+        """What ran out, for the timeout's message: a failure on a loaded machine must say
+        whether the nodes sat idle (a lost or refused frame) or the wall-clock limit hit."""
+        c = self.clock
+        if c.stalled_s > self.timeout_s:
+            return (f"{c.stalled_s:.1f} s with no node wanting a CPU, of {c.wall_s:.1f} s "
+                    "of wall clock")
+        return f"the wall-clock limit, {c.wall_s:.1f} s ({c.stalled_s:.1f} s idle)"
