@@ -183,6 +183,16 @@ def _truncated(tr: dict, n: int) -> dict:
     return {k: (np.asarray(v)[:n] if np.ndim(v) == 1 and len(v) >= n else v) for k, v in tr.items()}
 
 
+def _first_ticks(tr: dict, n: int) -> dict:
+    """A node trace's rows of ticks 0..n-1: merging only these gives the merged trace's
+    first n rows (both nodes count ticks from 0), without the analytic reference of the
+    ticks after them, which costs more than the fixed-point run itself."""
+    tick = np.asarray(tr["tick"])
+    keep = tick < n
+    return {k: (np.asarray(v)[keep] if np.ndim(v) == 1 and len(v) == tick.size else v)
+            for k, v in tr.items()}
+
+
 def _within(faults_seen: list, tr: dict, n: int) -> list:
     """The faults a run reported, if its trace ends inside the first n ticks (a fault
     after them is not this span's ending)."""
@@ -236,6 +246,7 @@ def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
     n = sc.n_ticks if n_ticks is None else min(n_ticks, sc.n_ticks)
     r, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
     seen = {"fuzzy": list(r.fw.fault_history)}
+    fw, pl = _first_ticks(fw, n), _first_ticks(pl, n)
     fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt, faults_seen=seen["fuzzy"]),
                        n)
     flt, seen["oracle"] = oracle_mod.simulate(sc, gains_fn, n_ticks=n)
