@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from hil.bus import wire
 from hil.run import session, stall
 
@@ -276,3 +278,31 @@ def test_a_slow_start_is_waited_for_a_hung_one_is_not(tmp_path):
         children.start("hung", [sys.executable, "-c", HUNG], tmp_path / "hung.out")
         with pytest.raises(UserError, match="hung did not start"):
             runner._wait_ready(children, "hung", tmp_path / "hung.out", timeout_s=0.5)
+
+
+def test_a_harness_behind_its_frames_is_slow_not_facing_a_silent_node():
+    """The REF_ACK the wait is for sits behind 30 status frames that the harness handles
+    slower than its 1 s timeout allows (a starved guest: 0.05 s a frame), while both nodes
+    sleep. The frames not yet handled are the harness's own backlog, not the nodes'
+    silence: the wait ends with the ack. Counting only the nodes, it times out."""
+    import can
+    enc = wire.Encoder()
+
+    def session_on_a_backlog(busy_of):
+        reader = can.BufferedReader()
+        for _ in range(30):
+            reader.on_message_received(enc.encode(wire.PLANT_STATUS, STATE=0, TICK=0))
+        reader.on_message_received(enc.encode(wire.FW_STATUS, STATE=0, MODE=0, FAULT=0))
+
+        def recv(timeout):
+            time.sleep(0.05)
+            return reader.get_message(timeout)
+        return session.Session(lambda m: None, recv, [], (0.0, 0.0, 0.0), "fuzzy",
+                               busy=busy_of(reader))
+
+    s = session_on_a_backlog(lambda reader: stall.busy_check(reader, lambda: []))
+    s._pump(lambda: s.fw_state is not None, 1.0, "the firmware")
+    assert s.fw_state == 0
+    s = session_on_a_backlog(lambda reader: lambda: stall.runnable([]))
+    with pytest.raises(session.UserError, match="no node wanting a CPU"):
+        s._pump(lambda: s.fw_state is not None, 1.0, "the firmware")

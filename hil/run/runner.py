@@ -322,11 +322,11 @@ def run_processes(scenario_path, mode: str, *, clock="lockstep", channel="vcan0"
             polled[0] = now
             ch.check_alive(normal_exit=("plant-sim",))
 
-    def busy() -> bool:
-        """A node is running or waiting for a CPU: the run is slow, not stalled."""
+    def node_pids():
         ch = children_box.get("c")
-        return ch is not None and stall.runnable(p.pid for p in ch.procs.values()
-                                                 if p.poll() is None)
+        return [p.pid for p in ch.procs.values() if p.poll() is None] if ch is not None else []
+
+    busy = stall.busy_check(reader, node_pids)
 
     sess = session.Session(bus.send, reader.get_message, sc.segments, sc.reference_origin(), mode,
                            node_timeout_s=node_timeout_s, progress=bar, n_ticks=sc.n_ticks,

@@ -50,6 +50,17 @@ def runnable(pids, proc: str = "/proc") -> bool:
     return False
 
 
+def busy_check(reader, pids):
+    """busy() of a run over the bus: a node is running or waiting for a CPU, or the harness
+    has frames it has not handled yet (reader: a python-can BufferedReader). The second is
+    the harness's own starvation: in a QEMU/TCG guest on a loaded host it handled the nodes'
+    10 Hz status frames slower than they came, read segment 0's REF_ACK a minute after the
+    firmware sent it, and counted that minute as the idle nodes' silence."""
+    def busy() -> bool:
+        return reader.buffer.qsize() > 0 or runnable(pids())
+    return busy
+
+
 class StallClock:
     """Seconds of stall since the last progress: `progress()` at every new plant tick,
     `advance()` at every step of the harness's loop (returns the stall seconds)."""
