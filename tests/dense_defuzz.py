@@ -368,6 +368,19 @@ def _run_ends(x, f, top, tie=TIE):
     return rs, s_, np.maximum(e_, s_)
 
 
+_COARSE: dict = {}
+
+
+def _coarse_sets(spec, j: int) -> np.ndarray:
+    """Output j's memberships on 4001 points, once per output object (the variants of one
+    spec under other operators share it; the object is kept beside its entry)."""
+    var = spec.outputs[j]
+    key = (id(var), spec.output_samples)
+    if key not in _COARSE:
+        _COARSE[key] = (var, Dense(spec, j, [], "min", "max", 4001).m)
+    return _COARSE[key][1]
+
+
 def cut_vectors(spec, j: int, term_set, n_random: int, rng) -> np.ndarray:
     """(N, T) term levels for output j, none all zero: n_random uniform ones (a third more
     with some terms at 0), and the constructed coincidences: each term at 0 and at 1, all
@@ -376,8 +389,7 @@ def cut_vectors(spec, j: int, term_set, n_random: int, rng) -> np.ndarray:
     level at one x where both are above 0: the seam the bisector missed), and a cut at each
     of a set's vertex levels (its peak among them)."""
     t_n = len(term_set)
-    dense = Dense(spec, j, term_set, "min", "max", 4001)
-    m = dense.m
+    m = _coarse_sets(spec, j)
 
     def noise():
         return rng.uniform(0, 1, t_n) * (rng.uniform(0, 1, t_n) < 0.5)
