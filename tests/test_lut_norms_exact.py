@@ -100,3 +100,55 @@ def test_rules_or_ed_by_a_hamacher_sum_fire_exactly():
     want = np.array([float(EXACT["hamacher_sum"](Fraction(x), Fraction(y))) for x, y in zip(a, b)])
     assert np.abs(got - want).max() <= 4 * EPS, (got, want)
     assert (got[(a == 1.0) | (b == 1.0)] == 1.0).all()
+
+
+SUGENO = """[System]
+Name='grouped'
+Type='sugeno'
+Version=2.0
+NumInputs=1
+NumOutputs=1
+NumRules=3
+AndMethod='min'
+OrMethod='max'
+ImpMethod='prod'
+AggMethod='sum'
+DefuzzMethod='wtaver'
+
+[Input1]
+Name='x'
+Range=[0 1]
+NumMFs=2
+MF1='a':'trapmf',[0 0 0.5 1]
+MF2='b':'trapmf',[0 0.5 1 1]
+
+[Output1]
+Name='u'
+Range=[0 1]
+NumMFs=2
+MF1='zero':'constant',[0]
+MF2='one':'constant',[1]
+
+[Rules]
+1, 1 (1) : 1
+2, 1 (1) : 1
+2, 2 (1) : 1
+"""
+
+
+def test_sugeno_weights_grouped_by_a_hamacher_sum_are_exact(tmp_path):
+    # fuzzylite's grouping (a .fis Sugeno system's AggMethod is MATLAB's sum: set here): the
+    # two rules concluding `zero` weigh it by the Hamacher sum of their firings; beside
+    # x = 0.5 `a` is 1 and `b` just below it, where the sum is 1
+    p = tmp_path / "grouped.fis"
+    p.write_text(SUGENO)
+    spec = dataclasses.replace(read_fis(p), aggregation="hamacher_sum")
+    fis = FIS.from_spec(spec)
+    x = np.array([0.5 - 2.0 ** -54, 0.5 - 2.0 ** -50, 0.5 - 1e-9, 0.5, 0.25])
+    got = fis.evaluate(x)[:, 0]
+    mu = fis.memberships(0, fis.fold(0, x))
+    for k in range(x.size):
+        a, b = Fraction(float(mu[k, 0])), Fraction(float(mu[k, 1]))
+        w_zero, w_one = EXACT["hamacher_sum"](a, b), b
+        want = float(w_one / (w_zero + w_one))
+        assert abs(got[k] - want) <= 4 * EPS, (x[k], got[k], want)
