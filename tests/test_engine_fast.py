@@ -143,6 +143,26 @@ def test_reference_poses_are_the_at_calls():
     assert np.array_equal(reference_poses(ref, odd, dt)[0], [ref.at(float(x)).x for x in odd])
 
 
+def test_reference_poses_keep_signed_zeros_apart():
+    """Two references equal under == but not bit for bit (0.0 and -0.0 in the origin and
+    the rate) have their own poses, whichever a process computed first: the cache once
+    answered the second with the first's (+0.0 where the poses are -0.0)."""
+    from hil.report.trace import reference_poses
+    from specfmt.reference import Reference, Segment
+    dt, n = 0.001, 40
+    t = np.arange(n) * dt
+    pos = Reference((Segment(1.0, 0.5, 0.0),), (0.0, 0.0, 0.0))
+    neg = Reference((Segment(1.0, 0.5, -0.0),), (0.0, -0.0, -0.0))
+    assert pos.segments == neg.segments and pos.origin == neg.origin
+    for first, second in ((pos, neg), (neg, pos)):
+        reference_poses(first, t, dt)
+        got = reference_poses(second, t, dt)
+        want = second.tick_poses(dt, n)
+        for g, w in zip(got, want):
+            assert g.tobytes() == w.tobytes()
+    assert np.signbit(neg.tick_poses(dt, n)[1][0])      # tick 0 holds the origin's -0.0
+
+
 class _MutedTorque:
     """The firmware, but from plant tick `since` on its TORQUE_CMDs never reach the bus:
     what native.run's mute_torque_from does to the C core (tests only)."""

@@ -86,6 +86,22 @@ def test_fast_engine_on_two_dask_workers_gives_the_reference_rows(serial_run, ta
     assert (tmp_path / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
 
 
+def test_sweep_bytes_do_not_depend_on_case_order_or_what_ran_before(serial_run, table, tmp_path):
+    """The fast engine's sweep with its cases in reverse order, in a process that ran other
+    cases (other references, other traces) just before: the serial sweep's bytes. A case is
+    one task whose rows the file holds in case order, and nothing a process keeps between
+    runs (the engine, the artifact, the reference poses) changes a run."""
+    from hil.engine import native
+    if not native.available()[0]:
+        pytest.skip("no gcc: the fast engine cannot be built")
+    out, cases = serial_run
+    other = sweep_cases.make_cases(4, 11, sweep_cases.parse_vary(VARY))[2:]
+    sweep.sweep(_settings(table, "fast"), other, tmp_path / "other", progress=False, report=False)
+    sweep.sweep(_settings(table, "fast"), cases[::-1], tmp_path / "rev", progress=False,
+                report=False)
+    assert (tmp_path / "rev" / "runs.csv").read_bytes() == (out / "runs.csv").read_bytes()
+
+
 def test_cli_serial_sweep(table, tmp_path, capsys):
     rc = cli.main(["sweep", "--scenario", SMOKE, "--table", str(table), "--mc", "1",
                    "--classical-scale", "0.5:2:2", "--duration", "0.3", "--serial", "--quiet",
@@ -162,7 +178,8 @@ def test_cli_on_an_existing_cluster(table, tmp_path, capsys):
         # the command closed its client, not the cluster it was given
         assert cluster.scheduler.status.name == "running"
         ran = sum(w.state.executed_count for w in cluster.workers.values())
-    assert ran == 5 and "5 runs (0 failed)" in capsys.readouterr().out
+    # one task a case (its 5 runs in one process)
+    assert ran == 1 and "5 runs (0 failed)" in capsys.readouterr().out
 
 
 def test_hil_compare_writes_the_classical_front(tmp_path):

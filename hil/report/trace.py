@@ -92,7 +92,8 @@ def reference_poses(reference, t: np.ndarray, dt: float):
     if isinstance(reference, Reference) and t.size:
         k = np.rint(t / dt).astype(np.int64)
         if k.min() >= 0 and np.array_equal(k * dt, t):
-            poses = _tick_poses(reference.segments, reference.origin, float(dt), int(k.max()) + 1)
+            poses = _tick_poses(_exact(reference.segments, reference.origin), reference.segments,
+                                reference.origin, float(dt), int(k.max()) + 1)
             return poses[0][k], poses[1][k], poses[2][k]
     ref = [reference.at(float(x)) for x in t]
     n = t.size
@@ -100,9 +101,17 @@ def reference_poses(reference, t: np.ndarray, dt: float):
             np.array([r.theta for r in ref]).reshape(n))
 
 
+def _exact(segments, origin) -> str:
+    """The cache's key for a reference: its numbers as repr spells them, so that references
+    equal under == but not bit for bit (0.0 and -0.0 in the origin or a rate, which carry
+    into the poses' signed zeros) are two entries, and a run's poses do not depend on which
+    reference a process met first."""
+    return repr((segments, origin))
+
+
 @functools.lru_cache(maxsize=16)
-def _tick_poses(segments, origin, dt: float, n: int):
-    """The reference's (x, y, theta) at t = k * dt, k < n."""
+def _tick_poses(exact: str, segments, origin, dt: float, n: int):
+    """The reference's (x, y, theta) at t = k * dt, k < n (exact: _exact's key)."""
     from specfmt.reference import Reference
     out = Reference(segments, origin).tick_poses(dt, n)
     for a in out:

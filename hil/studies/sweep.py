@@ -13,8 +13,10 @@ seeded RNG. For every case the sweep runs:
 
 Every run is a full closed-loop lockstep run of the integer firmware against the plant,
 done by a `simulate(scenario, gains) -> trace` callable (hil's in-process runner in the
-product; `gains` is None for fuzzy, (kc_x, kc_y, kc_th, kd) for classical). Runs are
-tasks on a Dask cluster, or a plain loop (`--serial`); both give the same rows. Rows go to
+product; `gains` is None for fuzzy, (kc_x, kc_y, kc_th, kd) for classical). A case is one
+task (all its runs in one process: the case's reference poses are computed once, and the
+effort matching's first two runs, at the ends of the scale line, are the front's own), on
+a Dask cluster or in a plain loop (`--serial`); both give the same rows. Rows go to
 DIR/runs.csv as they arrive (appended and flushed, so an interrupted sweep leaves what it
 had), and the file is rewritten in case order at the end, so a finished sweep's bytes depend
 only on its inputs.
@@ -105,17 +107,30 @@ def _common_bands(fuzzy_row: dict):
     return {sig: fuzzy_row[f"tracking.{sig}.band"] for sig in ("e_x", "e_y", "e_theta")}
 
 
+def _classical_metrics(settings: Settings, case: Case, scale: float, bands, done: dict | None):
+    """run_one of a classical run, once per scale within a case: `done` (scale -> metrics)
+    holds the case's runs so far (all judged by the same fuzzy bands), so the effort
+    matching does not run again a scale the front ran."""
+    if done is not None and scale in done:
+        return done[scale]
+    m = run_one(settings, case, scale, bands)
+    if done is not None:
+        done[scale] = m
+    return m
+
+
 def run_classical(settings: Settings, case: Case, role: str, scale: float,
-                  fuzzy_rows: list[dict]) -> list[dict]:
+                  fuzzy_rows: list[dict], done: dict | None = None) -> list[dict]:
     row = _base_row(settings, case, role, scale)
     try:
-        row.update(run_one(settings, case, scale, _common_bands(fuzzy_rows[0])))
+        row.update(_classical_metrics(settings, case, scale, _common_bands(fuzzy_rows[0]), done))
     except Exception as exc:
         row["error"] = _error_text(exc)
     return [row]
 
 
-def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[dict]:
+def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict],
+                done: dict | None = None) -> list[dict]:
     fz = fuzzy_rows[0]
     if fz.get("error"):
         row = _base_row(settings, case, "matched", None)
@@ -125,7 +140,7 @@ def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[
     bands = _common_bands(fz)
 
     def effort_at(s):
-        m = run_one(settings, case, s, bands)
+        m = _classical_metrics(settings, case, s, bands, done)
         # a run the firmware aborted (e.g. int32 overflow at high gains) is no candidate:
         # it counts as "too much gain", which is where such faults happen
         return (math.inf if m["fw_fault"] else m[EFFORT]), m
@@ -144,81 +159,87 @@ def run_matched(settings: Settings, case: Case, fuzzy_rows: list[dict]) -> list[
     return [row]
 
 
-@dataclasses.dataclass(frozen=True)
-class Task:
-    key: str
-    fn: object
-    args: tuple
-    depends: str | None = None     # key of the fuzzy task whose rows are the last argument
+def run_case(settings: Settings, case: Case, on_rows=None) -> list[dict]:
+    """Every run of one case, in row order: fuzzy first (the classical runs are judged by
+    its settling bands and matched to its effort), then paper, the front, matched. Each
+    run's row also goes to on_rows as it is done (the serial loop writes it at once)."""
+    rows: list[dict] = []
 
+    def out(new):
+        rows.extend(new)
+        if on_rows is not None:
+            on_rows(new)
 
-def plan(settings: Settings, cases: list[Case]) -> list[Task]:
-    """Every task, a case's fuzzy run before the classical runs that need its bands and
-    effort."""
-    tasks = []
     want = set(settings.roles)
-    for c in cases:
-        fk = f"fuzzy-{c.index}"
-        tasks.append(Task(fk, run_fuzzy, (settings, c)))
-        if "paper" in want:
-            tasks.append(Task(f"paper-{c.index}", run_classical, (settings, c, "paper", 1.0), fk))
-        if "front" in want:
-            for j, s in enumerate(settings.scales):
-                tasks.append(Task(f"front-{c.index}-{j}", run_classical,
-                                  (settings, c, "front", s), fk))
-        if "matched" in want:
-            tasks.append(Task(f"matched-{c.index}", run_matched, (settings, c), fk))
-    return tasks
+    fz = run_fuzzy(settings, case)
+    out(fz)
+    done: dict = {}
+    if "paper" in want:
+        out(run_classical(settings, case, "paper", 1.0, fz, done))
+    if "front" in want:
+        for s in settings.scales:
+            out(run_classical(settings, case, "front", s, fz, done))
+    if "matched" in want:
+        out(run_matched(settings, case, fz, done))
+    return rows
 
 
-def _task_error_rows(task: Task, exc: BaseException) -> list[dict]:
-    """Rows for a task that never returned (a worker died, the scheduler lost it)."""
-    settings, case = task.args[0], task.args[1]
-    role = task.args[2] if task.fn is run_classical else task.key.split("-")[0]
-    scale = task.args[3] if task.fn is run_classical else None
-    row = _base_row(settings, case, role, scale)
-    row["error"] = _error_text(exc)
-    return [row]
+def runs_per_case(settings: Settings) -> int:
+    want = set(settings.roles)
+    return (1 + ("paper" in want) + ("front" in want) * len(settings.scales)
+            + ("matched" in want))
+
+
+def _case_error_rows(settings: Settings, case: Case, exc: BaseException) -> list[dict]:
+    """The rows of a case whose task never returned (a worker died, the scheduler lost it):
+    one per run it would have had, each with the error."""
+    want = set(settings.roles)
+    runs = [("fuzzy", None)] + ([("paper", 1.0)] if "paper" in want else []) \
+        + ([("front", s) for s in settings.scales] if "front" in want else []) \
+        + ([("matched", None)] if "matched" in want else [])
+    rows = []
+    for role, scale in runs:
+        row = _base_row(settings, case, role, scale)
+        row["error"] = _error_text(exc)
+        rows.append(row)
+    return rows
 
 
 # ---------------------------------------------------------------- execution
 
 
-def run_serial(tasks: list[Task], on_rows) -> None:
-    done: dict[str, list[dict]] = {}
-    for t in tasks:
-        args = t.args + ((done[t.depends],) if t.depends else ())
+def run_serial(settings: Settings, cases: list[Case], on_rows) -> None:
+    for c in cases:
         try:
-            rows = t.fn(*args)
-        except Exception as exc:
-            rows = _task_error_rows(t, exc)
-        if t.fn is run_fuzzy:
-            done[t.key] = rows
-        on_rows(rows)
+            run_case(settings, c, on_rows)
+        except Exception as exc:          # run_case keeps a run's failure in its row
+            on_rows(_case_error_rows(settings, c, exc))
 
 
-def run_dask(tasks: list[Task], client, on_rows) -> None:
-    """Submit every task (a classical task gets its case's fuzzy future as an argument, so
-    Dask runs it after the fuzzy run, on any worker) and hand rows over as tasks finish."""
+# A local cluster's workers sample their threads' stacks every 10 ms for Dask's profile
+# view: a cost on every task, for a view a sweep does not show.
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
+def run_dask(settings: Settings, cases: list[Case], client, on_rows) -> None:
+    """One task per case on any worker; rows are handed over as cases finish."""
     from distributed import as_completed
 
     token = os.urandom(4).hex()     # keys unique to this sweep on a shared cluster
-    futures = {}
     owner = {}
-    for t in tasks:
-        args = t.args + ((futures[t.depends],) if t.depends else ())
-        fut = client.submit(t.fn, *args, key=f"sweep-{token}-{t.key}", pure=False)
-        futures[t.key] = fut
-        owner[fut.key] = t
+    for c in cases:
+        fut = client.submit(run_case, settings, c, key=f"sweep-{token}-case-{c.index}",
+                            pure=False)
+        owner[fut] = c
     try:
-        for fut in as_completed(list(futures.values())):
+        for fut in as_completed(list(owner)):
             try:
                 rows = fut.result()
             except Exception as exc:
-                rows = _task_error_rows(owner[fut.key], exc)
+                rows = _case_error_rows(settings, owner[fut], exc)
             on_rows(rows)
     except BaseException:
-        client.cancel(list(futures.values()))
+        client.cancel(list(owner))
         raise
 
 
@@ -233,17 +254,17 @@ def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=
     report is written from them before the interrupt propagates."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = plan(settings, cases)
     writer = RowWriter(out / "runs.csv")
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(tasks), desc="sweep", unit="task", file=sys.stderr)
+        bar = tqdm(total=len(cases) * runs_per_case(settings), desc="sweep", unit="run",
+                   file=sys.stderr)
 
     def on_rows(rows):
         writer(rows)
         if bar is not None:
-            bar.update(1)
+            bar.update(len(rows))
             errs = sum(1 for r in writer.rows if r.get("error"))
             if errs:
                 bar.set_postfix(errors=errs)
@@ -251,9 +272,9 @@ def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=
     finished = False
     try:
         if client is None:
-            run_serial(tasks, on_rows)
+            run_serial(settings, cases, on_rows)
         else:
-            run_dask(tasks, client, on_rows)
+            run_dask(settings, cases, client, on_rows)
         finished = True
     finally:
         if bar is not None:
