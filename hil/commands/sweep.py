@@ -17,7 +17,7 @@ from specfmt.outputs import output_dir
 from ..report import analysis
 from ..run.classical import MATCH_TOL, gains_of
 from ..errors import UserError
-from ..studies.sweep import LOCAL_WORKER_CONFIG, Settings, _artifact, simulate_inprocess, sweep
+from ..studies.sweep import Settings, _artifact, local_worker_config, simulate_inprocess, sweep
 from ..studies.sweep_cases import (VARY_FIELDS, apply_case, make_cases, parse_vary,
                                    same_cases_warning, write_case_scenario)
 from ..studies.sweep_rows import ROLES, read_rows
@@ -55,7 +55,7 @@ def _start_client(args):
         except (OSError, TimeoutError) as exc:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
     import dask
-    with dask.config.set(LOCAL_WORKER_CONFIG):     # the workers take the config they start with
+    with dask.config.set(local_worker_config()):    # the workers take the config they start with
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=40)
     return Client(cluster), cluster

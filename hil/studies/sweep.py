@@ -216,9 +216,21 @@ def run_serial(settings: Settings, cases: list[Case], on_rows) -> None:
             on_rows(_case_error_rows(settings, c, exc))
 
 
-# A local cluster's workers sample their threads' stacks every 10 ms for Dask's profile
-# view: a cost on every task, for a view a sweep does not show.
-LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+def local_worker_config() -> dict:
+    """Dask settings for the worker processes of a local cluster (hil sweep and hil tune
+    --workers N): Dask's defaults cost a sweep's runs half again their CPU.
+    - Its nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's
+      mmap threshold: every array above 128 KiB (a run's trace rows, the reference poses'
+      rows) is then a fresh mapping, its pages faulted in anew at each run (a case took
+      1.65x the CPU of the same case in a plain process, a third of it in the kernel).
+      The other variables it sets (one thread for numpy's BLAS) stay.
+    - Its workers sample their threads' stacks every 10 ms for the profile view of Dask's
+      dashboard, which a sweep does not show."""
+    import dask
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return {"distributed.nanny.pre-spawn-environ": env,
+            "distributed.worker.profile.enabled": False}
 
 
 def run_dask(settings: Settings, cases: list[Case], client, on_rows) -> None:
