@@ -132,16 +132,17 @@ def dask_rates(fast_runs: int) -> dict:
     return out
 
 
-def _hil(args: list[str]) -> tuple[float, float]:
-    """(wall s, CPU s of the command and its worker processes)"""
+def _hil(args: list[str]) -> tuple[float, float, str]:
+    """(wall s, CPU s of the command and its worker processes, its stderr)"""
     import resource
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "hil", *args], check=True, cwd=ROOT,
-                   stdout=subprocess.DEVNULL)
+    done = subprocess.run([sys.executable, "-m", "hil", *args], check=True, cwd=ROOT,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    sys.stderr.write(done.stderr)
+    return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), done.stderr
 
 
 def sweep_wall(engine: str, cases: int = 60) -> dict:
@@ -150,10 +151,15 @@ def sweep_wall(engine: str, cases: int = 60) -> dict:
         cmd = ["sweep", "--scenario", "scenarios/lateral_offset.toml", "--mc", str(cases),
                "--duration", "8", "--vary", SWEEP_VARY, "--table", str(TABLE), "--workers", "2",
                "--quiet", "--engine", engine, "--out", d]
-        wall, cpu = _hil(cmd)
+        wall, cpu, err = _hil(cmd)
         rows = (Path(d) / "runs.csv").read_bytes()
+        from hil.studies.sweep_rows import read_rows
+        failed = sum(1 for r in read_rows(Path(d) / "runs.csv") if r.get("error"))
+    # a hash that differs from another run's is explained here first: rows that are a
+    # failure's text (a worker lost under load), or runs the fast engine handed over
     return _timed({"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall,
-                   "cpu_s": cpu, "runs": len(rows.splitlines()) - 1,
+                   "cpu_s": cpu, "runs": len(rows.splitlines()) - 1, "failed_runs": failed,
+                   "engine_notes": [ln for ln in err.splitlines() if ln.startswith("hil: engine")],
                    "runs_csv_sha256": hashlib.sha256(rows).hexdigest(),
                    "target_s": 30.0 if cases == 60 else None, "load_before": load,
                    "load_after": _load()})
@@ -199,7 +205,7 @@ def tune_wall() -> dict:
     with tempfile.TemporaryDirectory(prefix="engine-tune-") as d:
         load = _load()
         cmd = [*TUNE_CMD, "--out", d]
-        wall, cpu = _hil(cmd)
+        wall, cpu, _ = _hil(cmd)
         trials = trial_figures(d)
     return _timed({"command": "hil " + " ".join(cmd[:-1] + ["DIR"]), "wall_s": wall,
                    "cpu_s": cpu, **trials,

@@ -70,8 +70,9 @@ seeded cases of a scenario (values drawn uniformly from --vary), each with:
   front     classical at every scale of --classical-scale (Kc and Kd times the scale)
   matched   classical at the scale whose control effort int tau^2 dt equals the fuzzy
             run's (bisection on the scale, within --match-tol)
-Runs are Dask tasks on a LocalCluster of --workers processes (started and stopped here),
-on an existing cluster (--scheduler), or a plain loop (--serial); all give the same rows.
+Each case is one Dask task (its runs in one process) on a LocalCluster of --workers
+processes (started and stopped here), on an existing cluster (--scheduler), or a plain
+loop (--serial); all give the same rows.
 
 Writes DIR/runs.csv (one row per run: case values, controller, every metric; appended as
 runs finish, so Ctrl-C leaves what was done, then sorted when the sweep completes),
