@@ -184,19 +184,18 @@ def run_case(settings: Settings, case: Case, on_rows=None) -> list[dict]:
     return rows
 
 
-def runs_per_case(settings: Settings) -> int:
+def case_rows(settings: Settings) -> list[tuple[str, float | None]]:
+    """(role, scale) of each row a case gives, in row order (matched's scale is found)."""
     want = set(settings.roles)
-    return (1 + ("paper" in want) + ("front" in want) * len(settings.scales)
-            + ("matched" in want))
+    return ([("fuzzy", None)] + ([("paper", 1.0)] if "paper" in want else [])
+            + ([("front", s) for s in settings.scales] if "front" in want else [])
+            + ([("matched", None)] if "matched" in want else []))
 
 
 def _case_error_rows(settings: Settings, case: Case, exc: BaseException) -> list[dict]:
     """The rows of a case whose task never returned (a worker died, the scheduler lost it):
     one per run it would have had, each with the error."""
-    want = set(settings.roles)
-    runs = [("fuzzy", None)] + ([("paper", 1.0)] if "paper" in want else []) \
-        + ([("front", s) for s in settings.scales] if "front" in want else []) \
-        + ([("matched", None)] if "matched" in want else [])
+    runs = case_rows(settings)
     rows = []
     for role, scale in runs:
         row = _base_row(settings, case, role, scale)
@@ -270,7 +269,7 @@ def sweep(settings: Settings, cases: list[Case], out_dir, client=None, progress=
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(cases) * runs_per_case(settings), desc="sweep", unit="run",
+        bar = tqdm(total=len(cases) * len(case_rows(settings)), desc="sweep", unit="run",
                    file=sys.stderr)
 
     def on_rows(rows):
