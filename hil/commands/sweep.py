@@ -17,7 +17,7 @@ from specfmt.outputs import output_dir
 from ..report import analysis
 from ..run.classical import MATCH_TOL, check_scales, gains_of
 from ..errors import UserError
-from ..studies.sweep import Settings, _artifact, simulate_inprocess, sweep
+from ..studies.sweep import Settings, _artifact, local_worker_config, simulate_inprocess, sweep
 from ..studies.sweep_cases import (VARY_FIELDS, apply_case, make_cases, parse_vary,
                                    same_cases_warning, write_case_scenario)
 from ..studies.sweep_rows import ROLES, read_rows
@@ -54,8 +54,10 @@ def _start_client(args):
             return Client(args.scheduler, timeout=args.connect_timeout), None
         except (OSError, TimeoutError) as exc:
             raise UserError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
-    cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=40)
+    import dask
+    with dask.config.set(local_worker_config()):    # the workers take the config they start with
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=40)
     return Client(cluster), cluster
 
 
@@ -68,8 +70,9 @@ seeded cases of a scenario (values drawn uniformly from --vary), each with:
   front     classical at every scale of --classical-scale (Kc and Kd times the scale)
   matched   classical at the scale whose control effort int tau^2 dt equals the fuzzy
             run's (bisection on the scale, within --match-tol)
-Runs are Dask tasks on a LocalCluster of --workers processes (started and stopped here),
-on an existing cluster (--scheduler), or a plain loop (--serial); all give the same rows.
+Each case is one Dask task (its runs in one process) on a LocalCluster of --workers
+processes (started and stopped here), on an existing cluster (--scheduler), or a plain
+loop (--serial); all give the same rows.
 
 Writes DIR/runs.csv (one row per run: case values, controller, every metric; appended as
 runs finish, so Ctrl-C leaves what was done, then sorted when the sweep completes),
