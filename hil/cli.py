@@ -6,19 +6,42 @@ from __future__ import annotations
 import argparse
 import sys
 
+import importlib
+
 from specfmt.outputs import OutputError
 
-from .bus import gateway
-from .commands import attack, compare, run, sweep, tune
-from .report import live, mcap_export
-from .sandbox import cli as sandbox
 from .errors import UserError
 
-# Each entry: module with add_parser(subparsers) that sets `func` on its parser.
-_SUBCOMMANDS = [sandbox, gateway, sweep, tune, run, compare, mcap_export, live, attack]
+# Each verb: its module, with add_parser(subparsers, help) that sets `func` on its parser,
+# and its line in `hil --help`. The lines are here, not in the modules, so that `hil --help`
+# and `hil VERB` import no other verb's module: importing them all (numpy, python-can,
+# cantools, the sweep's studies) costs a second on the host, half a minute in an emulated guest.
+VERBS = {
+    "sandbox": ("hil.sandbox.cli", "run a command where vcan0 exists (host, UML or QEMU guest)"),
+    "gateway": ("hil.bus.gateway", "forward frames between two CAN buses through injected faults"),
+    "sweep": ("hil.commands.sweep", "Monte-Carlo comparison: fuzzy vs classical (paper gains, a "
+              "gain line, and matched effort) over seeded cases, on Dask"),
+    "tune": ("hil.commands.tune", "search the membership functions for one that beats classical "
+             "at matched effort (optuna, on Dask)"),
+    "run": ("hil.commands.run", "one scenario, one controller, over CAN"),
+    "compare": ("hil.commands.compare", "fuzzy vs classical on one scenario, report and figures"),
+    "export": ("hil.report.mcap_export",
+               "a run's folder as MCAP (Foxglove) or flat CSV (PlotJuggler)"),
+    "live": ("hil.report.live", "serve a run folder being written to Foxglove, live"),
+    "attack": ("hil.commands.attack", "attack the authenticated commands, count what passes"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def verb_of(argv) -> str | None:
+    """The verb an argument list runs: its first word that is no option (`hil` itself has
+    only -h), when that is a verb."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in VERBS else None
+
+
+def build_parser(only: str | None = None, *, lazy: bool = False) -> argparse.ArgumentParser:
+    """Every verb's full parser; lazy: only that of verb `only` (None: none), the others
+    listed by name and help line (what `hil --help` shows is the same)."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="Hardware-in-the-loop harness: runs the integer firmware (fw-node) against "
@@ -26,13 +49,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "compares the fuzzy and the classical controller.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for mod in _SUBCOMMANDS:
-        mod.add_parser(sub)
+    for name, (module, help_line) in VERBS.items():
+        if lazy and name != only:
+            sub.add_parser(name, help=help_line)
+        else:
+            importlib.import_module(module).add_parser(sub, help_line)
     return parser
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(verb_of(argv), lazy=True)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -50,9 +50,9 @@ def forward(left: can.BusABC, right: can.BusABC, to_right: BusFaults, to_left: B
                     faults.count.dropped += 1   # tx queue full: a real segment loses it too
 
 
-def add_parser(sub) -> None:
+def add_parser(sub, help_line: str) -> None:
     p = sub.add_parser(
-        "gateway", help="forward frames between two CAN buses through injected faults",
+        "gateway", help=help_line,
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--left", default="vcan0", help="firmware side (default vcan0)")
     p.add_argument("--right", default="vcan1", help="plant side (default vcan1)")

@@ -22,9 +22,9 @@ to the scenario); its [firmware] fields configure the firmware attacked. Example
 """
 
 
-def add_parser(sub) -> None:
+def add_parser(sub, help_line: str) -> None:
     from ..studies.attack import ATTACKS
-    p = sub.add_parser("attack", help="attack the authenticated commands, count what passes",
+    p = sub.add_parser("attack", help=help_line,
                        description=__doc__, epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", required=True, help="a scenario with key_file")

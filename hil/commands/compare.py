@@ -21,8 +21,8 @@ with the fuzzy and matched-effort runs), and prints the table.
 """
 
 
-def add_parser(sub) -> None:
-    c = sub.add_parser("compare", help="fuzzy vs classical on one scenario, report and figures",
+def add_parser(sub, help_line: str) -> None:
+    c = sub.add_parser("compare", help=help_line,
                        description="Reproduce the paper's comparison on one scenario.",
                        epilog=COMPARE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     common_flags(c)

@@ -32,8 +32,8 @@ or use --interface virtual (the same lockstep run in one process, on python-can'
 virtual bus).
 """
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="one scenario, one controller, over CAN",
+def add_parser(sub, help_line: str) -> None:
+    p = sub.add_parser("run", help=help_line,
                        description="Run fw-node against plant-sim over CAN and measure.",
                        epilog=RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     common_flags(p)

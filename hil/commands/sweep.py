@@ -78,11 +78,10 @@ DIR/pareto.png (error vs effort) and DIR/roa.png (convergence over e_y(0) x e_th
 A run that fails is a row with its error text; the sweep goes on."""
 
 
-def add_parser(sub) -> None:
+def add_parser(sub, help_line: str) -> None:
     p = sub.add_parser(
         "sweep",
-        help="Monte-Carlo comparison: fuzzy vs classical (paper gains, a gain line, and "
-             "matched effort) over seeded cases, on Dask",
+        help=help_line,
         description=_DESCRIPTION,
         epilog="examples:\n"
                "  hil sweep --scenario scenarios/paper_mixed.toml --mc 20 --seed 1 \\\n"

@@ -42,9 +42,8 @@ spec against real effort-matched classical runs, at the paper's gain proportions
 best spec's own K(0), on the tuned cases, the --holdout scenarios and --fresh cases)."""
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("tune", help="search the membership functions for one that beats "
-                                    "classical at matched effort (optuna, on Dask)",
+def add_parser(sub, help_line: str) -> None:
+    p = sub.add_parser("tune", help=help_line,
                        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="examples:\n"
                               "  hil tune --scenario scenarios/paper_mixed.toml --mc 4 --seed 1 \\\n"

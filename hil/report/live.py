@@ -581,9 +581,9 @@ def serve_folder(run_dir, scenario, *, port: int = DEFAULT_PORT, prefix: str | N
         server.stop()
 
 
-def add_parser(sub) -> None:
+def add_parser(sub, help_line: str) -> None:
     import argparse
-    p = sub.add_parser("live", help="serve a run folder being written to Foxglove, live",
+    p = sub.add_parser("live", help=help_line,
                        description="Follow a run folder as a run writes it (e.g. inside "
                                    "`hil sandbox`, whose folders the host shares) and serve "
                                    "its topics to Foxglove over WebSocket on 127.0.0.1.",

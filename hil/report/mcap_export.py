@@ -330,9 +330,9 @@ docs/foxglove.md. --csv writes RUN_DIR/plotjuggler.csv (one time column, flat na
 """
 
 
-def add_parser(sub) -> None:
+def add_parser(sub, help_line: str) -> None:
     import argparse
-    p = sub.add_parser("export", help="a run's folder as MCAP (Foxglove) or flat CSV (PlotJuggler)",
+    p = sub.add_parser("export", help=help_line,
                        description="Export a run (or a comparison) for robotics viewers.",
                        epilog=EXPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR")

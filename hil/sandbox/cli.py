@@ -34,8 +34,8 @@ exit status: CMD's; 124 when --timeout stopped it; 125 when the guest gave no st
 2 when no backend works (it names each one tried and why)."""
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("sandbox", help="run a command where vcan0 exists (host, UML or QEMU guest)",
+def add_parser(sub, help_line: str) -> None:
+    p = sub.add_parser("sandbox", help=help_line,
                        description=DESCRIPTION, epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--check", action="store_true",
