@@ -50,9 +50,14 @@ test-host: $(STAMP) sysdeps fw-node-c
 # The paper table the vcan tests use is built here on the host, where it takes seconds, not
 # in the guest (an emulated CPU takes minutes): tests/conftest.py takes it when it is the
 # spec's (HIL_TEST_PAPER_TABLE).
+# So is the bytecode of every module a guest process imports: where PYTHONDONTWRITEBYTECODE
+# is set, each process would compile the project's sources anew, and pytest its rewritten
+# test modules (collecting here writes them), at ~40x the host's cost under QEMU/TCG.
 VCAN_TABLE := build/test-vcan/paper.flut
 test-vcan: $(STAMP) sysdeps
 	$(VENV)/bin/lut-gen build specs/paper_fis.toml -o $(VCAN_TABLE)
+	$(PY) -m compileall -q specfmt lut_gen firmware_py plant_sim hil tests >/dev/null
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -m vcan -q --collect-only -p no:cacheprovider >/dev/null
 	HIL_TEST_PAPER_TABLE=$(VCAN_TABLE) $(ON_VCAN) $(PY) -m pytest -m vcan -q --timeout=1200 \
 		-n $(WORKERS) --dist loadscope --durations=25 $(PYTEST_ARGS)
 
