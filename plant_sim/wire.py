@@ -2,7 +2,8 @@
 
 Signals are packed with raw (unscaled) integers, so the bytes follow from the quantized
 values the sensors produce, not from float rounding. The packer's bit layout (start bit,
-length, sign of every signal) is read from the DBC by cantools once; packing itself is
+length, sign of every signal) is the DBC's as cantools reads it (specfmt.dbc's saved
+layout: the plant process imports no cantools); packing itself is
 integer shifts, ~10x faster than cantools' encode_message at the plant's 1 kHz (tests
 check the two agree). Byte 0 of
 every frame is the CRC8 (SAE J1850: poly 0x1D, init 0xFF, xor-out 0xFF, no reflection)
@@ -93,7 +94,7 @@ class Packer:
     """Raw signal values -> payload for one DBC message (little-endian signals only)."""
 
     def __init__(self, can_id: int):
-        msg = database().get_message_by_frame_id(can_id)
+        msg = dbc.message_by_id(can_id)
         self.length = msg.length
         self.layout = {}
         self._range = {}
@@ -155,7 +156,7 @@ class Transmitter:
 def check_frame(can_id: int, data: bytes) -> bool:
     """Length as the DBC declares and CRC right."""
     try:
-        msg = database().get_message_by_frame_id(can_id)
+        msg = dbc.message_by_id(can_id)
     except KeyError:
         return False
     return len(data) == msg.length and data[0] == frame_crc(can_id, data)

@@ -70,16 +70,16 @@ def decode(msg: can.Message, check_crc: bool = True) -> tuple[str, dict]:
 
 
 def frame_id(name: str) -> int:
-    return database().get_message_by_name(name).frame_id
+    return dbc.frame_id(name)
 
 
 def sent_by(*nodes: str) -> frozenset[int]:
     """The ids of the frames the DBC says these nodes (FW, PLANT, HIL) transmit."""
-    return frozenset(m.frame_id for m in database().messages if set(m.senders) & set(nodes))
+    return frozenset(m.frame_id for m in dbc.messages().values() if set(m.senders) & set(nodes))
 
 
 def frame_name(can_id: int) -> str | None:
     try:
-        return database().get_message_by_frame_id(can_id).name
+        return dbc.message_by_id(can_id).name
     except KeyError:
         return None
