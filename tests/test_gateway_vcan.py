@@ -8,7 +8,7 @@ import pytest
 from vcan_channels import CHANNEL, PEER
 
 from hil.bus.channel import open_bus
-from hil.bus.vcan_peer import SEND_ID
+from hil.bus.vcan_peer import SEND_ID, send_sequence
 
 pytestmark = pytest.mark.vcan
 
@@ -27,17 +27,11 @@ def _through_gateway(faults, n=500):
     rx = open_bus(PEER, "socketcan", record_all=True)
     rx.set_filters([{"can_id": SEND_ID, "can_mask": 0x7FF}, {"can_id": END_ID, "can_mask": 0x7FF}])
     tx = open_bus(CHANNEL, "socketcan")
-    sender = None
     try:
         assert gw.stdout.readline().strip() == "READY"
-        sender = subprocess.Popen([sys.executable, "-m", "hil.bus.vcan_peer", "send",
-                                   "--count", str(n), "--channel", CHANNEL,
-                                   "--interface", "socketcan"],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert sender.stdout.readline().strip() == "READY"
-        sender.stdin.write("go\n")
-        sender.stdin.flush()
-        assert sender.wait(timeout=120) == 0
+        # the frames from this process: what crosses a process boundary here is the
+        # gateway's forwarding (test_vcan_basic has a sender of its own)
+        send_sequence(tx, n)
         tx.send(can.Message(arbitration_id=END_ID, data=b"end", is_extended_id=False))
         got = []
         while True:
@@ -50,10 +44,9 @@ def _through_gateway(faults, n=500):
         out, _ = gw.communicate(timeout=30)
         counters = json.loads(out.strip().splitlines()[-1])
     finally:
-        for p in (gw, sender):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+        if gw.poll() is None:
+            gw.kill()
+            gw.wait()
         rx.shutdown()
         tx.shutdown()
     counters["fw_to_plant"]["passed"] -= 1       # the end mark

@@ -24,6 +24,7 @@ from two_buses import need_netns
 from two_buses import run as _run
 
 from hil.bus import wire
+from hil.cli import main as hil_main
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = "scenarios/short_smoke.toml"        # 2000 ticks
@@ -32,6 +33,19 @@ LONG = "scenarios/paper_mixed.toml"         # 30000 ticks: still running when Ct
 CTRL_C_AT_BYTES = {"udp": 100_000, "vcan": 15_000}
 # a node is killed when the plant's clock passes this (tick 500 and tick 200 of 2000)
 KILL_AT_S = {"udp": 0.5, "vcan": 0.2}
+
+
+def _hil_run_to_its_end(bus: str, capsys, monkeypatch, *args) -> subprocess.CompletedProcess:
+    """`hil run` over udp_multicast as a process of its own in its network namespace; over
+    vcan in this process, the same command and the same nodes as processes (a harness
+    process of its own costs ~40 s of an emulated guest's CPU in imports alone)."""
+    argv, env = _hil_run(bus, *args)
+    if bus != "vcan":
+        return _run(argv, env)
+    monkeypatch.chdir(ROOT)
+    capsys.readouterr()
+    status = hil_main(argv[argv.index("run"):])
+    return subprocess.CompletedProcess(argv, status, *capsys.readouterr())
 
 
 def _rows(path: Path) -> list[dict]:
@@ -95,11 +109,11 @@ def test_ctrl_c_writes_what_ran_marked_interrupted_and_exits_130(bus, paper_flut
 
 @pytest.mark.timeout(1200)
 @pytest.mark.parametrize("bus", BUSES)
-def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(bus, paper_flut,
-                                                                             tmp_path):
+def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(
+        bus, paper_flut, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
-    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault", f"kill_fw_at_s={KILL_AT_S[bus]}",
-                       "--mcap"))
+    r = _hil_run_to_its_end(bus, capsys, monkeypatch, SMOKE, out, paper_flut, "--fault",
+                            f"kill_fw_at_s={KILL_AT_S[bus]}", "--mcap")
     assert r.returncode == 3, r.stderr
     m = _check_partial(out, r.stderr)
     cut = m["end"]["cut"]
@@ -129,12 +143,13 @@ def test_a_killed_firmware_ends_the_run_with_its_name_and_the_plant_unpowered(bu
 
 @pytest.mark.timeout(1200)
 @pytest.mark.parametrize("bus", BUSES)
-def test_a_killed_plant_ends_the_run_with_its_name_and_the_firmware_disarmed(bus, paper_flut,
-                                                                            tmp_path):
+def test_a_killed_plant_ends_the_run_with_its_name_and_the_firmware_disarmed(
+        bus, paper_flut, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     # plant-sim killed at tick 500 on both buses: killed at tick 200 over vcan, the run
     # failed in a loaded guest (to be looked into), so it keeps the tick it passed at
-    r = _run(*_hil_run(bus, SMOKE, out, paper_flut, "--fault", "kill_plant_at_s=0.5"))
+    r = _hil_run_to_its_end(bus, capsys, monkeypatch, SMOKE, out, paper_flut, "--fault",
+                            "kill_plant_at_s=0.5")
     assert r.returncode == 3, r.stderr
     m = _check_partial(out, r.stderr)
     cut = m["end"]["cut"]

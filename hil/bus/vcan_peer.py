@@ -24,6 +24,18 @@ def payload(seq: int) -> bytes:
     return struct.pack("<II", seq, seq ^ 0xFFFFFFFF)
 
 
+def send_sequence(bus, count: int) -> None:
+    """Frames SEND_ID with payloads 0..count-1, as fast as the socket takes them."""
+    for seq in range(count):
+        msg = can.Message(arbitration_id=SEND_ID, data=payload(seq), is_extended_id=False)
+        while True:
+            try:
+                bus.send(msg, timeout=1.0)
+                break
+            except can.CanOperationError:
+                continue  # tx queue full (ENOBUFS): retry, never drop
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.bus.vcan_peer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -44,14 +56,7 @@ def main(argv=None) -> int:
         print("READY", flush=True)
         if args.role == "send":
             sys.stdin.readline()  # the receiver says when it listens
-            for seq in range(args.count):
-                msg = can.Message(arbitration_id=SEND_ID, data=payload(seq), is_extended_id=False)
-                while True:
-                    try:
-                        bus.send(msg, timeout=1.0)
-                        break
-                    except can.CanOperationError:
-                        continue  # tx queue full (ENOBUFS): retry, never drop
+            send_sequence(bus, args.count)
             return 0
         for _ in range(args.count):
             msg = bus.recv(timeout=args.timeout)
