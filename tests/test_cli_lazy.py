@@ -1,10 +1,9 @@
 """`hil` imports only the verb it runs (in an emulated guest every module costs ~40x its host
 time), and says the same as when it built every verb's parser."""
 import argparse
-import subprocess
-import sys
 
 import pytest
+from fresh_imports import modules_after
 
 from hil import cli
 
@@ -39,13 +38,9 @@ def test_the_verb_is_the_first_word_that_is_no_option(argv, verb):
 
 
 def test_help_and_run_import_no_other_verb():
-    code = ("import sys\n"
-            "from hil import cli\n"
-            "cli.build_parser(None, lazy=True).format_help()\n"
-            "cli.build_parser('run', lazy=True).parse_args(['run', '--scenario', 'x'])\n"
-            "print(' '.join(sorted(sys.modules)))\n")
-    loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                check=True).stdout.split())
+    loaded = modules_after("from hil import cli\n"
+                           "cli.build_parser(None, lazy=True).format_help()\n"
+                           "cli.build_parser('run', lazy=True).parse_args(['run', '--scenario', 'x'])")
     assert "hil.commands.run" in loaded
     heavy = {"numpy", "can", "cantools", "hil.commands.sweep", "hil.bus.gateway",
              "hil.report.live", "hil.report.mcap_export", "hil.sandbox.cli"}

@@ -2,8 +2,8 @@
 processes that need no more than ids, lengths, bit layouts and VAL_ tables (the plant) start
 without cantools."""
 import json
-import subprocess
-import sys
+
+from fresh_imports import modules_after
 
 from specfmt import dbc
 
@@ -41,10 +41,6 @@ def test_ids_and_value_tables_are_cantools_ones():
 
 
 def test_the_plant_and_the_harness_wire_start_without_cantools():
-    code = ("import sys\n"
-            "import plant_sim.cli, plant_sim.node, plant_sim.wire, hil.bus.wire\n"
-            "plant_sim.wire.Transmitter(); plant_sim.wire.TorqueReceiver()\n"
-            "print('cantools' in sys.modules)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout
-    assert out.strip() == "False"
+    loaded = modules_after("import plant_sim.cli, plant_sim.node, plant_sim.wire, hil.bus.wire\n"
+                           "plant_sim.wire.Transmitter(); plant_sim.wire.TorqueReceiver()")
+    assert "plant_sim.wire" in loaded and "cantools" not in loaded
