@@ -15,8 +15,12 @@ import select
 
 class BusIO:
     def __init__(self, bus):
-        import can
-        self._can = can
+        # the module of the bus's frames and errors: python-can's, or for fw-node's own
+        # SocketCAN bus (socketcan.py) that one, so that the node never imports python-can
+        self._can = getattr(bus, "api", None)
+        if self._can is None:
+            import can
+            self._can = can
         self.bus = bus
         self.poller = select.poll()
         try:

@@ -85,7 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     bus.add_argument("--channel", default="vcan0",
                      help="CAN channel, e.g. vcan0 or can0 (default: %(default)s)")
     bus.add_argument("--interface", default="socketcan",
-                     help="python-can interface: socketcan, virtual, ... (default: %(default)s)")
+                     help="socketcan (the kernel's CAN socket, opened as fw-node-c opens it) "
+                          "or another python-can interface: virtual, udp_multicast, ... "
+                          "(default: %(default)s)")
     bus.add_argument("--bitrate", type=_int_in(10000, 8000000), default=None,
                      help="bit rate for interfaces that set it themselves (socketcan takes it "
                           "from `ip link`; default: the interface's own)")
@@ -279,11 +281,14 @@ def load_firmware(args, config) -> ctl.Firmware:
 
 
 def open_bus(args):
-    import can
     kwargs = {"interface": args.interface, "channel": args.channel}
     if args.bitrate is not None:
         kwargs["bitrate"] = args.bitrate
     try:
+        if args.interface == "socketcan":       # the kernel's socket, as fw-node-c's
+            from .socketcan import SocketcanBus
+            return SocketcanBus(args.channel)
+        import can
         return can.Bus(**kwargs)
     except Exception as exc:     # python-can raises OSError, CanError, ValueError, ImportError
         msg = f"cannot open CAN channel {args.channel!r} on interface {args.interface!r}: {exc}"
