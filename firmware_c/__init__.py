@@ -23,7 +23,8 @@ its in-process binding (binding.py). The C files mirror firmware_py's modules:
     controller.py          controller.c (the state machine, the dispatch, the public API)
     cmac.py, secoc.py      cmac.c, secoc.c (the authenticated commands)
     sugeno.py              sugeno.c
-    node.py, busio.py      port/socketcan/fw_node_c.c (fw-node-c, the process on a bus)
+    node.py, busio.py,     port/socketcan/fw_node_c.c (fw-node-c, the process on a bus)
+    socketcan.py
     cia402/                not ported (docs/deploy.md)
 
 tests/test_fwc_rooms.py holds this table: each module's twin names it, the node's rooms have

@@ -20,6 +20,7 @@ ELSEWHERE = {
     "codes": "firmware_c/include/fw_node.h",           # constants only: the API's enums
     "node": "firmware_c/port/socketcan/fw_node_c.c",   # the process and its bus: a port
     "busio": "firmware_c/port/socketcan/fw_node_c.c",
+    "socketcan": "firmware_c/port/socketcan/fw_node_c.c",
 }
 PY_ONLY = {"__init__", "__main__"}
 # src/*.c without a firmware_py module of their name

@@ -1,5 +1,6 @@
 /* fw-node-c: firmware_c's node on a Linux SocketCAN bus, the C twin of fw-node
- * (firmware_py/node.py, firmware_py/busio.py) for the native profile.
+ * (firmware_py/node.py, firmware_py/busio.py, firmware_py/socketcan.py) for the native
+ * profile.
  *
  * The same command line for what it supports (the bus channel, the table and its spec
  * hash, the controller and supervision flags, the trace) and one line naming what it does
