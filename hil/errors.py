@@ -20,7 +20,7 @@ class Terminated(KeyboardInterrupt):
 
 def stop_signal(exc: BaseException) -> str:
     """The signal a KeyboardInterrupt stands for: SIGTERM (Terminated) or SIGINT."""
-    return "SIGTERM" if isinstance(exc, Terminated) else "SIGINT"
+    return getattr(exc, "signal", "SIGINT")
 
 
 def interrupt_for(signal_name: str | None) -> KeyboardInterrupt:

@@ -89,13 +89,15 @@ def messages() -> dict[str, Message]:
             for m in layout["messages"]}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=1)
+def _by_id() -> dict[int, Message]:
+    return {m.frame_id: m for m in messages().values()}
+
+
 def message_by_id(can_id: int) -> Message:
-    """KeyError for an id the DBC does not have."""
-    for m in messages().values():
-        if m.frame_id == can_id:
-            return m
-    raise KeyError(can_id)
+    """KeyError for an id the DBC does not have (one dict lookup: the receivers ask it of
+    every frame, foreign ones included)."""
+    return _by_id()[can_id]
 
 
 def frame_id(name: str) -> int:

@@ -247,8 +247,7 @@ def oracle_check(sc, artifact, gains_fn, *, n_ticks: int | None = None,
     r, fw, pl = runner.simulate(sc, "fuzzy", artifact=artifact, engine=engine)
     seen = {"fuzzy": list(r.fw.fault_history)}
     fw, pl = _first_ticks(fw, n), _first_ticks(pl, n)
-    fixed = _truncated(trace_mod.merge(fw, pl, sc.reference(), dt, faults_seen=seen["fuzzy"]),
-                       n)
+    fixed = trace_mod.merge(fw, pl, sc.reference(), dt, faults_seen=seen["fuzzy"])
     flt, seen["oracle"] = oracle_mod.simulate(sc, gains_fn, n_ticks=n)
     traces = {"fuzzy": fixed, "oracle": flt}
     ends = {k: analysis.run_end(tr, n, dt, faults_seen=_within(seen[k], tr, n))

@@ -170,17 +170,12 @@ def run_case(settings: Settings, case: Case, on_rows=None) -> list[dict]:
         if on_rows is not None:
             on_rows(new)
 
-    want = set(settings.roles)
     fz = run_fuzzy(settings, case)
     out(fz)
     done: dict = {}
-    if "paper" in want:
-        out(run_classical(settings, case, "paper", 1.0, fz, done))
-    if "front" in want:
-        for s in settings.scales:
-            out(run_classical(settings, case, "front", s, fz, done))
-    if "matched" in want:
-        out(run_matched(settings, case, fz, done))
+    for role, scale in case_rows(settings)[1:]:     # after fuzzy, in row order
+        out(run_matched(settings, case, fz, done) if role == "matched"
+            else run_classical(settings, case, role, scale, fz, done))
     return rows
 
 
